@@ -1,0 +1,83 @@
+"""The closed loop: plant + Dahl friction + observer + IDA-PBC law (eqs. 5, 30-31).
+
+Continuous-time state ``x = (q1, q2, p1, p2, z, ẑ)``, shape (6,): angles
+[rad], momenta [kg m²/s], plant bristle state z [rad], observer state ẑ [rad].
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+from ._dahl import dahl_force, dahl_rate
+from ._furuta_design import energy_error, furuta_ida_pbc
+from ._observer import observer_rate
+from ._params import Dahl, Experiment, Rig, System
+from ._plant import hamiltonian, inertia_matrix, velocities
+
+__all__ = [
+    "friction_compensation",
+    "control_torque",
+    "plant_rate",
+    "closed_loop_rate",
+    "closed_loop_torque",
+    "initial_state",
+]
+
+
+def friction_compensation(friction: Dahl, dq1: Array, zhat: Array) -> Array:
+    """u_fric = fv q̇1 + σ0 ẑ [N m] (eq. 30)."""
+    return friction.fv * dq1 + friction.sigma0 * zhat
+
+
+def control_torque(system: System, experiment: Experiment, q: Array, p: Array, zhat: Array) -> Array:
+    """u = u_es + u_di (+ u_fric if compensating), saturated if asked [N m].
+
+    ``q``, ``p`` are what the controller believes (true values in continuous
+    time, measurements and estimates in the sampled twin); q̇1 = [M⁻¹p]_1.
+    """
+    u = furuta_ida_pbc(system.rig, system.gains, experiment.qd1, q, p)
+    if experiment.compensation:
+        dq1 = velocities(system.rig, q, p)[0]
+        u = u + friction_compensation(system.controller_friction, dq1, zhat)
+    if experiment.saturate:
+        u = jnp.clip(u, -experiment.torque_limit, experiment.torque_limit)
+    return u
+
+
+def plant_rate(rig: Rig, friction: Dahl, y: Array, u: Array) -> Array:
+    """Plant with Dahl friction (eq. 5), state y = (q1, q2, p1, p2, z), shape (5,).
+
+    q̇ = M⁻¹p, ṗ = −∇qH + G(u − f), ż = q̇1 − (σ0/fc)|q̇1|z, G = e1.
+    """
+    q, p, z = y[:2], y[2:4], y[4]
+    dq = velocities(rig, q, p)
+    grad_q = jax.grad(hamiltonian, argnums=1)(rig, q, p)
+    f = dahl_force(friction, z, dq[0])
+    dp = -grad_q + jnp.stack([u - f, 0.0 * f])
+    return jnp.concatenate([dq, dp, dahl_rate(friction, z, dq[0])[None]])
+
+
+def closed_loop_torque(system: System, experiment: Experiment, x: Array) -> Array:
+    """The torque the continuous-time controller applies at state x [N m]."""
+    return control_torque(system, experiment, x[:2], x[2:4], x[5])
+
+
+def closed_loop_rate(system: System, experiment: Experiment, x: Array) -> Array:
+    """ẋ of the continuous-time closed loop (eqs. 5, 30, 31), shape (6,)."""
+    q, p, zhat = x[:2], x[2:4], x[5]
+    u = closed_loop_torque(system, experiment, x)
+    dy = plant_rate(system.rig, system.friction, x[:5], u)
+    dq1 = dy[0]
+    w = energy_error(system.rig, system.gains, q, p)
+    dzhat = observer_rate(system.controller_friction, zhat, dq1, w)
+    return jnp.concatenate([dy, dzhat[None]])
+
+
+def initial_state(rig: Rig, q1, q2, dq1=0.0, dq2=0.0, z=0.0, zhat=0.0) -> Array:
+    """x0 = (q1, q2, p1, p2, z, ẑ) from angles [rad] and rates [rad/s]."""
+    q = jnp.stack([jnp.asarray(q1, dtype=float), jnp.asarray(q2, dtype=float)])
+    dq = jnp.stack([jnp.asarray(dq1, dtype=float), jnp.asarray(dq2, dtype=float)])
+    p = inertia_matrix(rig, q) @ dq
+    return jnp.concatenate([q, p, jnp.stack([jnp.asarray(z, dtype=float), jnp.asarray(zhat, dtype=float)])])

@@ -1,0 +1,71 @@
+"""Design report: a1..a4, ε, the k3 bound, the admissible q2 interval, and
+where the printed paper disagrees with what its own formulas give."""
+
+from __future__ import annotations
+
+import math
+
+from ._furuta_design import admissibility, admissible_q2_halfwidth
+from ._params import Gains, Rig
+
+__all__ = ["design_report", "PRINTED_PAPER"]
+
+# What the paper prints (Appendix and eq. 27), kept only to report the
+# discrepancies against the values computed from the parameters.
+PRINTED_PAPER = {
+    "epsilon_rad": 0.45,
+    "epsilon_deg": 25.78,
+    "q2_interval_deg": (154.22, 205.78),
+    "k3_bound_delta_0.15": 0.1288,
+    "a3_over_a2": 1.03,
+}
+
+
+def design_report(rig: Rig, gains: Gains, delta: float = 0.15) -> dict:
+    """Everything ``idapbc info`` prints, as plain Python values (JSON-ready)."""
+    adm = admissibility(rig, gains, delta)
+    half = admissible_q2_halfwidth(rig, gains) if adm.a1_holds else 0.0
+    eps = adm.epsilon
+    eps_printed = PRINTED_PAPER["epsilon_rad"]
+    discrepancies = [
+        {
+            "what": "potential energy, eq. (27)",
+            "printed": "V = a4 cos q2",
+            "used": "V = -a4 cos q2",
+            "why": "the potential matching equation (10) with the printed Md, Vd holds only for "
+            "V = -a4 cos q2, which is also the physics of q2 = pi upright",
+        },
+        {
+            "what": "Lambda in the Appendix",
+            "printed": "Lambda = a1 a3 - a2^2 (garbled)",
+            "used": "Lambda(q2) = (a1 + a2 sin^2 q2) a2 - a3^2 cos^2 q2 = det M(q2)",
+            "why": "gamma1 is a row entry of Md M^-1, which needs the q2-dependent determinant",
+        },
+        {
+            "what": "epsilon, Appendix",
+            "printed": f"{eps_printed} rad ({PRINTED_PAPER['epsilon_deg']} deg), "
+            f"q2 in ({PRINTED_PAPER['q2_interval_deg'][0]}, {PRINTED_PAPER['q2_interval_deg'][1]}) deg",
+            "used": f"{eps:.4f} rad ({math.degrees(eps):.2f} deg) = arccos(sqrt(r1/r2)) from Table I",
+            "why": f"the printed k3 > {PRINTED_PAPER['k3_bound_delta_0.15']} (delta = 0.15) agrees with "
+            f"the computed epsilon (bound {adm.k3_bound:.4f}), not with 0.45 rad",
+        },
+    ]
+    return {
+        "a1": float(rig.a1),
+        "a2": float(rig.a2),
+        "a3": float(rig.a3),
+        "a4": float(rig.a4),
+        "a3_over_a2": float(rig.a3 / rig.a2),
+        "gains": gains.as_dict(),
+        "epsilon_rad": eps,
+        "epsilon_deg": math.degrees(eps) if math.isfinite(eps) else float("nan"),
+        "delta": delta,
+        "k3_bound": adm.k3_bound,
+        "A1": {"holds": adm.a1_holds, "k1k2": float(gains.k1 * gains.k2), "limit_a3_over_a2": float(rig.a3 / rig.a2)},
+        "A3": {"holds": adm.a3_holds, "k3": float(gains.k3), "bound": adm.k3_bound, "delta_valid": adm.delta_valid},
+        "guaranteed_q2_interval_rad": list(adm.interval),
+        "guaranteed_q2_interval_deg": [math.degrees(v) for v in adm.interval],
+        "md_positive_q2_interval_rad": [math.pi - half, math.pi + half],
+        "md_positive_q2_interval_deg": [math.degrees(math.pi - half), math.degrees(math.pi + half)],
+        "discrepancies": discrepancies,
+    }

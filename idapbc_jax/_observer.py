@@ -1,0 +1,46 @@
+"""The bristle-state observer of the compensation (eq. 31) and its sampling.
+
+    dẑ/dt = q̇1 − [Md⁻¹p]_1 − (σ0/fc)|q̇1| ẑ
+
+Over one sample of length Ts with q̇1 and [Md⁻¹p]_1 held, the equation is
+linear in ẑ with rate λ = (σ0/fc)|q̇1| and has the exact solution
+
+    ẑ⁺ = e^{−λTs} ẑ + Ts φ1(−λTs) (q̇1 − [Md⁻¹p]_1),   φ1(x) = (eˣ − 1)/x.
+
+Forward Euler, ẑ⁺ = ẑ + Ts(q̇1 − [Md⁻¹p]_1 − λẑ), is unstable once λTs > 2,
+i.e. |q̇1| > 2fc/(σ0Ts) ≈ 0.22 rad/s on the rig (SPEC).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from jax import Array
+
+from ._dahl import dahl_decay_rate
+from ._params import Dahl
+
+__all__ = ["phi1", "observer_rate", "observer_step_exact", "observer_step_euler"]
+
+
+def phi1(x: Array) -> Array:
+    """φ1(x) = (eˣ − 1)/x, with φ1(0) = 1, accurate and differentiable near 0."""
+    small = jnp.abs(x) < 1e-3
+    xs = jnp.where(small, 1.0, x)
+    series = 1.0 + x / 2.0 + x**2 / 6.0 + x**3 / 24.0
+    return jnp.where(small, series, jnp.expm1(xs) / xs)
+
+
+def observer_rate(friction: Dahl, zhat: Array, dq1: Array, energy_error: Array) -> Array:
+    """dẑ/dt = q̇1 − [Md⁻¹p]_1 − (σ0/fc)|q̇1| ẑ (eq. 31)."""
+    return dq1 - energy_error - dahl_decay_rate(friction, dq1) * zhat
+
+
+def observer_step_exact(friction: Dahl, zhat: Array, dq1: Array, energy_error: Array, ts: float) -> Array:
+    """ẑ after one sample, exact for held inputs (see module docstring)."""
+    x = -dahl_decay_rate(friction, dq1) * ts
+    return jnp.exp(x) * zhat + ts * phi1(x) * (dq1 - energy_error)
+
+
+def observer_step_euler(friction: Dahl, zhat: Array, dq1: Array, energy_error: Array, ts: float) -> Array:
+    """ẑ after one sample by forward Euler (diverges on this rig; kept to show why)."""
+    return zhat + ts * observer_rate(friction, zhat, dq1, energy_error)

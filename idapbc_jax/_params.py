@@ -1,0 +1,265 @@
+"""Parameter pytrees: the rig (Table I), Dahl friction, gains and experiment.
+
+Every physical, friction and gain value is a differentiable array leaf; the
+structural choices (which velocity estimator, which observer discretisation,
+how many plant sub-steps, ...) are static metadata, so changing them
+recompiles while changing a leaf does not.
+
+Values are validated at construction whenever they are concrete numbers;
+inside ``jit``/``grad``/``vmap`` the leaves are tracers and are passed through
+unchecked (JAX rebuilds the pytrees with tracers on unflattening).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import jax
+import numpy as np
+
+__all__ = [
+    "Rig",
+    "Dahl",
+    "Gains",
+    "Experiment",
+    "System",
+    "ParameterError",
+    "VELOCITY_ESTIMATORS",
+    "OBSERVER_DISCRETIZATIONS",
+]
+
+VELOCITY_ESTIMATORS = ("backward", "filtered", "exact")
+OBSERVER_DISCRETIZATIONS = ("exact", "euler")
+
+
+class ParameterError(ValueError):
+    """A parameter value is out of its valid range (message names it)."""
+
+
+def _concrete(x: Any) -> float | None:
+    """Return x as a float if it is a concrete scalar number, else None."""
+    if isinstance(x, jax.core.Tracer):
+        return None
+    if isinstance(x, (bool, np.bool_)):
+        return None
+    if isinstance(x, (int, float, np.integer, np.floating)):
+        return float(x)
+    if isinstance(x, (np.ndarray, jax.Array)) and np.ndim(x) == 0:
+        try:
+            return float(x)
+        except Exception:  # noqa: BLE001 - abstract values
+            return None
+    return None
+
+
+def _check(obj: Any, name: str, *, positive: bool = False, nonneg: bool = False) -> None:
+    v = _concrete(getattr(obj, name))
+    if v is None:
+        return
+    cls = type(obj).__name__
+    if not math.isfinite(v):
+        raise ParameterError(f"{cls}.{name} must be finite, got {v}")
+    if positive and not v > 0:
+        raise ParameterError(f"{cls}.{name} must be > 0, got {v}")
+    if nonneg and not v >= 0:
+        raise ParameterError(f"{cls}.{name} must be >= 0, got {v}")
+
+
+def _pytree(cls: type, meta: tuple[str, ...] = ()) -> type:
+    cls = dataclasses.dataclass(frozen=True)(cls)
+    fields = [f.name for f in dataclasses.fields(cls)]
+    data = [f for f in fields if f not in meta]
+    return jax.tree_util.register_dataclass(cls, data_fields=data, meta_fields=list(meta))
+
+
+class _Replace:
+    def replace(self, **changes: Any):
+        """Return a copy with the named fields replaced (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+
+# ---------------------------------------------------------------------------
+@_pytree
+class Rig(_Replace):
+    """Furuta pendulum of Table I (SI units) and gravity.
+
+    Link i: length ``l_i`` [m], mass ``m_i`` [kg], distance to the centre of
+    mass ``lc_i`` [m], moment of inertia ``I_i`` [kg m^2]; ``g`` [m/s^2].
+    The inertia constants of eq. (28) are the properties ``a1`` .. ``a4``.
+    """
+
+    l1: Any = 0.252
+    m1: Any = 1.636
+    lc1: Any = 0.019
+    I1: Any = 0.0075
+    l2: Any = 0.366
+    m2: Any = 0.336
+    lc2: Any = 0.177
+    I2: Any = 0.004
+    g: Any = 9.81
+
+    def __post_init__(self) -> None:
+        for name in ("l1", "m1", "l2", "m2", "lc2", "g"):
+            _check(self, name, positive=True)
+        for name in ("lc1", "I1", "I2"):
+            _check(self, name, nonneg=True)
+
+    @property
+    def a1(self):
+        """a1 = I1 + m1 lc1^2 + m2 l1^2 [kg m^2] (eq. 28)."""
+        return self.I1 + self.m1 * self.lc1**2 + self.m2 * self.l1**2
+
+    @property
+    def a2(self):
+        """a2 = I2 + m2 lc2^2 [kg m^2] (eq. 28)."""
+        return self.I2 + self.m2 * self.lc2**2
+
+    @property
+    def a3(self):
+        """a3 = m2 l1 lc2 [kg m^2] (eq. 28)."""
+        return self.m2 * self.l1 * self.lc2
+
+    @property
+    def a4(self):
+        """a4 = m2 g lc2 [N m] (eq. 28)."""
+        return self.m2 * self.g * self.lc2
+
+
+@_pytree
+class Dahl(_Replace):
+    """Dahl friction of the actuated joint (eqs. 2-3).
+
+    ``sigma0`` (σ0) bristle stiffness [N m/rad], ``fc`` Coulomb level [N m],
+    ``fv`` viscous coefficient [N m s/rad]. Defaults: the rig's identified
+    values (Section 3.1). For a prismatic joint read N/m, N, N s/m.
+    """
+
+    sigma0: Any = 2764.0
+    fc: Any = 0.745
+    fv: Any = 0.144
+
+    def __post_init__(self) -> None:
+        _check(self, "sigma0", positive=True)
+        _check(self, "fc", positive=True)
+        _check(self, "fv", nonneg=True)
+
+
+@_pytree
+class Gains(_Replace):
+    """IDA-PBC gains k1, k2, k3, kp, kv (Table I defaults).
+
+    Positivity is checked here; the admissibility conditions (A1)/(A3) depend
+    on the rig and are checked by :func:`idapbc_jax.check_admissible`.
+    """
+
+    k1: Any = 0.7
+    k2: Any = 0.7
+    k3: Any = 0.2
+    kp: Any = 0.2
+    kv: Any = 15.0
+
+    def __post_init__(self) -> None:
+        for name in ("k1", "k2", "k3", "kp", "kv"):
+            _check(self, name, positive=True)
+
+    def as_dict(self) -> dict[str, float]:
+        return {k: float(getattr(self, k)) for k in ("k1", "k2", "k3", "kp", "kv")}
+
+
+@_pytree
+class System(_Replace):
+    """What the closed loop needs: the rig, the plant's friction, the gains.
+
+    ``model_friction`` is the friction the controller *believes* (used by the
+    compensation term and the observer). ``None`` means the controller knows
+    the plant's friction exactly (the paper's assumption).
+    """
+
+    rig: Rig = dataclasses.field(default_factory=Rig)
+    friction: Dahl = dataclasses.field(default_factory=Dahl)
+    gains: Gains = dataclasses.field(default_factory=Gains)
+    model_friction: Dahl | None = None
+
+    @property
+    def controller_friction(self) -> Dahl:
+        return self.friction if self.model_friction is None else self.model_friction
+
+
+def _meta_experiment(cls):
+    return _pytree(
+        cls,
+        meta=(
+            "sample_period",
+            "substeps",
+            "counts_arm",
+            "counts_pendulum",
+            "velocity_estimator",
+            "observer",
+            "compensation",
+            "saturate",
+        ),
+    )
+
+
+@_meta_experiment
+class Experiment(_Replace):
+    """Settings of the experiment (Section 3.1) and of its sampled twin.
+
+    Leaves (differentiable): ``qd1`` desired arm angle [rad] (default −90°);
+    ``torque_limit`` [N m] (4, the DM1004-C motor); ``velocity_cutoff`` [rad/s]
+    corner of the first-order filter of the ``"filtered"`` estimator;
+    ``noise_arm`` / ``noise_pendulum`` [rad] standard deviation of additive
+    Gaussian position noise (used only when a PRNG key is given).
+
+    Static: ``sample_period`` Ts [s] (2.5 ms); ``substeps`` plant integrator
+    steps per sample; ``counts_arm`` / ``counts_pendulum`` encoder counts per
+    revolution (``None`` = no quantisation). The paper gives no resolutions;
+    the defaults are our choice and documented in the README: 655 360
+    counts/rev on the arm (the DM1004-C direct-drive's built-in encoder) and
+    4 096 counts/rev (a 1024-line quadrature encoder) on the pendulum.
+    ``velocity_estimator`` one of ``"backward"`` (the paper's backward
+    difference), ``"filtered"`` (backward difference through a first-order
+    low-pass, Tustin), ``"exact"`` (true velocity, an idealisation).
+    ``observer`` ``"exact"`` (exponential update over a sample) or ``"euler"``.
+    ``compensation`` switches the friction compensation u_fric on/off.
+    ``saturate`` clips the torque at ±torque_limit.
+    """
+
+    qd1: Any = -math.pi / 2
+    torque_limit: Any = 4.0
+    velocity_cutoff: Any = 200.0
+    noise_arm: Any = 0.0
+    noise_pendulum: Any = 0.0
+    sample_period: float = 2.5e-3
+    substeps: int = 10
+    counts_arm: int | None = 655360
+    counts_pendulum: int | None = 4096
+    velocity_estimator: str = "backward"
+    observer: str = "exact"
+    compensation: bool = True
+    saturate: bool = True
+
+    def __post_init__(self) -> None:
+        _check(self, "qd1")
+        _check(self, "torque_limit", positive=True)
+        _check(self, "velocity_cutoff", positive=True)
+        _check(self, "noise_arm", nonneg=True)
+        _check(self, "noise_pendulum", nonneg=True)
+        name = "Experiment"
+        ts = self.sample_period
+        if not isinstance(ts, (int, float)) or not math.isfinite(ts) or ts <= 0:
+            raise ParameterError(f"{name}.sample_period must be a positive number, got {ts!r}")
+        if not isinstance(self.substeps, int) or self.substeps < 1:
+            raise ParameterError(f"{name}.substeps must be an integer >= 1, got {self.substeps!r}")
+        for c in ("counts_arm", "counts_pendulum"):
+            v = getattr(self, c)
+            if v is not None and (not isinstance(v, int) or v < 2):
+                raise ParameterError(f"{name}.{c} must be None or an integer >= 2, got {v!r}")
+        if self.velocity_estimator not in VELOCITY_ESTIMATORS:
+            raise ParameterError(
+                f"{name}.velocity_estimator must be one of {VELOCITY_ESTIMATORS}, got {self.velocity_estimator!r}"
+            )
+        if self.observer not in OBSERVER_DISCRETIZATIONS:
+            raise ParameterError(f"{name}.observer must be one of {OBSERVER_DISCRETIZATIONS}, got {self.observer!r}")

@@ -1,0 +1,66 @@
+"""The Furuta pendulum as a port-Hamiltonian system (eqs. 1, 5, 26-28).
+
+State convention: ``q = (q1, q2)`` [rad] with ``q2 = π`` upright (SPEC),
+momenta ``p = M(q2) q̇`` [kg m^2/s]. All functions take one sample; batch them
+with :func:`jax.vmap`.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from jax import Array
+
+from ._params import Rig
+
+__all__ = [
+    "inertia_matrix",
+    "inertia_determinant",
+    "inverse_inertia",
+    "potential_energy",
+    "hamiltonian",
+    "velocities",
+    "momenta",
+]
+
+
+def inertia_matrix(rig: Rig, q: Array) -> Array:
+    """M(q2) = [[a1 + a2 sin²q2, a3 cos q2], [a3 cos q2, a2]] (eq. 26), shape (2, 2)."""
+    s, c = jnp.sin(q[1]), jnp.cos(q[1])
+    m11 = rig.a1 + rig.a2 * s**2
+    m12 = rig.a3 * c
+    return jnp.stack([jnp.stack([m11, m12]), jnp.stack([m12, rig.a2 + 0.0 * c])])
+
+
+def inertia_determinant(rig: Rig, q: Array) -> Array:
+    """Λ(q2) = (a1 + a2 sin²q2) a2 − a3² cos²q2 (SPEC; the paper's Λ is garbled)."""
+    s, c = jnp.sin(q[1]), jnp.cos(q[1])
+    return (rig.a1 + rig.a2 * s**2) * rig.a2 - rig.a3**2 * c**2
+
+
+def inverse_inertia(rig: Rig, q: Array) -> Array:
+    """M(q2)⁻¹ by the 2×2 adjugate formula, shape (2, 2)."""
+    s, c = jnp.sin(q[1]), jnp.cos(q[1])
+    det = inertia_determinant(rig, q)
+    m11 = rig.a1 + rig.a2 * s**2
+    m12 = rig.a3 * c
+    return jnp.stack([jnp.stack([rig.a2 + 0.0 * c, -m12]), jnp.stack([-m12, m11])]) / det
+
+
+def potential_energy(rig: Rig, q: Array) -> Array:
+    """V(q2) = −a4 cos q2 [J] (eq. 27 corrected: the printed sign is wrong, SPEC)."""
+    return -rig.a4 * jnp.cos(q[1])
+
+
+def hamiltonian(rig: Rig, q: Array, p: Array) -> Array:
+    """H(q, p) = ½ pᵀM⁻¹p + V(q) [J] (eq. 1)."""
+    return 0.5 * p @ inverse_inertia(rig, q) @ p + potential_energy(rig, q)
+
+
+def velocities(rig: Rig, q: Array, p: Array) -> Array:
+    """q̇ = M(q)⁻¹ p [rad/s] (eq. 4), shape (2,)."""
+    return inverse_inertia(rig, q) @ p
+
+
+def momenta(rig: Rig, q: Array, dq: Array) -> Array:
+    """p = M(q) q̇, shape (2,)."""
+    return inertia_matrix(rig, q) @ dq

@@ -1,0 +1,130 @@
+"""The sampled-data twin of the rig (Section 3.1).
+
+Every Ts the controller reads the encoders (positions quantised to the
+encoder resolution, plus optional Gaussian noise), estimates the velocities
+(backward differences by default), computes the IDA-PBC torque with friction
+compensation from these estimates, saturates it at the motor limit and holds
+it over the sample (ZOH), and updates its observer ẑ exactly over the sample
+(or by forward Euler). Between samples the plant (q, p, z) is integrated with
+``substeps`` ETDRK4 steps of the exact Dahl model.
+
+Plant state ``y = (q1, q2, p1, p2, z)``; controller state: the previous
+measured positions, the filtered velocity estimate and ẑ. At the first sample
+there is no previous reading, so the backward difference starts from zero
+velocity (as on the rig, started at rest).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+from ._closed_loop import control_torque, plant_rate
+from ._dahl import dahl_decay_rate
+from ._furuta_design import energy_error
+from ._integrate import etdrk4_step
+from ._observer import observer_step_euler, observer_step_exact
+from ._params import Experiment, System
+from ._plant import inertia_matrix, velocities
+
+__all__ = ["SampledRollout", "quantize", "rollout_sampled", "plant_sample_step"]
+
+
+class SampledRollout(NamedTuple):
+    """Output of :func:`rollout_sampled`, one row per sample k = 0..N−1.
+
+    t (N,) [s]; x (N, 6) true state (q1, q2, p1, p2, z, ẑ) at t_k, ẑ the
+    controller's estimate used at t_k; u (N,) torque applied over
+    [t_k, t_k + Ts) [N m]; q_meas (N, 2) encoder readings [rad]; dq_est (N, 2)
+    velocity estimates [rad/s]; x_final (6,) state at t_N = N Ts.
+    """
+
+    t: Array
+    x: Array
+    u: Array
+    q_meas: Array
+    dq_est: Array
+    x_final: Array
+
+
+def quantize(angle: Array, counts: int | None) -> Array:
+    """Encoder reading: angle rounded to the nearest of ``counts`` steps per revolution."""
+    if counts is None:
+        return angle
+    step = 2.0 * jnp.pi / counts
+    return jnp.round(angle / step) * step
+
+
+def plant_sample_step(system: System, experiment: Experiment, y: Array, u: Array) -> Array:
+    """Plant state after one sample with the torque u held (``substeps`` ETDRK4 steps)."""
+    h = experiment.sample_period / experiment.substeps
+
+    def sub(yy, _):
+        dq1 = velocities(system.rig, yy[:2], yy[2:4])[0]
+        lam = dahl_decay_rate(system.friction, dq1)
+        zero = 0.0 * lam
+        decay = jnp.stack([zero, zero, zero, zero, lam])
+        return etdrk4_step(lambda v: plant_rate(system.rig, system.friction, v, u), yy, decay, h), None
+
+    y_new, _ = jax.lax.scan(sub, y, None, length=experiment.substeps)
+    return y_new
+
+
+def rollout_sampled(
+    system: System,
+    experiment: Experiment,
+    x0: Array,
+    n_samples: int,
+    key: Array | None = None,
+) -> SampledRollout:
+    """Run the sampled-data twin for ``n_samples`` samples from x0 (shape (6,)).
+
+    ``x0[5]`` is the observer's initial ẑ. ``key`` (a PRNG key) turns on the
+    measurement noise of ``experiment.noise_arm``/``noise_pendulum``; without
+    it the measurements are noise-free (still quantised). Pure and jit-able
+    with ``n_samples`` static; batch over starts with :func:`jax.vmap`.
+    """
+    ts = experiment.sample_period
+    rig, gains = system.rig, system.gains
+    if key is None:
+        noise = jnp.zeros((n_samples, 2), dtype=x0.dtype)
+    else:
+        std = jnp.stack([jnp.asarray(experiment.noise_arm), jnp.asarray(experiment.noise_pendulum)])
+        noise = jax.random.normal(key, (n_samples, 2), dtype=x0.dtype) * std
+
+    def measure(q, k):
+        qn = q + noise[k]
+        return jnp.stack([quantize(qn[0], experiment.counts_arm), quantize(qn[1], experiment.counts_pendulum)])
+
+    alpha = jnp.exp(-experiment.velocity_cutoff * ts)
+
+    def step(carry, k):
+        y, q_prev, v_filt, zhat = carry
+        q_true, p_true = y[:2], y[2:4]
+        q_m = measure(q_true, k)
+        q_prev = jnp.where(k == 0, q_m, q_prev)
+        v_raw = (q_m - q_prev) / ts
+        if experiment.velocity_estimator == "backward":
+            v_est = v_raw
+        elif experiment.velocity_estimator == "filtered":
+            v_est = jnp.where(k == 0, v_raw, alpha * v_filt + (1.0 - alpha) * v_raw)
+        else:  # "exact"
+            v_est = velocities(rig, q_true, p_true)
+        p_est = inertia_matrix(rig, q_m) @ v_est
+        u = control_torque(system, experiment, q_m, p_est, zhat)
+        w = energy_error(rig, gains, q_m, p_est)
+        if experiment.observer == "exact":
+            zhat_new = observer_step_exact(system.controller_friction, zhat, v_est[0], w, ts)
+        else:
+            zhat_new = observer_step_euler(system.controller_friction, zhat, v_est[0], w, ts)
+        y_new = plant_sample_step(system, experiment, y, u)
+        out = (jnp.concatenate([y, zhat[None]]), u, q_m, v_est)
+        return (y_new, q_m, v_est, zhat_new), out
+
+    carry0 = (x0[:5], x0[:2], jnp.zeros(2, dtype=x0.dtype), x0[5])
+    (y_f, _, _, zhat_f), (xs, us, qms, vs) = jax.lax.scan(step, carry0, jnp.arange(n_samples))
+    t = jnp.arange(n_samples) * ts
+    return SampledRollout(t=t, x=xs, u=us, q_meas=qms, dq_est=vs, x_final=jnp.concatenate([y_f, zhat_f[None]]))
