@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import re
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -110,7 +111,9 @@ def add_system_options(p: argparse.ArgumentParser) -> None:
 def add_experiment_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("sampled-data twin")
     g.add_argument("--ts", type=positive_float, default=None, help="sample period [s] (default 0.0025)")
-    g.add_argument("--substeps", type=positive_int, default=None, help="plant steps per sample (default 10)")
+    g.add_argument(
+        "--substeps", type=positive_int, default=None, help="plant steps per sample (default 25, i.e. 0.1 ms)"
+    )
     g.add_argument("--counts-arm", type=int, default=None, help="arm encoder counts/rev, 0 = ideal (default 655360)")
     g.add_argument(
         "--counts-pendulum", type=int, default=None, help="pendulum encoder counts/rev, 0 = ideal (default 4096)"
@@ -371,18 +374,55 @@ def _load_plugins() -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     _load_plugins()
-    parser = _Parser(prog="idapbc", description="IDA-PBC with Dahl friction compensation: Furuta pendulum simulator")
+    parser = _Parser(
+        prog="idapbc",
+        allow_abbrev=False,
+        description="IDA-PBC with Dahl friction compensation: Furuta pendulum simulator",
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name, (add_args, _) in _SUBCOMMANDS.items():
-        sp = sub.add_parser(name, help=_HELP.get(name, ""), description=_HELP.get(name, ""))
+        sp = sub.add_parser(name, help=_HELP.get(name, ""), description=_HELP.get(name, ""), allow_abbrev=False)
         add_args(sp)
     return parser
+
+
+def _check_unknown_options(parser: argparse.ArgumentParser, argv: list[str]) -> None:
+    """Name an unknown flag before argparse complains about missing required ones."""
+    if not argv or argv[0] not in _SUBCOMMANDS:
+        return
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices[argv[0]]
+    known = set(sub._option_string_actions)
+    for tok in argv[1:]:
+        if tok == "--":
+            break
+        if tok.startswith("-") and not re.fullmatch(r"-[0-9.]+(e-?[0-9]+)?(,.*)?", tok):
+            name = tok.split("=", 1)[0]
+            if name not in known:
+                raise CliError(f"unknown option {name} for 'idapbc {argv[0]}' (see idapbc {argv[0]} --help)")
+
+
+def _join_negative_values(argv: list[str]) -> list[str]:
+    """``--x0 -0.1,3,0,0`` -> ``--x0=-0.1,3,0,0`` (argparse would take the value for a flag)."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        tok = argv[i]
+        nxt = argv[i + 1] if i + 1 < len(argv) else None
+        if tok.startswith("--") and "=" not in tok and nxt is not None and re.match(r"-[0-9.]", nxt):
+            out.append(f"{tok}={nxt}")
+            i += 2
+            continue
+        out.append(tok)
+        i += 1
+    return out
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
         parser = build_parser()
+        argv = _join_negative_values(argv)
+        _check_unknown_options(parser, argv)
         args = parser.parse_args(argv)
         if args.command is None:
             parser.print_help(sys.stderr)

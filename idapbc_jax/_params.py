@@ -68,10 +68,34 @@ def _check(obj: Any, name: str, *, positive: bool = False, nonneg: bool = False)
 
 
 def _pytree(cls: type, meta: tuple[str, ...] = ()) -> type:
+    """Frozen dataclass registered as a pytree; ``meta`` fields are static.
+
+    Unflattening bypasses ``__init__`` (and so the validation): JAX rebuilds
+    these trees with tracers, placeholders and cotangents (a gradient of a
+    positive parameter may well be negative).
+    """
     cls = dataclasses.dataclass(frozen=True)(cls)
     fields = [f.name for f in dataclasses.fields(cls)]
     data = [f for f in fields if f not in meta]
-    return jax.tree_util.register_dataclass(cls, data_fields=data, meta_fields=list(meta))
+    meta = tuple(meta)
+
+    def flatten_with_keys(obj):
+        children = [(jax.tree_util.GetAttrKey(n), getattr(obj, n)) for n in data]
+        return children, tuple(getattr(obj, m) for m in meta)
+
+    def flatten(obj):
+        return [getattr(obj, n) for n in data], tuple(getattr(obj, m) for m in meta)
+
+    def unflatten(aux, children):
+        obj = object.__new__(cls)
+        for n, v in zip(data, children):
+            object.__setattr__(obj, n, v)
+        for n, v in zip(meta, aux):
+            object.__setattr__(obj, n, v)
+        return obj
+
+    jax.tree_util.register_pytree_with_keys(cls, flatten_with_keys, unflatten, flatten)
+    return cls
 
 
 class _Replace:
@@ -214,7 +238,7 @@ class Experiment(_Replace):
     Gaussian position noise (used only when a PRNG key is given).
 
     Static: ``sample_period`` Ts [s] (2.5 ms); ``substeps`` plant integrator
-    steps per sample; ``counts_arm`` / ``counts_pendulum`` encoder counts per
+    steps per sample (25: a 0.1 ms step, as in continuous time); ``counts_arm`` / ``counts_pendulum`` encoder counts per
     revolution (``None`` = no quantisation). The paper gives no resolutions;
     the defaults are our choice and documented in the README: 655 360
     counts/rev on the arm (the DM1004-C direct-drive's built-in encoder) and
@@ -233,7 +257,7 @@ class Experiment(_Replace):
     noise_arm: Any = 0.0
     noise_pendulum: Any = 0.0
     sample_period: float = 2.5e-3
-    substeps: int = 10
+    substeps: int = 25
     counts_arm: int | None = 655360
     counts_pendulum: int | None = 4096
     velocity_estimator: str = "backward"

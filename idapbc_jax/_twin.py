@@ -25,7 +25,7 @@ from jax import Array
 from ._closed_loop import control_torque, plant_rate
 from ._dahl import dahl_decay_rate
 from ._furuta_design import energy_error
-from ._integrate import etdrk4_step
+from ._integrate import etdrk4_step, friction_coupling
 from ._observer import observer_step_euler, observer_step_exact
 from ._params import Experiment, System
 from ._plant import inertia_matrix, velocities
@@ -61,13 +61,14 @@ def quantize(angle: Array, counts: int | None) -> Array:
 def plant_sample_step(system: System, experiment: Experiment, y: Array, u: Array) -> Array:
     """Plant state after one sample with the torque u held (``substeps`` ETDRK4 steps)."""
     h = experiment.sample_period / experiment.substeps
+    coupling = friction_coupling(system, 5)
 
     def sub(yy, _):
         dq1 = velocities(system.rig, yy[:2], yy[2:4])[0]
         lam = dahl_decay_rate(system.friction, dq1)
         zero = 0.0 * lam
         decay = jnp.stack([zero, zero, zero, zero, lam])
-        return etdrk4_step(lambda v: plant_rate(system.rig, system.friction, v, u), yy, decay, h), None
+        return etdrk4_step(lambda v: plant_rate(system.rig, system.friction, v, u), yy, decay, h, coupling), None
 
     y_new, _ = jax.lax.scan(sub, y, None, length=experiment.substeps)
     return y_new
@@ -126,5 +127,5 @@ def rollout_sampled(
 
     carry0 = (x0[:5], x0[:2], jnp.zeros(2, dtype=x0.dtype), x0[5])
     (y_f, _, _, zhat_f), (xs, us, qms, vs) = jax.lax.scan(step, carry0, jnp.arange(n_samples))
-    t = jnp.arange(n_samples) * ts
+    t = jnp.arange(n_samples, dtype=x0.dtype) * ts
     return SampledRollout(t=t, x=xs, u=us, q_meas=qms, dq_est=vs, x_final=jnp.concatenate([y_f, zhat_f[None]]))

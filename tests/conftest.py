@@ -1,0 +1,20 @@
+"""Test configuration: float64 everywhere and strict dtype promotion."""
+
+import os
+from pathlib import Path
+
+import jax
+import pytest
+
+jax.config.update("jax_enable_x64", True)
+jax.config.update("jax_numpy_dtype_promotion", "strict")
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = Path(os.environ.get("IDAPBC_SHARED", REPO.parent / "shared"))
+
+
+@pytest.fixture(scope="session")
+def shared_dir() -> Path:
+    if not SHARED.is_dir():
+        pytest.fail(f"the shared data folder {SHARED} is missing (set IDAPBC_SHARED)")
+    return SHARED

@@ -1,0 +1,147 @@
+"""The sampled-data twin: encoders, velocity estimate, ZOH, saturation, observer."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from reference import radau
+
+import idapbc_jax as ij
+from idapbc_jax import Dahl, Experiment, System
+
+SYS = System()
+X0 = ij.initial_state(SYS.rig, 0.0, math.pi - 0.2)
+
+
+def run(exp, n=400, x0=X0, key=None, system=SYS):
+    return jax.jit(ij.rollout_sampled, static_argnums=(3,))(system, exp, x0, n, key)
+
+
+def test_quantize():
+    step = 2 * math.pi / 4096
+    assert float(ij.quantize(jnp.asarray(0.4 * step), 4096)) == 0.0
+    assert float(ij.quantize(jnp.asarray(0.6 * step), 4096)) == pytest.approx(step)
+    assert float(ij.quantize(jnp.asarray(0.123), None)) == 0.123
+
+
+def test_measurements_are_quantised_and_velocities_are_backward_differences():
+    exp = Experiment()
+    r = run(exp, n=200)
+    qm = np.asarray(r.q_meas)
+    steps = (2 * math.pi / exp.counts_arm, 2 * math.pi / exp.counts_pendulum)
+    for j in range(2):
+        k = qm[:, j] / steps[j]
+        np.testing.assert_allclose(k, np.round(k), atol=1e-6)
+        assert np.abs(qm[:, j] - np.asarray(r.x[:, j])).max() <= steps[j] / 2 + 1e-12
+    dq = np.asarray(r.dq_est)
+    np.testing.assert_allclose(dq[1:], np.diff(qm, axis=0) / exp.sample_period, rtol=1e-12, atol=1e-9)
+    assert np.all(dq[0] == 0.0)
+
+
+def test_torque_saturated_and_held():
+    r = run(Experiment(), n=200)
+    u = np.asarray(r.u)
+    assert np.abs(u).max() <= 4.0 + 1e-12
+    assert np.isclose(np.abs(u).max(), 4.0)  # the start does saturate
+
+
+def test_zoh_plant_matches_radau_over_the_samples():
+    """Between samples the plant sees the held torque: compare with Radau sample by sample."""
+    exp = Experiment()
+    r = run(exp, n=16)
+    rig, fr = SYS.rig, SYS.friction
+
+    def augmented(v):
+        return jnp.concatenate([ij.plant_rate(rig, fr, v[:5], v[5]), jnp.zeros(1)])
+
+    xs, us = np.asarray(r.x), np.asarray(r.u)
+    for k in range(15):
+        ref = radau(augmented, np.append(xs[k, :5], us[k]), np.array([0.0, exp.sample_period]))[-1, :5]
+        np.testing.assert_allclose(xs[k + 1, :4], ref[:4], atol=1e-9)
+
+
+def test_sampled_twin_approaches_continuous_loop_as_ts_shrinks():
+    """Ideal sensors, exact velocity: the sampled loop converges to the continuous one (first order in Ts)."""
+    T = 0.5
+    cont = ij.simulate(SYS, Experiment(saturate=False), [0.0, math.pi - 0.1, 0, 0], T, mode="continuous")
+    errs = []
+    for ts in (1e-3, 5e-4, 2.5e-4):
+        exp = Experiment(
+            sample_period=ts,
+            substeps=max(1, int(round(ts / 1e-4))),
+            counts_arm=None,
+            counts_pendulum=None,
+            velocity_estimator="exact",
+            saturate=False,
+        )
+        tab = ij.simulate(SYS, exp, [0.0, math.pi - 0.1, 0, 0], T, mode="sampled")
+        idx = np.searchsorted(cont["t"], tab["t"][-1] - 1e-12)
+        errs.append(abs(tab["q2"][-1] - cont["q2"][idx]))
+    assert errs[2] < errs[1] < errs[0]
+    assert errs[0] / errs[2] > 2.5  # ~4 for first order
+
+
+def test_exact_observer_step_matches_ode():
+    fr = Dahl()
+    for zhat, v, w in [(0.0, 0.5, 0.2), (1e-4, -3.0, 0.0), (-2e-4, 0.0, 0.1), (5e-5, 40.0, -1.0)]:
+        got = float(ij.observer_step_exact(fr, jnp.asarray(zhat), jnp.asarray(v), jnp.asarray(w), 2.5e-3))
+        ref = radau(
+            lambda z, v=v, w=w: jnp.atleast_1d(ij.observer_rate(fr, z[0], v, w)), [zhat], np.array([0.0, 2.5e-3])
+        )
+        assert got == pytest.approx(ref[-1, 0], abs=1e-12)
+
+
+def test_euler_observer_diverges_exact_does_not():
+    """SPEC: λ Ts > 2 once |q̇1| > 2 fc/(σ0 Ts) ≈ 0.22 rad/s, so Euler blows up on this rig."""
+    fr = SYS.friction
+    assert 2 * fr.fc / (fr.sigma0 * 2.5e-3) == pytest.approx(0.2156, abs=1e-3)
+    exact = run(Experiment(observer="exact"), n=400)
+    euler = run(Experiment(observer="euler"), n=400)
+    zh_exact = np.abs(np.asarray(exact.x[:, 5])).max()
+    zh_euler = np.abs(np.asarray(euler.x[:, 5]))
+    assert zh_exact < 10 * fr.fc / fr.sigma0
+    assert not np.all(np.isfinite(zh_euler)) or zh_euler.max() > 1e3 * zh_exact
+
+
+def test_noise_from_key():
+    exp = Experiment(noise_arm=1e-3, noise_pendulum=2e-3, counts_arm=None, counts_pendulum=None)
+    clean = run(exp, n=300)
+    noisy = run(exp, n=300, key=jax.random.PRNGKey(1))
+    again = run(exp, n=300, key=jax.random.PRNGKey(1))
+    np.testing.assert_array_equal(np.asarray(noisy.q_meas), np.asarray(again.q_meas))
+    # first sample: measurement minus truth is the noise itself
+    d = np.asarray(noisy.q_meas[0]) - np.asarray(noisy.x[0, :2])
+    assert np.all(d != 0)
+    assert np.abs(np.asarray(clean.q_meas[0]) - np.asarray(clean.x[0, :2])).max() == 0.0
+    # the noise has the requested size (over the trajectory; truth is known)
+    res = np.asarray(noisy.q_meas) - np.asarray(noisy.x[:, :2])
+    assert res[:, 0].std() == pytest.approx(1e-3, rel=0.15)
+    assert res[:, 1].std() == pytest.approx(2e-3, rel=0.15)
+
+
+@pytest.mark.parametrize("est", ["backward", "filtered", "exact"])
+def test_velocity_estimators_stabilise(est):
+    r = run(Experiment(velocity_estimator=est), n=2400)
+    x = np.asarray(r.x)
+    assert abs(x[-1, 1] - math.pi) < 0.05 and abs(x[-1, 0] + math.pi / 2) < 0.1
+
+
+def test_vmap_equals_loop():
+    starts = jnp.stack([ij.initial_state(SYS.rig, a, math.pi + b) for a, b in [(0, -0.2), (0.5, 0.1), (-1, 0.05)]])
+    exp = Experiment()
+    f = jax.jit(jax.vmap(lambda x: ij.rollout_sampled(SYS, exp, x, 100).x))
+    batched = np.asarray(f(starts))
+    for i in range(3):
+        np.testing.assert_allclose(batched[i], np.asarray(run(exp, 100, starts[i]).x), rtol=1e-12, atol=1e-14)
+
+
+def test_model_friction_mismatch_changes_compensation_only():
+    wrong = System(model_friction=Dahl(fc=0.6))
+    a = run(Experiment(), n=50)
+    b = run(Experiment(), n=50, system=wrong)
+    assert np.abs(np.asarray(a.u) - np.asarray(b.u)).max() > 1e-3
+    c = run(Experiment(compensation=False), n=50)
+    d = run(Experiment(compensation=False), n=50, system=wrong)
+    np.testing.assert_allclose(np.asarray(c.u), np.asarray(d.u), rtol=0, atol=0)
