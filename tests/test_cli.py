@@ -1,0 +1,176 @@
+"""The command line: outputs, the reproduction, and one-line errors."""
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from idapbc_jax._cli import main
+from idapbc_jax._io import read_table_csv
+
+HEADER = "t,q1,q2,dq1,dq2,u,z,z_hat,Hd"
+
+
+def run_cli(capsys, *argv):
+    rc = main(list(argv))
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def test_simulate_sampled_csv_and_plot(tmp_path, capsys):
+    csv, png = tmp_path / "s.csv", tmp_path / "s.png"
+    rc, out, err = run_cli(
+        capsys,
+        "simulate",
+        "--mode",
+        "sampled",
+        "--x0",
+        "0,2.97,0,0",
+        "--qd1",
+        "-1.5708",
+        "--duration",
+        "0.5",
+        "--out",
+        str(csv),
+        "--plot",
+        str(png),
+    )
+    assert rc == 0, err
+    assert csv.read_text().splitlines()[0] == HEADER
+    tab = read_table_csv(csv)
+    assert len(tab["t"]) == 200  # one row per 2.5 ms sample
+    np.testing.assert_allclose(np.diff(tab["t"]), 2.5e-3, rtol=1e-9)
+    assert np.abs(tab["u"]).max() <= 4.0 + 1e-9
+    assert png.stat().st_size > 10_000
+
+
+def test_simulate_continuous_rows_and_certificate(tmp_path, capsys):
+    csv = tmp_path / "c.csv"
+    rc, _, err = run_cli(
+        capsys,
+        "simulate",
+        "--mode",
+        "continuous",
+        "--x0",
+        "-0.2,2.9,0.1,0",
+        "--qd1",
+        "0",
+        "--duration",
+        "1",
+        "--no-saturation",
+        "--out",
+        str(csv),
+    )
+    assert rc == 0, err
+    tab = read_table_csv(csv)
+    assert len(tab["t"]) == 1001 and tab["t"][-1] == pytest.approx(1.0)
+    assert np.diff(tab["Hd"]).max() <= 1e-12  # Hd_total never increases
+    assert tab["q1"][0] == pytest.approx(-0.2) and tab["dq1"][0] == pytest.approx(0.1)
+
+
+def test_no_compensation_and_euler_observer(tmp_path, capsys):
+    a, b = tmp_path / "a.csv", tmp_path / "b.csv"
+    assert (
+        run_cli(capsys, "simulate", "--x0", "0,3.0,0,0", "--duration", "0.3", "--no-compensation", "--out", str(a))[0]
+        == 0
+    )
+    rc, _, err = run_cli(
+        capsys, "simulate", "--x0", "0,3.0,0,0", "--duration", "0.3", "--observer", "euler", "--out", str(b)
+    )
+    assert rc == 0
+    ta, tb = read_table_csv(a), read_table_csv(b)
+    assert not np.allclose(ta["u"], tb["u"])
+    assert np.abs(tb["z_hat"]).max() > 1.0 or not np.all(np.isfinite(tb["z_hat"]))  # Euler diverges
+
+
+@pytest.mark.parametrize(
+    "argv, words",
+    [
+        (["simulate", "--bogus"], "unknown option --bogus"),
+        (["simulate", "--x0", "1,2,3", "--duration", "1", "--out", "a.csv"], "expected 4 values"),
+        (["simulate", "--x0", "1,nan,0,0", "--duration", "1", "--out", "a.csv"], "finite"),
+        (["simulate", "--x0", "1,x,0,0", "--duration", "1", "--out", "a.csv"], "numbers"),
+        (["simulate", "--x0", "0,3,0,0", "--duration", "0", "--out", "a.csv"], "positive"),
+        (["simulate", "--x0", "0,3,0,0", "--duration", "-2", "--out", "a.csv"], "positive"),
+        (["simulate", "--x0", "0,3,0,0", "--duration", "1", "--qd1", "nan", "--out", "a.csv"], "finite"),
+        (["simulate", "--x0", "0,3,0,0", "--duration", "1", "--out", "a.csv", "--k1", "1.2", "--k2", "1"], "(A1)"),
+        (["simulate", "--x0", "0,3,0,0", "--duration", "1", "--out", "a.csv", "--k3", "0.1"], "(A3)"),
+        (["simulate", "--x0", "0,3,0,0", "--duration", "1", "--out", "a.txt"], ".csv"),
+        (["simulate", "--mode", "fast", "--x0", "0,3,0,0", "--duration", "1", "--out", "a.csv"], "invalid choice"),
+        (["info", "--kv", "-1"], "positive"),
+        (["frobnicate"], "invalid choice"),
+        ([], "command is required"),
+    ],
+)
+def test_bad_input_one_line_nonzero(argv, words, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    rc, _, err = run_cli(capsys, *argv)
+    assert rc != 0
+    lines = [ln for ln in err.splitlines() if ln.startswith("idapbc:")]
+    assert len(lines) == 1 and words in lines[0], err
+    assert "Traceback" not in err
+
+
+def test_start_outside_md_region_warns(tmp_path, capsys):
+    rc, _, err = run_cli(
+        capsys, "simulate", "--x0", "0,2.5,0,0", "--duration", "0.05", "--out", str(tmp_path / "w.csv")
+    )
+    assert rc == 0
+    assert "warning" in err and "Md > 0" in err
+
+
+def test_info_json(capsys):
+    rc, out, _ = run_cli(capsys, "info", "--json")
+    assert rc == 0
+    rep = json.loads(out)
+    assert rep["epsilon_rad"] == pytest.approx(0.5472, abs=1e-4)
+    assert rep["epsilon_deg"] == pytest.approx(31.35, abs=0.01)
+    assert rep["k3_bound"] == pytest.approx(0.1299, abs=1e-4)
+    assert rep["A1"]["holds"] and rep["A3"]["holds"]
+    lo, hi = rep["md_positive_q2_interval_rad"]
+    assert lo < math.pi < hi
+    assert len(rep["discrepancies"]) == 3
+    rc, out, _ = run_cli(capsys, "info")
+    assert rc == 0 and "epsilon" in out and "(A3)" in out
+
+
+@pytest.mark.slow
+def test_reproduce_shows_what_the_paper_showed(tmp_path, capsys):
+    rc, out, err = run_cli(capsys, "reproduce", "--out", str(tmp_path))
+    assert rc == 0, err
+    s = json.loads((tmp_path / "summary.json").read_text())
+    for case in ("compensated", "uncompensated"):
+        for key in ("q1_mean_error_deg", "q1_peak_to_peak_deg", "q2_peak_to_peak_deg", "u_max"):
+            assert isinstance(s[case][key], float)
+        assert s[case]["u_max"] <= 4.0 + 1e-9
+    c, u = s["compensated"], s["uncompensated"]
+    # without compensation both joints keep oscillating ...
+    assert u["q1_peak_to_peak_deg"] > 10.0 and u["q2_peak_to_peak_deg"] > 2.0
+    # ... with it they settle near the target with a small residual
+    assert c["q1_peak_to_peak_deg"] < 3.0 and abs(c["q1_mean_error_deg"]) < 1.0 and c["q2_peak_to_peak_deg"] < 1.5
+    assert u["q1_peak_to_peak_deg"] > 10 * c["q1_peak_to_peak_deg"]
+    for name in (
+        "fig3_q1_uncompensated.png",
+        "fig4_q2_uncompensated.png",
+        "fig5_q1_compensated.png",
+        "fig6_q2_compensated.png",
+        "compensated.csv",
+        "uncompensated.csv",
+    ):
+        assert (tmp_path / name).stat().st_size > 1000
+    tab = read_table_csv(tmp_path / "compensated.csv")
+    assert len(tab["t"]) == 8000
+
+
+def test_console_entry_point_no_traceback(tmp_path):
+    r = subprocess.run(
+        [sys.executable, "-m", "idapbc_jax", "simulate", "--x0", "0,3", "--duration", "1", "--out", "x.csv"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+    )
+    assert r.returncode == 2
+    assert r.stderr.strip().count("\n") == 0 and "Traceback" not in r.stderr

@@ -1,0 +1,134 @@
+"""Write the notebooks from their cell sources and execute them in place.
+
+    python tools/make_notebooks.py            # all notebooks, full size
+    python tools/make_notebooks.py 01         # only those whose name contains "01"
+
+The committed notebooks carry their outputs so they read on the web; the test
+suite executes them again at reduced size (IDAPBC_NOTEBOOK_FAST=1).
+"""
+
+import sys
+from pathlib import Path
+
+import nbformat
+from nbclient import NotebookClient
+
+ROOT = Path(__file__).resolve().parents[1]
+NB = ROOT / "notebooks"
+
+REPRODUCE = [
+    (
+        "md",
+        """# Reproducing the experiment of Sandoval, Kelly & Santibáñez (2011)
+
+IDA-PBC of the Furuta pendulum with Dahl friction compensation, in the **sampled-data twin** of the rig:
+the control law runs every 2.5 ms on quantised encoder readings, velocities come from backward differences,
+the torque is held over the sample and saturated at 4 N·m, and the plant (with Dahl friction σ0 = 2764 N·m/rad,
+fc = 0.745 N·m, fv = 0.144 N·m·s/rad) is integrated between samples.
+
+Desired arm position qd1 = −90°, start at rest with the pendulum 10° from upright, 20 s, with and without the
+friction compensation (the paper's Figs. 3–6).""",
+    ),
+    (
+        "code",
+        """import math, os
+import jax
+jax.config.update("jax_enable_x64", True)
+import numpy as np
+import matplotlib.pyplot as plt
+import idapbc_jax as ij
+
+FAST = bool(os.environ.get("IDAPBC_NOTEBOOK_FAST"))  # the test suite runs a shorter experiment
+DURATION = 8.0 if FAST else ij.PAPER_DURATION
+print("duration", DURATION, "s")""",
+    ),
+    (
+        "md",
+        """## The design, computed from the parameters
+
+ε, the k3 bound and the admissible interval are computed from Table I — the paper prints ε = 0.45 rad,
+but its own formula gives 0.547 rad (see `SPEC.md`).""",
+    ),
+    (
+        "code",
+        """rep = ij.design_report(ij.Rig(), ij.Gains())
+print(f"epsilon = {rep['epsilon_rad']:.4f} rad = {rep['epsilon_deg']:.2f} deg")
+print(f"k3 bound (delta = 0.15) = {rep['k3_bound']:.4f}, k3 = {rep['A3']['k3']}")
+print("q2 interval of (A3) [deg]:", np.round(rep['guaranteed_q2_interval_deg'], 2))
+print("Md > 0 on q2 [deg]:", np.round(rep['md_positive_q2_interval_deg'], 2))""",
+    ),
+    ("md", "## The experiment, with and without compensation"),
+    (
+        "code",
+        """result = ij.reproduce_experiment(duration=DURATION)
+for case in ("uncompensated", "compensated"):
+    s = result["summary"][case]
+    print(f"{case:>14}: q1 mean error {s['q1_mean_error_deg']:+.3f} deg, q1 p-p {s['q1_peak_to_peak_deg']:.3f} deg, "
+          f"q2 p-p {s['q2_peak_to_peak_deg']:.3f} deg (last 5 s), max|u| {s['u_max']:.2f} N m")""",
+    ),
+    (
+        "code",
+        """fig, ax = plt.subplots(2, 2, figsize=(12, 6), sharex=True)
+for j, case in enumerate(("uncompensated", "compensated")):
+    tab = result[case]
+    ax[0, j].plot(tab["t"], np.degrees(tab["q1"])); ax[0, j].axhline(-90, color="k", ls="--", lw=0.8)
+    ax[1, j].plot(tab["t"], np.degrees(tab["q2"])); ax[1, j].axhline(180, color="k", ls="--", lw=0.8)
+    ax[0, j].set_title(("Figs. 3-4: without" if j == 0 else "Figs. 5-6: with") + " friction compensation")
+    ax[1, j].set_xlabel("Time [s]")
+ax[0, 0].set_ylabel("q1 [deg]"); ax[1, 0].set_ylabel("q2 [deg]")
+for a in ax.flat: a.grid(alpha=0.3)
+plt.tight_layout(); plt.show()""",
+    ),
+    (
+        "md",
+        """Without compensation both joints keep oscillating (a friction-induced limit cycle); with it they settle
+near the desired position with a small residual, which — as the authors suspected — comes from the sampling
+and the velocity estimate: with ideal sensors the residual shrinks (below).""",
+    ),
+    (
+        "code",
+        """ideal = ij.Experiment(counts_arm=None, counts_pendulum=None)
+tab = ij.simulate(ij.System(), ideal, ij.PAPER_START, DURATION, mode="sampled")
+s = ij.summarize(tab, float(ideal.qd1))
+print(f"ideal encoders, compensated: q1 p-p {s['q1_peak_to_peak_deg']:.3f} deg, q2 p-p {s['q2_peak_to_peak_deg']:.3f} deg")""",
+    ),
+    (
+        "md",
+        """## The certificate in continuous time
+
+Along the continuous closed loop (no saturation), Hd_total = Hd + ½σ0 z̃² never increases and its rate is
+−kv([Md⁻¹p]_1)² − σ0²(|q̇1|/fc) z̃².""",
+    ),
+    (
+        "code",
+        """sysm, exp = ij.System(), ij.Experiment(saturate=False)
+cont = ij.simulate(sysm, exp, ij.PAPER_START, 5.0, mode="continuous")
+print("max increase of Hd_total between outputs:", np.diff(cont["Hd"]).max())
+plt.figure(figsize=(7, 3)); plt.semilogy(cont["t"], cont["Hd"]); plt.xlabel("t [s]"); plt.ylabel("Hd_total [J]")
+plt.grid(alpha=0.3); plt.show()""",
+    ),
+]
+
+NOTEBOOKS = {"01_reproduce_paper.ipynb": REPRODUCE}
+
+
+def build(cells):
+    nb = nbformat.v4.new_notebook()
+    nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
+    nb.cells = [nbformat.v4.new_markdown_cell(s) if k == "md" else nbformat.v4.new_code_cell(s) for k, s in cells]
+    return nb
+
+
+def main(argv):
+    sel = argv[1:] or [""]
+    for name, cells in NOTEBOOKS.items():
+        if not any(s in name for s in sel):
+            continue
+        nb = build(cells)
+        NotebookClient(nb, timeout=1800, kernel_name="python3", resources={"metadata": {"path": str(ROOT)}}).execute()
+        nbformat.write(nb, NB / name)
+        print("wrote", NB / name)
+
+
+if __name__ == "__main__":
+    main(sys.argv)
