@@ -1,6 +1,5 @@
 """Every notebook runs top to bottom (reduced size) and is committed with outputs."""
 
-import os
 from pathlib import Path
 
 import nbformat
