@@ -346,21 +346,21 @@ def _info(args) -> int:
     return 0
 
 
-_SUBCOMMANDS["simulate"] = (_simulate_args, _simulate)
-_SUBCOMMANDS["reproduce"] = (_reproduce_args, _reproduce)
-_SUBCOMMANDS["info"] = (_info_args, _info)
-
-
-def register(name: str, add_args: Callable, run: Callable) -> None:
-    """Add a subcommand (used by the identification and tuning packages)."""
-    _SUBCOMMANDS[name] = (add_args, run)
-
-
 _HELP = {
     "simulate": "simulate one start in continuous time or in the sampled-data twin",
     "reproduce": "reproduce the paper's experiment (Figs. 3-6) in the sampled-data twin",
     "info": "design constants, epsilon, the k3 bound, admissible interval, paper errata",
 }
+
+_SUBCOMMANDS["simulate"] = (_simulate_args, _simulate)
+_SUBCOMMANDS["reproduce"] = (_reproduce_args, _reproduce)
+_SUBCOMMANDS["info"] = (_info_args, _info)
+
+
+def register(name: str, add_args: Callable, run: Callable, help: str = "") -> None:
+    """Add a subcommand (used by the identification and tuning packages)."""
+    _SUBCOMMANDS[name] = (add_args, run)
+    _HELP[name] = help
 
 
 def _load_plugins() -> None:

@@ -223,6 +223,7 @@ def _meta_experiment(cls):
             "observer",
             "compensation",
             "saturate",
+            "quantization",
         ),
     )
 
@@ -249,6 +250,9 @@ class Experiment(_Replace):
     ``observer`` ``"exact"`` (exponential update over a sample) or ``"euler"``.
     ``compensation`` switches the friction compensation u_fric on/off.
     ``saturate`` clips the torque at ±torque_limit.
+    ``quantization`` ``"round"`` (the encoders' exact rounding) or ``"dither"``, a differentiable
+    surrogate that adds uniform noise of one count instead (needs a PRNG key; used to train gains,
+    whose cost must see the quantisation noise that the derivative of rounding cannot).
     """
 
     qd1: Any = -math.pi / 2
@@ -264,6 +268,7 @@ class Experiment(_Replace):
     observer: str = "exact"
     compensation: bool = True
     saturate: bool = True
+    quantization: str = "round"
 
     def __post_init__(self) -> None:
         _check(self, "qd1")
@@ -285,5 +290,7 @@ class Experiment(_Replace):
             raise ParameterError(
                 f"{name}.velocity_estimator must be one of {VELOCITY_ESTIMATORS}, got {self.velocity_estimator!r}"
             )
+        if self.quantization not in ("round", "dither"):
+            raise ParameterError(f"{name}.quantization must be 'round' or 'dither', got {self.quantization!r}")
         if self.observer not in OBSERVER_DISCRETIZATIONS:
             raise ParameterError(f"{name}.observer must be one of {OBSERVER_DISCRETIZATIONS}, got {self.observer!r}")

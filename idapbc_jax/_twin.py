@@ -51,11 +51,17 @@ class SampledRollout(NamedTuple):
 
 
 def quantize(angle: Array, counts: int | None) -> Array:
-    """Encoder reading: angle rounded to the nearest of ``counts`` steps per revolution."""
+    """Encoder reading: angle rounded to the nearest of ``counts`` steps per revolution.
+
+    The value is exactly quantised; the derivative is the identity (straight-through). Rounding
+    has derivative zero almost everywhere, which would cut the feedback out of every gradient and
+    leave that of the open-loop, unstable pendulum (exploding over a few seconds); the
+    straight-through derivative is that of the ideal-sensor loop along the quantised trajectory.
+    """
     if counts is None:
         return angle
     step = 2.0 * jnp.pi / counts
-    return jnp.round(angle / step) * step
+    return angle + jax.lax.stop_gradient(jnp.round(angle / step) * step - angle)
 
 
 def plant_sample_step(system: System, experiment: Experiment, y: Array, u: Array) -> Array:
@@ -80,6 +86,7 @@ def rollout_sampled(
     x0: Array,
     n_samples: int,
     key: Array | None = None,
+    remat: bool = False,
 ) -> SampledRollout:
     """Run the sampled-data twin for ``n_samples`` samples from x0 (shape (6,)).
 
@@ -87,17 +94,34 @@ def rollout_sampled(
     measurement noise of ``experiment.noise_arm``/``noise_pendulum``; without
     it the measurements are noise-free (still quantised). Pure and jit-able
     with ``n_samples`` static; batch over starts with :func:`jax.vmap`.
+    ``remat=True`` checkpoints each sample (``jax.checkpoint``): reverse-mode
+    gradients then store one carry per sample instead of every sub-step's
+    intermediates, so memory stays bounded for long horizons.
     """
     ts = experiment.sample_period
     rig, gains = system.rig, system.gains
+    dither = experiment.quantization == "dither"
     if key is None:
+        if dither:
+            raise ValueError("Experiment(quantization='dither') needs a PRNG key")
         noise = jnp.zeros((n_samples, 2), dtype=x0.dtype)
     else:
+        k_noise, k_dither = jax.random.split(key)
         std = jnp.stack([jnp.asarray(experiment.noise_arm), jnp.asarray(experiment.noise_pendulum)])
-        noise = jax.random.normal(key, (n_samples, 2), dtype=x0.dtype) * std
+        noise = jax.random.normal(k_noise, (n_samples, 2), dtype=x0.dtype) * std
+        if dither:
+            steps = jnp.asarray(
+                [0.0 if c is None else 2 * jnp.pi / c for c in (experiment.counts_arm, experiment.counts_pendulum)],
+                dtype=x0.dtype,
+            )
+            noise = (
+                noise + jax.random.uniform(k_dither, (n_samples, 2), dtype=x0.dtype, minval=-0.5, maxval=0.5) * steps
+            )
 
     def measure(q, k):
         qn = q + noise[k]
+        if dither:
+            return qn
         return jnp.stack([quantize(qn[0], experiment.counts_arm), quantize(qn[1], experiment.counts_pendulum)])
 
     alpha = jnp.exp(-experiment.velocity_cutoff * ts)
@@ -125,6 +149,8 @@ def rollout_sampled(
         out = (jnp.concatenate([y, zhat[None]]), u, q_m, v_est)
         return (y_new, q_m, v_est, zhat_new), out
 
+    if remat:
+        step = jax.checkpoint(step)
     carry0 = (x0[:5], x0[:2], jnp.zeros(2, dtype=x0.dtype), x0[5])
     (y_f, _, _, zhat_f), (xs, us, qms, vs) = jax.lax.scan(step, carry0, jnp.arange(n_samples))
     t = jnp.arange(n_samples, dtype=x0.dtype) * ts

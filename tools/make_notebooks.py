@@ -109,7 +109,66 @@ plt.grid(alpha=0.3); plt.show()""",
     ),
 ]
 
-NOTEBOOKS = {"01_reproduce_paper.ipynb": REPRODUCE}
+TUNE = [
+    (
+        "md",
+        """# Tuning the gains in batch, inside the admissible set
+
+The cost (see `tuning/_objective.py`) integrates the squared errors of q1 − qd1 and q2 − π and the torque,
+adds the time in saturation and a penalty for starts that do not converge, over a batch of starts rolled
+out by `jax.vmap` in the sampled-data twin. The gains are a smooth image of free parameters, so every iterate
+satisfies (A1), (A3) (δ = 0.15), kp > 0 and kv > 0. Training replaces the encoders' rounding by one count of
+dither (its derivative is not zero) and uses 5 plant sub-steps; everything is evaluated on the exact twin.""",
+    ),
+    (
+        "code",
+        """import os, math
+import jax
+jax.config.update("jax_enable_x64", True)
+import numpy as np
+import matplotlib.pyplot as plt
+import idapbc_jax as ij
+import tuning as tn
+
+FAST = bool(os.environ.get("IDAPBC_NOTEBOOK_FAST"))
+STEPS, ICS, TEST, HORIZON = (2, 2, 4, 1.0) if FAST else (8, 8, 32, 5.0)
+system, exp = ij.System(), ij.Experiment()
+train = tn.sample_starts(system, exp, tn.Box(), ICS, seed=0)
+test = tn.sample_starts(system, exp, tn.Box(), TEST, seed=1)""",
+    ),
+    (
+        "code",
+        """settings = tn.TuneSettings(steps=STEPS, learning_rate=0.05, horizon=HORIZON, robust_spread=(0.2, 0.2, 0.2))
+res = tn.tune(system, exp.replace(substeps=5), train, settings, progress=lambda m: None)
+print("tuned:", {k: round(v, 4) for k, v in res.tuned.as_dict().items()})
+print("margins:", {k: round(v, 4) for k, v in tn.constraint_margins(system.rig, res.tuned, settings.constraints).items()})""",
+    ),
+    (
+        "code",
+        """n = int(HORIZON / exp.sample_period)
+def held_out(g, scale=1.0):
+    fr = ij.Dahl(sigma0=2764 * scale, fc=0.745 * scale, fv=0.144 * scale)
+    return tn.cost_report(ij.System(friction=fr, gains=g, model_friction=ij.Dahl()), exp, test, n)["mean_cost"]
+for scale in (1.0, 0.8, 1.2):
+    a, b = held_out(res.initial, scale), held_out(res.tuned, scale)
+    print(f"plant friction x{scale}: held-out cost Table I {a:.4f} -> tuned {b:.4f} ({100 * (1 - b / a):.0f} % lower)")""",
+    ),
+    (
+        "code",
+        """fig, ax = plt.subplots(1, 2, figsize=(12, 3.8))
+ax[0].plot([h["cost"] for h in res.history], "o-"); ax[0].set_xlabel("iteration"); ax[0].set_ylabel("training cost")
+for label, g in (("Table I", res.initial), ("tuned", res.tuned)):
+    x = np.asarray(jax.vmap(lambda x0: ij.rollout_sampled(system.replace(gains=g), exp, x0, n).x)(test[:4]))
+    for b in range(x.shape[0]):
+        ax[1].plot(np.arange(n) * exp.sample_period, np.degrees(x[b, :, 0]), color="C0" if label == "Table I" else "C1",
+                   lw=0.8, label=label if b == 0 else None)
+ax[1].set_xlabel("t [s]"); ax[1].set_ylabel("q1 [deg]"); ax[1].legend()
+for a in ax: a.grid(alpha=0.3)
+plt.tight_layout(); plt.show()""",
+    ),
+]
+
+NOTEBOOKS = {"01_reproduce_paper.ipynb": REPRODUCE, "03_tune_gains.ipynb": TUNE}
 
 
 def build(cells):

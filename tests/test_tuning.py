@@ -1,0 +1,146 @@
+"""Gain tuning: constraints by construction, gradients, and the improvement it must show."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import idapbc_jax as ij
+import tuning as tn
+from idapbc_jax._cli import main
+
+SYS = ij.System()
+RIG = SYS.rig
+
+
+def near_boundary_gains(c: tn.GainConstraints) -> ij.Gains:
+    """k1 k2 at 97 % of its limit, k3 3 % above its (A3) bound."""
+    limit = min(RIG.a3 / RIG.a2, tn._constraints._product_limit(RIG, c.delta))
+    k1 = 0.7
+    k2 = 0.97 * limit / k1
+    g = ij.Gains(k1=k1, k2=k2, k3=1.0, kp=0.05, kv=0.5)
+    b = float(tn._constraints.k3_bound(RIG, g, c))
+    return g.replace(k3=1.03 * b)
+
+
+def test_gain_map_round_trip_and_admissible_everywhere():
+    c = tn.GainConstraints()
+    gm = tn.GainMap(RIG, ij.Gains(), c)
+    th0 = gm.initial_theta()
+    g = gm.gains(jnp.asarray(th0))
+    for k in tn.GAIN_NAMES:
+        assert float(getattr(g, k)) == pytest.approx(float(getattr(ij.Gains(), k)), rel=1e-12)
+    rng = np.random.default_rng(0)
+    for th in rng.normal(scale=5.0, size=(500, 5)):
+        assert tn.satisfies(RIG, gm.gains(jnp.asarray(th)), c)
+
+
+def test_initial_gains_outside_the_set_rejected():
+    with pytest.raises(ValueError, match="A3"):
+        tn.GainMap(RIG, ij.Gains(k3=0.1), tn.GainConstraints())
+    with pytest.raises(ValueError, match="unknown gain"):
+        tn.GainMap(RIG, ij.Gains(), tn.GainConstraints(), fixed=("k9",))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fixed", [(), ("k3",), ("k1", "kv")], ids=["all-free", "k3-fixed", "k1-kv-fixed"])
+def test_every_iterate_admissible_from_the_boundary(fixed):
+    c = tn.GainConstraints()
+    g0 = near_boundary_gains(c)
+    system = SYS.replace(gains=g0)
+    exp = ij.Experiment(substeps=2, counts_arm=None, counts_pendulum=None)
+    starts = tn.sample_starts(system, exp, tn.Box(), 2, seed=3)
+    # a short horizon keeps iterations cheap; a large learning rate pushes at the boundary
+    settings = tn.TuneSettings(steps=60, learning_rate=0.5, horizon=0.05, fixed=fixed, constraints=c)
+    res = tn.tune(system, exp, starts, settings, progress=lambda m: None)
+    assert len(res.history) == 61
+    for h in res.history:
+        g = ij.Gains(**{k: h[k] for k in tn.GAIN_NAMES})
+        assert h["k1"] * h["k2"] < RIG.a3 / RIG.a2  # (A1)
+        assert ij.admissibility(RIG, g, c.delta).a3_holds  # (A3), checked independently
+        assert h["kp"] > 0 and h["kv"] > 0
+        for k in fixed:
+            assert h[k] == pytest.approx(float(getattr(g0, k)), rel=1e-12)
+    moved = [k for k in tn.GAIN_NAMES if k not in fixed and abs(res.history[-1][k] / res.history[0][k] - 1) > 1e-3]
+    assert moved  # it did move
+
+
+def test_batch_cost_gradient_matches_central_differences():
+    exp = ij.Experiment(counts_arm=None, counts_pendulum=None, substeps=5)
+    starts = tn.sample_starts(SYS, exp, tn.Box(), 3, seed=0)
+
+    def cost(g):
+        return tn.batch_cost(SYS.replace(gains=g), exp, starts, 40)
+
+    g0 = jax.tree_util.tree_map(jnp.asarray, ij.Gains())
+    grad = jax.jit(jax.grad(cost))(g0)
+    f = jax.jit(cost)
+    for k in tn.GAIN_NAMES:
+        v = float(getattr(g0, k))
+        h = 1e-6 * v
+        fd = (float(f(g0.replace(**{k: jnp.asarray(v + h)}))) - float(f(g0.replace(**{k: jnp.asarray(v - h)})))) / (
+            2 * h
+        )
+        assert float(getattr(grad, k)) == pytest.approx(fd, rel=1e-5, abs=1e-9), k
+
+
+def test_robust_draws_include_the_corners():
+    d = tn.friction_draws(ij.Dahl(), (0.2, 0.2, 0.2), 5, seed=1)
+    np.testing.assert_allclose(np.asarray(d.fc)[:3], [0.745, 0.745 * 0.8, 0.745 * 1.2])
+    assert np.all(np.abs(np.asarray(d.sigma0) / 2764 - 1) <= 0.2 + 1e-12)
+
+
+def test_tune_cli_small(tmp_path, capsys):
+    rc = main(["tune", "--steps", "2", "--ics", "2", "--test-ics", "3", "--horizon", "0.5", "--out", str(tmp_path)])
+    out, err = capsys.readouterr()
+    assert rc == 0, err
+    r = json.loads((tmp_path / "result.json").read_text())
+    assert set(r["gains"]["initial"]) == set(tn.GAIN_NAMES) and set(r["gains"]["tuned"]) == set(tn.GAIN_NAMES)
+    for split in ("train", "held_out"):
+        assert {"initial", "tuned"} <= set(r["cost"][split])
+    assert all(v > 0 for v in r["margins"]["tuned"].values() if isinstance(v, float))
+    for name in ("history.csv", "cost_history.png", "responses.png", "held_out_costs.png"):
+        assert (tmp_path / name).stat().st_size > 100
+    assert (tmp_path / "history.csv").read_text().splitlines()[0].startswith("iteration,cost,k1,k2,k3,kp,kv")
+
+
+@pytest.mark.parametrize(
+    "argv, words",
+    [
+        (["tune", "--fix", "k9", "--out", "o"], "unknown gain"),
+        (["tune", "--box", "1:0,0:1,0:1,0:1", "--out", "o"], "LO <= HI"),
+        (["tune", "--box", "0:1,0:1", "--out", "o"], "4 ranges"),
+        (["tune", "--steps", "0", "--out", "o"], "whole number"),
+    ],
+)
+def test_tune_cli_bad_input(argv, words, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    rc = main(argv)
+    err = capsys.readouterr().err
+    assert rc != 0 and words in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.slow
+def test_robust_tuning_lowers_held_out_cost_and_survives_friction_errors():
+    """From the paper's gains: >= 30 % lower cost on held-out starts in the sampled twin, and still
+    lower than the paper's gains on twins whose plant friction is off by -20 % and +20 %."""
+    exp = ij.Experiment()
+    train = tn.sample_starts(SYS, exp, tn.Box(), 8, seed=0)
+    test = tn.sample_starts(SYS, exp, tn.Box(), 16, seed=1)
+    settings = tn.TuneSettings(steps=8, learning_rate=0.05, horizon=5.0, robust_spread=(0.2, 0.2, 0.2))
+    res = tn.tune(SYS, exp.replace(substeps=5), train, settings, progress=lambda m: None)
+    n = 2000
+    for h in res.history:
+        assert tn.satisfies(RIG, ij.Gains(**{k: h[k] for k in tn.GAIN_NAMES}), settings.constraints)
+
+    def held_out(g, scale):
+        fr = ij.Dahl(sigma0=2764.0 * scale, fc=0.745 * scale, fv=0.144 * scale)
+        s = ij.System(friction=fr, gains=g, model_friction=ij.Dahl())
+        return tn.cost_report(s, exp, test, n)["mean_cost"]
+
+    base, tuned = held_out(res.initial, 1.0), held_out(res.tuned, 1.0)
+    assert tuned <= 0.7 * base, (base, tuned)
+    for scale in (0.8, 1.2):
+        assert held_out(res.tuned, scale) < held_out(res.initial, scale), scale

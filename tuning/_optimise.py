@@ -1,0 +1,152 @@
+"""Gain tuning with optax through the batched, checkpointed rollout."""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from idapbc_jax import Dahl, Experiment, Gains, System
+
+from ._constraints import GAIN_NAMES, GainConstraints, GainMap, constraint_margins, satisfies
+from ._objective import CostWeights, batch_cost
+
+__all__ = ["TuneSettings", "TuneResult", "tune"]
+
+
+@dataclass(frozen=True)
+class TuneSettings:
+    """Options of :func:`tune`.
+
+    steps: optimiser iterations; learning_rate: Adam's step on θ (log-gains, logits);
+    horizon: seconds per rollout; mode: "sampled" or "continuous"; fixed: gains kept as they are;
+    constraints: δ / half-width and margin (see :mod:`tuning._constraints`); weights: cost terms;
+    robust_spread: relative spread (σ0, fc, fv) of plant friction draws, or None; robust_draws: how
+    many; robust_aggregate: "mean" over the draws or the worst draw ("max"); seed: of the friction draws and the dither; dither: train on the twin with the encoders'
+    rounding replaced by one count of uniform noise (the gradient of rounding is zero, so the
+    cost of quantisation noise, which grows with kv, would be invisible; the result is always
+    evaluated on the exact twin); max_backtracks: halvings of a step that would leave the
+    admissible set (only needed when k3 is fixed).
+    """
+
+    steps: int = 15
+    learning_rate: float = 0.05
+    horizon: float = 5.0
+    mode: str = "sampled"
+    fixed: tuple[str, ...] = ()
+    constraints: GainConstraints = GainConstraints()
+    weights: CostWeights = CostWeights()
+    robust_spread: tuple[float, float, float] | None = None
+    robust_draws: int = 3
+    robust_aggregate: str = "mean"
+    seed: int = 0
+    dither: bool = True
+    max_backtracks: int = 30
+
+
+@dataclass
+class TuneResult:
+    initial: Gains
+    tuned: Gains
+    history: list[dict] = field(default_factory=list)
+    best_step: int = 0
+
+
+def _gains_dict(g: Gains) -> dict:
+    return {k: float(getattr(g, k)) for k in GAIN_NAMES}
+
+
+def tune(
+    system: System,
+    experiment: Experiment,
+    starts,
+    settings: TuneSettings = TuneSettings(),
+    progress: Callable[[str], None] | None = None,
+) -> TuneResult:
+    """Minimise the batch cost over the free gains; every iterate is admissible.
+
+    Returns the initial gains, the gains of the iterate with the lowest training cost, and the
+    history (cost, gains, constraint margins, seconds per iteration).
+    """
+    if settings.mode not in ("sampled", "continuous"):
+        raise ValueError(f"mode must be 'sampled' or 'continuous', got {settings.mode!r}")
+    if not settings.steps >= 1:
+        raise ValueError(f"steps must be >= 1, got {settings.steps}")
+    if progress is None:
+
+        def progress(msg):
+            print(msg, file=sys.stderr, flush=True)
+
+    gmap = GainMap(system.rig, system.gains, settings.constraints, settings.fixed)
+    n = max(1, int(round(settings.horizon / experiment.sample_period)))
+    frictions: Dahl | None = None
+    if settings.robust_spread is not None:
+        from ._objective import friction_draws
+
+        frictions = friction_draws(system.friction, settings.robust_spread, settings.robust_draws, settings.seed)
+
+    train_exp = experiment
+    key = None
+    if settings.mode == "sampled" and settings.dither and (experiment.counts_arm or experiment.counts_pendulum):
+        train_exp = experiment.replace(quantization="dither")
+        key = jax.random.PRNGKey(settings.seed)
+
+    def objective(theta):
+        s = system.replace(gains=gmap.gains(theta))
+        return batch_cost(
+            s,
+            train_exp,
+            starts,
+            n,
+            settings.weights,
+            settings.mode,
+            frictions,
+            remat=True,
+            key=key,
+            aggregate=settings.robust_aggregate,
+        )
+
+    value_and_grad = jax.jit(jax.value_and_grad(objective))
+    opt = optax.apply_if_finite(optax.adam(settings.learning_rate), max_consecutive_errors=1000)
+    theta = jnp.asarray(gmap.initial_theta())
+    with jax.numpy_dtype_promotion("standard"):  # optax mixes int32 counters and floats
+        state = opt.init(theta)
+    result = TuneResult(initial=system.gains, tuned=system.gains)
+    best = math.inf
+    for it in range(settings.steps + 1):
+        t0 = time.perf_counter()
+        cost, grad = value_and_grad(theta)
+        cost = float(cost)
+        gains = gmap.gains(theta)
+        entry = {"iteration": it, "cost": cost, **_gains_dict(gains)}
+        entry.update({f"margin_{k}": v for k, v in constraint_margins(system.rig, gains, settings.constraints).items()})
+        if math.isfinite(cost) and cost < best:
+            best, result.tuned, result.best_step = cost, gains, it
+        if it < settings.steps:
+            with jax.numpy_dtype_promotion("standard"):
+                updates, state = opt.update(grad, state, theta)
+            new = theta + updates
+            for _ in range(settings.max_backtracks):
+                if satisfies(system.rig, gmap.gains(new), settings.constraints):
+                    break
+                updates = 0.5 * updates
+                new = theta + updates
+            else:
+                new = theta  # no admissible shortened step: stay
+            theta = new
+        entry["seconds"] = time.perf_counter() - t0
+        result.history.append(entry)
+        progress(
+            f"iter {it:4d}/{settings.steps}  cost {cost:.6g}  "
+            + " ".join(f"{k}={entry[k]:.4g}" for k in GAIN_NAMES)
+            + f"  ({entry['seconds']:.1f} s)"
+        )
+    # make the returned gains plain floats
+    result.tuned = Gains(**_gains_dict(result.tuned))
+    return result

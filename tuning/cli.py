@@ -1,0 +1,186 @@
+"""``idapbc tune``: batch gain tuning from the command line."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+from idapbc_jax._cli import CliError, finite_float, out_dir, positive_float, positive_int, progress, register
+
+BOX_HELP = (
+    "start box as deviations from the equilibrium, Q1LO:Q1HI,Q2LO:Q2HI,DQ1LO:DQ1HI,DQ2LO:DQ2HI "
+    "(q1 - qd1, q2 - pi in rad; rates in rad/s); default -0.5:0.5,-0.15:0.15,-0.5:0.5,-0.5:0.5"
+)
+
+
+def parse_box(text: str):
+    from tuning import Box
+
+    parts = text.split(",")
+    if len(parts) != 4:
+        raise argparse.ArgumentTypeError(f"--box needs 4 ranges LO:HI separated by commas, got {text!r}")
+    ranges = []
+    for p in parts:
+        lohi = p.split(":")
+        if len(lohi) != 2:
+            raise argparse.ArgumentTypeError(f"each --box range is LO:HI, got {p!r}")
+        try:
+            lo, hi = float(lohi[0]), float(lohi[1])
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"--box ranges must be numbers, got {p!r}") from None
+        if not (math.isfinite(lo) and math.isfinite(hi)) or lo > hi:
+            raise argparse.ArgumentTypeError(f"--box range {p!r} must be finite with LO <= HI")
+        ranges.append((lo, hi))
+    return Box(*ranges)
+
+
+def _args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--steps", type=positive_int, default=15, help="optimiser iterations (default 15)")
+    p.add_argument("--ics", type=positive_int, default=8, help="training starts (default 8)")
+    p.add_argument("--test-ics", type=positive_int, default=32, help="held-out starts (default 32)")
+    p.add_argument("--box", type=parse_box, default=None, help=BOX_HELP)
+    p.add_argument("--robust", action="store_true", help="average the cost over plant friction draws")
+    p.add_argument("--spread", type=positive_float, default=0.2, help="relative friction spread of --robust")
+    p.add_argument("--draws", type=positive_int, default=3, help="friction draws of --robust (default 3)")
+    p.add_argument("--horizon", type=positive_float, default=5.0, help="rollout length [s] (default 5)")
+    p.add_argument("--lr", type=positive_float, default=0.05, help="Adam learning rate (default 0.05)")
+    p.add_argument("--mode", choices=("sampled", "continuous"), default="sampled")
+    p.add_argument("--fix", default="", help="gains to keep fixed, e.g. k1,k2")
+    p.add_argument("--delta", type=positive_float, default=0.15, help="δ of (A3) (default 0.15)")
+    p.add_argument("--halfwidth", type=positive_float, default=None, help="require Md > 0 on |q2 - pi| <= this [rad]")
+    p.add_argument("--train-substeps", type=positive_int, default=5, help="plant sub-steps while training (default 5)")
+    p.add_argument("--qd1", type=finite_float, default=-math.pi / 2, help="desired arm angle [rad]")
+    p.add_argument("--seed", type=int, default=0)
+    for name, default in (("q1", 1.0), ("q2", 4.0), ("u", 0.01), ("saturation", 1.0), ("failure", 10.0)):
+        p.add_argument(f"--w-{name}", type=lambda s: abs(finite_float(s)), default=default, help=f"weight of {name}")
+    p.add_argument("--out", required=True, help="output directory")
+
+
+def _run(args) -> int:
+    import jax
+    import numpy as np
+
+    import idapbc_jax as ij
+    from tuning import (
+        Box,
+        CostWeights,
+        GainConstraints,
+        TuneSettings,
+        constraint_margins,
+        cost_report,
+        friction_draws,
+        sample_starts,
+        tune,
+    )
+    from tuning._report import (
+        plot_cost_distribution,
+        plot_cost_history,
+        plot_responses,
+        write_history_csv,
+        write_result,
+    )
+
+    out = out_dir(args.out)
+    fixed = tuple(f.strip() for f in args.fix.split(",") if f.strip())
+    for f in fixed:
+        if f not in ("k1", "k2", "k3", "kp", "kv"):
+            raise CliError(f"--fix: unknown gain {f!r} (the gains are k1, k2, k3, kp, kv)")
+    if args.spread >= 1:
+        raise CliError(f"--spread must be < 1, got {args.spread}")
+    system = ij.System()
+    experiment = ij.Experiment(qd1=args.qd1)
+    train_exp = experiment.replace(substeps=args.train_substeps)
+    box = args.box or Box()
+    weights = CostWeights(q1=args.w_q1, q2=args.w_q2, u=args.w_u, saturation=args.w_saturation, failure=args.w_failure)
+    constraints = GainConstraints(delta=args.delta, halfwidth=args.halfwidth)
+    settings = TuneSettings(
+        steps=args.steps,
+        learning_rate=args.lr,
+        horizon=args.horizon,
+        mode=args.mode,
+        fixed=fixed,
+        constraints=constraints,
+        weights=weights,
+        robust_spread=(args.spread,) * 3 if args.robust else None,
+        robust_draws=args.draws,
+        seed=args.seed,
+    )
+    train = sample_starts(system, experiment, box, args.ics, seed=args.seed)
+    test = sample_starts(system, experiment, box, args.test_ics, seed=args.seed + 1)
+    progress(f"tuning on {args.ics} starts ({args.horizon:g} s each{', robust' if args.robust else ''}) ...")
+    try:
+        res = tune(system, train_exp, train, settings, progress=progress)
+    except ValueError as e:
+        raise CliError(str(e)) from None
+    n = max(1, int(round(args.horizon / experiment.sample_period)))
+    progress("evaluating on the training and held-out starts in the sampled-data twin ...")
+    report: dict = {"gains": {"initial": res.initial.as_dict(), "tuned": res.tuned.as_dict()}, "cost": {}}
+    per_start = {}
+    for split, starts in (("train", train), ("held_out", test)):
+        report["cost"][split] = {}
+        for label, g in (("initial", res.initial), ("tuned", res.tuned)):
+            r = cost_report(system.replace(gains=g), experiment, starts, n, weights, args.mode)
+            report["cost"][split][label] = r["mean_cost"]
+            report["cost"][split][f"{label}_converged_fraction"] = r["converged_fraction"]
+            if split == "held_out":
+                per_start[label] = r["costs"]
+    ho = report["cost"]["held_out"]
+    report["cost"]["held_out"]["relative_reduction"] = 1.0 - ho["tuned"] / ho["initial"]
+    if args.robust:
+        fr = friction_draws(system.friction, (args.spread,) * 3, 3)
+        report["cost"]["held_out_friction"] = {}
+        for i, lab in enumerate(("nominal", f"-{args.spread:.0%}", f"+{args.spread:.0%}")):
+            d = ij.Dahl(sigma0=float(fr.sigma0[i]), fc=float(fr.fc[i]), fv=float(fr.fv[i]))
+            report["cost"]["held_out_friction"][lab] = {
+                label: cost_report(
+                    ij.System(friction=d, gains=g, model_friction=system.friction),
+                    experiment,
+                    test,
+                    n,
+                    weights,
+                    args.mode,
+                )["mean_cost"]
+                for label, g in (("initial", res.initial), ("tuned", res.tuned))
+            }
+    report["margins"] = {
+        "initial": constraint_margins(system.rig, res.initial, constraints),
+        "tuned": constraint_margins(system.rig, res.tuned, constraints),
+        "relative_margin": constraints.margin,
+    }
+    report["best_iteration"] = res.best_step
+    report["settings"] = {
+        "steps": args.steps,
+        "ics": args.ics,
+        "test_ics": args.test_ics,
+        "box": list(map(list, box)),
+        "robust": args.robust,
+        "spread": args.spread,
+        "horizon_s": args.horizon,
+        "mode": args.mode,
+        "fixed": list(fixed),
+        "delta": args.delta,
+        "halfwidth": args.halfwidth,
+        "weights": weights._asdict(),
+        "train_substeps": args.train_substeps,
+        "evaluation_substeps": experiment.substeps,
+    }
+    write_result(out / "result.json", report)
+    write_history_csv(out / "history.csv", res.history)
+    plot_cost_history(out / "cost_history.png", res.history)
+    plot_cost_distribution(out / "held_out_costs.png", per_start["initial"], per_start["tuned"])
+    show = test[: min(6, test.shape[0])]
+    runs = {}
+    for label, g in (("Table I gains", res.initial), ("tuned gains", res.tuned)):
+        s = system.replace(gains=g)
+        runs[label] = np.asarray(jax.jit(jax.vmap(lambda x, s=s: ij.rollout_sampled(s, experiment, x, n).x))(show))
+    plot_responses(out / "responses.png", np.arange(n) * experiment.sample_period, runs, args.qd1)
+    print(
+        f"held-out cost: Table I {ho['initial']:.4g} -> tuned {ho['tuned']:.4g} "
+        f"({100 * report['cost']['held_out']['relative_reduction']:.1f} % lower)"
+    )
+    print("tuned gains: " + ", ".join(f"{k} = {v:.4g}" for k, v in res.tuned.as_dict().items()))
+    print(f"wrote {out}/result.json, history.csv, cost_history.png, responses.png, held_out_costs.png")
+    return 0
+
+
+register("tune", _args, _run, "batch-tune the gains inside the admissible set (A1)/(A3)")
