@@ -76,6 +76,7 @@ from ._simulate import trajectory_columns as trajectory_columns
 from ._twin import SampledRollout as SampledRollout
 from ._twin import plant_sample_step as plant_sample_step
 from ._twin import quantize as quantize
+from ._twin import rollout_open_loop as rollout_open_loop
 from ._twin import rollout_sampled as rollout_sampled
 
 __version__ = "0.1.0"

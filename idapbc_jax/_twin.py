@@ -30,7 +30,7 @@ from ._observer import observer_step_euler, observer_step_exact
 from ._params import Experiment, System
 from ._plant import inertia_matrix, velocities
 
-__all__ = ["SampledRollout", "quantize", "rollout_sampled", "plant_sample_step"]
+__all__ = ["SampledRollout", "quantize", "rollout_sampled", "plant_sample_step", "rollout_open_loop"]
 
 
 class SampledRollout(NamedTuple):
@@ -155,3 +155,30 @@ def rollout_sampled(
     (y_f, _, _, zhat_f), (xs, us, qms, vs) = jax.lax.scan(step, carry0, jnp.arange(n_samples))
     t = jnp.arange(n_samples, dtype=x0.dtype) * ts
     return SampledRollout(t=t, x=xs, u=us, q_meas=qms, dq_est=vs, x_final=jnp.concatenate([y_f, zhat_f[None]]))
+
+
+def rollout_open_loop(
+    system: System, experiment: Experiment, y0: Array, torque: Array, key: Array | None = None
+) -> tuple[Array, Array]:
+    """The rig driven by a recorded torque profile (ZOH, saturated if the experiment says so).
+
+    y0: plant state (q1, q2, p1, p2, z), shape (5,); torque: (N,) [N m], one value per sample.
+    Returns (states (N, 5) at the sample instants, encoder readings (N, 2)) — what a data logger
+    on the rig would record, with the experiment's quantisation and (with ``key``) noise.
+    """
+    n = torque.shape[0]
+    if key is None:
+        noise = jnp.zeros((n, 2), dtype=y0.dtype)
+    else:
+        std = jnp.stack([jnp.asarray(experiment.noise_arm), jnp.asarray(experiment.noise_pendulum)])
+        noise = jax.random.normal(key, (n, 2), dtype=y0.dtype) * std
+    if experiment.saturate:
+        torque = jnp.clip(torque, -experiment.torque_limit, experiment.torque_limit)
+
+    def step(y, k):
+        qn = y[:2] + noise[k]
+        qm = jnp.stack([quantize(qn[0], experiment.counts_arm), quantize(qn[1], experiment.counts_pendulum)])
+        return plant_sample_step(system, experiment, y, torque[k]), (y, qm)
+
+    _, (ys, qms) = jax.lax.scan(step, y0, jnp.arange(n))
+    return ys, qms

@@ -168,7 +168,81 @@ plt.tight_layout(); plt.show()""",
     ),
 ]
 
-NOTEBOOKS = {"01_reproduce_paper.ipynb": REPRODUCE, "03_tune_gains.ipynb": TUNE}
+IDENTIFY = [
+    (
+        "md",
+        """# Identifying the Dahl friction by gradient descent through the simulator
+
+1. A log from the **sampled-data twin**: the rig in open loop, driven by the excitation profile of
+   `idapbc excite` (presliding, slow reversals, sliding), with encoder quantisation and noise. The plant's
+   friction (σ0 = 2000, fc = 0.6, fv = 0.2) is not the paper's, and the fit starts from the paper's values.
+2. The **EMPS benchmark**'s measured log (a real prismatic drive): the joint model fitted against the
+   benchmark's published reference.
+
+The fit is multiple shooting: windows of the log, each simulated from its own estimated start state, with
+optax's L-BFGS and a Gauss–Newton polish; standard errors from the Gauss–Newton information.""",
+    ),
+    (
+        "code",
+        """import os
+import jax
+jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp
+import numpy as np
+import matplotlib.pyplot as plt
+import idapbc_jax as ij
+import identification as idn
+from identification._excite import excitation_profile
+
+FAST = bool(os.environ.get("IDAPBC_NOTEBOOK_FAST"))
+DURATION, ITERS, GN = (4.0, 3, 1) if FAST else (16.0, 30, 10)
+truth = ij.Dahl(sigma0=2000.0, fc=0.6, fv=0.2)
+exp = ij.Experiment(substeps=10, noise_arm=0.5 * 2 * np.pi / 655360, noise_pendulum=2e-4)
+t, u = excitation_profile(DURATION, exp.sample_period, truth.fc)
+_, qm = jax.jit(ij.rollout_open_loop)(ij.System(friction=truth), exp, jnp.zeros(5), jnp.asarray(u), jax.random.PRNGKey(0))
+import tempfile
+path = os.path.join(tempfile.mkdtemp(), "twin_log.csv")
+idn.save_log_csv(path, t, np.asarray(qm), u)   # what a data logger on the rig would write
+log = idn.load_log(path, "furuta")""",
+    ),
+    (
+        "code",
+        """res = idn.fit(log, "furuta", ("sigma0", "fc", "fv"),
+              settings=idn.FitSettings(window=1.0, substeps=5, max_iter=ITERS, gn_iter=GN), progress=lambda m: None)
+for k in res.names:
+    print(f"{k:>7}: {res.values[k]:.5g} ± {res.std[k]:.2g}   (truth {getattr(truth, k):.5g})")
+print("warnings:", res.warnings)""",
+    ),
+    (
+        "code",
+        """fig, ax = plt.subplots(1, 2, figsize=(12, 4))
+ax[0].plot(res.t.ravel(), res.q_meas[..., 0].ravel(), lw=0.8, label="measured q1")
+ax[0].plot(res.t.ravel(), res.q_sim[..., 0].ravel(), "--", lw=0.8, label="simulated")
+ax[0].set_xlabel("t [s]"); ax[0].legend()
+ax[1].plot(res.v_sim.ravel(), res.friction.ravel(), ".", ms=1)
+ax[1].set_xlabel("dq1 [rad/s]"); ax[1].set_ylabel("friction [N m]"); ax[1].set_xlim(-0.5, 0.5)
+for a in ax: a.grid(alpha=0.3)
+plt.tight_layout(); plt.show()""",
+    ),
+    ("md", "## The EMPS benchmark (real data)"),
+    (
+        "code",
+        """SHARED = os.environ.get("IDAPBC_SHARED", os.path.join("..", "..", "shared"))  # beside the checkout
+emps = idn.load_log(os.path.join(SHARED, "data", "emps", "DATA_EMPS.mat"), "joint")
+r = idn.fit(emps, "joint", ("inertia", "fc", "fv", "offset", "sigma0"),
+            settings=idn.FitSettings(window=1.0, substeps=1, max_iter=5 if FAST else 40, gn_iter=GN), progress=lambda m: None)
+ref = {"inertia": 95.1089, "fc": 20.3935, "fv": 203.5034, "offset": -3.1648}
+for k in r.names:
+    print(f"{k:>8}: {r.values[k]:.5g} ± {r.std[k]:.2g}" + (f"   (reference {ref[k]})" if k in ref else ""))
+print("warnings:", r.warnings)""",
+    ),
+]
+
+NOTEBOOKS = {
+    "01_reproduce_paper.ipynb": REPRODUCE,
+    "02_identify_dahl.ipynb": IDENTIFY,
+    "03_tune_gains.ipynb": TUNE,
+}
 
 
 def build(cells):
@@ -184,7 +258,7 @@ def main(argv):
         if not any(s in name for s in sel):
             continue
         nb = build(cells)
-        NotebookClient(nb, timeout=1800, kernel_name="python3", resources={"metadata": {"path": str(ROOT)}}).execute()
+        NotebookClient(nb, timeout=1800, kernel_name="python3", resources={"metadata": {"path": str(NB)}}).execute()
         nbformat.write(nb, NB / name)
         print("wrote", NB / name)
 

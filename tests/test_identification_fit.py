@@ -1,0 +1,137 @@
+"""Identification: recovery on the twin, an honest σ0 verdict, the EMPS benchmark, gradients."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import idapbc_jax as ij
+import identification as idn
+from idapbc_jax._cli import main
+from identification._excite import excitation_profile
+from identification._fit import FitSettings, _Problem
+
+TRUTH = ij.Dahl(sigma0=2000.0, fc=0.6, fv=0.2)  # not the paper's values: the fit starts from those
+
+
+def twin_log(tmp_path, counts_arm, duration, seed=0):
+    """Open-loop twin log driven by the excitation profile, with quantisation and noise."""
+    exp = ij.Experiment(counts_arm=counts_arm, substeps=10, noise_arm=0.5 * 2 * np.pi / counts_arm, noise_pendulum=2e-4)
+    t, u = excitation_profile(duration, exp.sample_period, TRUTH.fc)
+    _, qm = jax.jit(ij.rollout_open_loop)(
+        ij.System(friction=TRUTH), exp, jnp.zeros(5), jnp.asarray(u), jax.random.PRNGKey(seed)
+    )
+    path = tmp_path / f"twin_{counts_arm}.csv"
+    idn.save_log_csv(path, t, np.asarray(qm), u)
+    return path
+
+
+@pytest.mark.slow
+def test_recovers_dahl_parameters_from_the_twin(tmp_path):
+    log = idn.load_log(twin_log(tmp_path, 655360, 16.0), "furuta")
+    r = idn.fit(
+        log,
+        "furuta",
+        ("sigma0", "fc", "fv"),
+        settings=FitSettings(window=1.0, substeps=5, max_iter=30),
+        progress=lambda m: None,
+    )
+    truth = {"sigma0": 2000.0, "fc": 0.6, "fv": 0.2}
+    assert abs(r.values["fc"] / truth["fc"] - 1) < 0.05
+    assert abs(r.values["fv"] / truth["fv"] - 1) < 0.05
+    assert abs(r.values["sigma0"] / truth["sigma0"] - 1) < 0.25
+    for k in truth:
+        assert abs(r.values[k] - truth[k]) < 3 * r.std[k], (k, r.values[k], r.std[k])
+        assert r.identifiable[k]
+    assert not r.warnings
+
+
+@pytest.mark.slow
+def test_coarse_encoder_makes_sigma0_unidentifiable(tmp_path):
+    log = idn.load_log(twin_log(tmp_path, 4096, 8.0), "furuta")
+    r = idn.fit(
+        log,
+        "furuta",
+        ("sigma0", "fc", "fv"),
+        settings=FitSettings(window=1.0, substeps=5, max_iter=20, gn_iter=3),
+        progress=lambda m: None,
+    )
+    assert not r.identifiable["sigma0"]
+    assert any("sigma0" in w and "identifiable" in w for w in r.warnings)
+
+
+@pytest.mark.slow
+def test_emps_benchmark_against_published_reference(shared_dir, tmp_path):
+    rc = main(
+        [
+            "identify",
+            str(shared_dir / "data" / "emps" / "DATA_EMPS.mat"),
+            "--model",
+            "joint",
+            "--fit",
+            "inertia,fc,fv,offset,sigma0",
+            "--window",
+            "1.0",
+            "--max-iter",
+            "40",
+            "--out",
+            str(tmp_path),
+        ]
+    )
+    assert rc == 0
+    r = json.loads((tmp_path / "result.json").read_text())
+    p = {k: v["value"] for k, v in r["params"].items()}
+    # the benchmark's published IDIM-LS reference (SOURCE.md)
+    assert abs(p["inertia"] / 95.1089 - 1) < 0.10
+    assert abs(p["fc"] / 20.3935 - 1) < 0.10
+    assert abs(p["fv"] / 203.5034 - 1) < 0.10
+    assert abs(p["offset"] - (-3.1648)) < 1.0
+    assert r["r2"] > 0.999
+    assert len(r["correlation"]["matrix"]) == 5
+    for name in ("positions.png", "residuals.png", "friction_hysteresis.png", "loss_history.png"):
+        assert (tmp_path / name).stat().st_size > 1000
+
+
+def test_fit_loss_gradient_matches_central_differences():
+    t = np.arange(400) * 2.5e-3
+    u = 1.5 * np.sin(2 * np.pi * 1.0 * t)
+    # a smooth synthetic joint log (no quantisation): positions from the joint model itself
+    p_true = {"sigma0": 2000.0, "fc": 0.6, "fv": 0.2, "inertia": 0.03, "offset": 0.05}
+    x0 = jnp.array([0.0, 0.0, 0.0])
+    q, _ = idn.simulate_window("joint", {k: jnp.asarray(v) for k, v in p_true.items()}, x0, jnp.asarray(u), 2.5e-3, 4)
+    log = idn.Log(t=t, q=np.concatenate([[0.0], np.asarray(q)[:-1, 0]])[:, None], u=u, dt=2.5e-3, source="synthetic")
+    start = {"sigma0": 2500.0, "fc": 0.5, "fv": 0.25, "inertia": 0.035, "offset": 0.0}
+    prob = _Problem(
+        log, "joint", ("sigma0", "fc", "fv", "inertia", "offset"), start, FitSettings(window=0.25, substeps=4), ij.Rig()
+    )
+    th = prob.theta0()
+    g = np.asarray(jax.jit(jax.grad(prob.loss))(th))
+    f = jax.jit(prob.loss)
+    for i in range(th.size):
+        h = 1e-6 * max(1.0, abs(float(th[i])))
+        fd = (float(f(th.at[i].add(h))) - float(f(th.at[i].add(-h)))) / (2 * h)
+        assert g[i] == pytest.approx(fd, rel=1e-5, abs=1e-8 * np.abs(g).max()), i
+
+
+def test_identify_cli_errors(tmp_path, capsys):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,q,u\n0,0,0\n")
+    for argv, words in [
+        (["identify", str(bad), "--out", str(tmp_path / "o")], "at least"),
+        (["identify", str(tmp_path / "none.csv"), "--out", str(tmp_path / "o")], "no such file"),
+        (["identify", str(bad), "--fit", "sigma0,mass", "--out", str(tmp_path / "o")], "unknown parameter"),
+        (["identify", str(bad), "--set", "fc=abc", "--out", str(tmp_path / "o")], "not a number"),
+        (["excite", "--duration", "-1", "--out", str(tmp_path / "p.csv")], "positive"),
+    ]:
+        rc = main(argv)
+        err = capsys.readouterr().err
+        assert rc != 0 and words in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_excite_cli(tmp_path, capsys):
+    out = tmp_path / "profile.csv"
+    assert main(["excite", "--duration", "10", "--out", str(out)]) == 0
+    data = np.loadtxt(out, delimiter=",", skiprows=1)
+    assert data.shape == (4000, 2) and np.abs(data[:, 1]).max() <= 4.0

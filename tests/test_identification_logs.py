@@ -1,0 +1,79 @@
+"""Logs: formats, and one clear error per problem."""
+
+import numpy as np
+import pytest
+
+import identification as idn
+from identification._excite import excitation_profile
+
+
+def write(path, header, rows):
+    path.write_text(header + "\n" + "\n".join(",".join(str(v) for v in r) for r in rows) + "\n")
+    return path
+
+
+def good_rows(n=100, dt=0.001):
+    return [(i * dt, 0.001 * i, 0.5) for i in range(n)]
+
+
+def test_csv_npz_roundtrip(tmp_path):
+    t = np.arange(200) * 0.0025
+    q = np.stack([np.sin(t), np.cos(t)], axis=1)
+    u = np.sin(3 * t)
+    idn.save_log_csv(tmp_path / "f.csv", t, q, u)
+    log = idn.load_log(tmp_path / "f.csv", "furuta")
+    assert log.q.shape == (200, 2) and log.dt == pytest.approx(0.0025)
+    np.testing.assert_allclose(log.u, u, rtol=1e-10)
+    np.savez(tmp_path / "j.npz", t=t, q=q[:, 0], u=u)
+    log = idn.load_log(tmp_path / "j.npz", "joint")
+    assert log.q.shape == (200, 1)
+
+
+def test_emps_mat_detected(shared_dir):
+    log = idn.load_log(shared_dir / "data" / "emps" / "DATA_EMPS.mat", "joint")
+    assert log.q.shape[0] == 24841 and log.dt == pytest.approx(1e-3, rel=1e-4)
+    assert np.abs(log.u).max() > 100  # force = gtau * vir, in N
+
+
+@pytest.mark.parametrize(
+    "header, rows, words",
+    [
+        ("t,q", [(r[0], r[1]) for r in good_rows()], "missing the column 'u'"),
+        ("t,x,u", good_rows(), "position column"),
+        ("t,q,u", good_rows()[:10], "at least"),
+        ("t,q,u", good_rows()[:50] + [(0.048, 0.0, 0.5)] + good_rows()[51:], "do not increase"),
+        ("t,q,u", [(i * 0.001 * (1.5 if i > 60 else 1), 0.0, 0.0) for i in range(100)], "uneven"),
+        ("t,q,u", good_rows()[:40] + [(0.040, "nan", 0.5)] + good_rows()[41:], "NaN"),
+        ("t,q,u", good_rows()[:40] + [(0.040, "", 0.5)] + good_rows()[41:], "NaN"),
+        ("t,q,u", good_rows()[:40] + [(0.040, "abc", 0.5)] + good_rows()[41:], "not a number"),
+    ],
+)
+def test_bad_logs_name_file_and_problem(tmp_path, header, rows, words):
+    p = write(tmp_path / "bad.csv", header, rows)
+    with pytest.raises(idn.LogError) as e:
+        idn.load_log(p, "joint")
+    assert words in str(e.value) and "bad.csv" in str(e.value)
+
+
+def test_unknown_format_and_missing_file(tmp_path):
+    (tmp_path / "x.txt").write_text("hello")
+    with pytest.raises(idn.LogError, match="unknown log format"):
+        idn.load_log(tmp_path / "x.txt")
+    with pytest.raises(idn.LogError, match="no such file"):
+        idn.load_log(tmp_path / "nope.csv")
+
+
+def test_furuta_log_needs_q2(tmp_path):
+    p = write(tmp_path / "j.csv", "t,q1,u", good_rows())
+    with pytest.raises(idn.LogError, match="'q2'"):
+        idn.load_log(p, "furuta")
+
+
+def test_excitation_profile_within_limit_and_has_all_phases():
+    t, u = excitation_profile(20.0, 2.5e-3, 0.745, 4.0)
+    assert t.size == 8000 and np.abs(u).max() <= 4.0
+    first = np.abs(u[: int(0.25 * 8000)]).max()
+    assert first < 0.745  # presliding phase stays below breakaway
+    assert np.abs(u[-3000:]).max() > 2 * 0.745  # sliding phase
+    with pytest.raises(ValueError):
+        excitation_profile(-1.0)
