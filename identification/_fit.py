@@ -51,7 +51,7 @@ __all__ = ["FitSettings", "FitResult", "fit", "initial_guess", "position_resolut
 class FitSettings:
     window: float = 0.5
     substeps: int = 4
-    max_iter: int = 300
+    max_iter: int = 60
     rtol: float = 1e-10
     gtol: float = 1e-12
     max_rel_std: float = 0.3

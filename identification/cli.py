@@ -46,9 +46,9 @@ def _identify_args(p: argparse.ArgumentParser) -> None:
         "--fit", type=_names, default=("sigma0", "fc", "fv"), help="parameters to fit (default sigma0,fc,fv)"
     )
     p.add_argument("--set", type=_assignments, default={}, help="NAME=VALUE,...: fixed values or starting values")
-    p.add_argument("--window", type=positive_float, default=1.0, help="multiple-shooting window [s] (default 1)")
+    p.add_argument("--window", type=positive_float, default=0.5, help="multiple-shooting window [s] (default 0.5)")
     p.add_argument("--substeps", type=positive_int, default=None, help="integrator steps per sample")
-    p.add_argument("--max-iter", type=positive_int, default=100, help="L-BFGS iterations at most (default 100)")
+    p.add_argument("--max-iter", type=positive_int, default=60, help="L-BFGS iterations at most (default 60)")
     p.add_argument("--validate", default=None, help="a second log to validate on")
     p.add_argument("--out", required=True, help="output directory")
 

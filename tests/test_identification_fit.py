@@ -35,7 +35,7 @@ def test_recovers_dahl_parameters_from_the_twin(tmp_path):
         log,
         "furuta",
         ("sigma0", "fc", "fv"),
-        settings=FitSettings(window=1.0, substeps=5, max_iter=30),
+        settings=FitSettings(window=0.5, substeps=5, max_iter=30),
         progress=lambda m: None,
     )
     truth = {"sigma0": 2000.0, "fc": 0.6, "fv": 0.2}

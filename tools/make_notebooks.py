@@ -208,7 +208,7 @@ log = idn.load_log(path, "furuta")""",
     (
         "code",
         """res = idn.fit(log, "furuta", ("sigma0", "fc", "fv"),
-              settings=idn.FitSettings(window=1.0, substeps=5, max_iter=ITERS, gn_iter=GN), progress=lambda m: None)
+              settings=idn.FitSettings(window=0.5, substeps=5, max_iter=ITERS, gn_iter=GN), progress=lambda m: None)
 for k in res.names:
     print(f"{k:>7}: {res.values[k]:.5g} ± {res.std[k]:.2g}   (truth {getattr(truth, k):.5g})")
 print("warnings:", res.warnings)""",
