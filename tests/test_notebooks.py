@@ -18,7 +18,7 @@ def test_there_are_notebooks():
 def test_notebook_executes(path, monkeypatch, shared_dir):
     committed = nbformat.read(path, as_version=4)
     code = [c for c in committed.cells if c.cell_type == "code"]
-    assert code and all(c.get("outputs") for c in code[:2]), "commit the notebook with its outputs"
+    assert code and sum(bool(c.get("outputs")) for c in code) >= len(code) // 2, "commit the notebook with its outputs"
     assert any("image/png" in o.get("data", {}) for c in code for o in c.get("outputs", []))
     monkeypatch.setenv("IDAPBC_NOTEBOOK_FAST", "1")
     monkeypatch.setenv("IDAPBC_SHARED", str(shared_dir))

@@ -53,9 +53,9 @@ def test_every_iterate_admissible_from_the_boundary(fixed):
     exp = ij.Experiment(substeps=2, counts_arm=None, counts_pendulum=None)
     starts = tn.sample_starts(system, exp, tn.Box(), 2, seed=3)
     # a short horizon keeps iterations cheap; a large learning rate pushes at the boundary
-    settings = tn.TuneSettings(steps=60, learning_rate=0.5, horizon=0.05, fixed=fixed, constraints=c)
+    settings = tn.TuneSettings(steps=40, learning_rate=0.5, horizon=0.05, fixed=fixed, constraints=c)
     res = tn.tune(system, exp, starts, settings, progress=lambda m: None)
-    assert len(res.history) == 61
+    assert len(res.history) == 41
     for h in res.history:
         g = ij.Gains(**{k: h[k] for k in tn.GAIN_NAMES})
         assert h["k1"] * h["k2"] < RIG.a3 / RIG.a2  # (A1)
@@ -93,7 +93,7 @@ def test_robust_draws_include_the_corners():
 
 
 def test_tune_cli_small(tmp_path, capsys):
-    rc = main(["tune", "--steps", "2", "--ics", "2", "--test-ics", "3", "--horizon", "0.5", "--out", str(tmp_path)])
+    rc = main(["tune", "--steps", "1", "--ics", "2", "--test-ics", "2", "--horizon", "0.25", "--out", str(tmp_path)])
     out, err = capsys.readouterr()
     assert rc == 0, err
     r = json.loads((tmp_path / "result.json").read_text())

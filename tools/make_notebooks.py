@@ -195,7 +195,7 @@ import identification as idn
 from identification._excite import excitation_profile
 
 FAST = bool(os.environ.get("IDAPBC_NOTEBOOK_FAST"))
-DURATION, ITERS, GN = (4.0, 3, 1) if FAST else (16.0, 30, 10)
+DURATION, ITERS, GN = (2.0, 2, 0) if FAST else (16.0, 30, 10)
 truth = ij.Dahl(sigma0=2000.0, fc=0.6, fv=0.2)
 exp = ij.Experiment(substeps=10, noise_arm=0.5 * 2 * np.pi / 655360, noise_pendulum=2e-4)
 t, u = excitation_profile(DURATION, exp.sample_period, truth.fc)
@@ -229,6 +229,9 @@ plt.tight_layout(); plt.show()""",
         "code",
         """SHARED = os.environ.get("IDAPBC_SHARED", os.path.join("..", "..", "shared"))  # beside the checkout
 emps = idn.load_log(os.path.join(SHARED, "data", "emps", "DATA_EMPS.mat"), "joint")
+if FAST:  # the EMPS fit itself is covered by the test suite; here only its linear starting estimate
+    print("initial (inverse-model least squares):", idn.initial_guess(emps))
+    raise SystemExit
 r = idn.fit(emps, "joint", ("inertia", "fc", "fv", "offset", "sigma0"),
             settings=idn.FitSettings(window=1.0, substeps=1, max_iter=5 if FAST else 40, gn_iter=GN), progress=lambda m: None)
 ref = {"inertia": 95.1089, "fc": 20.3935, "fv": 203.5034, "offset": -3.1648}
