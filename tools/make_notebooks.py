@@ -231,13 +231,13 @@ plt.tight_layout(); plt.show()""",
 emps = idn.load_log(os.path.join(SHARED, "data", "emps", "DATA_EMPS.mat"), "joint")
 if FAST:  # the EMPS fit itself is covered by the test suite; here only its linear starting estimate
     print("initial (inverse-model least squares):", idn.initial_guess(emps))
-    raise SystemExit
-r = idn.fit(emps, "joint", ("inertia", "fc", "fv", "offset", "sigma0"),
-            settings=idn.FitSettings(window=1.0, substeps=1, max_iter=5 if FAST else 40, gn_iter=GN), progress=lambda m: None)
-ref = {"inertia": 95.1089, "fc": 20.3935, "fv": 203.5034, "offset": -3.1648}
-for k in r.names:
-    print(f"{k:>8}: {r.values[k]:.5g} ± {r.std[k]:.2g}" + (f"   (reference {ref[k]})" if k in ref else ""))
-print("warnings:", r.warnings)""",
+else:
+    r = idn.fit(emps, "joint", ("inertia", "fc", "fv", "offset", "sigma0"),
+                settings=idn.FitSettings(window=1.0, substeps=1, max_iter=5 if FAST else 40, gn_iter=GN), progress=lambda m: None)
+    ref = {"inertia": 95.1089, "fc": 20.3935, "fv": 203.5034, "offset": -3.1648}
+    for k in r.names:
+        print(f"{k:>8}: {r.values[k]:.5g} ± {r.std[k]:.2g}" + (f"   (reference {ref[k]})" if k in ref else ""))
+    print("warnings:", r.warnings)""",
     ),
 ]
 
