@@ -235,6 +235,8 @@ def _simulate_args(p: argparse.ArgumentParser) -> None:
 
 
 def _simulate(args) -> int:
+    import numpy as np
+
     from ._io import write_table_csv
     from ._simulate import TABLE_COLUMNS, simulate
 
@@ -252,11 +254,9 @@ def _simulate(args) -> int:
     table = simulate(
         system, experiment, args.x0, args.duration, mode=args.mode, key=noise_key(args), output_dt=args.output_dt
     )
-    finite = all(bool(abs(v).max() < float("inf")) and not (v != v).any() for v in table.values())
-    if not finite:
-        bad = next(
-            i for i in range(len(table["t"])) if not all(math.isfinite(float(table[k][i])) for k in TABLE_COLUMNS)
-        )
+    finite_rows = np.all(np.isfinite(np.column_stack([table[k] for k in TABLE_COLUMNS])), axis=1)
+    if not finite_rows.all():
+        bad = int(np.argmin(finite_rows))
         warn(
             f"the simulation diverged (non-finite state from t = {table['t'][bad]:.6g} s); rows from there are nan/inf"
         )

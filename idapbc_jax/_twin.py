@@ -80,6 +80,37 @@ def plant_sample_step(system: System, experiment: Experiment, y: Array, u: Array
     return y_new
 
 
+def _encoders(experiment: Experiment, key: Array | None, n: int, dtype):
+    """measure(q, k): the encoder readings of positions q at sample k (k < n).
+
+    Gaussian noise of the experiment's size when a PRNG key is given, then the encoders'
+    rounding, or with ``quantization="dither"`` one count of uniform noise instead.
+    """
+    dither = experiment.quantization == "dither"
+    if key is None:
+        if dither:
+            raise ValueError("Experiment(quantization='dither') needs a PRNG key")
+        noise = jnp.zeros((n, 2), dtype=dtype)
+    else:
+        k_noise, k_dither = jax.random.split(key)
+        std = jnp.stack([jnp.asarray(experiment.noise_arm), jnp.asarray(experiment.noise_pendulum)])
+        noise = jax.random.normal(k_noise, (n, 2), dtype=dtype) * std
+        if dither:
+            steps = jnp.asarray(
+                [0.0 if c is None else 2 * jnp.pi / c for c in (experiment.counts_arm, experiment.counts_pendulum)],
+                dtype=dtype,
+            )
+            noise = noise + jax.random.uniform(k_dither, (n, 2), dtype=dtype, minval=-0.5, maxval=0.5) * steps
+
+    def measure(q, k):
+        qn = q + noise[k]
+        if dither:
+            return qn
+        return jnp.stack([quantize(qn[0], experiment.counts_arm), quantize(qn[1], experiment.counts_pendulum)])
+
+    return measure
+
+
 def rollout_sampled(
     system: System,
     experiment: Experiment,
@@ -100,29 +131,7 @@ def rollout_sampled(
     """
     ts = experiment.sample_period
     rig, gains = system.rig, system.gains
-    dither = experiment.quantization == "dither"
-    if key is None:
-        if dither:
-            raise ValueError("Experiment(quantization='dither') needs a PRNG key")
-        noise = jnp.zeros((n_samples, 2), dtype=x0.dtype)
-    else:
-        k_noise, k_dither = jax.random.split(key)
-        std = jnp.stack([jnp.asarray(experiment.noise_arm), jnp.asarray(experiment.noise_pendulum)])
-        noise = jax.random.normal(k_noise, (n_samples, 2), dtype=x0.dtype) * std
-        if dither:
-            steps = jnp.asarray(
-                [0.0 if c is None else 2 * jnp.pi / c for c in (experiment.counts_arm, experiment.counts_pendulum)],
-                dtype=x0.dtype,
-            )
-            noise = (
-                noise + jax.random.uniform(k_dither, (n_samples, 2), dtype=x0.dtype, minval=-0.5, maxval=0.5) * steps
-            )
-
-    def measure(q, k):
-        qn = q + noise[k]
-        if dither:
-            return qn
-        return jnp.stack([quantize(qn[0], experiment.counts_arm), quantize(qn[1], experiment.counts_pendulum)])
+    measure = _encoders(experiment, key, n_samples, x0.dtype)
 
     alpha = jnp.exp(-experiment.velocity_cutoff * ts)
 
@@ -167,18 +176,12 @@ def rollout_open_loop(
     on the rig would record, with the experiment's quantisation and (with ``key``) noise.
     """
     n = torque.shape[0]
-    if key is None:
-        noise = jnp.zeros((n, 2), dtype=y0.dtype)
-    else:
-        std = jnp.stack([jnp.asarray(experiment.noise_arm), jnp.asarray(experiment.noise_pendulum)])
-        noise = jax.random.normal(key, (n, 2), dtype=y0.dtype) * std
+    measure = _encoders(experiment, key, n, y0.dtype)
     if experiment.saturate:
         torque = jnp.clip(torque, -experiment.torque_limit, experiment.torque_limit)
 
     def step(y, k):
-        qn = y[:2] + noise[k]
-        qm = jnp.stack([quantize(qn[0], experiment.counts_arm), quantize(qn[1], experiment.counts_pendulum)])
-        return plant_sample_step(system, experiment, y, torque[k]), (y, qm)
+        return plant_sample_step(system, experiment, y, torque[k]), (y, measure(y[:2], k))
 
     _, (ys, qms) = jax.lax.scan(step, y0, jnp.arange(n))
     return ys, qms

@@ -177,17 +177,17 @@ class _Problem:
     def split(self, theta):
         ng, nj = len(self.names), self.nj
         w = theta[ng:].reshape(self.nwin, nj + 1)
-        return self.params(theta), jnp.zeros((self.nwin, nj)), w[:, :nj] * self.v_scale, w[:, nj]
+        return self.params(theta), w[:, :nj] * self.v_scale, w[:, nj]
 
     def simulate(self, theta):
-        p, dq0, v0, zeta = self.split(theta)
+        p, v0, zeta = self.split(theta)
         z0 = p["fc"] / p["sigma0"] * zeta
 
         def one(q0, v, z, u):
             x0 = initial_state(self.model, p, q0, v, z, self.rig)
             return simulate_window(self.model, p, x0, u, self.log.dt, self.settings.substeps, self.rig)
 
-        return jax.vmap(one)(self.q0 + dq0, v0, z0, self.u)
+        return jax.vmap(one)(self.q0, v0, z0, self.u)
 
     def residuals(self, theta):
         q_sim, _ = self.simulate(theta)

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from idapbc_jax import Gains, Rig
-from idapbc_jax._furuta_design import _a2_rhs, epsilon
+from idapbc_jax._furuta_design import _a2_rhs, epsilon, k3_lower_bound
 
 __all__ = ["GainConstraints", "GainMap", "constraint_margins", "satisfies", "GAIN_NAMES"]
 
@@ -53,7 +53,7 @@ def _limits(rig: Rig, c: GainConstraints):
 def k3_bound(rig: Rig, gains: Gains, c: GainConstraints):
     """B: (A3) bound for δ, or (A2) at the requested half-width."""
     if c.halfwidth is None:
-        return _a2_rhs(rig, gains, epsilon(rig, gains) - c.delta)
+        return k3_lower_bound(rig, gains, c.delta)
     return _a2_rhs(rig, gains, c.halfwidth)
 
 
