@@ -14,7 +14,7 @@ from ._dahl import dahl_force, dahl_rate
 from ._furuta_design import energy_error, furuta_ida_pbc
 from ._observer import observer_rate
 from ._params import Dahl, Experiment, Rig, System
-from ._plant import hamiltonian, inertia_matrix, velocities
+from ._plant import momenta, velocities
 
 __all__ = [
     "friction_compensation",
@@ -49,14 +49,17 @@ def control_torque(system: System, experiment: Experiment, q: Array, p: Array, z
 def plant_rate(rig: Rig, friction: Dahl, y: Array, u: Array) -> Array:
     """Plant with Dahl friction (eq. 5), state y = (q1, q2, p1, p2, z), shape (5,).
 
-    q̇ = M⁻¹p, ṗ = −∇qH + G(u − f), ż = q̇1 − (σ0/fc)|q̇1|z, G = e1.
+    q̇ = M⁻¹p, ṗ = −∇qH + G(u − f), ż = q̇1 − (σ0/fc)|q̇1|z, G = e1, with
+    ∂H/∂q1 = 0 and ∂H/∂q2 = −½ q̇ᵀ(∂M/∂q2)q̇ + a4 sin q2 (∂M⁻¹/∂q2 = −M⁻¹(∂M/∂q2)M⁻¹),
+    written out elementwise; a test checks it against ``jax.grad`` of :func:`hamiltonian`.
     """
     q, p, z = y[:2], y[2:4], y[4]
     dq = velocities(rig, q, p)
-    grad_q = jax.grad(hamiltonian, argnums=1)(rig, q, p)
+    s, c = jnp.sin(q[1]), jnp.cos(q[1])
+    dm11, dm12 = 2.0 * rig.a2 * s * c, -rig.a3 * s
+    dh2 = -0.5 * (dm11 * dq[0] ** 2 + 2.0 * dm12 * dq[0] * dq[1]) + rig.a4 * s
     f = dahl_force(friction, z, dq[0])
-    dp = -grad_q + jnp.stack([u - f, 0.0 * f])
-    return jnp.concatenate([dq, dp, dahl_rate(friction, z, dq[0])[None]])
+    return jnp.stack([dq[0], dq[1], u - f, -dh2, dahl_rate(friction, z, dq[0])])
 
 
 def closed_loop_torque(system: System, experiment: Experiment, x: Array) -> Array:
@@ -79,5 +82,5 @@ def initial_state(rig: Rig, q1, q2, dq1=0.0, dq2=0.0, z=0.0, zhat=0.0) -> Array:
     """x0 = (q1, q2, p1, p2, z, ẑ) from angles [rad] and rates [rad/s]."""
     q = jnp.stack([jnp.asarray(q1, dtype=float), jnp.asarray(q2, dtype=float)])
     dq = jnp.stack([jnp.asarray(dq1, dtype=float), jnp.asarray(dq2, dtype=float)])
-    p = inertia_matrix(rig, q) @ dq
+    p = momenta(rig, q, dq)
     return jnp.concatenate([q, p, jnp.stack([jnp.asarray(z, dtype=float), jnp.asarray(zhat, dtype=float)])])

@@ -104,7 +104,8 @@ def _md_inv_p(rig: Rig, gains: Gains, q: Array, p: Array) -> Array:
 
 def desired_hamiltonian(rig: Rig, gains: Gains, qd1: Array, q: Array, p: Array) -> Array:
     """Hd(q, p) = ½ pᵀMd⁻¹p + Vd(q) (eq. 6)."""
-    return 0.5 * p @ _md_inv_p(rig, gains, q, p) + desired_potential(rig, gains, qd1, q)
+    w = _md_inv_p(rig, gains, q, p)
+    return 0.5 * (p[0] * w[0] + p[1] * w[1]) + desired_potential(rig, gains, qd1, q)
 
 
 def energy_error(rig: Rig, gains: Gains, q: Array, p: Array) -> Array:
@@ -150,7 +151,8 @@ def psi(rig: Rig, gains: Gains, q: Array) -> Array:
 
 def interconnection_j2(rig: Rig, gains: Gains, q: Array, p: Array) -> Array:
     """j2 = pᵀ Md⁻¹ ψ (eq. 35); J2 = [[0, j2], [−j2, 0]] (eq. 33)."""
-    return _md_inv_p(rig, gains, q, p) @ psi(rig, gains, q)
+    w, ps = _md_inv_p(rig, gains, q, p), psi(rig, gains, q)
+    return w[0] * ps[0] + w[1] * ps[1]
 
 
 def furuta_ida_pbc(rig: Rig, gains: Gains, qd1: Array, q: Array, p: Array) -> Array:

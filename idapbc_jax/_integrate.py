@@ -53,48 +53,73 @@ _SERIES_RADIUS = 0.5
 def phi_functions(z: Array) -> tuple[Array, Array, Array, Array, Array]:
     """(eᶻ, φ1(z), φ2(z), φ3(z), φ4(z)), φk(z) = Σ_j zʲ/(j+k)!, elementwise.
 
-    Near 0 (|z| < 0.5) by the Taylor series (16 terms), elsewhere by the
-    recurrences φ1 = (eᶻ − 1)/z, φ_{k+1} = (φk − 1/k!)/z. Differentiable
+    Near 0 (|z| < 0.5) φ4 by its Taylor series (16 terms, Horner) and the others by
+    the backward recurrence φk = 1/k! + z φ_{k+1} (stable there, |z| < 1); elsewhere by
+    the forward recurrence φ1 = (eᶻ − 1)/z, φ_{k+1} = (φk − 1/k!)/z. Differentiable
     everywhere (the two branches never see each other's singular inputs).
     """
     small = jnp.abs(z) < _SERIES_RADIUS
     zl = jnp.where(small, -1.0, z)
-    e_l = jnp.exp(zl)
-    p1_l = jnp.expm1(zl) / zl
+    em1 = jnp.expm1(zl)
+    p1_l = em1 / zl
     p2_l = (p1_l - 1.0) / zl
     p3_l = (p2_l - 0.5) / zl
     p4_l = (p3_l - 1.0 / 6.0) / zl
     zs = jnp.where(small, z, 0.0)
-    series = [jnp.zeros_like(zs) for _ in range(4)]
-    zpow = jnp.ones_like(zs)
-    for j in range(_SERIES_TERMS):
-        for k in range(4):
-            series[k] = series[k] + zpow / math.factorial(j + k + 1)
-        zpow = zpow * zs
-    e = jnp.where(small, jnp.exp(zs), e_l)
-    large = (p1_l, p2_l, p3_l, p4_l)
-    return (e,) + tuple(jnp.where(small, series[k], large[k]) for k in range(4))
+    p4_s = jnp.full_like(zs, 1.0 / math.factorial(_SERIES_TERMS + 3))
+    for j in range(_SERIES_TERMS - 2, -1, -1):
+        p4_s = p4_s * zs + 1.0 / math.factorial(j + 4)
+    p3_s = 1.0 / 6.0 + zs * p4_s
+    p2_s = 0.5 + zs * p3_s
+    p1_s = 1.0 + zs * p2_s
+    e_s = 1.0 + zs * p1_s
+    pick = lambda a, b: jnp.where(small, a, b)  # noqa: E731
+    return pick(e_s, em1 + 1.0), pick(p1_s, p1_l), pick(p2_s, p2_l), pick(p3_s, p3_l), pick(p4_s, p4_l)
+
+
+Coupling = tuple[tuple[int, int, Array], ...]
+"""Sparse coupling C of the linear part: entries (row, column, value); see :func:`etdrk4_step`."""
+
+
+def _couple(coupling, v: Array) -> Array:
+    """C v for a dense (n, n) C or a sparse :data:`Coupling` (written out elementwise)."""
+    if not isinstance(coupling, tuple):
+        return coupling @ v
+    rows = []
+    for i in range(v.shape[0]):
+        terms = [val * v[j] for (r, j, val) in coupling if r == i]
+        rows.append(sum(terms[1:], terms[0]) if terms else 0.0 * v[i])
+    return jnp.stack(rows)
 
 
 class _PhiOperators:
     """φk(hL) applied to vectors, for L = −diag(decay) + C.
 
-    C (n, n) couples stiff components j into non-stiff rows i (decay_i = 0),
-    e.g. the friction torque −σ0 z in ṗ1. For such an upper-triangular L the
-    matrix functions are exact in closed form: φk(hL)v = φk(x)⊙v +
-    hC(φ_{k+1}(x)⊙v) with x = −h·decay (divided differences, φk(x) = 1/k! +
-    xφ_{k+1}(x)); e^{hL}v = eˣ⊙v + hC(φ1(x)⊙v).
+    C couples stiff components j into non-stiff rows i (decay_i = 0), e.g. the
+    friction torque −σ0 z in ṗ1. For such an upper-triangular L the matrix
+    functions are exact in closed form: φk(hL)v = φk(x)⊙v + hC(φ_{k+1}(x)⊙v)
+    with x = −h·decay (divided differences, φk(x) = 1/k! + xφ_{k+1}(x));
+    e^{hL}v = eˣ⊙v + hC(φ1(x)⊙v).
     """
 
-    def __init__(self, decay: Array, coupling: Array | None, h: float):
+    def __init__(self, decay, coupling, h: float, n: int):
         self.h = h
         self.c = coupling
-        self.phi = phi_functions(-decay * h)
+        if isinstance(decay, tuple):  # sparse: ((index, rate), ...), the rest 0
+            stiff = dict(decay)
+            computed = {i: phi_functions(-lam * h) for i, lam in stiff.items()}
+            zero = 0.0 * next(iter(stiff.values()))
+            self.phi = tuple(
+                jnp.stack([computed[i][k] if i in stiff else zero + 1.0 / math.factorial(k) for i in range(n)])
+                for k in range(5)
+            )
+        else:
+            self.phi = phi_functions(-decay * h)
 
     def apply(self, k: int, v: Array) -> Array:
         out = self.phi[k] * v
         if self.c is not None:
-            out = out + self.h * (self.c @ (self.phi[k + 1] * v))
+            out = out + self.h * _couple(self.c, self.phi[k + 1] * v)
         return out
 
 
@@ -103,26 +128,41 @@ def etdrk4_step(
     x: Array,
     decay: Array,
     h: float,
-    coupling: Array | None = None,
+    coupling: Array | Coupling | None = None,
+    unroll: bool = False,
 ) -> Array:
     """One ETDRK4 step of ẋ = rate(x) with linear part L = −diag(decay) + coupling.
 
-    ``decay`` (n,) ≥ 0 is frozen over the step; ``coupling`` (n, n), optional,
-    may only have entries in rows whose decay is 0 (see :class:`_PhiOperators`).
+    ``decay`` (n,) ≥ 0 is frozen over the step, or sparse, ((index, rate), ...) with
+    the other components 0 (their φ-functions are constants, not computed); ``coupling``, optional, a dense (n, n)
+    matrix or a sparse :data:`Coupling` (faster when batched), may only have entries
+    in rows whose decay is 0 (see :class:`_PhiOperators`).
     With decay = 0 and no coupling this is classical RK4.
+
+    ``unroll=False`` runs the four stages in a ``lax.scan``: the vector field appears
+    once in the compiled graph, and reverse-mode gradients compile ~5x faster.
+    ``unroll=True`` writes the stages out: the same numbers (to rounding), about
+    twice as fast batched forward, for sweeps that need no gradient.
     """
-    lin_diag = -decay
-    full = _PhiOperators(decay, coupling, h)
-    half = _PhiOperators(decay, coupling, 0.5 * h)
+    n = x.shape[0]
+    if isinstance(decay, tuple):
+        stiff = dict(decay)
+        zero = 0.0 * x[0]
+        decay_vec = jnp.stack([stiff[i] if i in stiff else zero for i in range(n)])
+    else:
+        decay_vec = decay
+    full = _PhiOperators(decay, coupling, h, n)
+    half = _PhiOperators(decay, coupling, 0.5 * h, n)
 
     def nonlinear(v):
-        r = rate(v) - lin_diag * v
+        r = rate(v) + decay_vec * v
         if coupling is not None:
-            r = r - coupling @ v
+            r = r - _couple(coupling, v)
         return r
 
-    # The four stages run in a lax.scan so that the vector field appears once in
-    # the compiled graph (unrolled, the gradient of a step compiles ~5x slower).
+    if unroll:
+        return _etdrk4_unrolled(rate, x, decay, h, coupling)
+
     weights = jnp.array([[1.0, -3.0, 4.0], [0.0, 2.0, -4.0], [0.0, 2.0, -4.0], [0.0, -1.0, 4.0]], dtype=x.dtype)
     ex_half = half.apply(0, x)
 
@@ -144,23 +184,76 @@ def etdrk4_step(
     return full.apply(0, x) + h * incr
 
 
-def friction_coupling(system: System, n: int, observer_gain: Array | None = None) -> Array:
-    """C with C[p1, z] = −σ0 (and C[p1, ẑ] = observer_gain), shape (n, n)."""
-    sigma0 = jnp.asarray(system.friction.sigma0)
-    c = jnp.zeros((n, n), dtype=sigma0.dtype)
-    c = c.at[2, 4].set(-sigma0)
+def _etdrk4_unrolled(rate, x: Array, decay, h: float, coupling) -> Array:
+    """:func:`etdrk4_step` with the stages written out on the components as scalars.
+
+    Components without decay get the constant φk = 1/k! as Python numbers, so XLA
+    folds them away; batched, this runs about twice as fast as the vector form.
+    """
+    n = x.shape[0]
+    if isinstance(decay, tuple):
+        rates = dict(decay)
+    else:
+        rates = {i: decay[i] for i in range(n)}
+    entries = () if coupling is None else coupling
+    if not isinstance(entries, tuple):  # dense matrix: every entry
+        entries = tuple((i, j, coupling[i, j]) for i in range(n) for j in range(n))
+
+    def phis(hh):
+        table = {i: phi_functions(-lam * hh) for i, lam in rates.items()}
+        return [table[i] if i in table else tuple(1.0 / math.factorial(k) for k in range(5)) for i in range(n)]
+
+    ph_full, ph_half = phis(h), phis(0.5 * h)
+
+    def apply(ph, hh, k, v):
+        out = [ph[i][k] * v[i] for i in range(n)]
+        for i, j, val in entries:
+            out[i] = out[i] + hh * val * (ph[j][k + 1] * v[j])
+        return out
+
+    def nonlinear(v):
+        r = rate(jnp.stack(v))
+        out = [r[i] + rates[i] * v[i] if i in rates else r[i] for i in range(n)]
+        for i, j, val in entries:
+            out[i] = out[i] - val * v[j]
+        return out
+
+    xs = [x[i] for i in range(n)]
+    half = lambda k, v: apply(ph_half, 0.5 * h, k, v)  # noqa: E731
+    full = lambda k, v: apply(ph_full, h, k, v)  # noqa: E731
+    n0 = nonlinear(xs)
+    ex_half = half(0, xs)
+    a = [e + 0.5 * h * f for e, f in zip(ex_half, half(1, n0))]
+    na = nonlinear(a)
+    b = [e + 0.5 * h * f for e, f in zip(ex_half, half(1, na))]
+    nb = nonlinear(b)
+    c = [e + 0.5 * h * f for e, f in zip(half(0, a), half(1, [2.0 * u - v for u, v in zip(nb, n0)]))]
+    nc = nonlinear(c)
+    nab = [u + v for u, v in zip(na, nb)]
+    w2 = [-3.0 * u + 2.0 * v - w for u, v, w in zip(n0, nab, nc)]
+    w3 = [4.0 * u - 4.0 * v + 4.0 * w for u, v, w in zip(n0, nab, nc)]
+    terms = zip(full(0, xs), full(1, n0), full(2, w2), full(3, w3))
+    return jnp.stack([e + h * (t1 + t2 + t3) for e, t1, t2, t3 in terms])
+
+
+def friction_coupling(system: System, n: int, observer_gain: Array | None = None) -> Coupling:
+    """C with C[p1, z] = −σ0 (and C[p1, ẑ] = observer_gain), as a sparse :data:`Coupling`."""
+    entries = ((2, 4, -jnp.asarray(system.friction.sigma0)),)
     if observer_gain is not None:
-        c = c.at[2, 5].set(observer_gain)
-    return c
+        entries = entries + ((2, 5, observer_gain),)
+    return entries
 
 
-def closed_loop_step(system: System, experiment: Experiment, x: Array, h: float) -> Array:
-    """One step of the continuous-time closed loop, state shape (6,)."""
+def closed_loop_step(system: System, experiment: Experiment, x: Array, h: float, unroll: bool = False) -> Array:
+    """One step of the continuous-time closed loop, state shape (6,).
+
+    ``unroll``: the ETDRK4 stages written out (faster forward, see :func:`etdrk4_step`).
+    """
     dq1 = velocities(system.rig, x[:2], x[2:4])[0]
     lam = dahl_decay_rate(system.friction, dq1)
     lam_hat = dahl_decay_rate(system.controller_friction, dq1)
     zero = 0.0 * lam
-    decay = jnp.stack([zero, zero, zero, zero, lam, lam_hat])
+    decay = ((4, lam), (5, lam_hat))
     gain = None
     if experiment.compensation:
         # u_fric = ... + σ0 ẑ enters ṗ1 linearly unless the torque saturates
@@ -169,7 +262,7 @@ def closed_loop_step(system: System, experiment: Experiment, x: Array, h: float)
             u = closed_loop_torque(system, experiment.replace(saturate=False), x)
             gain = jnp.where(jnp.abs(u) < experiment.torque_limit, gain, zero)
     coupling = friction_coupling(system, 6, gain)
-    return etdrk4_step(lambda v: closed_loop_rate(system, experiment, v), x, decay, h, coupling)
+    return etdrk4_step(lambda v: closed_loop_rate(system, experiment, v), x, decay, h, coupling, unroll)
 
 
 class ContinuousRollout(NamedTuple):

@@ -53,14 +53,26 @@ def potential_energy(rig: Rig, q: Array) -> Array:
 
 def hamiltonian(rig: Rig, q: Array, p: Array) -> Array:
     """H(q, p) = ½ pᵀM⁻¹p + V(q) [J] (eq. 1)."""
-    return 0.5 * p @ inverse_inertia(rig, q) @ p + potential_energy(rig, q)
+    dq = velocities(rig, q, p)
+    return 0.5 * (p[0] * dq[0] + p[1] * dq[1]) + potential_energy(rig, q)
 
 
 def velocities(rig: Rig, q: Array, p: Array) -> Array:
-    """q̇ = M(q)⁻¹ p [rad/s] (eq. 4), shape (2,)."""
-    return inverse_inertia(rig, q) @ p
+    """q̇ = M(q)⁻¹ p [rad/s] (eq. 4), shape (2,).
+
+    Written out elementwise (no 2×2 matrix product): batched with vmap, tiny matrix
+    products become batched dots that XLA's CPU backend runs several times slower.
+    """
+    s, c = jnp.sin(q[1]), jnp.cos(q[1])
+    m11 = rig.a1 + rig.a2 * s**2
+    m12 = rig.a3 * c
+    det = m11 * rig.a2 - m12**2
+    return jnp.stack([rig.a2 * p[0] - m12 * p[1], -m12 * p[0] + m11 * p[1]]) / det
 
 
 def momenta(rig: Rig, q: Array, dq: Array) -> Array:
-    """p = M(q) q̇, shape (2,)."""
-    return inertia_matrix(rig, q) @ dq
+    """p = M(q) q̇, shape (2,) (elementwise, see :func:`velocities`)."""
+    s, c = jnp.sin(q[1]), jnp.cos(q[1])
+    m11 = rig.a1 + rig.a2 * s**2
+    m12 = rig.a3 * c
+    return jnp.stack([m11 * dq[0] + m12 * dq[1], m12 * dq[0] + rig.a2 * dq[1]])

@@ -28,7 +28,7 @@ from ._furuta_design import energy_error
 from ._integrate import etdrk4_step, friction_coupling
 from ._observer import observer_step_euler, observer_step_exact
 from ._params import Experiment, System
-from ._plant import inertia_matrix, velocities
+from ._plant import momenta, velocities
 
 __all__ = ["SampledRollout", "quantize", "rollout_sampled", "plant_sample_step", "rollout_open_loop"]
 
@@ -64,17 +64,18 @@ def quantize(angle: Array, counts: int | None) -> Array:
     return angle + jax.lax.stop_gradient(jnp.round(angle / step) * step - angle)
 
 
-def plant_sample_step(system: System, experiment: Experiment, y: Array, u: Array) -> Array:
-    """Plant state after one sample with the torque u held (``substeps`` ETDRK4 steps)."""
+def plant_sample_step(system: System, experiment: Experiment, y: Array, u: Array, unroll: bool = False) -> Array:
+    """Plant state after one sample with the torque u held (``substeps`` ETDRK4 steps).
+
+    ``unroll``: write the ETDRK4 stages out (faster forward, see :func:`etdrk4_step`).
+    """
     h = experiment.sample_period / experiment.substeps
     coupling = friction_coupling(system, 5)
 
     def sub(yy, _):
         dq1 = velocities(system.rig, yy[:2], yy[2:4])[0]
-        lam = dahl_decay_rate(system.friction, dq1)
-        zero = 0.0 * lam
-        decay = jnp.stack([zero, zero, zero, zero, lam])
-        return etdrk4_step(lambda v: plant_rate(system.rig, system.friction, v, u), yy, decay, h, coupling), None
+        decay = ((4, dahl_decay_rate(system.friction, dq1)),)
+        return etdrk4_step(lambda v: plant_rate(system.rig, system.friction, v, u), yy, decay, h, coupling, unroll), None
 
     y_new, _ = jax.lax.scan(sub, y, None, length=experiment.substeps)
     return y_new
@@ -111,6 +112,49 @@ def _encoders(experiment: Experiment, key: Array | None, n: int, dtype):
     return measure
 
 
+def sampled_loop_carry(x0: Array) -> tuple[Array, Array, Array, Array]:
+    """The twin's scan carry at t = 0 from x0 = (q1, q2, p1, p2, z, ẑ): (plant y, previous reading, velocity filter, ẑ)."""
+    return (x0[:5], x0[:2], jnp.zeros(2, dtype=x0.dtype), x0[5])
+
+
+def sampled_loop_step(system: System, experiment: Experiment, measure, unroll: bool = False):
+    """One sample of the twin as a ``lax.scan`` body: (carry, k) -> (carry, (x_k, u_k, q_meas_k, dq_est_k)).
+
+    Reads the encoders (``measure(q, k)``, see :func:`_encoders`), estimates the velocities,
+    computes the saturated torque and the observer update, and advances the plant by one sample.
+    Shared by :func:`rollout_sampled` and the domain-of-attraction sweep (which passes
+    ``unroll=True``, see :func:`plant_sample_step`).
+    """
+    ts = experiment.sample_period
+    rig, gains = system.rig, system.gains
+    alpha = jnp.exp(-experiment.velocity_cutoff * ts)
+
+    def step(carry, k):
+        y, q_prev, v_filt, zhat = carry
+        q_true, p_true = y[:2], y[2:4]
+        q_m = measure(q_true, k)
+        q_prev = jnp.where(k == 0, q_m, q_prev)
+        v_raw = (q_m - q_prev) / ts
+        if experiment.velocity_estimator == "backward":
+            v_est = v_raw
+        elif experiment.velocity_estimator == "filtered":
+            v_est = jnp.where(k == 0, v_raw, alpha * v_filt + (1.0 - alpha) * v_raw)
+        else:  # "exact"
+            v_est = velocities(rig, q_true, p_true)
+        p_est = momenta(rig, q_m, v_est)
+        u = control_torque(system, experiment, q_m, p_est, zhat)
+        w = energy_error(rig, gains, q_m, p_est)
+        if experiment.observer == "exact":
+            zhat_new = observer_step_exact(system.controller_friction, zhat, v_est[0], w, ts)
+        else:
+            zhat_new = observer_step_euler(system.controller_friction, zhat, v_est[0], w, ts)
+        y_new = plant_sample_step(system, experiment, y, u, unroll)
+        out = (jnp.concatenate([y, zhat[None]]), u, q_m, v_est)
+        return (y_new, q_m, v_est, zhat_new), out
+
+    return step
+
+
 def rollout_sampled(
     system: System,
     experiment: Experiment,
@@ -129,40 +173,12 @@ def rollout_sampled(
     gradients then store one carry per sample instead of every sub-step's
     intermediates, so memory stays bounded for long horizons.
     """
-    ts = experiment.sample_period
-    rig, gains = system.rig, system.gains
     measure = _encoders(experiment, key, n_samples, x0.dtype)
-
-    alpha = jnp.exp(-experiment.velocity_cutoff * ts)
-
-    def step(carry, k):
-        y, q_prev, v_filt, zhat = carry
-        q_true, p_true = y[:2], y[2:4]
-        q_m = measure(q_true, k)
-        q_prev = jnp.where(k == 0, q_m, q_prev)
-        v_raw = (q_m - q_prev) / ts
-        if experiment.velocity_estimator == "backward":
-            v_est = v_raw
-        elif experiment.velocity_estimator == "filtered":
-            v_est = jnp.where(k == 0, v_raw, alpha * v_filt + (1.0 - alpha) * v_raw)
-        else:  # "exact"
-            v_est = velocities(rig, q_true, p_true)
-        p_est = inertia_matrix(rig, q_m) @ v_est
-        u = control_torque(system, experiment, q_m, p_est, zhat)
-        w = energy_error(rig, gains, q_m, p_est)
-        if experiment.observer == "exact":
-            zhat_new = observer_step_exact(system.controller_friction, zhat, v_est[0], w, ts)
-        else:
-            zhat_new = observer_step_euler(system.controller_friction, zhat, v_est[0], w, ts)
-        y_new = plant_sample_step(system, experiment, y, u)
-        out = (jnp.concatenate([y, zhat[None]]), u, q_m, v_est)
-        return (y_new, q_m, v_est, zhat_new), out
-
+    step = sampled_loop_step(system, experiment, measure)
     if remat:
         step = jax.checkpoint(step)
-    carry0 = (x0[:5], x0[:2], jnp.zeros(2, dtype=x0.dtype), x0[5])
-    (y_f, _, _, zhat_f), (xs, us, qms, vs) = jax.lax.scan(step, carry0, jnp.arange(n_samples))
-    t = jnp.arange(n_samples, dtype=x0.dtype) * ts
+    (y_f, _, _, zhat_f), (xs, us, qms, vs) = jax.lax.scan(step, sampled_loop_carry(x0), jnp.arange(n_samples))
+    t = jnp.arange(n_samples, dtype=x0.dtype) * experiment.sample_period
     return SampledRollout(t=t, x=xs, u=us, q_meas=qms, dq_est=vs, x_final=jnp.concatenate([y_f, zhat_f[None]]))
 
 

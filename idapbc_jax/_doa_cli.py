@@ -1,0 +1,167 @@
+"""``idapbc doa``: the domain of attraction by massive rollouts, from the command line."""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+
+from ._cli import (
+    CliError,
+    add_experiment_options,
+    add_system_options,
+    build_experiment,
+    build_system,
+    finite_float,
+    out_dir,
+    positive_float,
+    positive_int,
+    progress,
+    register,
+)
+
+HELP = (
+    "domain of attraction: classify starts on a grid or at random as converged/failed, with settling times, "
+    "against the Lyapunov estimate L_V(c*)"
+)
+
+
+def _args(p) -> None:
+    src = p.add_mutually_exclusive_group()
+    src.add_argument(
+        "--grid",
+        nargs="+",
+        metavar="NAME=LO:HI:N",
+        help="grid over start components q1, q2 [deg], dq1, dq2 [rad/s], z [rad] "
+        "(default: q2=150:210:41 dq2=-3:3:31)",
+    )
+    src.add_argument("--samples", type=positive_int, help="this many random starts in the --box")
+    p.add_argument("--box", nargs="+", metavar="NAME=LO:HI", help="box of the random starts (same units as --grid)")
+    p.add_argument(
+        "--fixed", nargs="+", metavar="NAME=VALUE", default=[],
+        help="values of the components not varied (default: the equilibrium q1 = qd1, q2 = 180 deg, at rest, z = 0)",
+    )
+    p.add_argument("--duration", type=positive_float, default=10.0, help="simulated time per start [s] (default 10)")
+    p.add_argument("--mode", choices=("sampled", "continuous"), default="sampled", help="closed loop (default sampled)")
+    p.add_argument("--qd1", type=finite_float, default=-math.pi / 2, help="desired arm angle [rad] (default -pi/2)")
+    p.add_argument("--no-compensation", action="store_true", help="switch the friction compensation off")
+    p.add_argument("--float32", action="store_true", help="run the rollouts in float32 (faster; see README)")
+    p.add_argument("--angle-tol", type=positive_float, default=3.0, help="angle tolerance [deg] (default 3)")
+    p.add_argument("--velocity-tol", type=positive_float, default=0.5, help="rate tolerance [rad/s] (default 0.5)")
+    p.add_argument("--window", type=positive_float, default=1.0, help="final window that must stay inside [s] (1)")
+    p.add_argument("--chunk", type=positive_int, default=4096, help="starts per chunk (bounds memory; default 4096)")
+    p.add_argument(
+        "--devices", type=positive_int, default=None,
+        help="split the CPU into this many JAX devices (default: one per core); ignored on GPU",
+    )
+    g = p.add_argument_group("several machines (jax.distributed; run the same command on every host)")
+    g.add_argument("--coordinator", default=None, help="HOST:PORT of process 0")
+    g.add_argument("--num-processes", type=positive_int, default=None, help="number of processes")
+    g.add_argument("--process-id", type=int, default=None, help="this process's index, 0 .. N-1")
+    p.add_argument("--out", required=True, help="folder for result.npz, summary.json and the PNGs")
+    add_system_options(p)
+    add_experiment_options(p)
+
+
+def _ranges(entries, n_fields, what):
+    from ._doa_report import parse_range
+
+    out = {}
+    for e in entries:
+        try:
+            name, r = parse_range(e, n_fields, what)
+        except ValueError as err:
+            raise CliError(str(err)) from None
+        if name in out:
+            raise CliError(f"{what} names {name} twice")
+        out[name] = r
+    return out
+
+
+def _fixed(entries):
+    from ._doa import START_NAMES
+
+    out = {}
+    for e in entries:
+        name, _, value = e.partition("=")
+        if name not in START_NAMES or not value:
+            raise CliError(f"--fixed entries are NAME=VALUE with NAME in {', '.join(START_NAMES)}, got {e!r}")
+        try:
+            v = float(value)
+        except ValueError:
+            raise CliError(f"--fixed {e!r}: VALUE must be a number") from None
+        if not math.isfinite(v):
+            raise CliError(f"--fixed {e!r}: VALUE must be finite")
+        out[name] = math.radians(v) if name in ("q1", "q2") else v
+    return out
+
+
+def _start_jax(args) -> None:
+    import jax
+
+    dist = (args.coordinator, args.num_processes, args.process_id)
+    if any(v is not None for v in dist) and not all(v is not None for v in dist):
+        raise CliError("--coordinator, --num-processes and --process-id go together")
+    if args.process_id is not None and not 0 <= args.process_id < args.num_processes:
+        raise CliError(f"--process-id must lie in 0 .. {args.num_processes - 1}, got {args.process_id}")
+    n_cpu = args.devices or (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count())
+    if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+        jax.config.update("jax_num_cpu_devices", int(n_cpu))
+    if args.coordinator is not None:
+        jax.distributed.initialize(
+            coordinator_address=args.coordinator, num_processes=args.num_processes, process_id=args.process_id
+        )
+
+
+def _run(args) -> int:
+    import jax.numpy as jnp
+
+    from ._doa import Tolerance
+    from ._doa_report import domain_of_attraction
+
+    if args.samples is not None and not args.box:
+        raise CliError("--samples needs a --box NAME=LO:HI ...")
+    if args.box and args.samples is None:
+        raise CliError("--box goes with --samples N")
+    if args.noise_arm > 0 or args.noise_pendulum > 0:
+        raise CliError("doa sweeps are noise-free: drop --noise-arm/--noise-pendulum")
+    if args.duration <= args.window:
+        raise CliError(f"--duration {args.duration:g} s must exceed --window {args.window:g} s")
+    grid = _ranges(args.grid or ["q2=150:210:41", "dq2=-3:3:31"], 3, "--grid") if args.samples is None else None
+    box = _ranges(args.box, 2, "--box") if args.samples is not None else None
+    fixed = _fixed(args.fixed)
+    varied = set(grid or box)
+    both = varied & set(fixed)
+    if both:
+        raise CliError(f"{', '.join(sorted(both))} is both varied and --fixed")
+    out = out_dir(args.out)
+    _start_jax(args)
+    system = build_system(args)
+    experiment = build_experiment(args, compensation=not args.no_compensation)
+    tol = Tolerance(angle=math.radians(args.angle_tol), velocity=args.velocity_tol, window=args.window)
+    n = args.samples or math.prod(r[2] for r in grid.values())
+    progress(f"doa: {n} starts, {args.mode}, {args.duration:g} s each, {'float32' if args.float32 else 'float64'}")
+
+    def show(done, total, elapsed, eta):
+        progress(f"  {done}/{total} starts ({100 * done / total:.0f} %), {elapsed:.0f} s elapsed, ~{eta:.0f} s left")
+
+    result, summary = domain_of_attraction(
+        system, experiment, out, grid=grid, box=box, samples=args.samples, fixed=fixed, duration=args.duration,
+        tolerance=tol, mode=args.mode, dtype=jnp.float32 if args.float32 else None, chunk_size=args.chunk,
+        seed=args.seed, progress=show,
+    )
+    lo, hi = summary["lyapunov_q2_interval_deg"]
+    print(
+        f"converged {summary['converged']}/{summary['starts']} ({100 * summary['fraction_converged']:.1f} %), "
+        f"{summary['starts_per_second']:.1f} starts/s on {summary['devices']} device(s)"
+    )
+    print(
+        f"Lyapunov level c* = {summary['lyapunov_level']:.6g} J, q2 in ({lo:.2f}, {hi:.2f}) deg; "
+        f"{summary['converged_in_lyapunov_estimate']}/{summary['starts_in_lyapunov_estimate']} starts inside converged, "
+        f"{summary['converged_outside_lyapunov_estimate']} converged outside"
+    )
+    print(f"wrote {out}/result.npz, summary.json and PNGs", file=sys.stderr)
+    return 0
+
+
+register("doa", _args, _run, HELP)

@@ -1,0 +1,151 @@
+"""Figures of a domain-of-attraction sweep (matplotlib, Agg). No physics here:
+arrays in (the classification, a Lyapunov mask computed by the caller), PNG out."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+__all__ = ["AXIS_LABELS", "axis_values", "plot_doa_slice", "plot_doa_scatter", "plot_doa_line"]
+
+AXIS_LABELS = {"q1": "q1 [deg]", "q2": "q2 [deg]", "dq1": "dq1 [rad/s]", "dq2": "dq2 [rad/s]", "z": "z [rad]"}
+
+
+def axis_values(name: str, values: np.ndarray) -> np.ndarray:
+    """Values of a start component in plotting units (angles in degrees)."""
+    return np.degrees(values) if name in ("q1", "q2") else np.asarray(values)
+
+
+def _interval_lines(ax, names, interval, orientation_of, **kw):
+    if interval is None or "q2" not in names:
+        return
+    for v in interval:
+        if orientation_of["q2"] == "x":
+            ax.axvline(math.degrees(v), **kw)
+        else:
+            ax.axhline(math.degrees(v), **kw)
+        kw.pop("label", None)
+
+
+def _overlay(ax, names, xg, yg, lyap_mask, md_interval):
+    orient = {names[0]: "x", names[1]: "y"}
+    if lyap_mask is not None and np.any(lyap_mask):
+        ax.contour(xg, yg, lyap_mask.astype(float).T, levels=[0.5], colors="white", linewidths=1.8)
+        ax.contour(xg, yg, lyap_mask.astype(float).T, levels=[0.5], colors="black", linewidths=0.9, linestyles="--")
+        ax.plot([], [], "k--", lw=0.9, label="Lyapunov estimate L_V(c*)")
+    _interval_lines(ax, names, md_interval, orient, color="tab:red", lw=1.0, ls=":", label="Md > 0 interval")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="upper right", fontsize=8, framealpha=0.85)
+
+
+def plot_doa_slice(
+    path: str | Path,
+    names: tuple[str, str],
+    x: np.ndarray,
+    y: np.ndarray,
+    converged: np.ndarray,
+    settling_time: np.ndarray,
+    lyap_grid: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    md_interval: tuple[float, float] | None = None,
+    title: str = "",
+) -> None:
+    """Two heat maps of a 2-D grid slice: converged/failed and settling time [s].
+
+    x (nx,), y (ny,) in SI units; converged, settling_time (nx, ny). ``lyap_grid`` =
+    (xf, yf, mask) on a finer grid, mask (len(xf), len(yf)) True inside L_V(c*), drawn as
+    its boundary; ``md_interval`` [rad] drawn as lines on the q2 axis.
+    """
+    xp, yp = axis_values(names[0], x), axis_values(names[1], y)
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.8), sharey=True)
+    frac = float(np.mean(converged))
+    cmap = matplotlib.colors.ListedColormap(["#d9534f", "#5cb85c"])
+    im = axes[0].pcolormesh(xp, yp, converged.T.astype(float), cmap=cmap, vmin=0, vmax=1, shading="nearest")
+    cb = fig.colorbar(im, ax=axes[0], ticks=[0.25, 0.75])
+    cb.ax.set_yticklabels(["failed", "converged"])
+    axes[0].set_title(f"converged: {100 * frac:.1f} % of the slice")
+    st = np.where(converged, settling_time, np.nan)
+    im2 = axes[1].pcolormesh(xp, yp, st.T, cmap="viridis", shading="nearest")
+    fig.colorbar(im2, ax=axes[1], label="settling time [s]")
+    axes[1].set_title("settling time (blank: failed)")
+    for ax in axes:
+        if lyap_grid is not None:
+            xf, yf, mask = lyap_grid
+            _overlay(ax, names, axis_values(names[0], xf), axis_values(names[1], yf), mask, md_interval)
+        else:
+            _overlay(ax, names, None, None, None, md_interval)
+        ax.set_xlabel(AXIS_LABELS[names[0]])
+        ax.set_xlim(xp.min(), xp.max())
+        ax.set_ylim(yp.min(), yp.max())
+    axes[0].set_ylabel(AXIS_LABELS[names[1]])
+    fig.suptitle(title)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_doa_scatter(
+    path: str | Path,
+    names: tuple[str, str],
+    x: np.ndarray,
+    y: np.ndarray,
+    converged: np.ndarray,
+    settling_time: np.ndarray,
+    md_interval: tuple[float, float] | None = None,
+    title: str = "",
+) -> None:
+    """Random or 1-D starts projected on two components: converged/failed and settling time."""
+    xp, yp = axis_values(names[0], x), axis_values(names[1], y)
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.8), sharey=True)
+    axes[0].scatter(xp[~converged], yp[~converged], s=6, c="#d9534f", label="failed")
+    axes[0].scatter(xp[converged], yp[converged], s=6, c="#5cb85c", label="converged")
+    axes[0].set_title(f"converged: {100 * float(np.mean(converged)):.1f} % of {converged.size} starts")
+    sc = axes[1].scatter(xp[converged], yp[converged], s=6, c=settling_time[converged], cmap="viridis")
+    fig.colorbar(sc, ax=axes[1], label="settling time [s]")
+    axes[1].set_title("settling time of the converged starts")
+    for ax in axes:
+        _overlay(ax, names, None, None, None, md_interval)
+        ax.set_xlabel(AXIS_LABELS[names[0]])
+    axes[0].set_ylabel(AXIS_LABELS[names[1]])
+    fig.suptitle(title)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_doa_line(
+    path: str | Path,
+    name: str,
+    x: np.ndarray,
+    converged: np.ndarray,
+    settling_time: np.ndarray,
+    lyap_inside: np.ndarray | None = None,
+    md_interval: tuple[float, float] | None = None,
+    title: str = "",
+) -> None:
+    """A 1-D sweep: settling time against the varied component, failed starts marked."""
+    xp = axis_values(name, x)
+    fig, ax = plt.subplots(figsize=(8, 4))
+    ax.plot(xp[converged], settling_time[converged], ".", color="#5cb85c", label="converged")
+    ax.plot(xp[~converged], np.zeros(int(np.sum(~converged))), "x", color="#d9534f", label="failed")
+    if lyap_inside is not None and np.any(lyap_inside):
+        ax.axvspan(xp[lyap_inside].min(), xp[lyap_inside].max(), color="0.85", label="in L_V(c*)", zorder=0)
+    if name == "q2" and md_interval is not None:
+        for i, v in enumerate(md_interval):
+            ax.axvline(math.degrees(v), color="tab:red", ls=":", label="Md > 0 interval" if i == 0 else None)
+    ax.set_xlabel(AXIS_LABELS[name])
+    ax.set_ylabel("settling time [s]")
+    ax.set_title(title or f"converged: {100 * float(np.mean(converged)):.1f} %")
+    ax.legend(fontsize=8)
+    ax.grid(True, alpha=0.3)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,145 @@
+"""The Lyapunov estimate of the domain of attraction (eq. 18, the paper's L_V(c)).
+
+    L_V(c) = the connected component of {x : Hd_total(x) < c} that contains the
+             equilibrium x* = (qd1, π, 0, 0, z̃ = 0),
+    c*     = the largest c for which L_V(c) is bounded and lies where Md(q2) ≻ 0.
+
+Where Md ≻ 0, the kinetic term ½pᵀMd⁻¹p and the bristle term ½σ0z̃² are
+non-negative and vanish only at p = 0, z̃ = 0, so over that strip of q2
+
+    min over (q1, p, z̃) of Hd_total  =  m(q2)  =  min over q1 of Vd(q1, q2).
+
+For fixed q2, Hd_total is a convex quadratic in (q1, p, z̃) (Vd is quadratic in φ,
+which is affine in q1, kp > 0), so each q2-slice of the sublevel set is bounded
+and convex, and L_V(c) is {x : q2 ∈ I(c), Hd_total(x) < c} with I(c) the interval
+of {m(q2) < c} around π. L_V(c) stays inside the strip as long as c does not
+exceed the lowest pass of m between π and either end of the strip:
+
+    c* = min( max m over [π − θ*, π],  max m over [π, π + θ*] ),
+
+θ* the half-width of the Md ≻ 0 strip (:func:`admissible_q2_halfwidth`). Nothing
+here is in closed form: m(q2) is minimised over q1 by Newton's method on
+∂Vd/∂q1 (automatic differentiation), the passes are found on a dense grid that
+includes the strip's ends, and the ends of I(c*) by bisection.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from ._certificate import hd_total
+from ._furuta_design import admissible_q2_halfwidth, desired_potential
+from ._params import Experiment, System
+
+__all__ = [
+    "LyapunovEstimate",
+    "lyapunov_estimate",
+    "in_lyapunov_estimate",
+    "starts_in_lyapunov_estimate",
+    "min_potential_over_arm",
+]
+
+
+class LyapunovEstimate(NamedTuple):
+    """The paper's L_V(c*) for one parameter set.
+
+    level: c* [J] (Hd_total = 0 at the equilibrium); q2_interval: (lo, hi) [rad], the
+    q2-extent I(c*) of L_V(c*); md_interval: (lo, hi) [rad], where Md ≻ 0; limited_by:
+    "md_boundary" when the strip's end sets c*, "pass" when an inner pass of m does.
+    """
+
+    level: float
+    q2_interval: tuple[float, float]
+    md_interval: tuple[float, float]
+    limited_by: str
+
+
+def min_potential_over_arm(system: System, experiment: Experiment, q2: Array, newton_steps: int = 4) -> Array:
+    """m(q2) = min over q1 of Vd(q1, q2) [J], elementwise over q2 (any shape).
+
+    Newton's method on ∂Vd/∂q1 from q1 = qd1 (Vd is quadratic in q1, so it converges
+    in one step; the extra steps only polish rounding).
+    """
+    rig, gains, qd1 = system.rig, system.gains, experiment.qd1
+
+    def vd(q1, q2s):
+        return desired_potential(rig, gains, qd1, jnp.stack([q1, q2s]))
+
+    d1 = jax.grad(vd)
+    d2 = jax.grad(d1)
+
+    def one(q2s):
+        q1 = jnp.asarray(qd1, dtype=q2s.dtype) + 0.0 * q2s
+        for _ in range(newton_steps):
+            q1 = q1 - d1(q1, q2s) / d2(q1, q2s)
+        return vd(q1, q2s)
+
+    q2 = jnp.asarray(q2)
+    return jax.vmap(one)(q2.reshape(-1)).reshape(q2.shape)
+
+
+def lyapunov_estimate(system: System, experiment: Experiment, n_grid: int = 20001) -> LyapunovEstimate:
+    """c* and the q2-extent of L_V(c*), computed from the parameters (see the module docstring).
+
+    Raises ValueError if Md is not positive definite at the upright position (then no
+    sublevel set around the equilibrium is certified).
+    """
+    theta = admissible_q2_halfwidth(system.rig, system.gains)
+    if theta <= 0.0:
+        raise ValueError("Md is not positive definite at q2 = pi for these gains: no Lyapunov estimate")
+    m = jax.jit(lambda q: min_potential_over_arm(system, experiment, q))
+    left = np.linspace(np.pi - theta, np.pi, n_grid)
+    right = np.linspace(np.pi, np.pi + theta, n_grid)
+    m_left, m_right = np.asarray(m(jnp.asarray(left))), np.asarray(m(jnp.asarray(right)))
+    pass_left, pass_right = float(np.max(m_left)), float(np.max(m_right))
+    level = min(pass_left, pass_right)
+    at_ends = (float(m_left[0]), float(m_right[-1]))
+    limited_by = "md_boundary" if np.isclose(level, min(at_ends), rtol=1e-12, atol=0.0) else "pass"
+
+    def edge(grid, values, toward_pi):
+        # walk from π outwards to the first grid point where m >= level, then bisect
+        order = np.arange(len(grid))[::-1] if toward_pi else np.arange(len(grid))
+        idx = order[np.argmax(values[order] >= level)]
+        inner = idx + (1 if toward_pi else -1)
+        a, b = grid[inner], grid[idx]
+        for _ in range(60):
+            mid = 0.5 * (a + b)
+            if float(m(jnp.asarray([mid]))[0]) < level:
+                a = mid
+            else:
+                b = mid
+        return float(b)
+
+    lo = edge(left, m_left, toward_pi=True)
+    hi = edge(right, m_right, toward_pi=False)
+    return LyapunovEstimate(
+        level=level,
+        q2_interval=(lo, hi),
+        md_interval=(float(np.pi - theta), float(np.pi + theta)),
+        limited_by=limited_by,
+    )
+
+
+def in_lyapunov_estimate(system: System, experiment: Experiment, estimate: LyapunovEstimate, x: Array) -> Array:
+    """Whether x = (q1, q2, p1, p2, z, ẑ) lies in L_V(c*): Hd_total(x) < c* and q2 ∈ I(c*)."""
+    lo, hi = estimate.q2_interval
+    inside = (x[1] > lo) & (x[1] < hi)
+    return inside & (hd_total(system, experiment, x) < estimate.level)
+
+
+def starts_in_lyapunov_estimate(
+    system: System, experiment: Experiment, estimate: LyapunovEstimate, starts: Array
+) -> np.ndarray:
+    """For starts (N, 5) = (q1, q2, q̇1, q̇2, z) with ẑ = 0: which lie in L_V(c*), shape (N,) bool."""
+    from ._closed_loop import initial_state
+
+    def one(s):
+        x = initial_state(system.rig, s[0], s[1], s[2], s[3], s[4], 0.0)
+        return in_lyapunov_estimate(system, experiment, estimate, x)
+
+    return np.asarray(jax.jit(jax.vmap(one))(jnp.asarray(starts)))
