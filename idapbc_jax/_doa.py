@@ -41,10 +41,9 @@ import numpy as np
 from jax import Array
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from ._closed_loop import initial_state
 from ._integrate import closed_loop_step
 from ._params import Experiment, ParameterError, System
-from ._plant import velocities
+from ._plant import momenta, velocities
 from ._twin import _encoders, sampled_loop_carry, sampled_loop_step
 
 __all__ = [
@@ -207,7 +206,8 @@ def settling(
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
     ts = experiment.sample_period
     dtype = start.dtype
-    x0 = initial_state(system.rig, start[0], start[1], start[2], start[3], start[4], 0.0).astype(dtype)
+    # x0 = (q, M(q)q̇, z, ẑ = 0) in the start's dtype (initial_state would promote to float64)
+    x0 = jnp.concatenate([start[:2], momenta(system.rig, start[:2], start[2:4]), start[4:5], jnp.zeros(1, dtype)])
     tol_angle, tol_velocity, window = tolerance[0], tolerance[1], tolerance[2]
     limits = jnp.stack([tol_angle, tol_angle, tol_velocity, tol_velocity])
 

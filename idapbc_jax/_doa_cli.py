@@ -18,6 +18,7 @@ from ._cli import (
     positive_int,
     progress,
     register,
+    warn,
 )
 
 HELP = (
@@ -106,7 +107,11 @@ def _start_jax(args) -> None:
         raise CliError(f"--process-id must lie in 0 .. {args.num_processes - 1}, got {args.process_id}")
     n_cpu = args.devices or (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count())
     if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
-        jax.config.update("jax_num_cpu_devices", int(n_cpu))
+        try:
+            jax.config.update("jax_num_cpu_devices", int(n_cpu))
+        except RuntimeError:  # JAX already ran something in this process (e.g. called from Python)
+            if args.devices is not None:
+                warn(f"--devices {args.devices} ignored: JAX was already started with {jax.device_count()} device(s)")
     if args.coordinator is not None:
         jax.distributed.initialize(
             coordinator_address=args.coordinator, num_processes=args.num_processes, process_id=args.process_id

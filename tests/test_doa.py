@@ -1,0 +1,292 @@
+"""Domain of attraction: classification, the Lyapunov estimate, scale (chunks, shards, processes)."""
+
+import json
+import math
+import os
+import socket
+import subprocess
+import sys
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import idapbc_jax as ij
+from idapbc_jax._doa import Tolerance, grid_starts, random_starts, settling, sweep
+from idapbc_jax._lyapunov import lyapunov_estimate, min_potential_over_arm, starts_in_lyapunov_estimate
+
+from conftest import REPO
+
+SYSTEM = ij.System()
+EXP = ij.Experiment()
+TS = EXP.sample_period
+
+
+def _settle_reference(states, qd1, tol_angle, tol_vel, window, ts):
+    """The classification rule applied in numpy to a stored trajectory (states at t = ts, 2ts, ...)."""
+    q, p = states[:, :2], states[:, 2:4]
+    dq = np.asarray(jax.vmap(lambda a, b: ij.velocities(SYSTEM.rig, a, b))(jnp.asarray(q), jnp.asarray(p)))
+    e2 = np.remainder(q[:, 1], 2 * np.pi) - np.pi
+    inside = (np.abs(q[:, 0] - qd1) <= tol_angle) & (np.abs(e2) <= tol_angle)
+    inside &= (np.abs(dq[:, 0]) <= tol_vel) & (np.abs(dq[:, 1]) <= tol_vel)
+    outside = np.nonzero(~inside)[0]
+    last_out = 0.0 if outside.size == 0 else (outside[-1] + 1) * ts
+    n = states.shape[0]
+    return last_out <= n * ts - window, last_out
+
+
+def test_classification_matches_the_stored_trajectory():
+    """Converged flag and settling time equal the rule applied to rollout_sampled's trajectory.
+
+    Ideal encoders: the sweep's unrolled ETDRK4 and the rollout's scanned one agree to rounding,
+    and rounding differences must not be amplified by an encoder count flipping."""
+    exp = EXP.replace(counts_arm=None, counts_pendulum=None)
+    starts = np.array(
+        [
+            [EXP.qd1, math.radians(170), 0.0, 0.0, 0.0],  # recovers
+            [EXP.qd1 + 0.3, math.radians(186), 0.5, -1.0, 1e-4],  # recovers
+            [EXP.qd1, math.radians(150), 0.0, 0.0, 0.0],  # falls
+            [EXP.qd1, math.radians(180), 0.0, 2.9, 0.0],  # near the edge
+        ]
+    )
+    n, tol = 1600, Tolerance(angle=math.radians(3), velocity=0.5, window=0.5)
+    res = sweep(SYSTEM, exp, starts, n * TS, tol)
+    for i, s in enumerate(starts):
+        x0 = ij.initial_state(SYSTEM.rig, *s, 0.0)
+        roll = ij.rollout_sampled(SYSTEM, exp, x0, n)
+        states = np.concatenate([np.asarray(roll.x[1:]), np.asarray(roll.x_final)[None]])
+        conv, last_out = _settle_reference(states, EXP.qd1, tol.angle, tol.velocity, tol.window, TS)
+        assert res.converged[i] == conv, i
+        if conv:
+            assert abs(res.settling_time[i] - last_out) <= TS + 1e-12, (i, res.settling_time[i], last_out)
+        else:
+            assert np.isnan(res.settling_time[i])
+    assert list(res.converged[:3]) == [True, True, False]
+
+
+def test_continuous_mode_matches_rollout_continuous():
+    s = np.array([EXP.qd1 + 0.2, math.radians(172), 0.0, 0.5, 0.0])
+    n_checks = 1600
+    exp = EXP.replace(saturate=False)
+    conv, settle, finite, err = jax.jit(
+        lambda a: settling(SYSTEM, exp, a, n_checks, jnp.array([0.05, 0.5, 0.5]), "continuous")
+    )(jnp.asarray(s))
+    x0 = ij.initial_state(SYSTEM.rig, *s, 0.0)
+    roll = ij.rollout_continuous(SYSTEM, exp, x0, n_checks * 5, output_dt=TS / 5, steps_per_output=5)
+    states = np.asarray(roll.x[5::5])
+    ref_conv, ref_last = _settle_reference(states, EXP.qd1, 0.05, 0.5, 0.5, TS)
+    assert bool(conv) and ref_conv and bool(finite)
+    assert abs(float(settle) - ref_last) <= TS + 1e-12
+    np.testing.assert_allclose(float(err[0]), states[-1, 0] - EXP.qd1, atol=1e-9)
+
+
+def test_diverging_rollouts_are_failed_not_errors():
+    exp = EXP.replace(saturate=False)
+    starts = np.array([[EXP.qd1, math.pi, 1e7, -1e7, 0.0], [EXP.qd1, math.radians(178), 0.0, 0.0, 0.0]])
+    res = sweep(SYSTEM, exp, starts, 1.5, Tolerance(window=0.2), mode="continuous")
+    assert not res.finite[0] and not res.converged[0] and np.isnan(res.settling_time[0])
+    assert res.finite[1] and res.converged[1]
+
+
+def test_start_generation_and_bad_input():
+    g = grid_starts(EXP, {"q2": (3.0, 3.2, 3), "dq2": (-1.0, 1.0, 2)}, fixed={"q1": 0.0})
+    assert g.shape == (6, 5)
+    np.testing.assert_array_equal(g[:, 0], 0.0)
+    np.testing.assert_allclose(g[:, 1], [3.0, 3.0, 3.1, 3.1, 3.2, 3.2])
+    np.testing.assert_allclose(g[:, 3], [-1, 1, -1, 1, -1, 1])
+    np.testing.assert_array_equal(g[:, 4], 0.0)
+    r = random_starts(EXP, {"z": (-1e-4, 1e-4)}, 100, seed=3)
+    assert np.all(np.abs(r[:, 4]) <= 1e-4) and np.all(r[:, 1] == math.pi) and np.all(r[:, 0] == EXP.qd1)
+    np.testing.assert_array_equal(r, random_starts(EXP, {"z": (-1e-4, 1e-4)}, 100, seed=3))
+    with pytest.raises(ValueError, match="unknown start component 'p1'"):
+        grid_starts(EXP, {"p1": (0, 1, 2)})
+    with pytest.raises(ValueError, match="lo <= hi"):
+        random_starts(EXP, {"q2": (3.2, 3.0)}, 10)
+    with pytest.raises(ValueError, match="not finite"):
+        sweep(SYSTEM, EXP, np.array([[0.0, np.nan, 0, 0, 0]]), 2.0)
+    with pytest.raises(ValueError, match="must exceed the final window"):
+        sweep(SYSTEM, EXP, g, 0.5, Tolerance(window=1.0))
+    with pytest.raises(ij.ParameterError, match="Tolerance.angle"):
+        Tolerance(angle=-1.0)
+
+
+def test_same_shapes_do_not_recompile():
+    starts = grid_starts(EXP, {"q2": (3.0, 3.3, 4)})
+    sweep(SYSTEM, EXP, starts, 0.1, Tolerance(window=0.05), chunk_size=2)
+    from idapbc_jax import _doa
+
+    before = _doa._settling_batch._cache_size()
+    res = sweep(SYSTEM, EXP, starts + 0.01, 0.1, Tolerance(angle=0.1, window=0.05), chunk_size=2)
+    assert _doa._settling_batch._cache_size() == before
+    assert res.converged.shape == (4,)
+
+
+# ---------------------------------------------------------------------------
+# the Lyapunov estimate
+
+
+def test_lyapunov_level_against_the_closed_form():
+    """For this Vd, min over q1 of Vd is (a4/k1)(1 + cos q2), increasing away from π, so
+    c* = (a4/k1)(1 − cos θ*) with θ* the half-width of the Md ≻ 0 strip."""
+    est = lyapunov_estimate(SYSTEM, EXP)
+    theta = ij.admissible_q2_halfwidth(SYSTEM.rig, SYSTEM.gains)
+    a4, k1 = SYSTEM.rig.a4, SYSTEM.gains.k1
+    assert est.level == pytest.approx(a4 / k1 * (1 - math.cos(theta)), rel=1e-12)
+    assert est.limited_by == "md_boundary"
+    np.testing.assert_allclose(est.q2_interval, (math.pi - theta, math.pi + theta), atol=1e-9)
+    q2 = jnp.linspace(2.5, 3.8, 7)
+    np.testing.assert_allclose(min_potential_over_arm(SYSTEM, EXP, q2), a4 / k1 * (1 + np.cos(q2)), atol=1e-14)
+    # with other gains the strip moves and c* with it, still from the parameters
+    other = SYSTEM.replace(gains=ij.Gains(k1=0.6, k2=0.6, k3=0.3, kp=0.3, kv=10.0))
+    est2 = lyapunov_estimate(other, EXP)
+    theta2 = ij.admissible_q2_halfwidth(other.rig, other.gains)
+    assert theta2 != pytest.approx(theta)
+    assert est2.level == pytest.approx(a4 / 0.6 * (1 - math.cos(theta2)), rel=1e-12)
+
+
+def test_lyapunov_set_is_bounded_inside_md_and_maximal():
+    est = lyapunov_estimate(SYSTEM, EXP)
+    lo, hi = est.md_interval
+    box = {"q1": (EXP.qd1 - 3, EXP.qd1 + 3), "q2": (2.4, 3.9), "dq1": (-6, 6), "dq2": (-8, 8), "z": (-3e-4, 3e-4)}
+    cand = random_starts(EXP, box, 40000, seed=5)
+    inside = starts_in_lyapunov_estimate(SYSTEM, EXP, est, cand)
+    assert 100 < inside.sum() < len(cand)
+    assert np.all((cand[inside, 1] > lo) & (cand[inside, 1] < hi))
+    x = jax.vmap(lambda s: ij.initial_state(SYSTEM.rig, *s, 0.0))(jnp.asarray(cand[inside]))
+    md = jax.vmap(lambda v: ij.desired_inertia(SYSTEM.rig, SYSTEM.gains, v[:2]))(x)
+    assert np.all(np.linalg.eigvalsh(np.asarray(md)) > 0)
+    # any larger level reaches past the strip: at rest with φ = 0 just outside it, Hd_total < c*(1 + 1e-3)
+    q2 = hi + 1e-4
+    r4 = float(ij.design_constants(SYSTEM.rig, SYSTEM.gains).r4)
+    q1 = EXP.qd1 - SYSTEM.rig.a3 / r4 * math.atan(SYSTEM.rig.a2 * math.sin(q2) / r4)
+    hd = ij.hd_total(SYSTEM, EXP, jnp.array([q1, q2, 0.0, 0.0, 0.0, 0.0]))
+    assert est.level < float(hd) < est.level * (1 + 1e-3)
+
+
+def test_every_start_inside_the_lyapunov_estimate_converges_in_continuous_time():
+    """Random starts in L_V(c*), half of them near its boundary (Hd_total > 0.8 c*): continuous
+    time, exact compensation, no saturation, 10 s: all converge."""
+    exp = EXP.replace(saturate=False)
+    est = lyapunov_estimate(SYSTEM, exp)
+    box = {"q1": (exp.qd1 - 1.5, exp.qd1 + 1.5), "q2": est.q2_interval, "dq1": (-3, 3), "dq2": (-4, 4),
+           "z": (-2.7e-4, 2.7e-4)}
+    cand = random_starts(exp, box, 30000, seed=11)
+    inside = starts_in_lyapunov_estimate(SYSTEM, exp, est, cand)
+    x = jax.vmap(lambda s: ij.initial_state(SYSTEM.rig, *s, 0.0))(jnp.asarray(cand))
+    hd = np.asarray(jax.vmap(lambda v: ij.hd_total(SYSTEM, exp, v))(x))
+    near = cand[inside & (hd > 0.8 * est.level)][:24]
+    deep = cand[inside & (hd <= 0.8 * est.level)][:24]
+    assert len(near) == 24 and len(deep) == 24
+    starts = np.concatenate([near, deep])
+    res = sweep(SYSTEM, exp, starts, 10.0, Tolerance(angle=math.radians(1), velocity=0.1, window=1.0),
+                mode="continuous")
+    assert res.finite.all()
+    assert res.converged.all(), starts[~res.converged]
+
+
+# ---------------------------------------------------------------------------
+# scale: shards, processes, memory, float32
+
+_SCRIPT = textwrap.dedent(
+    """
+    import json, sys
+    import jax
+    jax.config.update("jax_enable_x64", True)
+    import numpy as np
+    import idapbc_jax as ij
+    from idapbc_jax._doa import Tolerance, grid_starts, sweep
+    args = json.loads(sys.argv[1])
+    if args.get("coordinator"):
+        jax.distributed.initialize(args["coordinator"], args["nproc"], args["pid"])
+    exp = ij.Experiment()
+    starts = grid_starts(exp, {"q2": (2.6, 3.6, 5), "dq2": (-2.0, 2.0, 3)})
+    res = sweep(ij.System(), exp, starts, 0.6, Tolerance(angle=0.2, velocity=2.0, window=0.1), chunk_size=4)
+    if jax.process_index() == 0:
+        np.savez(args["out"], converged=res.converged, settling_time=res.settling_time, final_error=res.final_error,
+                 devices=jax.device_count(), processes=jax.process_count())
+    """
+)
+
+
+def _reference_small_sweep():
+    starts = grid_starts(EXP, {"q2": (2.6, 3.6, 5), "dq2": (-2.0, 2.0, 3)})
+    return sweep(SYSTEM, EXP, starts, 0.6, Tolerance(angle=0.2, velocity=2.0, window=0.1), chunk_size=4)
+
+
+def _run_script(args, env_extra=None):
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env.update(env_extra or {})
+    return subprocess.Popen(
+        [sys.executable, "-c", _SCRIPT, json.dumps(args)], cwd=REPO, env=env,
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+
+
+def _check_same(got, ref):
+    np.testing.assert_array_equal(got["converged"], ref.converged)
+    np.testing.assert_allclose(got["settling_time"], ref.settling_time, atol=TS + 1e-12, equal_nan=True)
+    np.testing.assert_allclose(got["final_error"], ref.final_error, atol=1e-9)
+
+
+def test_sweep_sharded_over_four_host_devices(tmp_path):
+    out = tmp_path / "sharded.npz"
+    proc = _run_script({"out": str(out)}, {"XLA_FLAGS": "--xla_force_host_platform_device_count=4"})
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err[-2000:]
+    got = np.load(out)
+    assert int(got["devices"]) == 4
+    _check_same(got, _reference_small_sweep())
+
+
+def test_two_processes_give_the_result_of_one(tmp_path):
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    out = tmp_path / "dist.npz"
+    procs = [
+        _run_script({"out": str(out), "coordinator": f"127.0.0.1:{port}", "nproc": 2, "pid": pid}) for pid in (0, 1)
+    ]
+    for p in procs:
+        _, err = p.communicate(timeout=300)
+        assert p.returncode == 0, err[-2000:]
+    got = np.load(out)
+    assert int(got["processes"]) == 2 and int(got["devices"]) == 2
+    _check_same(got, _reference_small_sweep())
+
+
+def test_a_million_starts_run_in_bounded_memory():
+    """10⁶ starts stay under 4 GB of resident memory. Two samples of one plant step each, so
+    that it is quick: memory does not grow with the duration or the sub-steps, since the scan
+    keeps only a trajectory-free carry per start."""
+    code = textwrap.dedent(
+        """
+        import resource, jax
+        jax.config.update("jax_enable_x64", True)
+        import idapbc_jax as ij
+        from idapbc_jax._doa import Tolerance, random_starts, sweep
+        exp = ij.Experiment(substeps=1)
+        starts = random_starts(exp, {"q2": (2.8, 3.5), "dq2": (-1, 1)}, 1_000_000)
+        res = sweep(ij.System(), exp, starts, 2 * exp.sample_period, Tolerance(window=exp.sample_period))
+        assert res.converged.shape == (1_000_000,) and res.finite.all()
+        print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+        """
+    )
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    rss_gb = int(proc.stdout.strip().splitlines()[-1]) / 1024**2  # ru_maxrss is in KiB on Linux
+    assert rss_gb < 4.0, rss_gb
+
+
+def test_float32_classification_agrees_with_float64():
+    starts = random_starts(EXP, {"q2": (2.7, 3.6), "dq2": (-3, 3)}, 96, seed=2)
+    tol = Tolerance(window=0.5)
+    r64 = sweep(SYSTEM, EXP, starts, 4.0, tol)
+    r32 = sweep(SYSTEM, EXP, starts, 4.0, tol, dtype=jnp.float32)
+    assert r32.final_error.dtype == np.float64  # stored as float64, computed in float32
+    agree = np.mean(r32.converged == r64.converged)
+    assert agree >= 0.9, agree
+    both = r32.converged & r64.converged
+    assert np.median(np.abs(r32.settling_time[both] - r64.settling_time[both])) <= 0.2
