@@ -179,7 +179,9 @@ def _control(P, q1, q2, p1, p2, zhat):
     w1 = (d3 * p1 - d2 * p2) / det_d
     w2 = (-d2 * p1 + d1 * p2) / det_d
     psi1 = -s * (a2 * g1 * g1 * c - a3 * g1 * g2)
-    psi2 = -s * (2 * a2 * g1 * g3 * c - a3 * g1 * g4 - a3 * g2 * g3) + k1 * r3 * s * (dlt + 2 * a2 * c * c) / (dlt * dlt)
+    psi2 = -s * (2 * a2 * g1 * g3 * c - a3 * g1 * g4 - a3 * g2 * g3) + k1 * r3 * s * (dlt + 2 * a2 * c * c) / (
+        dlt * dlt
+    )
     j2 = w1 * psi1 + w2 * psi2
     u_es = -(g1 * grad1_vd + g2 * grad2_hd) + j2 * (-d2 * p1 + d1 * p2) / det_d
     u_di = -kv * w1

@@ -52,6 +52,7 @@ from ._integrate import DEFAULT_OUTPUT_DT as DEFAULT_OUTPUT_DT
 from ._integrate import ContinuousRollout as ContinuousRollout
 from ._integrate import closed_loop_step as closed_loop_step
 from ._integrate import etdrk4_step as etdrk4_step
+from ._integrate import phi_doubling as phi_doubling
 from ._integrate import phi_functions as phi_functions
 from ._integrate import rollout_continuous as rollout_continuous
 from ._observer import observer_rate as observer_rate
@@ -70,6 +71,7 @@ from ._plant import inverse_inertia as inverse_inertia
 from ._plant import momenta as momenta
 from ._plant import potential_energy as potential_energy
 from ._plant import velocities as velocities
+from ._plant import velocity_components as velocity_components
 from ._simulate import TABLE_COLUMNS as TABLE_COLUMNS
 from ._simulate import simulate as simulate
 from ._simulate import trajectory_columns as trajectory_columns

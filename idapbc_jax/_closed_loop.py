@@ -14,7 +14,7 @@ from ._dahl import dahl_force, dahl_rate
 from ._furuta_design import energy_error, furuta_ida_pbc
 from ._observer import observer_rate
 from ._params import Dahl, Experiment, Rig, System
-from ._plant import momenta, velocities
+from ._plant import momenta, velocities, velocity_components
 
 __all__ = [
     "friction_compensation",
@@ -53,13 +53,13 @@ def plant_rate(rig: Rig, friction: Dahl, y: Array, u: Array) -> Array:
     ∂H/∂q1 = 0 and ∂H/∂q2 = −½ q̇ᵀ(∂M/∂q2)q̇ + a4 sin q2 (∂M⁻¹/∂q2 = −M⁻¹(∂M/∂q2)M⁻¹),
     written out elementwise; a test checks it against ``jax.grad`` of :func:`hamiltonian`.
     """
-    q, p, z = y[:2], y[2:4], y[4]
-    dq = velocities(rig, q, p)
-    s, c = jnp.sin(q[1]), jnp.cos(q[1])
+    q2, z = y[1], y[4]
+    dq1, dq2 = velocity_components(rig, q2, y[2], y[3])
+    s, c = jnp.sin(q2), jnp.cos(q2)
     dm11, dm12 = 2.0 * rig.a2 * s * c, -rig.a3 * s
-    dh2 = -0.5 * (dm11 * dq[0] ** 2 + 2.0 * dm12 * dq[0] * dq[1]) + rig.a4 * s
-    f = dahl_force(friction, z, dq[0])
-    return jnp.stack([dq[0], dq[1], u - f, -dh2, dahl_rate(friction, z, dq[0])])
+    dh2 = -0.5 * (dm11 * dq1**2 + 2.0 * dm12 * dq1 * dq2) + rig.a4 * s
+    f = dahl_force(friction, z, dq1)
+    return jnp.stack([dq1, dq2, u - f, -dh2, dahl_rate(friction, z, dq1)])
 
 
 def closed_loop_torque(system: System, experiment: Experiment, x: Array) -> Array:

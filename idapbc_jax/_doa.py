@@ -224,8 +224,12 @@ def settling(
         h = ts / experiment.substeps
 
         def advance(c, k):
-            c, _ = jax.lax.scan(lambda v, _: (closed_loop_step(system, experiment, v, h, unroll=True), None), c, None,
-                                length=experiment.substeps)
+            c, _ = jax.lax.scan(
+                lambda v, _: (closed_loop_step(system, experiment, v, h, unroll=True), None),
+                c,
+                None,
+                length=experiment.substeps,
+            )
             return c, c
 
         carry0 = x0
@@ -300,9 +304,7 @@ def sweep(
         raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
     n_checks = max(1, int(round(duration / experiment.sample_period)))
     if n_checks * experiment.sample_period <= tolerance.window:
-        raise ValueError(
-            f"duration {duration:g} s must exceed the final window of {tolerance.window:g} s"
-        )
+        raise ValueError(f"duration {duration:g} s must exceed the final window of {tolerance.window:g} s")
     if int(chunk_size) != chunk_size or chunk_size < 1:
         raise ValueError(f"chunk_size must be a positive whole number, got {chunk_size!r}")
     dtype = jnp.dtype(dtype or jnp.asarray(1.0).dtype)
@@ -315,9 +317,7 @@ def sweep(
     replicated = NamedSharding(mesh, PartitionSpec())
     sys_c = jax.device_put(cast_parameters(system, dtype), replicated)
     exp_c = jax.device_put(cast_parameters(experiment, dtype), replicated)
-    tol = jax.device_put(
-        jnp.asarray([tolerance.angle, tolerance.velocity, tolerance.window], dtype=dtype), replicated
-    )
+    tol = jax.device_put(jnp.asarray([tolerance.angle, tolerance.velocity, tolerance.window], dtype=dtype), replicated)
     pad = np.array([equilibrium_start(experiment)[k] for k in START_NAMES])
 
     def chunk_array(i):
@@ -340,7 +340,10 @@ def sweep(
         lo, hi = i * chunk, min((i + 1) * chunk, n)
         c, s, f, e = (_gather(a) for a in out)
         converged[lo:hi], settle[lo:hi], finite[lo:hi], final_error[lo:hi] = (
-            c[: hi - lo], s[: hi - lo], f[: hi - lo], e[: hi - lo]
+            c[: hi - lo],
+            s[: hi - lo],
+            f[: hi - lo],
+            e[: hi - lo],
         )
         if progress is not None:
             elapsed = time.perf_counter() - t0

@@ -33,13 +33,15 @@ def _args(p) -> None:
         "--grid",
         nargs="+",
         metavar="NAME=LO:HI:N",
-        help="grid over start components q1, q2 [deg], dq1, dq2 [rad/s], z [rad] "
-        "(default: q2=150:210:41 dq2=-3:3:31)",
+        help="grid over start components q1, q2 [deg], dq1, dq2 [rad/s], z [rad] (default: q2=150:210:41 dq2=-3:3:31)",
     )
     src.add_argument("--samples", type=positive_int, help="this many random starts in the --box")
     p.add_argument("--box", nargs="+", metavar="NAME=LO:HI", help="box of the random starts (same units as --grid)")
     p.add_argument(
-        "--fixed", nargs="+", metavar="NAME=VALUE", default=[],
+        "--fixed",
+        nargs="+",
+        metavar="NAME=VALUE",
+        default=[],
         help="values of the components not varied (default: the equilibrium q1 = qd1, q2 = 180 deg, at rest, z = 0)",
     )
     p.add_argument("--duration", type=positive_float, default=10.0, help="simulated time per start [s] (default 10)")
@@ -52,7 +54,9 @@ def _args(p) -> None:
     p.add_argument("--window", type=positive_float, default=1.0, help="final window that must stay inside [s] (1)")
     p.add_argument("--chunk", type=positive_int, default=4096, help="starts per chunk (bounds memory; default 4096)")
     p.add_argument(
-        "--devices", type=positive_int, default=None,
+        "--devices",
+        type=positive_int,
+        default=None,
         help="split the CPU into this many JAX devices (default: one per core); ignored on GPU",
     )
     g = p.add_argument_group("several machines (jax.distributed; run the same command on every host)")
@@ -151,9 +155,20 @@ def _run(args) -> int:
         progress(f"  {done}/{total} starts ({100 * done / total:.0f} %), {elapsed:.0f} s elapsed, ~{eta:.0f} s left")
 
     result, summary = domain_of_attraction(
-        system, experiment, out, grid=grid, box=box, samples=args.samples, fixed=fixed, duration=args.duration,
-        tolerance=tol, mode=args.mode, dtype=jnp.float32 if args.float32 else None, chunk_size=args.chunk,
-        seed=args.seed, progress=show,
+        system,
+        experiment,
+        out,
+        grid=grid,
+        box=box,
+        samples=args.samples,
+        fixed=fixed,
+        duration=args.duration,
+        tolerance=tol,
+        mode=args.mode,
+        dtype=jnp.float32 if args.float32 else None,
+        chunk_size=args.chunk,
+        seed=args.seed,
+        progress=show,
     )
     lo, hi = summary["lyapunov_q2_interval_deg"]
     print(

@@ -143,15 +143,27 @@ def _write(out, system, experiment, estimate, result, in_lyap, summary, grid, va
     if len(varied) == 1:
         name = varied[0]
         plot_doa_line(
-            out / f"doa_{name}.png", name, result.starts[:, cols[name]], result.converged, result.settling_time,
-            in_lyap, estimate.md_interval, title,
+            out / f"doa_{name}.png",
+            name,
+            result.starts[:, cols[name]],
+            result.converged,
+            result.settling_time,
+            in_lyap,
+            estimate.md_interval,
+            title,
         )
         return
     for a, b in itertools.combinations(varied, 2):
         if grid is None:
             plot_doa_scatter(
-                out / f"doa_{a}_{b}.png", (a, b), result.starts[:, cols[a]], result.starts[:, cols[b]],
-                result.converged, result.settling_time, estimate.md_interval, title,
+                out / f"doa_{a}_{b}.png",
+                (a, b),
+                result.starts[:, cols[a]],
+                result.starts[:, cols[b]],
+                result.converged,
+                result.settling_time,
+                estimate.md_interval,
+                title,
             )
             continue
         # the (a, b) slice through the grid: the other varied components at their middle grid value
@@ -174,7 +186,15 @@ def _write(out, system, experiment, estimate, result, in_lyap, summary, grid, va
         mask = starts_in_lyapunov_estimate(system, experiment, estimate, fine_starts).reshape(241, 241)
         xf, yf = np.linspace(*fine[a][:2], 241), np.linspace(*fine[b][:2], 241)
         plot_doa_slice(
-            out / f"doa_{a}_{b}.png", (a, b), xa, xb, conv, sett, (xf, yf, mask), estimate.md_interval, title,
+            out / f"doa_{a}_{b}.png",
+            (a, b),
+            xa,
+            xb,
+            conv,
+            sett,
+            (xf, yf, mask),
+            estimate.md_interval,
+            title,
         )
 
 

@@ -74,7 +74,24 @@ def phi_functions(z: Array) -> tuple[Array, Array, Array, Array, Array]:
     p1_s = 1.0 + zs * p2_s
     e_s = 1.0 + zs * p1_s
     pick = lambda a, b: jnp.where(small, a, b)  # noqa: E731
-    return pick(e_s, em1 + 1.0), pick(p1_s, p1_l), pick(p2_s, p2_l), pick(p3_s, p3_l), pick(p4_s, p4_l)
+    return pick(e_s, jnp.exp(zl)), pick(p1_s, p1_l), pick(p2_s, p2_l), pick(p3_s, p3_l), pick(p4_s, p4_l)
+
+
+def phi_doubling(e, p1, p2, p3, p4):
+    """(e^{2y}, φ1(2y), .., φ4(2y)) from (e^y, φ1(y), .., φ4(y)), elementwise:
+
+        φk(2y) = 2^{−k} [e^y φk(y) + Σ_{j=1..k} φj(y)/(k − j)!]
+
+    (from φk(a + b) = e^b φk(a)… for a = b = y); every term is positive for real y, so it
+    loses no accuracy. Saves a second φ-evaluation per ETDRK4 step.
+    """
+    return (
+        e * e,
+        0.5 * (e * p1 + p1),
+        0.25 * (e * p2 + p1 + p2),
+        0.125 * (e * p3 + p1 / 2.0 + p2 + p3),
+        0.0625 * (e * p4 + p1 / 6.0 + p2 / 2.0 + p3 + p4),
+    )
 
 
 Coupling = tuple[tuple[int, int, Array], ...]
@@ -199,11 +216,11 @@ def _etdrk4_unrolled(rate, x: Array, decay, h: float, coupling) -> Array:
     if not isinstance(entries, tuple):  # dense matrix: every entry
         entries = tuple((i, j, coupling[i, j]) for i in range(n) for j in range(n))
 
-    def phis(hh):
-        table = {i: phi_functions(-lam * hh) for i, lam in rates.items()}
-        return [table[i] if i in table else tuple(1.0 / math.factorial(k) for k in range(5)) for i in range(n)]
-
-    ph_full, ph_half = phis(h), phis(0.5 * h)
+    const = tuple(1.0 / math.factorial(k) for k in range(5))
+    half_table = {i: phi_functions(-lam * (0.5 * h)) for i, lam in rates.items()}
+    full_table = {i: phi_doubling(*ph) for i, ph in half_table.items()}
+    ph_half = [half_table.get(i, const) for i in range(n)]
+    ph_full = [full_table.get(i, const) for i in range(n)]
 
     def apply(ph, hh, k, v):
         out = [ph[i][k] * v[i] for i in range(n)]

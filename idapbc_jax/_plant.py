@@ -19,6 +19,7 @@ __all__ = [
     "potential_energy",
     "hamiltonian",
     "velocities",
+    "velocity_components",
     "momenta",
 ]
 
@@ -57,17 +58,23 @@ def hamiltonian(rig: Rig, q: Array, p: Array) -> Array:
     return 0.5 * (p[0] * dq[0] + p[1] * dq[1]) + potential_energy(rig, q)
 
 
-def velocities(rig: Rig, q: Array, p: Array) -> Array:
-    """q̇ = M(q)⁻¹ p [rad/s] (eq. 4), shape (2,).
+def velocity_components(rig: Rig, q2: Array, p1: Array, p2: Array) -> tuple[Array, Array]:
+    """(q̇1, q̇2) = M(q2)⁻¹ (p1, p2) as two scalars [rad/s] (eq. 4).
 
-    Written out elementwise (no 2×2 matrix product): batched with vmap, tiny matrix
-    products become batched dots that XLA's CPU backend runs several times slower.
+    Written out elementwise, with no 2-vector built: batched with vmap, tiny matrix
+    products become batched dots, and small stacked vectors layout copies, that XLA's
+    CPU backend runs several times slower than the same arithmetic on scalars.
     """
-    s, c = jnp.sin(q[1]), jnp.cos(q[1])
+    s, c = jnp.sin(q2), jnp.cos(q2)
     m11 = rig.a1 + rig.a2 * s**2
     m12 = rig.a3 * c
     det = m11 * rig.a2 - m12**2
-    return jnp.stack([rig.a2 * p[0] - m12 * p[1], -m12 * p[0] + m11 * p[1]]) / det
+    return (rig.a2 * p1 - m12 * p2) / det, (-m12 * p1 + m11 * p2) / det
+
+
+def velocities(rig: Rig, q: Array, p: Array) -> Array:
+    """q̇ = M(q)⁻¹ p [rad/s] (eq. 4), shape (2,) (see :func:`velocity_components`)."""
+    return jnp.stack(velocity_components(rig, q[1], p[0], p[1]))
 
 
 def momenta(rig: Rig, q: Array, dq: Array) -> Array:

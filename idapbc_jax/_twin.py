@@ -28,7 +28,7 @@ from ._furuta_design import energy_error
 from ._integrate import etdrk4_step, friction_coupling
 from ._observer import observer_step_euler, observer_step_exact
 from ._params import Experiment, System
-from ._plant import momenta, velocities
+from ._plant import momenta, velocities, velocity_components
 
 __all__ = ["SampledRollout", "quantize", "rollout_sampled", "plant_sample_step", "rollout_open_loop"]
 
@@ -73,9 +73,11 @@ def plant_sample_step(system: System, experiment: Experiment, y: Array, u: Array
     coupling = friction_coupling(system, 5)
 
     def sub(yy, _):
-        dq1 = velocities(system.rig, yy[:2], yy[2:4])[0]
+        dq1, _ = velocity_components(system.rig, yy[1], yy[2], yy[3])
         decay = ((4, dahl_decay_rate(system.friction, dq1)),)
-        return etdrk4_step(lambda v: plant_rate(system.rig, system.friction, v, u), yy, decay, h, coupling, unroll), None
+        return etdrk4_step(
+            lambda v: plant_rate(system.rig, system.friction, v, u), yy, decay, h, coupling, unroll
+        ), None
 
     y_new, _ = jax.lax.scan(sub, y, None, length=experiment.substeps)
     return y_new

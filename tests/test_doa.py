@@ -170,8 +170,13 @@ def test_every_start_inside_the_lyapunov_estimate_converges_in_continuous_time()
     time, exact compensation, no saturation, 10 s: all converge."""
     exp = EXP.replace(saturate=False)
     est = lyapunov_estimate(SYSTEM, exp)
-    box = {"q1": (exp.qd1 - 1.5, exp.qd1 + 1.5), "q2": est.q2_interval, "dq1": (-3, 3), "dq2": (-4, 4),
-           "z": (-2.7e-4, 2.7e-4)}
+    box = {
+        "q1": (exp.qd1 - 1.5, exp.qd1 + 1.5),
+        "q2": est.q2_interval,
+        "dq1": (-3, 3),
+        "dq2": (-4, 4),
+        "z": (-2.7e-4, 2.7e-4),
+    }
     cand = random_starts(exp, box, 30000, seed=11)
     inside = starts_in_lyapunov_estimate(SYSTEM, exp, est, cand)
     x = jax.vmap(lambda s: ij.initial_state(SYSTEM.rig, *s, 0.0))(jnp.asarray(cand))
@@ -180,8 +185,9 @@ def test_every_start_inside_the_lyapunov_estimate_converges_in_continuous_time()
     deep = cand[inside & (hd <= 0.8 * est.level)][:24]
     assert len(near) == 24 and len(deep) == 24
     starts = np.concatenate([near, deep])
-    res = sweep(SYSTEM, exp, starts, 10.0, Tolerance(angle=math.radians(1), velocity=0.1, window=1.0),
-                mode="continuous")
+    res = sweep(
+        SYSTEM, exp, starts, 10.0, Tolerance(angle=math.radians(1), velocity=0.1, window=1.0), mode="continuous"
+    )
     assert res.finite.all()
     assert res.converged.all(), starts[~res.converged]
 
@@ -219,8 +225,12 @@ def _run_script(args, env_extra=None):
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     env.update(env_extra or {})
     return subprocess.Popen(
-        [sys.executable, "-c", _SCRIPT, json.dumps(args)], cwd=REPO, env=env,
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        [sys.executable, "-c", _SCRIPT, json.dumps(args)],
+        cwd=REPO,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
 
 

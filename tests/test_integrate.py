@@ -127,3 +127,38 @@ def test_second_call_same_shapes_does_not_recompile():
     other = System(gains=ij.Gains(kv=10.0), friction=ij.Dahl(fc=0.6))  # new leaf values, same shapes
     f(other, x + 0.01)
     assert f._cache_size() == before
+
+
+def test_phi_doubling_identity():
+    y = jnp.array([-400.0, -20.0, -2.0, -0.6, -0.26, -0.24, -0.1, -1e-8, 0.0, 0.2])
+    got = ij.phi_doubling(*ij.phi_functions(y))
+    for k, (g, ref) in enumerate(zip(got, ij.phi_functions(2.0 * y))):
+        np.testing.assert_allclose(np.asarray(g), np.asarray(ref), rtol=5e-14, atol=1e-300, err_msg=f"k={k}")
+
+
+def test_unrolled_step_and_sparse_linear_part_match_the_scanned_dense_step():
+    """The forward-sweep form (stages written out, sparse decay and coupling) is the same method."""
+    x = ij.initial_state(SYS.rig, 0.2, math.pi - 0.1, 1.5, -0.7, 1e-4, -5e-5)
+    lam, lam_hat = 3700.0 * 1.3, 3500.0 * 1.3
+    dense_decay = jnp.array([0.0, 0.0, 0.0, 0.0, lam, lam_hat])
+    dense_c = jnp.zeros((6, 6)).at[2, 4].set(-2764.0).at[2, 5].set(2764.0)
+    sparse_c = ((2, 4, jnp.asarray(-2764.0)), (2, 5, jnp.asarray(2764.0)))
+    rate = partial(ij.closed_loop_rate, SYS, Experiment(saturate=False))
+    ref = ij.etdrk4_step(rate, x, dense_decay, 1e-4, dense_c)
+    for decay, c in ((dense_decay, dense_c), (((4, lam), (5, lam_hat)), sparse_c), (((4, lam), (5, lam_hat)), dense_c)):
+        for unroll in (False, True):
+            got = ij.etdrk4_step(rate, x, decay, 1e-4, c, unroll)
+            np.testing.assert_allclose(np.asarray(got), np.asarray(ref), rtol=1e-13, atol=1e-17)
+
+
+def test_plant_rate_momentum_equation_is_the_gradient_of_the_hamiltonian():
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        y = jnp.asarray(rng.normal(size=5) * [1.0, 1.0, 0.05, 0.02, 1e-4])
+        r = ij.plant_rate(SYS.rig, SYS.friction, y, 0.3)
+        grad_h = jax.grad(ij.hamiltonian, argnums=1)(SYS.rig, y[:2], y[2:4])
+        dq = ij.velocities(SYS.rig, y[:2], y[2:4])
+        f = ij.dahl_force(SYS.friction, y[4], dq[0])
+        np.testing.assert_allclose(
+            np.asarray(r[2:4]), np.asarray(-grad_h + jnp.stack([0.3 - f, 0.0])), rtol=1e-12, atol=1e-15
+        )
