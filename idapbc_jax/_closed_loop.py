@@ -6,7 +6,6 @@ Continuous-time state ``x = (q1, q2, p1, p2, z, ẑ)``, shape (6,): angles
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 from jax import Array
 

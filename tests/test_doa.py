@@ -12,12 +12,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import REPO
 
 import idapbc_jax as ij
 from idapbc_jax._doa import Tolerance, grid_starts, random_starts, settling, sweep
 from idapbc_jax._lyapunov import lyapunov_estimate, min_potential_over_arm, starts_in_lyapunov_estimate
-
-from conftest import REPO
 
 SYSTEM = ij.System()
 EXP = ij.Experiment()
