@@ -299,3 +299,99 @@ def test_float32_classification_agrees_with_float64():
     assert agree >= 0.9, agree
     both = r32.converged & r64.converged
     assert np.median(np.abs(r32.settling_time[both] - r64.settling_time[both])) <= 0.2
+
+
+# ---------------------------------------------------------------------------
+# the command line
+
+
+def test_cli_doa_writes_result_summary_and_plots(tmp_path, capsys):
+    from idapbc_jax._cli import main
+
+    out = tmp_path / "doa"
+    rc = main(
+        [
+            "doa",
+            "--grid",
+            "q2=165:195:3",
+            "dq2=-1:1:2",
+            "--duration",
+            "2.5",
+            "--window",
+            "0.5",
+            "--angle-tol",
+            "5",
+            "--out",
+            str(out),
+        ]
+    )
+    cap = capsys.readouterr()
+    assert rc == 0, cap.err
+    res = np.load(out / "result.npz")
+    assert res["starts"].shape == (6, 5) and list(res["names"]) == ["q1", "q2", "dq1", "dq2", "z"]
+    np.testing.assert_allclose(np.degrees(res["starts"][::2, 1]), [165, 180, 195])
+    summary = json.loads((out / "summary.json").read_text())
+    est = lyapunov_estimate(SYSTEM, EXP)
+    assert summary["lyapunov_level"] == pytest.approx(est.level, rel=1e-12)
+    assert summary["fraction_converged"] == pytest.approx(res["converged"].mean())
+    assert summary["starts_in_lyapunov_estimate"] == int(res["in_lyapunov"].sum()) > 0
+    assert summary["starts_per_second"] > 0
+    np.testing.assert_allclose(summary["admissible_q2_interval_rad"], est.md_interval)
+    assert (out / "doa_q2_dq2.png").stat().st_size > 20_000
+    assert "converged" in cap.out and "Lyapunov level" in cap.out and "starts (100 %)" in cap.err
+
+
+def test_cli_doa_random_samples_continuous_float32(tmp_path, capsys):
+    from idapbc_jax._cli import main
+
+    out = tmp_path / "r"
+    rc = main(
+        [
+            "doa",
+            "--samples",
+            "6",
+            "--box",
+            "q2=170:190",
+            "dq1=-0.5:0.5",
+            "--fixed",
+            "q1=-80",
+            "--mode",
+            "continuous",
+            "--no-saturation",
+            "--float32",
+            "--duration",
+            "1.5",
+            "--window",
+            "0.5",
+            "--out",
+            str(out),
+        ]
+    )
+    assert rc == 0, capsys.readouterr().err
+    res = np.load(out / "result.npz")
+    np.testing.assert_allclose(res["starts"][:, 0], math.radians(-80))
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["settings"]["dtype"] == "float32" and summary["settings"]["mode"] == "continuous"
+    assert summary["settings"]["saturate"] is False
+    assert (out / "doa_q2_dq1.png").exists()
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--grid", "q9=1:2:3"], "unknown start component 'q9'"),
+        (["--grid", "q2=170:190"], "needs 3 values"),
+        (["--grid", "q2=190:170:3"], "LO <= HI"),
+        (["--samples", "10"], "--samples needs a --box"),
+        (["--grid", "q2=170:190:3", "--fixed", "q2=180"], "both varied and --fixed"),
+        (["--duration", "0.5"], "must exceed --window"),
+        (["--coordinator", "localhost:1234"], "go together"),
+    ],
+)
+def test_cli_doa_bad_input_is_one_line(tmp_path, capsys, argv, message):
+    from idapbc_jax._cli import main
+
+    rc = main(["doa", *argv, "--out", str(tmp_path / "x")])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert message in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err

@@ -241,10 +241,144 @@ else:
     ),
 ]
 
+DOA = [
+    (
+        "md",
+        """# The domain of attraction by massive rollouts
+
+From which states does the controller really recover? The paper certifies the sublevel set
+L_V(c*) = {Hd_total < c*} (eq. 18): the largest one that is bounded and lies where Md ≻ 0. Here we compute c*
+from the parameters, then classify starts on a grid by rollouts:
+
+* **continuous, no saturation**: the setting of the proof (every start inside L_V(c*) must converge);
+* **continuous, saturated at 4 N·m**: what the motor's limit does;
+* **sampled**: the twin of the rig (2.5 ms sampling, encoders, backward differences, saturation).
+
+A start has converged if it is within 3° and 0.5 rad/s of the equilibrium at the end and stayed there over the
+last second; the settling time is when it entered for good.""",
+    ),
+    (
+        "code",
+        """import math, os, tempfile
+import jax
+jax.config.update("jax_enable_x64", True)
+jax.config.update("jax_num_cpu_devices", len(os.sched_getaffinity(0)))  # one JAX device per core
+import numpy as np
+import matplotlib.pyplot as plt
+from IPython.display import Image, display
+import idapbc_jax as ij
+
+FAST = bool(os.environ.get("IDAPBC_NOTEBOOK_FAST"))  # the test suite runs a coarse grid
+N_Q2, N_DQ2, DURATION = (9, 7, 6.0) if FAST else (49, 37, 10.0)
+system, exp = ij.System(), ij.Experiment()
+OUT = tempfile.mkdtemp(prefix="doa_")  # result.npz, summary.json and PNGs of each sweep
+print(jax.device_count(), "devices;", N_Q2 * N_DQ2, "starts per sweep,", DURATION, "s each")""",
+    ),
+    ("md", "## The Lyapunov estimate, computed"),
+    (
+        "code",
+        """est = ij.lyapunov_estimate(system, exp)
+print(f"c* = {est.level:.5f} J  (limited by: {est.limited_by})")
+print("q2 extent of L_V(c*) [deg]:", np.round(np.degrees(est.q2_interval), 2))
+print("Md > 0 on q2 [deg]:        ", np.round(np.degrees(est.md_interval), 2))
+q2 = np.linspace(np.pi - 0.9, np.pi + 0.9, 721)
+m = np.asarray(ij.min_potential_over_arm(system, exp, q2))
+fig, ax = plt.subplots(figsize=(7, 3.2))
+ax.plot(np.degrees(q2), m, label="m(q2) = min over q1 of Vd")
+ax.axhline(est.level, color="k", ls="--", label="c*")
+for v in est.md_interval:
+    ax.axvline(math.degrees(v), color="tab:red", ls=":")
+ax.set_xlabel("q2 [deg]"); ax.set_ylabel("[J]"); ax.legend(); ax.grid(alpha=0.3)
+plt.show()""",
+    ),
+    ("md", "## Three sweeps over q2 × q̇2 (q1 = qd1, arm at rest, z = 0)"),
+    (
+        "code",
+        """grid = {"q2": (math.radians(150), math.radians(210), N_Q2), "dq2": (-3.0, 3.0, N_DQ2)}
+cases = {
+    "continuous, no saturation": ("continuous", exp.replace(saturate=False)),
+    "continuous, saturated": ("continuous", exp),
+    "sampled (the rig)": ("sampled", exp),
+}
+results = {}
+for name, (mode, e) in cases.items():
+    out = os.path.join(OUT, f"{mode}_{'sat' if e.saturate else 'nosat'}")
+    res, summ = ij.domain_of_attraction(system, e, out, grid=grid, duration=DURATION, mode=mode)
+    results[name] = (res, summ, out)
+    print(f"{name:28s}: {100 * summ['fraction_converged']:5.1f} % converged, "
+          f"{summ['converged_in_lyapunov_estimate']}/{summ['starts_in_lyapunov_estimate']} inside L_V converged, "
+          f"{summ['converged_outside_lyapunov_estimate']} converged outside it, {summ['starts_per_second']:.0f} starts/s")""",
+    ),
+    (
+        "code",
+        """for name, (res, summ, out) in results.items():
+    print(name)
+    display(Image(filename=f"{out}/doa_q2_dq2.png"))""",
+    ),
+    (
+        "md",
+        """## How far beyond L_V(c*) does each loop recover?
+
+Along the line at rest (q̇2 = 0) and at q2 = 180° (varying q̇2): the widest interval around the equilibrium
+whose starts all converge, against the extent of L_V(c*) on the same line.""",
+    ),
+    (
+        "code",
+        """def recovered(values, ok, centre):
+    i = int(np.argmin(np.abs(values - centre)))
+    if not ok[i]:
+        return (np.nan, np.nan)
+    lo = hi = i
+    while lo > 0 and ok[lo - 1]:
+        lo -= 1
+    while hi < len(ok) - 1 and ok[hi + 1]:
+        hi += 1
+    return values[lo], values[hi]
+
+q2_axis = np.linspace(*grid["q2"][:2], N_Q2)
+dq2_axis = np.linspace(*grid["dq2"][:2], N_DQ2)
+rows = []
+for name, (res, summ, out) in results.items():
+    conv = res.converged.reshape(N_Q2, N_DQ2)
+    lyap = np.load(f"{out}/result.npz")["in_lyapunov"].reshape(N_Q2, N_DQ2)
+    j0, i0 = N_DQ2 // 2, N_Q2 // 2
+    a = np.degrees(recovered(q2_axis, conv[:, j0], math.pi))
+    b = recovered(dq2_axis, conv[i0, :], 0.0)
+    la = np.degrees(recovered(q2_axis, lyap[:, j0], math.pi))
+    lb = recovered(dq2_axis, lyap[i0, :], 0.0)
+    rows.append((name, a, la, b, lb, summ["fraction_converged"]))
+    print(f"{name:28s} at rest: q2 in [{a[0]:.1f}, {a[1]:.1f}] deg (L_V: [{la[0]:.1f}, {la[1]:.1f}]); "
+          f"upright: dq2 in [{b[0]:.2f}, {b[1]:.2f}] rad/s (L_V: [{lb[0]:.2f}, {lb[1]:.2f}]); "
+          f"box {100 * summ['fraction_converged']:.1f} %")""",
+    ),
+    (
+        "md",
+        """## float32: how much does it change the classification?
+
+The same sampled sweep in float32 (about 1.7× the throughput on this CPU): the fraction of starts classified
+differently, and where they lie.""",
+    ),
+    (
+        "code",
+        """import jax.numpy as jnp
+r64 = results["sampled (the rig)"][0]
+r32, s32 = ij.domain_of_attraction(system, exp, None, grid=grid, duration=DURATION, mode="sampled",
+                                   dtype=jnp.float32)
+diff = r32.converged != r64.converged
+both = r32.converged & r64.converged
+print(f"float32 {s32['starts_per_second']:.0f} starts/s vs float64 {results['sampled (the rig)'][1]['starts_per_second']:.0f}")
+print(f"classified differently: {diff.sum()} of {diff.size} ({100 * diff.mean():.2f} %)")
+print(f"settling time |difference|: median {np.median(np.abs(r32.settling_time[both] - r64.settling_time[both])):.3f} s")
+in_l = np.load(results["sampled (the rig)"][2] + "/result.npz")["in_lyapunov"]
+print(f"differences inside L_V(c*): {int((diff & in_l).sum())}")""",
+    ),
+]
+
 NOTEBOOKS = {
     "01_reproduce_paper.ipynb": REPRODUCE,
     "02_identify_dahl.ipynb": IDENTIFY,
     "03_tune_gains.ipynb": TUNE,
+    "04_domain_of_attraction.ipynb": DOA,
 }
 
 
