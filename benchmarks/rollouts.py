@@ -40,7 +40,7 @@ def _cores() -> int:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--starts", type=int, default=4096, help="starts per JAX / numba batch (default 4096)")
-    ap.add_argument("--scipy-starts", type=int, default=2, help="starts for the scipy loop (default 2)")
+    ap.add_argument("--scipy-starts", type=int, default=6, help="starts for the scipy loop (default 6)")
     ap.add_argument("--duration", type=float, default=5.0, help="simulated seconds per rollout (default 5)")
     ap.add_argument("--json", default=None, help="also write the numbers to this JSON file")
     args = ap.parse_args()
@@ -125,6 +125,7 @@ def main() -> int:
         step_arm, step_pen = 2 * np.pi / exp.counts_arm, 2 * np.pi / exp.counts_pendulum
         q_prev = None
         out = np.empty(5)
+        nfev = 0
 
         def f(t, yy, u):
             rate(P, yy, u, out)
@@ -140,8 +141,9 @@ def main() -> int:
             zhat = np.exp(-lam) * zhat + ts * (-np.expm1(-lam) / lam if lam > 0 else 1.0) * (v[0] - w)
             sol = solve_ivp(f, (0.0, ts), y, method="LSODA", rtol=1e-8, atol=1e-10, args=(u,))
             y = sol.y[:, -1]
+            nfev += sol.nfev
             q_prev = qm
-        return y
+        return y, nfev
 
     rig = system.rig
 
@@ -152,9 +154,14 @@ def main() -> int:
 
     if nm is not None:
         t0 = time.perf_counter()
-        for x0 in x0s[: args.scipy_starts]:
-            scipy_rollout(x0)
+        nfev = [scipy_rollout(x0)[1] for x0 in x0s[: args.scipy_starts]]
         record("scipy solve_ivp loop (1 core)", args.scipy_starts, time.perf_counter() - t0)
+        fixed = n_samples * exp.substeps * 4
+        print(
+            f"  scipy (LSODA) used {np.mean(nfev):.0f} plant-rate evaluations per rollout on average; the fixed-step "
+            f"twin uses {fixed} ({fixed / np.mean(nfev):.0f}x as many)",
+            file=sys.stderr,
+        )
 
     # gradient of a batch cost with respect to the gains
     from tuning import batch_cost, sample_starts

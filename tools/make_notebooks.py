@@ -269,7 +269,7 @@ from IPython.display import Image, display
 import idapbc_jax as ij
 
 FAST = bool(os.environ.get("IDAPBC_NOTEBOOK_FAST"))  # the test suite runs a coarse grid
-N_Q2, N_DQ2, DURATION = (9, 7, 6.0) if FAST else (49, 37, 10.0)
+N_Q2, N_DQ2, DURATION = (9, 7, 6.0) if FAST else (41, 41, 10.0)
 system, exp = ij.System(), ij.Experiment()
 OUT = tempfile.mkdtemp(prefix="doa_")  # result.npz, summary.json and PNGs of each sweep
 print(jax.device_count(), "devices;", N_Q2 * N_DQ2, "starts per sweep,", DURATION, "s each")""",
@@ -289,12 +289,13 @@ ax.axhline(est.level, color="k", ls="--", label="c*")
 for v in est.md_interval:
     ax.axvline(math.degrees(v), color="tab:red", ls=":")
 ax.set_xlabel("q2 [deg]"); ax.set_ylabel("[J]"); ax.legend(); ax.grid(alpha=0.3)
-plt.show()""",
+fig.savefig(os.path.join(OUT, "m_q2.png"), dpi=100); plt.close(fig)
+display(Image(filename=os.path.join(OUT, "m_q2.png")))""",
     ),
     ("md", "## Three sweeps over q2 × q̇2 (q1 = qd1, arm at rest, z = 0)"),
     (
         "code",
-        """grid = {"q2": (math.radians(150), math.radians(210), N_Q2), "dq2": (-3.0, 3.0, N_DQ2)}
+        """grid = {"q2": (math.radians(140), math.radians(220), N_Q2), "dq2": (-6.0, 6.0, N_DQ2)}
 cases = {
     "continuous, no saturation": ("continuous", exp.replace(saturate=False)),
     "continuous, saturated": ("continuous", exp),
