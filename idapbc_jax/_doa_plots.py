@@ -22,6 +22,15 @@ def axis_values(name: str, values: np.ndarray) -> np.ndarray:
     return np.degrees(values) if name in ("q1", "q2") else np.asarray(values)
 
 
+def _save(fig, path: str | Path, title: str = "") -> None:
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def _interval_lines(ax, names, interval, orientation_of, **kw):
     if interval is None or "q2" not in names:
         return
@@ -83,11 +92,7 @@ def plot_doa_slice(
         ax.set_xlim(xp.min(), xp.max())
         ax.set_ylim(yp.min(), yp.max())
     axes[0].set_ylabel(AXIS_LABELS[names[1]])
-    fig.suptitle(title)
-    fig.tight_layout()
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path, title)
 
 
 def plot_doa_scatter(
@@ -113,11 +118,7 @@ def plot_doa_scatter(
         _overlay(ax, names, None, None, None, md_interval)
         ax.set_xlabel(AXIS_LABELS[names[0]])
     axes[0].set_ylabel(AXIS_LABELS[names[1]])
-    fig.suptitle(title)
-    fig.tight_layout()
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path, title)
 
 
 def plot_doa_line(
@@ -145,7 +146,4 @@ def plot_doa_line(
     ax.set_title(title or f"converged: {100 * float(np.mean(converged)):.1f} %")
     ax.legend(fontsize=8)
     ax.grid(True, alpha=0.3)
-    fig.tight_layout()
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)

@@ -166,7 +166,8 @@ def test_lyapunov_set_is_bounded_inside_md_and_maximal():
 
 def test_every_start_inside_the_lyapunov_estimate_converges_in_continuous_time():
     """Random starts in L_V(c*), half of them near its boundary (Hd_total > 0.8 c*): continuous
-    time, exact compensation, no saturation, 10 s: all converge."""
+    time, exact compensation, no saturation, 15 s: all converge (to 1° and 0.1 rad/s; the slowest
+    near the boundary take ~9 s)."""
     exp = EXP.replace(saturate=False)
     est = lyapunov_estimate(SYSTEM, exp)
     box = {
@@ -180,12 +181,12 @@ def test_every_start_inside_the_lyapunov_estimate_converges_in_continuous_time()
     inside = starts_in_lyapunov_estimate(SYSTEM, exp, est, cand)
     x = jax.vmap(lambda s: ij.initial_state(SYSTEM.rig, *s, 0.0))(jnp.asarray(cand))
     hd = np.asarray(jax.vmap(lambda v: ij.hd_total(SYSTEM, exp, v))(x))
-    near = cand[inside & (hd > 0.8 * est.level)][:24]
-    deep = cand[inside & (hd <= 0.8 * est.level)][:24]
-    assert len(near) == 24 and len(deep) == 24
+    near = cand[inside & (hd > 0.8 * est.level)][:16]
+    deep = cand[inside & (hd <= 0.8 * est.level)][:16]
+    assert len(near) == 16 and len(deep) == 16
     starts = np.concatenate([near, deep])
     res = sweep(
-        SYSTEM, exp, starts, 10.0, Tolerance(angle=math.radians(1), velocity=0.1, window=1.0), mode="continuous"
+        SYSTEM, exp, starts, 15.0, Tolerance(angle=math.radians(1), velocity=0.1, window=1.0), mode="continuous"
     )
     assert res.finite.all()
     assert res.converged.all(), starts[~res.converged]

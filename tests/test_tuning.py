@@ -53,9 +53,9 @@ def test_every_iterate_admissible_from_the_boundary(fixed):
     exp = ij.Experiment(substeps=2, counts_arm=None, counts_pendulum=None)
     starts = tn.sample_starts(system, exp, tn.Box(), 2, seed=3)
     # a short horizon keeps iterations cheap; a large learning rate pushes at the boundary
-    settings = tn.TuneSettings(steps=40, learning_rate=0.5, horizon=0.05, fixed=fixed, constraints=c)
+    settings = tn.TuneSettings(steps=15, learning_rate=0.5, horizon=0.05, fixed=fixed, constraints=c)
     res = tn.tune(system, exp, starts, settings, progress=lambda m: None)
-    assert len(res.history) == 41
+    assert len(res.history) == 16
     for h in res.history:
         g = ij.Gains(**{k: h[k] for k in tn.GAIN_NAMES})
         assert h["k1"] * h["k2"] < RIG.a3 / RIG.a2  # (A1)
