@@ -1,16 +1,15 @@
-"""Figures of a domain-of-attraction sweep (matplotlib, Agg). No physics here:
-arrays in (the classification, a Lyapunov mask computed by the caller), PNG out."""
+"""Figures of a domain-of-attraction sweep (matplotlib). No physics here: arrays in (the
+classification, a Lyapunov mask computed by the caller), PNG out. Built on ``Figure`` objects,
+not pyplot, so that importing the library never switches a notebook's backend."""
 
 from __future__ import annotations
 
 import math
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.colors
+import numpy as np
+from matplotlib.figure import Figure
 
 __all__ = ["AXIS_LABELS", "axis_values", "plot_doa_slice", "plot_doa_scatter", "plot_doa_line"]
 
@@ -28,7 +27,6 @@ def _save(fig, path: str | Path, title: str = "") -> None:
     fig.tight_layout()
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def _interval_lines(ax, names, interval, orientation_of, **kw):
@@ -71,7 +69,8 @@ def plot_doa_slice(
     its boundary; ``md_interval`` [rad] drawn as lines on the q2 axis.
     """
     xp, yp = axis_values(names[0], x), axis_values(names[1], y)
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.8), sharey=True)
+    fig = Figure(figsize=(12, 4.8))
+    axes = fig.subplots(1, 2, sharey=True)
     frac = float(np.mean(converged))
     cmap = matplotlib.colors.ListedColormap(["#d9534f", "#5cb85c"])
     im = axes[0].pcolormesh(xp, yp, converged.T.astype(float), cmap=cmap, vmin=0, vmax=1, shading="nearest")
@@ -107,7 +106,8 @@ def plot_doa_scatter(
 ) -> None:
     """Random or 1-D starts projected on two components: converged/failed and settling time."""
     xp, yp = axis_values(names[0], x), axis_values(names[1], y)
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.8), sharey=True)
+    fig = Figure(figsize=(12, 4.8))
+    axes = fig.subplots(1, 2, sharey=True)
     axes[0].scatter(xp[~converged], yp[~converged], s=6, c="#d9534f", label="failed")
     axes[0].scatter(xp[converged], yp[converged], s=6, c="#5cb85c", label="converged")
     axes[0].set_title(f"converged: {100 * float(np.mean(converged)):.1f} % of {converged.size} starts")
@@ -133,7 +133,8 @@ def plot_doa_line(
 ) -> None:
     """A 1-D sweep: settling time against the varied component, failed starts marked."""
     xp = axis_values(name, x)
-    fig, ax = plt.subplots(figsize=(8, 4))
+    fig = Figure(figsize=(8, 4))
+    ax = fig.subplots()
     ax.plot(xp[converged], settling_time[converged], ".", color="#5cb85c", label="converged")
     ax.plot(xp[~converged], np.zeros(int(np.sum(~converged))), "x", color="#d9534f", label="failed")
     if lyap_inside is not None and np.any(lyap_inside):

@@ -18,7 +18,6 @@ import jax
 import numpy as np
 
 from ._doa import START_NAMES, DoaResult, Tolerance, grid_starts, random_starts, sweep
-from ._doa_plots import plot_doa_line, plot_doa_scatter, plot_doa_slice
 from ._io import write_json
 from ._lyapunov import LyapunovEstimate, lyapunov_estimate, starts_in_lyapunov_estimate
 from ._params import Experiment, System
@@ -126,6 +125,8 @@ def domain_of_attraction(
 
 
 def _write(out, system, experiment, estimate, result, in_lyap, summary, grid, varied, fixed):
+    from ._doa_plots import plot_doa_line, plot_doa_scatter, plot_doa_slice
+
     out.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(
         out / "result.npz",

@@ -396,3 +396,10 @@ def test_cli_doa_bad_input_is_one_line(tmp_path, capsys, argv, message):
     err = capsys.readouterr().err
     assert rc == 2
     assert message in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+def test_importing_the_library_leaves_matplotlib_alone():
+    """Notebooks keep their inline backend: no pyplot, no backend switch on import."""
+    code = "import sys, idapbc_jax; assert 'matplotlib.pyplot' not in sys.modules, 'pyplot imported'"
+    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-1000:]
