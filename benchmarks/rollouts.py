@@ -115,10 +115,10 @@ def main() -> int:
     # scipy loop
     from scipy.integrate import solve_ivp
 
-    def scipy_rollout(x0):
-        P = nm.pack(system, exp) if nm is not None else None
-        rate = nm._plant_rate.py_func if nm is not None else None
-        control = nm._control.py_func if nm is not None else None
+    def scipy_rollout(x0):  # only run when numba_model imported: it borrows its plain-Python functions
+        P = nm.pack(system, exp)
+        rate = nm._plant_rate.py_func
+        control = nm._control.py_func
         y = np.array(x0[:5])
         zhat = x0[5]
         ts = exp.sample_period

@@ -168,21 +168,17 @@ def _write(out, system, experiment, estimate, result, in_lyap, summary, grid, va
             )
             continue
         # the (a, b) slice through the grid: the other varied components at their middle grid value
-        shape = tuple(int(grid[k][2]) for k in grid)
-        index = []
-        for k in grid:
-            index.append(slice(None) if k in (a, b) else shape[list(grid).index(k)] // 2)
-        conv = result.converged.reshape(shape)[tuple(index)]
-        sett = result.settling_time.reshape(shape)[tuple(index)]
-        if list(grid).index(a) > list(grid).index(b):
-            conv, sett = conv.T, sett.T
-        xa = np.linspace(*grid[a][:2], int(grid[a][2]))
-        xb = np.linspace(*grid[b][:2], int(grid[b][2]))
+        # (combinations keep the grid's order, so a's axis comes before b's)
+        axes = {k: np.linspace(lo, hi, int(n)) for k, (lo, hi, n) in grid.items()}
+        middle = {k: len(v) // 2 for k, v in axes.items() if k not in (a, b)}
+        index = tuple(middle.get(k, slice(None)) for k in grid)
+        shape = tuple(len(v) for v in axes.values())
+        conv = result.converged.reshape(shape)[index]
+        sett = result.settling_time.reshape(shape)[index]
+        xa, xb = axes[a], axes[b]
         fine = {a: (grid[a][0], grid[a][1], 241), b: (grid[b][0], grid[b][1], 241)}
         slice_fixed = dict(fixed or {})
-        for k in grid:
-            if k not in (a, b):
-                slice_fixed[k] = float(np.linspace(*grid[k][:2], int(grid[k][2]))[shape[list(grid).index(k)] // 2])
+        slice_fixed.update({k: float(axes[k][i]) for k, i in middle.items()})
         fine_starts = grid_starts(experiment, fine, slice_fixed)
         mask = starts_in_lyapunov_estimate(system, experiment, estimate, fine_starts).reshape(241, 241)
         xf, yf = np.linspace(*fine[a][:2], 241), np.linspace(*fine[b][:2], 241)
