@@ -26,7 +26,7 @@ N_PARAMS = 21
 
 def pack(system, experiment) -> np.ndarray:
     """Parameter vector for the kernels from an ``idapbc_jax`` System and Experiment."""
-    from idapbc_jax import design_constants
+    from idapbc_jax.design import design_constants
 
     rig, f, g = system.rig, system.friction, system.gains
     r = design_constants(rig, g)

@@ -29,7 +29,8 @@ def main() -> int:
     import numpy as np
 
     import idapbc_jax as ij
-    from idapbc_jax._integrate import phi_functions
+    from idapbc_jax import dynamics, integrate
+    from idapbc_jax.integrate import phi_functions
 
     system, exp = ij.System(), ij.Experiment()
     rig, fr = system.rig, system.friction
@@ -53,17 +54,17 @@ def main() -> int:
         print(f"  {name}: {ns:.1f} ns", file=sys.stderr, flush=True)
 
     bench("sin + cos of q2", lambda y: y.at[1].add(1e-6 * (jnp.sin(y[1]) + jnp.cos(y[1]))))
-    bench("velocity_components", lambda y: y.at[0].add(1e-6 * ij.velocity_components(rig, y[1], y[2], y[3])[0]))
+    bench("velocity_components", lambda y: y.at[0].add(1e-6 * dynamics.velocity_components(rig, y[1], y[2], y[3])[0]))
     bench("velocities (stacked 2-vector)", lambda y: y.at[:2].add(1e-6 * ij.velocities(rig, y[:2], y[2:4])))
-    bench("plant_rate", lambda y: y + 1e-6 * ij.plant_rate(rig, fr, y, 0.1))
+    bench("plant_rate", lambda y: y + 1e-6 * dynamics.plant_rate(rig, fr, y, 0.1))
     bench("phi_functions (one scalar)", lambda y: y.at[4].add(1e-3 * sum(phi_functions(-jnp.abs(y[2]) * 1e-4))))
 
     def substep(unroll):
         def f(y):
-            dq1, _ = ij.velocity_components(rig, y[1], y[2], y[3])
-            decay = ((4, ij.dahl_decay_rate(fr, dq1)),)
+            dq1, _ = dynamics.velocity_components(rig, y[1], y[2], y[3])
+            decay = ((4, dynamics.dahl_decay_rate(fr, dq1)),)
             coupling = ((2, 4, -jnp.asarray(fr.sigma0)),)
-            return ij.etdrk4_step(lambda v: ij.plant_rate(rig, fr, v, 0.1), y, decay, h, coupling, unroll)
+            return integrate.etdrk4_step(lambda v: dynamics.plant_rate(rig, fr, v, 0.1), y, decay, h, coupling, unroll)
 
         return f
 

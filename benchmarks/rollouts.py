@@ -55,13 +55,12 @@ def main() -> int:
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
     import idapbc_jax as ij
-    from idapbc_jax._doa import Tolerance, random_starts, sweep
+    from idapbc_jax.doa import RandomStarts, Tolerance, sweep
 
     system, exp = ij.System(), ij.Experiment()
-    n_samples = int(round(args.duration / exp.sample_period))
-    starts = random_starts(
-        exp, {"q2": (2.8, 3.5), "dq2": (-1.0, 1.0), "q1": (exp.qd1 - 0.5, exp.qd1 + 0.5)}, 2 * args.starts, seed=0
-    )
+    n_samples = ij.sample_count(args.duration, exp.sample_period)
+    box = {"q2": (2.8, 3.5), "dq2": (-1.0, 1.0), "q1": (exp.qd1 - 0.5, exp.qd1 + 0.5)}
+    starts = RandomStarts(box, n=2 * args.starts, seed=0).points(exp)
     x0s = np.stack([np.asarray(ij.initial_state(system.rig, *s, 0.0)) for s in starts[: min(len(starts), 1024)]])
     x0s = np.concatenate([x0s] * int(np.ceil(args.starts / len(x0s))))[: args.starts]
     rows: list[dict] = []

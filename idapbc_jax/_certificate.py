@@ -17,7 +17,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from ._closed_loop import closed_loop_rate
-from ._furuta_design import desired_hamiltonian, energy_error
+from ._furuta_design import desired_hamiltonian, passive_output
 from ._params import Experiment, System
 from ._plant import velocities
 
@@ -40,7 +40,7 @@ def hd_total_rate(system: System, experiment: Experiment, x: Array) -> Array:
 def hd_total_rate_closed_form(system: System, experiment: Experiment, x: Array) -> Array:
     """−kv([Md⁻¹p]_1)² − σ0²(|q̇1|/fc) z̃² [W] (eq. 21)."""
     q, p = x[:2], x[2:4]
-    w = energy_error(system.rig, system.gains, q, p)
+    w = passive_output(system.rig, system.gains, q, p)
     dq1 = velocities(system.rig, q, p)[0]
     f = system.friction
     zt = x[4] - x[5]

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from ._dahl import dahl_force, dahl_rate
-from ._furuta_design import energy_error, furuta_ida_pbc
+from ._furuta_design import furuta_ida_pbc, passive_output
 from ._observer import observer_rate
 from ._params import Dahl, Experiment, Rig, System
 from ._plant import momenta, velocities, velocity_components
@@ -72,7 +72,7 @@ def closed_loop_rate(system: System, experiment: Experiment, x: Array) -> Array:
     u = closed_loop_torque(system, experiment, x)
     dy = plant_rate(system.rig, system.friction, x[:5], u)
     dq1 = dy[0]
-    w = energy_error(system.rig, system.gains, q, p)
+    w = passive_output(system.rig, system.gains, q, p)
     dzhat = observer_rate(system.controller_friction, zhat, dq1, w)
     return jnp.concatenate([dy, dzhat[None]])
 

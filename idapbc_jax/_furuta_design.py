@@ -12,6 +12,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
+from jax.typing import ArrayLike
 
 from ._ida_pbc import IdaPbcDesign
 from ._params import Gains, Rig
@@ -24,7 +25,7 @@ __all__ = [
     "desired_inertia_determinant",
     "desired_potential",
     "desired_hamiltonian",
-    "energy_error",
+    "passive_output",
     "md_rows_of_md_minv",
     "psi",
     "interconnection_j2",
@@ -32,6 +33,7 @@ __all__ = [
     "furuta_design",
     "epsilon",
     "k3_lower_bound",
+    "k3_bound_at",
     "admissibility",
     "Admissibility",
     "md_positive_on",
@@ -108,8 +110,8 @@ def desired_hamiltonian(rig: Rig, gains: Gains, qd1: Array, q: Array, p: Array) 
     return 0.5 * (p[0] * w[0] + p[1] * w[1]) + desired_potential(rig, gains, qd1, q)
 
 
-def energy_error(rig: Rig, gains: Gains, q: Array, p: Array) -> Array:
-    """[Md⁻¹p]_1, the passive output whose square kv damps (eq. 21)."""
+def passive_output(rig: Rig, gains: Gains, q: Array, p: Array) -> Array:
+    """y = [Md⁻¹p]_1, the passive output whose square kv damps (eq. 21)."""
     return _md_inv_p(rig, gains, q, p)[0]
 
 
@@ -216,16 +218,19 @@ def epsilon(rig: Rig, gains: Gains) -> Array:
     return jnp.arccos(jnp.sqrt(r.r1 / r.r2))
 
 
-def _a2_rhs(rig: Rig, gains: Gains, theta: Array) -> Array:
-    """Right side of (A2) at |q2 − π| = θ."""
+def k3_bound_at(rig: Rig, gains: Gains, theta: ArrayLike) -> Array:
+    """The right side of (A2) at |q2 − π| = θ [rad]: k3 above it keeps Md ≻ 0 out to θ.
+
+    r3² cos²θ / ([k1k2a3 + a2 sin²θ][−r1 + r2 cos²θ]); (A3) is this at θ = ε − δ.
+    """
     r = design_constants(rig, gains)
     c2 = jnp.cos(theta) ** 2
     return r.r3**2 * c2 / ((gains.k1 * gains.k2 * rig.a3 + rig.a2 * jnp.sin(theta) ** 2) * (-r.r1 + r.r2 * c2))
 
 
-def k3_lower_bound(rig: Rig, gains: Gains, delta: Array) -> Array:
+def k3_lower_bound(rig: Rig, gains: Gains, delta: ArrayLike) -> Array:
     """(A3): k3 must exceed r3² cos²(ε−δ)/([k1k2a3 + a2 sin²(ε−δ)][−r1 + r2 cos²(ε−δ)]), 0 < δ < ε."""
-    return _a2_rhs(rig, gains, epsilon(rig, gains) - delta)
+    return k3_bound_at(rig, gains, epsilon(rig, gains) - delta)
 
 
 class Admissibility(NamedTuple):

@@ -4,6 +4,7 @@ where the printed paper disagrees with what its own formulas give."""
 from __future__ import annotations
 
 import math
+from typing import Any
 
 from ._furuta_design import admissibility, admissible_q2_halfwidth
 from ._params import Gains, Rig
@@ -12,7 +13,7 @@ __all__ = ["design_report", "PRINTED_PAPER"]
 
 # What the paper prints (Appendix and eq. 27), kept only to report the
 # discrepancies against the values computed from the parameters.
-PRINTED_PAPER = {
+PRINTED_PAPER: dict[str, Any] = {
     "epsilon_rad": 0.45,
     "epsilon_deg": 25.78,
     "q2_interval_deg": (154.22, 205.78),

@@ -143,7 +143,7 @@ class _PhiOperators:
 def etdrk4_step(
     rate: Callable[[Array], Array],
     x: Array,
-    decay: Array,
+    decay: Array | tuple[tuple[int, Array], ...],
     h: float,
     coupling: Array | Coupling | None = None,
     unroll: bool = False,
@@ -255,7 +255,7 @@ def _etdrk4_unrolled(rate, x: Array, decay, h: float, coupling) -> Array:
 
 def friction_coupling(system: System, n: int, observer_gain: Array | None = None) -> Coupling:
     """C with C[p1, z] = −σ0 (and C[p1, ẑ] = observer_gain), as a sparse :data:`Coupling`."""
-    entries = ((2, 4, -jnp.asarray(system.friction.sigma0)),)
+    entries: Coupling = ((2, 4, -jnp.asarray(system.friction.sigma0)),)
     if observer_gain is not None:
         entries = entries + ((2, 5, observer_gain),)
     return entries

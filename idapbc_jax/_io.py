@@ -1,4 +1,4 @@
-"""Files at the edge: CSV tables and JSON."""
+"""Files at the edge: CSV tables, JSON and figures."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["write_table_csv", "read_table_csv", "write_json"]
+__all__ = ["write_table_csv", "read_table_csv", "json_ready", "write_json", "save_figure"]
 
 
 def write_table_csv(path: str | Path, columns: dict[str, np.ndarray], order: tuple[str, ...]) -> None:
@@ -27,11 +27,12 @@ def read_table_csv(path: str | Path) -> dict[str, np.ndarray]:
     return {name: data[:, i] for i, name in enumerate(header)}
 
 
-def _clean(obj):
+def json_ready(obj):
+    """``obj`` with numpy scalars and arrays as Python values and non-finite floats as None."""
     if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
+        return {k: json_ready(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
+        return [json_ready(v) for v in obj]
     if isinstance(obj, (np.floating, float)):
         v = float(obj)
         return v if math.isfinite(v) else None
@@ -40,7 +41,7 @@ def _clean(obj):
     if isinstance(obj, np.bool_):
         return bool(obj)
     if isinstance(obj, np.ndarray):
-        return _clean(obj.tolist())
+        return json_ready(obj.tolist())
     return obj
 
 
@@ -48,4 +49,12 @@ def write_json(path: str | Path, obj) -> None:
     """Write JSON; non-finite floats become null (JSON has no NaN)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(_clean(obj), indent=2) + "\n")
+    path.write_text(json.dumps(json_ready(obj), indent=2) + "\n")
+
+
+def save_figure(fig, path: str | Path, dpi: int = 110) -> Path:
+    """Save a matplotlib ``Figure`` as PNG (folders created) and return the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi)
+    return path

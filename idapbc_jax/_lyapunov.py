@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
+from jax.typing import ArrayLike
 
 from ._certificate import hd_total
 from ._furuta_design import admissible_q2_halfwidth, desired_potential
@@ -133,7 +134,7 @@ def in_lyapunov_estimate(system: System, experiment: Experiment, estimate: Lyapu
 
 
 def starts_in_lyapunov_estimate(
-    system: System, experiment: Experiment, estimate: LyapunovEstimate, starts: Array
+    system: System, experiment: Experiment, estimate: LyapunovEstimate, starts: ArrayLike
 ) -> np.ndarray:
     """For starts (N, 5) = (q1, q2, q̇1, q̇2, z) with ẑ = 0: which lie in L_V(c*), shape (N,) bool."""
     from ._closed_loop import initial_state

@@ -30,17 +30,17 @@ def phi1(x: Array) -> Array:
     return jnp.where(small, series, jnp.expm1(xs) / xs)
 
 
-def observer_rate(friction: Dahl, zhat: Array, dq1: Array, energy_error: Array) -> Array:
-    """dẑ/dt = q̇1 − [Md⁻¹p]_1 − (σ0/fc)|q̇1| ẑ (eq. 31)."""
-    return dq1 - energy_error - dahl_decay_rate(friction, dq1) * zhat
+def observer_rate(friction: Dahl, zhat: Array, dq1: Array, y: Array) -> Array:
+    """dẑ/dt = q̇1 − y − (σ0/fc)|q̇1| ẑ (eq. 31), y = [Md⁻¹p]_1 the passive output."""
+    return dq1 - y - dahl_decay_rate(friction, dq1) * zhat
 
 
-def observer_step_exact(friction: Dahl, zhat: Array, dq1: Array, energy_error: Array, ts: float) -> Array:
+def observer_step_exact(friction: Dahl, zhat: Array, dq1: Array, y: Array, ts: float) -> Array:
     """ẑ after one sample, exact for held inputs (see module docstring)."""
     x = -dahl_decay_rate(friction, dq1) * ts
-    return jnp.exp(x) * zhat + ts * phi1(x) * (dq1 - energy_error)
+    return jnp.exp(x) * zhat + ts * phi1(x) * (dq1 - y)
 
 
-def observer_step_euler(friction: Dahl, zhat: Array, dq1: Array, energy_error: Array, ts: float) -> Array:
+def observer_step_euler(friction: Dahl, zhat: Array, dq1: Array, y: Array, ts: float) -> Array:
     """ẑ after one sample by forward Euler (diverges on this rig; kept to show why)."""
-    return zhat + ts * observer_rate(friction, zhat, dq1, energy_error)
+    return zhat + ts * observer_rate(friction, zhat, dq1, y)

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any
+from typing import Any, dataclass_transform
 
 import jax
 import numpy as np
@@ -23,6 +23,7 @@ __all__ = [
     "Rig",
     "Dahl",
     "Gains",
+    "GAIN_NAMES",
     "Experiment",
     "System",
     "ParameterError",
@@ -67,6 +68,7 @@ def _check(obj: Any, name: str, *, positive: bool = False, nonneg: bool = False)
         raise ParameterError(f"{cls}.{name} must be >= 0, got {v}")
 
 
+@dataclass_transform(frozen_default=True)
 def _pytree(cls: type, meta: tuple[str, ...] = ()) -> type:
     """Frozen dataclass registered as a pytree; ``meta`` fields are static.
 
@@ -101,7 +103,7 @@ def _pytree(cls: type, meta: tuple[str, ...] = ()) -> type:
 class _Replace:
     def replace(self, **changes: Any):
         """Return a copy with the named fields replaced (validated again)."""
-        return dataclasses.replace(self, **changes)
+        return dataclasses.replace(self, **changes)  # type: ignore[type-var]  # every subclass is a dataclass
 
 
 # ---------------------------------------------------------------------------
@@ -170,12 +172,16 @@ class Dahl(_Replace):
         _check(self, "fv", nonneg=True)
 
 
+GAIN_NAMES = ("k1", "k2", "k3", "kp", "kv")
+"""The IDA-PBC gains, in the order every table and file uses."""
+
+
 @_pytree
 class Gains(_Replace):
     """IDA-PBC gains k1, k2, k3, kp, kv (Table I defaults).
 
     Positivity is checked here; the admissibility conditions (A1)/(A3) depend
-    on the rig and are checked by :func:`idapbc_jax.check_admissible`.
+    on the rig and are checked by :func:`idapbc_jax.admissibility`.
     """
 
     k1: Any = 0.7
@@ -185,11 +191,12 @@ class Gains(_Replace):
     kv: Any = 15.0
 
     def __post_init__(self) -> None:
-        for name in ("k1", "k2", "k3", "kp", "kv"):
+        for name in GAIN_NAMES:
             _check(self, name, positive=True)
 
     def as_dict(self) -> dict[str, float]:
-        return {k: float(getattr(self, k)) for k in ("k1", "k2", "k3", "kp", "kv")}
+        """{name: value} in the order of :data:`GAIN_NAMES`, as Python floats."""
+        return {k: float(getattr(self, k)) for k in GAIN_NAMES}
 
 
 @_pytree
@@ -211,6 +218,7 @@ class System(_Replace):
         return self.friction if self.model_friction is None else self.model_friction
 
 
+@dataclass_transform(frozen_default=True)
 def _meta_experiment(cls):
     return _pytree(
         cls,

@@ -1,50 +1,72 @@
-"""Figures (matplotlib, Agg). No physics here: tables in, PNG files out."""
+"""Figures of simulated runs: tables in, matplotlib ``Figure`` objects out.
+
+Built on ``matplotlib.figure.Figure`` (not pyplot), so importing or calling these never switches
+a notebook's backend; a notebook shows the returned figure, a script saves it with
+:func:`idapbc_jax.io.save_figure`. Each function draws into the given ``ax``/``fig`` when one is
+passed.
+"""
 
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-__all__ = ["plot_trajectory", "plot_joint", "plot_reproduction"]
+__all__ = ["new_axes", "plot_trajectory", "plot_joint", "plot_reproduction", "REPRODUCTION_FIGURES"]
 
 
-def plot_trajectory(table: dict[str, np.ndarray], path: str | Path, title: str = "", qd1: float | None = None) -> None:
-    """Four panels: q1, q2 [deg], torque u [N m], Hd_total [J] against t [s]."""
+def new_axes(ax: Axes | None, figsize: tuple[float, float]) -> tuple[Figure, Axes]:
+    """``(ax.figure, ax)`` when an axes is given, else a new one-axes figure of ``figsize`` [in]."""
+    if ax is not None:
+        return ax.figure, ax  # type: ignore[return-value]
+    fig = Figure(figsize=figsize, layout="tight")
+    return fig, fig.add_subplot()
+
+
+def plot_trajectory(
+    table: dict[str, np.ndarray], title: str = "", qd1: float | None = None, fig: Figure | None = None
+) -> Figure:
+    """Four panels against t [s]: q1, q2 [deg], the torque u [N m] and Hd_total [J] (log scale).
+
+    ``table``: the columns of :data:`idapbc_jax.TABLE_COLUMNS`; ``qd1`` [rad] drawn as the
+    reference; ``fig``: an empty figure to draw into.
+    """
+    fig = Figure(figsize=(8, 9), layout="tight") if fig is None else fig
+    ax = fig.subplots(4, 1, sharex=True)
     t = table["t"]
-    fig, ax = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
-    ax[0].plot(t, np.degrees(table["q1"]))
+    ax[0].plot(t, np.degrees(table["q1"]), label="q1")
     if qd1 is not None:
         ax[0].axhline(math.degrees(qd1), color="k", lw=0.8, ls="--", label="qd1")
-        ax[0].legend(loc="best")
     ax[0].set_ylabel("q1 [deg]")
-    ax[1].plot(t, np.degrees(table["q2"]))
-    ax[1].axhline(180.0, color="k", lw=0.8, ls="--")
+    ax[1].plot(t, np.degrees(table["q2"]), label="q2")
+    ax[1].axhline(180.0, color="k", lw=0.8, ls="--", label="upright (180 deg)")
     ax[1].set_ylabel("q2 [deg]")
     ax[2].plot(t, table["u"], lw=0.7)
     ax[2].set_ylabel("u [N m]")
     ax[3].semilogy(t, np.maximum(table["Hd"], 1e-16))
     ax[3].set_ylabel("Hd_total [J]")
     ax[3].set_xlabel("t [s]")
+    for a in ax[:2]:
+        a.legend(loc="best", fontsize=8)
     for a in ax:
         a.grid(True, alpha=0.3)
-    fig.suptitle(title)
-    fig.tight_layout()
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    if title:
+        fig.suptitle(title)
+    return fig
 
 
 def plot_joint(
-    t: np.ndarray, angle_rad: np.ndarray, ylabel: str, title: str, path: str | Path, ref_deg: float | None = None
-) -> None:
-    """One joint angle in degrees against time, in the layout of the paper's Figs. 3-6."""
-    fig, ax = plt.subplots(figsize=(7, 3.6))
+    t: np.ndarray,
+    angle_rad: np.ndarray,
+    ylabel: str,
+    title: str,
+    ref_deg: float | None = None,
+    ax: Axes | None = None,
+) -> Figure:
+    """One joint angle [deg] against time [s], in the layout of the paper's Figs. 3-6."""
+    fig, ax = new_axes(ax, (7, 3.6))
     ax.plot(t, np.degrees(angle_rad), lw=1.0)
     if ref_deg is not None:
         ax.axhline(ref_deg, color="k", lw=0.8, ls="--")
@@ -53,70 +75,40 @@ def plot_joint(
     ax.set_title(title)
     ax.grid(True, alpha=0.3)
     ax.set_xlim(t[0], t[-1])
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return fig
 
 
-def plot_reproduction(result: dict, out_dir: str | Path, qd1: float) -> list[Path]:
-    """The paper's Figs. 3-6 and a side-by-side overview; returns the paths written."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    figs = [
-        (
-            "fig3_q1_uncompensated.png",
-            "uncompensated",
-            "q1",
-            "q1 [deg]",
-            "Fig. 3: q1(t) without friction compensation",
-            math.degrees(qd1),
-        ),
-        (
-            "fig4_q2_uncompensated.png",
-            "uncompensated",
-            "q2",
-            "q2 [deg]",
-            "Fig. 4: q2(t) without friction compensation",
-            180.0,
-        ),
-        (
-            "fig5_q1_compensated.png",
-            "compensated",
-            "q1",
-            "q1 [deg]",
-            "Fig. 5: q1(t) using friction compensation",
-            math.degrees(qd1),
-        ),
-        (
-            "fig6_q2_compensated.png",
-            "compensated",
-            "q2",
-            "q2 [deg]",
-            "Fig. 6: q2(t) using friction compensation",
-            180.0,
-        ),
-    ]
-    paths = []
-    for name, case, col, ylabel, title, ref in figs:
-        p = out / name
-        plot_joint(result[case]["t"], result[case][col], ylabel, title, p, ref)
-        paths.append(p)
-    fig, ax = plt.subplots(2, 2, figsize=(11, 6), sharex=True)
+REPRODUCTION_FIGURES = (
+    ("fig3_q1_uncompensated", "uncompensated", "q1", "Fig. 3: q1(t) without friction compensation"),
+    ("fig4_q2_uncompensated", "uncompensated", "q2", "Fig. 4: q2(t) without friction compensation"),
+    ("fig5_q1_compensated", "compensated", "q1", "Fig. 5: q1(t) using friction compensation"),
+    ("fig6_q2_compensated", "compensated", "q2", "Fig. 6: q2(t) using friction compensation"),
+)
+"""(name, case, joint, title) of the paper's Figs. 3-6."""
+
+
+def plot_reproduction(result: dict, qd1: float) -> dict[str, Figure]:
+    """The paper's Figs. 3-6 and a side-by-side overview, {name: Figure}.
+
+    ``result``: the output of :func:`idapbc_jax.reproduce_experiment`; ``qd1`` [rad].
+    """
+    refs = {"q1": math.degrees(qd1), "q2": 180.0}
+    figs = {
+        name: plot_joint(result[case]["t"], result[case][col], f"{col} [deg]", title, refs[col])
+        for name, case, col, title in REPRODUCTION_FIGURES
+    }
+    fig = Figure(figsize=(11, 6), layout="tight")
+    ax = fig.subplots(2, 2, sharex=True)
     for j, case in enumerate(("uncompensated", "compensated")):
         tab = result[case]
-        ax[0, j].plot(tab["t"], np.degrees(tab["q1"]), lw=1.0)
-        ax[0, j].axhline(math.degrees(qd1), color="k", lw=0.8, ls="--")
-        ax[1, j].plot(tab["t"], np.degrees(tab["q2"]), lw=1.0)
-        ax[1, j].axhline(180.0, color="k", lw=0.8, ls="--")
+        for i, col in enumerate(("q1", "q2")):
+            ax[i, j].plot(tab["t"], np.degrees(tab[col]), lw=1.0, label=col)
+            ax[i, j].axhline(refs[col], color="k", lw=0.8, ls="--", label="reference")
+            ax[i, j].grid(True, alpha=0.3)
         ax[0, j].set_title(case)
         ax[1, j].set_xlabel("Time [s]")
     ax[0, 0].set_ylabel("q1 [deg]")
     ax[1, 0].set_ylabel("q2 [deg]")
-    for a in ax.flat:
-        a.grid(True, alpha=0.3)
-    fig.tight_layout()
-    p = out / "overview.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    paths.append(p)
-    return paths
+    ax[0, 0].legend(loc="best", fontsize=8)
+    figs["overview"] = fig
+    return figs

@@ -1,36 +1,29 @@
 """High-level simulation: one start, either mode, as a table of named columns.
 
 This is the layer the command line and the notebooks use. The pure, batched
-building blocks are :func:`rollout_continuous` and :func:`rollout_sampled`.
+building block is :func:`idapbc_jax.rollout`.
 """
 
 from __future__ import annotations
 
-import math
 from functools import partial
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
 from ._certificate import hd_total
-from ._closed_loop import initial_state
-from ._integrate import DEFAULT_OUTPUT_DT, rollout_continuous
+from ._closed_loop import closed_loop_torque, initial_state
+from ._integrate import DEFAULT_OUTPUT_DT
 from ._params import Experiment, ParameterError, System
 from ._plant import velocities
-from ._twin import rollout_sampled
+from ._rollout import check_mode, rollout, sample_count
 
-__all__ = ["TABLE_COLUMNS", "simulate", "number_of_steps", "trajectory_columns"]
+__all__ = ["TABLE_COLUMNS", "simulate", "trajectory_columns"]
 
 TABLE_COLUMNS = ("t", "q1", "q2", "dq1", "dq2", "u", "z", "z_hat", "Hd")
-MODES = ("continuous", "sampled")
-
-
-def number_of_steps(duration: float, step: float) -> int:
-    """round(duration/step), at least 1; raises ParameterError on bad input."""
-    if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
-        raise ParameterError(f"duration must be a positive finite number of seconds, got {duration!r}")
-    return max(1, int(round(duration / step)))
+"""Columns of a simulated table: t [s], q1, q2 [rad], dq1, dq2 [rad/s], u [N m], z, ẑ [rad], Hd_total [J]."""
 
 
 @jax.jit
@@ -51,14 +44,15 @@ def trajectory_columns(system: System, experiment: Experiment, t: Array, x: Arra
     }
 
 
-@partial(jax.jit, static_argnums=(3, 4, 5))
-def _continuous(system, experiment, x0, n, output_dt, spo):
-    return rollout_continuous(system, experiment, x0, n, output_dt, spo)
-
-
-@partial(jax.jit, static_argnums=(3,))
-def _sampled(system, experiment, x0, n, key):
-    return rollout_sampled(system, experiment, x0, n, key)
+@partial(jax.jit, static_argnums=(3, 4))
+def _table(system, experiment, x0, n, mode, key):
+    r = rollout(system, experiment, x0, n, mode, key=key)
+    t, x, u = r.t, r.x, r.u
+    if mode == "continuous":  # the output grid closes at t = duration
+        t = jnp.append(t, n * experiment.sample_period)
+        x = jnp.concatenate([x, r.x_final[None]])
+        u = jnp.append(u, closed_loop_torque(system, experiment, r.x_final))
+    return trajectory_columns(system, experiment, t, x, u)
 
 
 def simulate(
@@ -70,28 +64,27 @@ def simulate(
     *,
     key: Array | None = None,
     output_dt: float = DEFAULT_OUTPUT_DT,
-    steps_per_output: int = 10,
 ) -> dict[str, np.ndarray]:
     """Simulate one start and return the columns of :data:`TABLE_COLUMNS` as numpy arrays.
 
-    ``x0``: (q1, q2, dq1, dq2) [rad, rad/s], optionally followed by z and ẑ.
-    ``mode="sampled"``: one row per sample (Ts); ``"continuous"``: one row per
-    ``output_dt`` (default 1 ms), integrator step output_dt/steps_per_output.
+    **Arguments:**
+    - ``x0``: (q1, q2, dq1, dq2) [rad, rad/s], optionally followed by z and ẑ;
+    - ``mode="sampled"``: one row per sample Ts; ``"continuous"``: one row per ``output_dt``
+      [s] (default 1 ms), the integrator step staying Ts/substeps (rounded to divide output_dt).
+
+    **Returns:** {column: array}, t_k = k·dt for k < N = round(duration/dt) (sampled: the torque
+    of row k is held over [t_k, t_k + Ts)), and in continuous mode also k = N (t = duration).
     """
-    if mode not in MODES:
-        raise ParameterError(f"mode must be one of {MODES}, got {mode!r}")
+    check_mode(mode)
     x0 = np.asarray(x0, dtype=float)
     if x0.shape not in ((4,), (5,), (6,)):
         raise ParameterError(f"x0 needs 4 values (q1, q2, dq1, dq2), optionally z and z_hat; got {x0.size}")
     if not np.all(np.isfinite(x0)):
         raise ParameterError(f"x0 must be finite, got {x0.tolist()}")
     state = initial_state(system.rig, *x0)
-    if mode == "continuous":
-        n = number_of_steps(duration, output_dt)
-        r = _continuous(system, experiment, state, n, output_dt, steps_per_output)
-        cols = trajectory_columns(system, experiment, r.t, r.x, r.u)
-    else:
-        n = number_of_steps(duration, experiment.sample_period)
-        r = _sampled(system, experiment, state, n, key)
-        cols = trajectory_columns(system, experiment, r.t, r.x, r.u)
+    if mode == "continuous":  # the output grid: Ts has no other meaning in continuous time
+        h = experiment.sample_period / experiment.substeps
+        experiment = experiment.replace(sample_period=output_dt, substeps=sample_count(output_dt, h))
+    n = sample_count(duration, experiment.sample_period)
+    cols = _table(system, experiment, state, n, mode, key)
     return {k: np.asarray(v) for k, v in cols.items()}

@@ -24,13 +24,22 @@ from jax import Array
 
 from ._closed_loop import control_torque, plant_rate
 from ._dahl import dahl_decay_rate
-from ._furuta_design import energy_error
+from ._furuta_design import passive_output
 from ._integrate import etdrk4_step, friction_coupling
 from ._observer import observer_step_euler, observer_step_exact
 from ._params import Experiment, System
 from ._plant import momenta, velocities, velocity_components
 
-__all__ = ["SampledRollout", "quantize", "rollout_sampled", "plant_sample_step", "rollout_open_loop"]
+__all__ = [
+    "SampledRollout",
+    "quantize",
+    "encoder_model",
+    "sampled_loop_carry",
+    "sampled_loop_step",
+    "rollout_sampled",
+    "plant_sample_step",
+    "rollout_open_loop",
+]
 
 
 class SampledRollout(NamedTuple):
@@ -83,8 +92,8 @@ def plant_sample_step(system: System, experiment: Experiment, y: Array, u: Array
     return y_new
 
 
-def _encoders(experiment: Experiment, key: Array | None, n: int, dtype):
-    """measure(q, k): the encoder readings of positions q at sample k (k < n).
+def encoder_model(experiment: Experiment, key: Array | None, n: int, dtype):
+    """The encoders as a function measure(q, k): the readings of positions q (2,) at sample k < n.
 
     Gaussian noise of the experiment's size when a PRNG key is given, then the encoders'
     rounding, or with ``quantization="dither"`` one count of uniform noise instead.
@@ -97,13 +106,13 @@ def _encoders(experiment: Experiment, key: Array | None, n: int, dtype):
     else:
         k_noise, k_dither = jax.random.split(key)
         std = jnp.stack([jnp.asarray(experiment.noise_arm), jnp.asarray(experiment.noise_pendulum)])
-        noise = jax.random.normal(k_noise, (n, 2), dtype=dtype) * std
+        noise = jax.random.normal(k_noise, (n, 2), dtype=dtype) * std[None, :]
         if dither:
             steps = jnp.asarray(
                 [0.0 if c is None else 2 * jnp.pi / c for c in (experiment.counts_arm, experiment.counts_pendulum)],
                 dtype=dtype,
             )
-            noise = noise + jax.random.uniform(k_dither, (n, 2), dtype=dtype, minval=-0.5, maxval=0.5) * steps
+            noise = noise + jax.random.uniform(k_dither, (n, 2), dtype=dtype, minval=-0.5, maxval=0.5) * steps[None, :]
 
     def measure(q, k):
         qn = q + noise[k]
@@ -122,7 +131,7 @@ def sampled_loop_carry(x0: Array) -> tuple[Array, Array, Array, Array]:
 def sampled_loop_step(system: System, experiment: Experiment, measure, unroll: bool = False):
     """One sample of the twin as a ``lax.scan`` body: (carry, k) -> (carry, (x_k, u_k, q_meas_k, dq_est_k)).
 
-    Reads the encoders (``measure(q, k)``, see :func:`_encoders`), estimates the velocities,
+    Reads the encoders (``measure(q, k)``, see :func:`encoder_model`), estimates the velocities,
     computes the saturated torque and the observer update, and advances the plant by one sample.
     Shared by :func:`rollout_sampled` and the domain-of-attraction sweep (which passes
     ``unroll=True``, see :func:`plant_sample_step`).
@@ -145,7 +154,7 @@ def sampled_loop_step(system: System, experiment: Experiment, measure, unroll: b
             v_est = velocities(rig, q_true, p_true)
         p_est = momenta(rig, q_m, v_est)
         u = control_torque(system, experiment, q_m, p_est, zhat)
-        w = energy_error(rig, gains, q_m, p_est)
+        w = passive_output(rig, gains, q_m, p_est)
         if experiment.observer == "exact":
             zhat_new = observer_step_exact(system.controller_friction, zhat, v_est[0], w, ts)
         else:
@@ -175,7 +184,7 @@ def rollout_sampled(
     gradients then store one carry per sample instead of every sub-step's
     intermediates, so memory stays bounded for long horizons.
     """
-    measure = _encoders(experiment, key, n_samples, x0.dtype)
+    measure = encoder_model(experiment, key, n_samples, x0.dtype)
     step = sampled_loop_step(system, experiment, measure)
     if remat:
         step = jax.checkpoint(step)
@@ -194,7 +203,7 @@ def rollout_open_loop(
     on the rig would record, with the experiment's quantisation and (with ``key``) noise.
     """
     n = torque.shape[0]
-    measure = _encoders(experiment, key, n, y0.dtype)
+    measure = encoder_model(experiment, key, n, y0.dtype)
     if experiment.saturate:
         torque = jnp.clip(torque, -experiment.torque_limit, experiment.torque_limit)
 

@@ -18,6 +18,8 @@ import math
 
 import numpy as np
 
+from idapbc_jax import sample_count
+
 __all__ = ["excitation_profile"]
 
 
@@ -27,7 +29,7 @@ def excitation_profile(duration: float, ts: float = 2.5e-3, fc: float = 0.745, t
         raise ValueError(f"duration must be a positive number of seconds, got {duration}")
     if not (math.isfinite(ts) and 0 < ts < duration):
         raise ValueError(f"the sample period must be positive and shorter than the duration, got {ts}")
-    n = int(round(duration / ts))
+    n = sample_count(duration, ts)
     t = np.arange(n) * ts
     u = np.zeros(n)
     phases = [

@@ -39,12 +39,13 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from idapbc_jax import Dahl, Rig
+from idapbc_jax import sample_count
 
 from ._logs import Log
-from ._models import PARAMETERS, POSITIVE, initial_state, n_joints, simulate_window
+from ._models import PARAMETERS, POSITIVE, JointModel, Model
+from ._start import local_velocity, position_resolution
 
-__all__ = ["FitSettings", "FitResult", "fit", "initial_guess", "position_resolution", "evaluate_free_run"]
+__all__ = ["FitSettings", "FitResult", "fit", "evaluate_free_run", "fit_quality"]
 
 
 @dataclass(frozen=True)
@@ -60,7 +61,9 @@ class FitSettings:
 
 @dataclass
 class FitResult:
-    model: str
+    """A fit's outcome: ``model`` carries every parameter at its fitted or fixed value."""
+
+    model: Model
     names: tuple[str, ...]
     values: dict[str, float]
     std: dict[str, float]
@@ -81,65 +84,17 @@ class FitResult:
     seconds: float = 0.0
 
 
-def position_resolution(q: np.ndarray) -> float:
-    """Smallest non-zero step between consecutive readings (the encoder's resolution, if quantised)."""
-    d = np.abs(np.diff(q))
-    d = d[d > 1e-15]
-    return float(d.min()) if d.size else 0.0
-
-
-def _local_velocity(q: np.ndarray, dt: float, idx: np.ndarray, half: int = 4) -> np.ndarray:
-    """Velocity at samples idx by a least-squares quadratic through ±half samples."""
-    out = np.zeros((idx.size, q.shape[1]))
-    n = q.shape[0]
-    for i, k in enumerate(idx):
-        lo, hi = max(0, k - half), min(n, k + half + 1)
-        tt = (np.arange(lo, hi) - k) * dt
-        for j in range(q.shape[1]):
-            c = np.polyfit(tt, q[lo:hi, j], 2)
-            out[i, j] = c[1]
-    return out
-
-
-def initial_guess(log: Log) -> dict[str, float]:
-    """IDIM-style linear least squares on smoothed velocity/acceleration of the first joint:
-    u = J q̈ + fv q̇ + fc sign(q̇) + offset; σ0 from fc and a presliding of ~10 resolution steps."""
-    q = log.q[:, 0]
-    k = 7
-    n = q.size
-    v = np.zeros(n)
-    a = np.zeros(n)
-    tt = (np.arange(-k, k + 1)) * log.dt
-    V = np.vander(tt, 3)
-    pinv = np.linalg.pinv(V)
-    for i in range(k, n - k):
-        c = pinv @ q[i - k : i + k + 1]
-        v[i], a[i] = c[1], 2 * c[0]
-    sel = np.arange(k, n - k)
-    moving = np.abs(v[sel]) > 1e-3 * np.abs(v).max()
-    sel = sel[moving]
-    A = np.column_stack([a[sel], v[sel], np.sign(v[sel]), np.ones(sel.size)])
-    coef, *_ = np.linalg.lstsq(A, log.u[sel], rcond=None)
-    J, fv, fc, off = coef
-    J = abs(J) if abs(J) > 0 else 1.0
-    fv = max(fv, 1e-3 * abs(fc) + 1e-12)
-    fc = max(abs(fc), 1e-3 * np.abs(log.u).max())
-    res = position_resolution(q)
-    disp = 10 * res if res > 0 else 1e-3 * max(np.ptp(q), 1e-9)
-    return {"inertia": float(J), "fv": float(fv), "fc": float(fc), "offset": float(off), "sigma0": float(fc / disp)}
-
-
 class _Problem:
     """Everything the residual function needs, prepared once."""
 
-    def __init__(self, log: Log, model: str, names, start: dict[str, float], settings: FitSettings, rig: Rig):
-        self.log, self.model, self.names, self.settings, self.rig = log, model, tuple(names), settings, rig
-        self.nj = n_joints(model)
+    def __init__(self, log: Log, model: Model, names, start: dict[str, float], settings: FitSettings):
+        self.log, self.model, self.names, self.settings = log, model, tuple(names), settings
+        self.nj = model.n_joints
         if log.joints != self.nj:
             raise ValueError(
-                f"{log.source}: the {model} model needs {self.nj} position column(s), the log has {log.joints}"
+                f"{log.source}: the {model.name} model needs {self.nj} position column(s), the log has {log.joints}"
             )
-        W = max(2, int(round(settings.window / log.dt)))
+        W = max(2, sample_count(settings.window, log.dt))
         nwin = (log.t.size - 1) // W
         if nwin < 1:
             raise ValueError(
@@ -155,7 +110,7 @@ class _Problem:
         res = np.array([position_resolution(log.q[:, j]) for j in range(self.nj)])
         span = np.ptp(log.q, axis=0)
         self.q_scale = jnp.asarray(np.where(res > 0, res, np.maximum(span, 1e-12) * 1e-6))
-        self.v0_est = _local_velocity(log.q, log.dt, starts)
+        self.v0_est = local_velocity(log.q, log.dt, starts)
         self.v_scale = float(max(np.abs(self.v0_est).max(), 1e-6))
         self.start = dict(start)
         self.fixed = {k: v for k, v in start.items() if k not in self.names}
@@ -179,19 +134,22 @@ class _Problem:
         w = theta[ng:].reshape(self.nwin, nj + 1)
         return self.params(theta), w[:, :nj] * self.v_scale, w[:, nj]
 
+    def model_at(self, theta) -> Model:
+        return self.model.with_parameters(**self.params(theta))
+
     def simulate(self, theta):
         p, v0, zeta = self.split(theta)
         z0 = p["fc"] / p["sigma0"] * zeta
+        m = self.model.with_parameters(**p)
 
         def one(q0, v, z, u):
-            x0 = initial_state(self.model, p, q0, v, z, self.rig)
-            return simulate_window(self.model, p, x0, u, self.log.dt, self.settings.substeps, self.rig)
+            return m.simulate_window(m.initial_state(q0, v, z), u, self.log.dt, self.settings.substeps)
 
         return jax.vmap(one)(self.q0, v0, z0, self.u)
 
     def residuals(self, theta):
         q_sim, _ = self.simulate(theta)
-        return ((q_sim - self.q_meas) / self.q_scale).ravel()
+        return ((q_sim - self.q_meas) / self.q_scale[None, None, :]).ravel()
 
     def loss(self, theta):
         r = self.residuals(theta)
@@ -200,17 +158,17 @@ class _Problem:
 
 def fit(
     log: Log,
-    model: str = "joint",
+    model: Model | None = None,
     fit_names=("sigma0", "fc", "fv"),
     values: dict[str, float] | None = None,
     settings: FitSettings = FitSettings(),
-    rig: Rig | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> FitResult:
-    """Fit ``fit_names`` to the log; every other parameter keeps ``values`` (see the module docstring).
+    """Fit ``fit_names`` of ``model`` (default :class:`JointModel`) to the log (see the module docstring).
 
     ``values`` holds the starting values of the fitted parameters and the fixed values of the
-    others; missing entries come from :func:`initial_guess` (joint model) or the paper (Furuta).
+    others; missing entries come from :meth:`Model.start_values` (for the joint, an IDIM-style
+    guess from the log; for the Furuta plant, the model's own values, the paper's by default).
     """
     t_start = time.perf_counter()
     if progress is None:
@@ -223,17 +181,12 @@ def fit(
             raise ValueError(f"unknown parameter {k!r} to fit; choose from {', '.join(PARAMETERS)}")
     if len(set(fit_names)) != len(fit_names) or not fit_names:
         raise ValueError("name each parameter to fit once, and at least one")
-    rig = Rig() if rig is None else rig
-    if model == "joint":
-        start = initial_guess(log)
-    else:
-        d = Dahl()
-        start = {"sigma0": d.sigma0, "fc": d.fc, "fv": d.fv, "inertia": rig.I1, "offset": 0.0}
-    start.update(values or {})
+    model = JointModel() if model is None else model
+    start = {**model.start_values(log), **(values or {})}
     for k in POSITIVE:
         if not start[k] > 0:
             raise ValueError(f"{k} must be > 0, got {start[k]}")
-    prob = _Problem(log, model, fit_names, start, settings, rig)
+    prob = _Problem(log, model, fit_names, start, settings)
     theta = prob.theta0()
     loss_fn = jax.jit(prob.loss)
     opt = optax.lbfgs()
@@ -380,27 +333,12 @@ def _summarise(prob: _Problem, theta, history, stopped, t_start) -> FitResult:
     q_sim, xs = prob.simulate(theta)
     q_sim = np.asarray(q_sim)
     qm = np.asarray(prob.q_meas)
-    rms = float(np.sqrt(np.mean((q_sim - qm) ** 2)))
-    sst = float(np.sum((qm - qm.mean(axis=(0, 1))) ** 2))
-    r2 = 1.0 - float(np.sum((q_sim - qm) ** 2)) / sst if sst > 0 else float("nan")
-    xs = np.asarray(xs)
-    fr_p = {k: float(v) for k, v in params.items()}
-    if prob.model == "joint":
-        v_sim = xs[..., 1]
-        z = xs[..., 2]
-    else:
-        from idapbc_jax import velocities
-
-        rig_fit = prob.rig.replace(I1=fr_p["inertia"])
-        flat = xs.reshape(-1, xs.shape[-1])
-        v_sim = np.asarray(jax.vmap(lambda y: velocities(rig_fit, y[:2], y[2:4])[0])(jnp.asarray(flat))).reshape(
-            xs.shape[:-1]
-        )
-        z = xs[..., 4]
-    friction = fr_p["sigma0"] * z + fr_p["fv"] * v_sim
+    rms, r2 = fit_quality(q_sim, qm)
+    fitted = prob.model_at(theta)
+    v_sim, _ = fitted.velocity_and_bristle(xs)
     t = np.stack([prob.log.t[s + 1 : s + prob.W + 1] for s in prob.starts])
     return FitResult(
-        model=prob.model,
+        model=fitted,
         names=names,
         values=values,
         std=std,
@@ -416,30 +354,32 @@ def _summarise(prob: _Problem, theta, history, stopped, t_start) -> FitResult:
         t=t,
         q_meas=qm,
         q_sim=q_sim,
-        v_sim=v_sim,
-        friction=friction,
+        v_sim=np.asarray(v_sim),
+        friction=np.asarray(fitted.friction_force(xs)),
         seconds=time.perf_counter() - t_start,
     )
 
 
-def evaluate_free_run(
-    result: FitResult, log: Log, settings: FitSettings = FitSettings(), rig: Rig | None = None
-) -> dict:
+def fit_quality(q_sim: np.ndarray, q_meas: np.ndarray) -> tuple[float, float]:
+    """(RMS error, R²) of simulated against measured positions (..., n_joints), R² about the mean."""
+    err = float(np.sum((q_sim - q_meas) ** 2))
+    sst = float(np.sum((q_meas - q_meas.reshape(-1, q_meas.shape[-1]).mean(axis=0)) ** 2))
+    return float(np.sqrt(err / q_sim.size)), 1.0 - err / sst if sst > 0 else float("nan")
+
+
+def evaluate_free_run(result: FitResult, log: Log, settings: FitSettings = FitSettings()) -> dict:
     """RMS error and R² on another log: windows started from measured states (position, local
     quadratic velocity, sliding bristle state), nothing fitted to it."""
-    rig = Rig() if rig is None else rig
-    all_values = {**result.fixed, **result.values}
-    prob = _Problem(log, result.model, (), all_values, settings, rig)
+    prob = _Problem(log, result.model, (), result.model.parameters(), settings)
     theta = prob.theta0()
     q_sim, _ = jax.jit(prob.simulate)(theta)
     q_sim = np.asarray(q_sim)
     qm = np.asarray(prob.q_meas)
-    sst = float(np.sum((qm - qm.mean(axis=(0, 1))) ** 2))
-    rms = float(np.sqrt(np.mean((q_sim - qm) ** 2)))
+    rms, r2 = fit_quality(q_sim, qm)
     return {
         "loss": float(np.mean(((q_sim - qm) / np.asarray(prob.q_scale)) ** 2)),
         "rms": rms,
-        "r2": 1.0 - float(np.sum((q_sim - qm) ** 2)) / sst if sst > 0 else float("nan"),
+        "r2": r2,
         "windows": prob.nwin,
         "source": log.source,
     }

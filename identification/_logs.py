@@ -90,8 +90,8 @@ def _columns_from_mat(path: Path) -> dict[str, np.ndarray]:
     return {k: np.asarray(d[k], dtype=float).ravel() for k in keys if np.asarray(d[k]).size > 1}
 
 
-def load_log(path: str | Path, model: str = "joint") -> Log:
-    """Read a log for ``model`` "joint" (needs t, q or q1, u) or "furuta" (t, q1, q2, u)."""
+def load_log(path: str | Path, joints: int = 1) -> Log:
+    """Read a log of one joint (``joints=1``: t, q or q1, u) or of the Furuta pendulum (2: t, q1, q2, u)."""
     path = Path(path)
     if not path.exists():
         raise LogError(f"{path}: no such file")
@@ -104,14 +104,14 @@ def load_log(path: str | Path, model: str = "joint") -> Log:
         cols = _columns_from_mat(path)
     else:
         raise LogError(f"{path}: unknown log format {suffix!r} (use .csv, .npz or .mat)")
-    if model == "joint":
+    if joints == 1:
         pos = ["q"] if "q" in cols else ["q1"] if "q1" in cols else None
         if pos is None:
             raise LogError(f"{path}: missing the position column 'q' (or 'q1'); columns are {sorted(cols)}")
-    elif model == "furuta":
+    elif joints == 2:
         pos = ["q1", "q2"]
     else:
-        raise LogError(f"unknown model {model!r} (use 'joint' or 'furuta')")
+        raise LogError(f"a log has 1 or 2 position columns, not {joints!r}")
     for c in ["t", *pos, "u"]:
         if c not in cols:
             raise LogError(f"{path}: missing the column {c!r}; columns are {sorted(cols)}")

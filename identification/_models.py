@@ -1,87 +1,179 @@
-"""The two models that are fitted, as pure functions of a parameter dict.
+"""The models that are fitted, as small pytrees: parameters, initial state, window simulation.
 
-(a) one actuated joint with Dahl friction (rotary: rad, N m, kg m²; prismatic: m, N, kg)::
+(a) :class:`JointModel`, one actuated joint with Dahl friction (rotary: rad, N m, kg m²;
+    prismatic: m, N, kg)::
 
-        J q̈ = u − f − offset,   f = σ0 z + fv q̇,   ż = q̇ − (σ0/fc)|q̇| z
+        J q̈ = u − f − offset,   f = σ0 z + fv q̇,   ż = q̇ − (σ0/fc)|q̇| z     (eqs. 2-3)
 
     state (q, q̇, z);
-(b) the full Furuta plant of the core (eq. 5), driven by u − offset, with J the arm's own inertia
-    I1 of Table I; state (q1, q2, p1, p2, z).
+(b) :class:`FurutaModel`, the full Furuta plant of the core (eq. 5), driven by u − offset, with J
+    the arm's own inertia I1 of Table I; state (q1, q2, p1, p2, z).
 
-Both are integrated sample by sample with the input held (ZOH), by the core's exponential
-integrator (the Dahl decay and its coupling into the momentum integrated exactly).
+The friction is the core's :class:`idapbc_jax.Dahl` with its :func:`~idapbc_jax.dahl_force` and
+:func:`~idapbc_jax.dahl_rate`. Both models are integrated sample by sample with the input held
+(ZOH) by the core's exponential integrator (the Dahl decay and its coupling into the momentum
+integrated exactly).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass, field, fields, replace
+from typing import Any, ClassVar
 
 import jax
 import jax.numpy as jnp
 from jax import Array
 
-from idapbc_jax import Dahl, Experiment, Rig, System, etdrk4_step, momenta, plant_sample_step
+from idapbc_jax import Dahl, Experiment, Rig, System, dahl_force, dahl_rate, momenta, velocities
+from idapbc_jax.dynamics import dahl_decay_rate
+from idapbc_jax.integrate import etdrk4_step
+from idapbc_jax.twin import plant_sample_step
 
-__all__ = ["PARAMETERS", "POSITIVE", "MODELS", "joint_sample_step", "simulate_window", "initial_state", "n_joints"]
+from ._logs import Log
+from ._start import initial_guess
+
+__all__ = ["PARAMETERS", "POSITIVE", "Model", "JointModel", "FurutaModel", "MODELS"]
 
 PARAMETERS = ("sigma0", "fc", "fv", "inertia", "offset")
+"""The parameters a fit can free: σ0, fc, fv, the inertia J and the input offset."""
 POSITIVE = ("sigma0", "fc", "fv", "inertia")
-MODELS = ("joint", "furuta")
+"""The parameters that must stay positive (fitted as logarithms)."""
 
 
-def n_joints(model: str) -> int:
-    return 1 if model == "joint" else 2
+def _pytree(cls):
+    """Register a frozen dataclass as a pytree whose children are its fields."""
+    names = tuple(f.name for f in fields(cls))
+
+    def flatten(m):
+        return tuple(getattr(m, k) for k in names), None
+
+    def unflatten(_, children):
+        obj = object.__new__(cls)
+        for k, v in zip(names, children):
+            object.__setattr__(obj, k, v)
+        return obj
+
+    jax.tree_util.register_pytree_node(cls, flatten, unflatten)
+    return cls
 
 
-def _joint_rate(p: dict, x: Array, u: Array) -> Array:
-    q, v, z = x[0], x[1], x[2]
-    lam = p["sigma0"] / p["fc"] * jnp.abs(v)
-    acc = (u - p["sigma0"] * z - p["fv"] * v - p["offset"]) / p["inertia"]
-    return jnp.stack([v + 0.0 * q, acc, v - lam * z])
+@dataclass(frozen=True)
+class Model:
+    """The fitted parameters (leaves) of a model; subclasses add the dynamics."""
 
+    name: ClassVar[str]
+    n_joints: ClassVar[int]
+    sigma0: Any = Dahl().sigma0
+    fc: Any = Dahl().fc
+    fv: Any = Dahl().fv
+    inertia: Any = Rig().I1
+    offset: Any = 0.0
 
-def joint_sample_step(p: dict, x: Array, u: Array, dt: float, substeps: int) -> Array:
-    """The joint's state after one sample of held input u."""
-    h = dt / substeps
-    coupling = jnp.zeros((3, 3), dtype=x.dtype).at[1, 2].set(-p["sigma0"] / p["inertia"])
+    @property
+    def friction(self) -> Dahl:
+        return Dahl(sigma0=self.sigma0, fc=self.fc, fv=self.fv)
 
-    def sub(xx, _):
-        lam = p["sigma0"] / p["fc"] * jnp.abs(xx[1])
-        decay = jnp.stack([0.0 * lam, 0.0 * lam, lam])
-        return etdrk4_step(lambda v: _joint_rate(p, v, u), xx, decay, h, coupling), None
+    def parameters(self) -> dict[str, Any]:
+        """{name: value} of :data:`PARAMETERS`."""
+        return {k: getattr(self, k) for k in PARAMETERS}
 
-    x_new, _ = jax.lax.scan(sub, x, None, length=substeps)
-    return x_new
+    def with_parameters(self, **values) -> Model:
+        """A copy with some parameters replaced (traced values allowed)."""
+        return replace(self, **values)
 
+    def start_values(self, log: Log) -> dict[str, float]:
+        """Starting values of every parameter for a fit on ``log``: the model's own values."""
+        return {k: float(v) for k, v in self.parameters().items()}
 
-def _furuta_system(p: dict, rig: Rig) -> System:
-    return System(rig=rig.replace(I1=p["inertia"]), friction=Dahl(sigma0=p["sigma0"], fc=p["fc"], fv=p["fv"]))
+    def initial_state(self, q0: Array, v0: Array, z0: Array) -> Array:
+        """Model state from positions q0, velocities v0 (each (n_joints,)) and the bristle z0."""
+        raise NotImplementedError
 
+    def sample_step(self, x: Array, u: Array, dt: float, substeps: int) -> Array:
+        """The state after one sample dt [s] of held input u, in ``substeps`` steps."""
+        raise NotImplementedError
 
-def initial_state(model: str, p: dict, q0: Array, v0: Array, z0: Array, rig: Rig | None = None) -> Array:
-    """Model state from positions q0, velocities v0 (each (n_joints,)) and the bristle state z0."""
-    if model == "joint":
-        return jnp.stack([q0[0], v0[0], z0])
-    sysm = _furuta_system(p, rig)
-    return jnp.concatenate([q0, momenta(sysm.rig, q0, v0), z0[None]])
+    def velocity_and_bristle(self, x: Array) -> tuple[Array, Array]:
+        """(actuated-joint velocity, bristle state z) of a state x (..., n_state)."""
+        raise NotImplementedError
 
-
-def simulate_window(
-    model: str, p: dict, x0: Array, u: Array, dt: float, substeps: int, rig: Rig | None = None
-) -> tuple[Array, Array]:
-    """Positions (W, n_joints) at the W samples after x0 under the inputs u (W,), and the states."""
-    if model == "joint":
+    def simulate_window(self, x0: Array, u: Array, dt: float, substeps: int) -> tuple[Array, Array]:
+        """Positions (W, n_joints) at the W samples after x0 under the inputs u (W,), and the states."""
 
         def step(x, uk):
-            x_new = joint_sample_step(p, x, uk, dt, substeps)
+            x_new = self.sample_step(x, uk, dt, substeps)
             return x_new, x_new
 
         _, xs = jax.lax.scan(step, x0, u)
-        return xs[:, :1], xs
-    sysm = _furuta_system(p, rig)
-    exp = Experiment(sample_period=dt, substeps=substeps)
+        return xs[:, : self.n_joints], xs
 
-    def step_f(y, uk):
-        y_new = plant_sample_step(sysm, exp, y, uk - p["offset"])
-        return y_new, y_new
+    def friction_force(self, x: Array) -> Array:
+        """f = σ0 z + fv q̇ along states x (..., n_state) [N m or N] (eq. 3)."""
+        v, z = self.velocity_and_bristle(x)
+        return dahl_force(self.friction, z, v)
 
-    _, ys = jax.lax.scan(step_f, x0, u)
-    return ys[:, :2], ys
+
+@_pytree
+@dataclass(frozen=True)
+class JointModel(Model):
+    """One actuated joint with Dahl friction; state (q, q̇, z)."""
+
+    name: ClassVar[str] = "joint"
+    n_joints: ClassVar[int] = 1
+
+    def start_values(self, log: Log) -> dict[str, float]:
+        """An IDIM-style least-squares guess from the log (:func:`initial_guess`)."""
+        return initial_guess(log)
+
+    def _rate(self, x: Array, u: Array) -> Array:
+        v, z = x[1], x[2]
+        acc = (u - dahl_force(self.friction, z, v) - self.offset) / self.inertia
+        return jnp.stack([v, acc, dahl_rate(self.friction, z, v)])
+
+    def initial_state(self, q0: Array, v0: Array, z0: Array) -> Array:
+        return jnp.stack([q0[0], v0[0], z0])
+
+    def sample_step(self, x: Array, u: Array, dt: float, substeps: int) -> Array:
+        h = dt / substeps
+        coupling = ((1, 2, -self.sigma0 / self.inertia),)
+
+        def sub(xx, _):
+            decay = ((2, dahl_decay_rate(self.friction, xx[1])),)
+            return etdrk4_step(lambda v: self._rate(v, u), xx, decay, h, coupling), None
+
+        x_new, _ = jax.lax.scan(sub, x, None, length=substeps)
+        return x_new
+
+    def velocity_and_bristle(self, x: Array) -> tuple[Array, Array]:
+        return x[..., 1], x[..., 2]
+
+
+@_pytree
+@dataclass(frozen=True)
+class FurutaModel(Model):
+    """The Furuta plant of the core with the arm's inertia I1 = ``inertia``; state (q1, q2, p1, p2, z)."""
+
+    name: ClassVar[str] = "furuta"
+    n_joints: ClassVar[int] = 2
+    rig: Rig = field(default_factory=Rig)
+
+    @property
+    def system(self) -> System:
+        return System(rig=self.rig.replace(I1=self.inertia), friction=self.friction)
+
+    def initial_state(self, q0: Array, v0: Array, z0: Array) -> Array:
+        return jnp.concatenate([q0, momenta(self.system.rig, q0, v0), z0[None]])
+
+    def sample_step(self, x: Array, u: Array, dt: float, substeps: int) -> Array:
+        experiment = Experiment(sample_period=dt, substeps=substeps)
+        return plant_sample_step(self.system, experiment, x, u - self.offset)
+
+    def velocity_and_bristle(self, x: Array) -> tuple[Array, Array]:
+        rig = self.system.rig
+        flat = x.reshape(-1, x.shape[-1])
+        v = jax.vmap(lambda y: velocities(rig, y[:2], y[2:4])[0])(flat)
+        return v.reshape(x.shape[:-1]), x[..., 4]
+
+
+MODELS: dict[str, type[Model]] = {m.name: m for m in (JointModel, FurutaModel)}
+"""The models by name (the command line's ``--model``)."""

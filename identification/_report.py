@@ -1,21 +1,30 @@
-"""Files of an identification run: result.json and the PNGs (no physics here)."""
+"""What an identification run shows: result.json and its figures (no physics here).
+
+:func:`plot_fit` returns the figures as matplotlib ``Figure`` objects; :func:`write_report` writes
+result.json and the PNGs.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from idapbc_jax.io import save_figure, write_json
 
-__all__ = ["result_dict", "write_plots"]
+from ._fit import FitResult, FitSettings
+
+__all__ = ["result_dict", "plot_fit", "write_report", "FIGURES"]
+
+FIGURES = ("positions", "residuals", "friction_hysteresis", "loss_history")
+"""The figures of a fit, by file stem."""
 
 
-def result_dict(res, validation: dict | None, settings, source: str) -> dict:
+def result_dict(res: FitResult, validation: dict | None, settings: FitSettings, source: str) -> dict:
+    """The contents of result.json."""
     out = {
-        "model": res.model,
+        "model": res.model.name,
         "log": source,
         "params": {
             k: {"value": res.values[k], "std": res.std[k], "identifiable": res.identifiable[k]} for k in res.names
@@ -36,55 +45,60 @@ def result_dict(res, validation: dict | None, settings, source: str) -> dict:
     return out
 
 
-def write_plots(res, out: Path) -> list[Path]:
+def _joint_label(j: int, nj: int) -> str:
+    return f"q{j + 1}" if nj > 1 else "q"
+
+
+def plot_fit(res: FitResult) -> dict[str, Figure]:
+    """{stem: Figure} of :data:`FIGURES`: measured against simulated positions, the residuals,
+    the friction along the fit against the velocity, and the loss per iteration."""
+    assert res.t is not None and res.q_meas is not None and res.q_sim is not None, "a FitResult of fit()"
+    assert res.v_sim is not None and res.friction is not None, "a FitResult of fit()"
     t = res.t.ravel()
     nj = res.q_meas.shape[-1]
     qm = res.q_meas.reshape(-1, nj)
     qs = res.q_sim.reshape(-1, nj)
-    paths = []
-    fig, ax = plt.subplots(nj, 1, figsize=(10, 3 + 2 * nj), sharex=True, squeeze=False)
+    figs = {}
+    fig = Figure(figsize=(10, 3 + 2 * nj), layout="tight")
+    ax = fig.subplots(nj, 1, sharex=True, squeeze=False)
     for j in range(nj):
         ax[j, 0].plot(t, qm[:, j], lw=0.8, label="measured")
         ax[j, 0].plot(t, qs[:, j], lw=0.8, ls="--", label="simulated (multiple shooting)")
-        ax[j, 0].set_ylabel(f"q{j + 1}" if nj > 1 else "q")
+        ax[j, 0].set_ylabel(_joint_label(j, nj))
         ax[j, 0].grid(alpha=0.3)
     ax[0, 0].legend()
     ax[-1, 0].set_xlabel("t [s]")
-    fig.tight_layout()
-    p = out / "positions.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    paths.append(p)
-    fig, ax = plt.subplots(nj, 1, figsize=(10, 2 + 2 * nj), sharex=True, squeeze=False)
+    figs["positions"] = fig
+    fig = Figure(figsize=(10, 2 + 2 * nj), layout="tight")
+    ax = fig.subplots(nj, 1, sharex=True, squeeze=False)
     for j in range(nj):
         ax[j, 0].plot(t, qs[:, j] - qm[:, j], lw=0.6)
-        ax[j, 0].set_ylabel("residual")
+        ax[j, 0].set_ylabel(f"residual {_joint_label(j, nj)}")
         ax[j, 0].grid(alpha=0.3)
     ax[-1, 0].set_xlabel("t [s]")
-    fig.tight_layout()
-    p = out / "residuals.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    paths.append(p)
-    fig, ax = plt.subplots(figsize=(6, 4.5))
-    ax.plot(res.v_sim.ravel(), res.friction.ravel(), ".", ms=1, alpha=0.5)
-    ax.set_xlabel("velocity")
-    ax.set_ylabel("friction force f = sigma0 z + fv v")
-    ax.set_title("Dahl friction along the fit (hysteresis at reversals)")
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    p = out / "friction_hysteresis.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    paths.append(p)
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    ax.semilogy(res.history)
-    ax.set_xlabel("iteration")
-    ax.set_ylabel("loss")
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    p = out / "loss_history.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    paths.append(p)
-    return paths
+    figs["residuals"] = fig
+    fig = Figure(figsize=(6, 4.5), layout="tight")
+    ax1 = fig.add_subplot()
+    ax1.plot(res.v_sim.ravel(), res.friction.ravel(), ".", ms=1, alpha=0.5)
+    ax1.set_xlabel("velocity")
+    ax1.set_ylabel("friction force f = sigma0 z + fv v")
+    ax1.set_title("Dahl friction along the fit (hysteresis at reversals)")
+    ax1.grid(alpha=0.3)
+    figs["friction_hysteresis"] = fig
+    fig = Figure(figsize=(6, 3.5), layout="tight")
+    ax1 = fig.add_subplot()
+    ax1.semilogy(res.history)
+    ax1.set_xlabel("iteration")
+    ax1.set_ylabel("loss")
+    ax1.grid(alpha=0.3)
+    figs["loss_history"] = fig
+    return figs
+
+
+def write_report(
+    res: FitResult, out: str | Path, settings: FitSettings, source: str, validation: dict | None = None
+) -> list[Path]:
+    """Write result.json and the PNGs of :func:`plot_fit` into ``out``; returns the paths."""
+    out = Path(out)
+    write_json(out / "result.json", result_dict(res, validation, settings, source))
+    return [out / "result.json"] + [save_figure(f, out / f"{k}.png") for k, f in plot_fit(res).items()]

@@ -1,4 +1,4 @@
-"""Test configuration: float64 everywhere and strict dtype promotion."""
+"""Test configuration: float64 everywhere, strict dtype promotion and no implicit rank promotion."""
 
 import os
 from pathlib import Path
@@ -8,6 +8,7 @@ import pytest
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_dtype_promotion", "strict")
+jax.config.update("jax_numpy_rank_promotion", "raise")
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("IDAPBC_SHARED", REPO.parent / "shared"))

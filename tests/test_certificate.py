@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import idapbc_jax as ij
-from idapbc_jax import Experiment, System
+from idapbc_jax import Experiment, System, certificate
 
 SYS = System()
 EXP = Experiment(saturate=False)
@@ -34,7 +34,7 @@ def random_states(n, seed=0):
 def test_rate_equals_closed_form():
     xs = random_states(300)
     auto = jax.vmap(lambda x: ij.hd_total_rate(SYS, EXP, x))(xs)
-    closed = jax.vmap(lambda x: ij.hd_total_rate_closed_form(SYS, EXP, x))(xs)
+    closed = jax.vmap(lambda x: certificate.hd_total_rate_closed_form(SYS, EXP, x))(xs)
     scale = np.maximum(np.abs(np.asarray(closed)), 1.0)
     assert (np.abs(np.asarray(auto - closed)) / scale).max() < 1e-9
     assert np.all(np.asarray(closed) <= 0)
@@ -45,7 +45,7 @@ def test_rate_differs_without_compensation():
     xs = random_states(50, seed=1)
     exp = EXP.replace(compensation=False)
     auto = jax.vmap(lambda x: ij.hd_total_rate(SYS, exp, x))(xs)
-    closed = jax.vmap(lambda x: ij.hd_total_rate_closed_form(SYS, exp, x))(xs)
+    closed = jax.vmap(lambda x: certificate.hd_total_rate_closed_form(SYS, exp, x))(xs)
     assert np.abs(np.asarray(auto - closed)).max() > 1e-3
 
 
@@ -59,7 +59,7 @@ def test_hd_total_never_increases_along_trajectories():
         assert inc.max() <= 1e-10 * hd[0], inc.max()
         assert hd[-1] < 0.05 * hd[0]
         # and the decrease is the integral of the closed-form rate (trapezoid, 1 ms)
-        rate = np.asarray(jax.vmap(lambda x: ij.hd_total_rate_closed_form(SYS, EXP, x))(ro.x))
+        rate = np.asarray(jax.vmap(lambda x: certificate.hd_total_rate_closed_form(SYS, EXP, x))(ro.x))
         integral = np.concatenate([[0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * 1e-3)])
         assert np.abs(hd - hd[0] - integral).max() < 2e-3 * hd[0]
 

@@ -8,8 +8,8 @@ import sys
 import numpy as np
 import pytest
 
-from idapbc_jax._cli import main
-from idapbc_jax._io import read_table_csv
+from idapbc_jax.cli import main
+from idapbc_jax.io import read_table_csv
 
 HEADER = "t,q1,q2,dq1,dq2,u,z,z_hat,Hd"
 

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 import idapbc_jax as ij
-from idapbc_jax import Gains, Rig
+from idapbc_jax import Gains, Rig, dynamics
+from idapbc_jax import design as ida_design
 
 RIG, GAINS, QD1 = Rig(), Gains(), -math.pi / 2
 
@@ -25,7 +26,7 @@ def admissible_states(n, seed=0, gains=GAINS):
 def test_generic_law_matches_closed_form(gains):
     q, p = admissible_states(200, gains=gains)
     design = ij.furuta_design(RIG, gains, QD1)
-    generic = jax.vmap(lambda qq, pp: ij.ida_pbc_law(design, gains.kv, qq, pp)[0])(q, p)
+    generic = jax.vmap(lambda qq, pp: ida_design.ida_pbc_law(design, gains.kv, qq, pp)[0])(q, p)
     closed = jax.vmap(lambda qq, pp: ij.furuta_ida_pbc(RIG, gains, QD1, qq, pp))(q, p)
     rel = np.abs(np.asarray(generic - closed)) / np.maximum(np.abs(np.asarray(closed)), 1e-3)
     assert rel.max() < 1e-10
@@ -34,7 +35,7 @@ def test_generic_law_matches_closed_form(gains):
 def test_matching_residuals_vanish_for_the_papers_design():
     q, p = admissible_states(200, seed=1)
     design = ij.furuta_design(RIG, GAINS, QD1)
-    kin, pot = jax.vmap(lambda qq, pp: ij.matching_residuals(design, qq, pp))(q, p)
+    kin, pot = jax.vmap(lambda qq, pp: ida_design.matching_residuals(design, qq, pp))(q, p)
     # scale: the size of the individual terms of each equation
     assert np.abs(np.asarray(kin)).max() < 1e-12
     assert np.abs(np.asarray(pot)).max() < 1e-13
@@ -45,26 +46,28 @@ def test_matching_residuals_detect_a_wrong_design():
     q, p = admissible_states(50, seed=2)
     good = ij.furuta_design(RIG, GAINS, QD1)
     printed = good._replace(potential=lambda qq: RIG.a4 * jnp.cos(qq[1]))
-    _, pot = jax.vmap(lambda qq, pp: ij.matching_residuals(printed, qq, pp))(q, p)
+    _, pot = jax.vmap(lambda qq, pp: ida_design.matching_residuals(printed, qq, pp))(q, p)
     assert np.abs(np.asarray(pot)).max() > 1e-2
     wrong_j2 = good._replace(interconnection=lambda qq, pp: jnp.zeros((2, 2)))
-    kin, _ = jax.vmap(lambda qq, pp: ij.matching_residuals(wrong_j2, qq, pp))(q, p)
+    kin, _ = jax.vmap(lambda qq, pp: ida_design.matching_residuals(wrong_j2, qq, pp))(q, p)
     assert np.abs(np.asarray(kin)).max() > 1e-4
 
 
 def test_gammas_are_rows_of_md_minv():
     q, _ = admissible_states(20, seed=3)
     for qq in q:
-        md_minv = np.asarray(ij.desired_inertia(RIG, GAINS, qq)) @ np.linalg.inv(np.asarray(ij.inertia_matrix(RIG, qq)))
-        g = np.array([float(v) for v in ij.md_rows_of_md_minv(RIG, GAINS, qq)])
+        md_minv = np.asarray(ij.desired_inertia(RIG, GAINS, qq)) @ np.linalg.inv(
+            np.asarray(dynamics.inertia_matrix(RIG, qq))
+        )
+        g = np.array([float(v) for v in ida_design.md_rows_of_md_minv(RIG, GAINS, qq)])
         np.testing.assert_allclose(g, md_minv.ravel(), rtol=1e-12, atol=1e-14)
 
 
 def test_annihilator():
-    gp = ij.annihilator(jnp.array([[1.0], [0.0]]))
+    gp = ida_design.annihilator(jnp.array([[1.0], [0.0]]))
     np.testing.assert_allclose(np.asarray(gp), [[0.0, 1.0]], atol=1e-15)
     G = jnp.array([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
-    gp = ij.annihilator(G)
+    gp = ida_design.annihilator(G)
     assert gp.shape == (1, 3)
     np.testing.assert_allclose(np.asarray(gp @ G), 0.0, atol=1e-14)
 
@@ -99,8 +102,8 @@ def test_md_positive_interval_against_eigenvalues():
         md = np.asarray(ij.desired_inertia(RIG, GAINS, jnp.array([0.0, math.pi + theta])))
         assert (np.linalg.eigvalsh(md).min() > 0) == expect
     lo, hi = ij.admissibility(RIG, GAINS, 0.15).interval
-    assert ij.md_positive_on(RIG, GAINS, lo, hi)
-    assert not ij.md_positive_on(RIG, GAINS, math.pi, math.pi + half + 0.01)
+    assert ida_design.md_positive_on(RIG, GAINS, lo, hi)
+    assert not ida_design.md_positive_on(RIG, GAINS, math.pi, math.pi + half + 0.01)
 
 
 def test_desired_energy_gradient_closed_form_vs_autodiff():
@@ -110,9 +113,9 @@ def test_desired_energy_gradient_closed_form_vs_autodiff():
     g0 = GAINS.replace(kv=1e-300)
     for qq, pp in zip(q, p):
         grad = jax.grad(lambda x: ij.desired_hamiltonian(RIG, g0, QD1, x, pp))(qq)
-        gam = ij.md_rows_of_md_minv(RIG, g0, qq)
+        gam = ida_design.md_rows_of_md_minv(RIG, g0, qq)
         md_inv_p = jnp.linalg.solve(ij.desired_inertia(RIG, g0, qq), pp)
-        j2 = ij.interconnection_j2(RIG, g0, qq, pp)
+        j2 = ida_design.interconnection_j2(RIG, g0, qq, pp)
         ref = -(gam[0] * grad[0] + gam[1] * grad[1]) + j2 * md_inv_p[1]
         got = ij.furuta_ida_pbc(RIG, g0, QD1, qq, pp)
         assert abs(float(got - ref)) <= 1e-11 * max(1.0, abs(float(ref)))

@@ -15,8 +15,9 @@ import pytest
 from conftest import REPO
 
 import idapbc_jax as ij
-from idapbc_jax._doa import Tolerance, grid_starts, random_starts, settling, sweep
-from idapbc_jax._lyapunov import lyapunov_estimate, min_potential_over_arm, starts_in_lyapunov_estimate
+from idapbc_jax import design
+from idapbc_jax.certificate import lyapunov_estimate, min_potential_over_arm, starts_in_lyapunov_estimate
+from idapbc_jax.doa import GridStarts, RandomStarts, Tolerance, classify_start, sweep
 
 SYSTEM = ij.System()
 EXP = ij.Experiment()
@@ -70,7 +71,7 @@ def test_continuous_mode_matches_rollout_continuous():
     n_checks = 1600
     exp = EXP.replace(saturate=False)
     conv, settle, finite, err = jax.jit(
-        lambda a: settling(SYSTEM, exp, a, n_checks, jnp.array([0.05, 0.5, 0.5]), "continuous")
+        lambda a: classify_start(SYSTEM, exp, a, n_checks, jnp.array([0.05, 0.5, 0.5]), "continuous")
     )(jnp.asarray(s))
     x0 = ij.initial_state(SYSTEM.rig, *s, 0.0)
     roll = ij.rollout_continuous(SYSTEM, exp, x0, n_checks * 5, output_dt=TS / 5, steps_per_output=5)
@@ -90,19 +91,19 @@ def test_diverging_rollouts_are_failed_not_errors():
 
 
 def test_start_generation_and_bad_input():
-    g = grid_starts(EXP, {"q2": (3.0, 3.2, 3), "dq2": (-1.0, 1.0, 2)}, fixed={"q1": 0.0})
+    g = GridStarts({"q2": (3.0, 3.2, 3), "dq2": (-1.0, 1.0, 2)}, fixed={"q1": 0.0}).points(EXP)
     assert g.shape == (6, 5)
     np.testing.assert_array_equal(g[:, 0], 0.0)
     np.testing.assert_allclose(g[:, 1], [3.0, 3.0, 3.1, 3.1, 3.2, 3.2])
     np.testing.assert_allclose(g[:, 3], [-1, 1, -1, 1, -1, 1])
     np.testing.assert_array_equal(g[:, 4], 0.0)
-    r = random_starts(EXP, {"z": (-1e-4, 1e-4)}, 100, seed=3)
+    r = RandomStarts({"z": (-1e-4, 1e-4)}, n=100, seed=3).points(EXP)
     assert np.all(np.abs(r[:, 4]) <= 1e-4) and np.all(r[:, 1] == math.pi) and np.all(r[:, 0] == EXP.qd1)
-    np.testing.assert_array_equal(r, random_starts(EXP, {"z": (-1e-4, 1e-4)}, 100, seed=3))
+    np.testing.assert_array_equal(r, RandomStarts({"z": (-1e-4, 1e-4)}, n=100, seed=3).points(EXP))
     with pytest.raises(ValueError, match="unknown start component 'p1'"):
-        grid_starts(EXP, {"p1": (0, 1, 2)})
+        GridStarts({"p1": (0, 1, 2)})
     with pytest.raises(ValueError, match="lo <= hi"):
-        random_starts(EXP, {"q2": (3.2, 3.0)}, 10)
+        RandomStarts({"q2": (3.2, 3.0)}, n=10)
     with pytest.raises(ValueError, match="not finite"):
         sweep(SYSTEM, EXP, np.array([[0.0, np.nan, 0, 0, 0]]), 2.0)
     with pytest.raises(ValueError, match="must exceed the final window"):
@@ -112,13 +113,13 @@ def test_start_generation_and_bad_input():
 
 
 def test_same_shapes_do_not_recompile():
-    starts = grid_starts(EXP, {"q2": (3.0, 3.3, 4)})
+    starts = GridStarts({"q2": (3.0, 3.3, 4)}).points(EXP)
     sweep(SYSTEM, EXP, starts, 0.1, Tolerance(window=0.05), chunk_size=2)
-    from idapbc_jax import _doa
+    from idapbc_jax.doa import _sweep
 
-    before = _doa._settling_batch._cache_size()
+    before = _sweep._classify_batch._cache_size()
     res = sweep(SYSTEM, EXP, starts + 0.01, 0.1, Tolerance(angle=0.1, window=0.05), chunk_size=2)
-    assert _doa._settling_batch._cache_size() == before
+    assert _sweep._classify_batch._cache_size() == before
     assert res.converged.shape == (4,)
 
 
@@ -149,7 +150,7 @@ def test_lyapunov_set_is_bounded_inside_md_and_maximal():
     est = lyapunov_estimate(SYSTEM, EXP)
     lo, hi = est.md_interval
     box = {"q1": (EXP.qd1 - 3, EXP.qd1 + 3), "q2": (2.4, 3.9), "dq1": (-6, 6), "dq2": (-8, 8), "z": (-3e-4, 3e-4)}
-    cand = random_starts(EXP, box, 40000, seed=5)
+    cand = RandomStarts(box, n=40000, seed=5).points(EXP)
     inside = starts_in_lyapunov_estimate(SYSTEM, EXP, est, cand)
     assert 100 < inside.sum() < len(cand)
     assert np.all((cand[inside, 1] > lo) & (cand[inside, 1] < hi))
@@ -158,7 +159,7 @@ def test_lyapunov_set_is_bounded_inside_md_and_maximal():
     assert np.all(np.linalg.eigvalsh(np.asarray(md)) > 0)
     # any larger level reaches past the strip: at rest with φ = 0 just outside it, Hd_total < c*(1 + 1e-3)
     q2 = hi + 1e-4
-    r4 = float(ij.design_constants(SYSTEM.rig, SYSTEM.gains).r4)
+    r4 = float(design.design_constants(SYSTEM.rig, SYSTEM.gains).r4)
     q1 = EXP.qd1 - SYSTEM.rig.a3 / r4 * math.atan(SYSTEM.rig.a2 * math.sin(q2) / r4)
     hd = ij.hd_total(SYSTEM, EXP, jnp.array([q1, q2, 0.0, 0.0, 0.0, 0.0]))
     assert est.level < float(hd) < est.level * (1 + 1e-3)
@@ -177,7 +178,7 @@ def test_every_start_inside_the_lyapunov_estimate_converges_in_continuous_time()
         "dq2": (-4, 4),
         "z": (-2.7e-4, 2.7e-4),
     }
-    cand = random_starts(exp, box, 30000, seed=11)
+    cand = RandomStarts(box, n=30000, seed=11).points(exp)
     inside = starts_in_lyapunov_estimate(SYSTEM, exp, est, cand)
     x = jax.vmap(lambda s: ij.initial_state(SYSTEM.rig, *s, 0.0))(jnp.asarray(cand))
     hd = np.asarray(jax.vmap(lambda v: ij.hd_total(SYSTEM, exp, v))(x))
@@ -202,12 +203,12 @@ _SCRIPT = textwrap.dedent(
     jax.config.update("jax_enable_x64", True)
     import numpy as np
     import idapbc_jax as ij
-    from idapbc_jax._doa import Tolerance, grid_starts, sweep
+    from idapbc_jax.doa import GridStarts, Tolerance, sweep
     args = json.loads(sys.argv[1])
     if args.get("coordinator"):
         jax.distributed.initialize(args["coordinator"], args["nproc"], args["pid"])
     exp = ij.Experiment()
-    starts = grid_starts(exp, {"q2": (2.6, 3.6, 5), "dq2": (-2.0, 2.0, 3)})
+    starts = GridStarts({"q2": (2.6, 3.6, 5), "dq2": (-2.0, 2.0, 3)}).points(exp)
     res = sweep(ij.System(), exp, starts, 0.6, Tolerance(angle=0.2, velocity=2.0, window=0.1), chunk_size=4)
     if jax.process_index() == 0:
         np.savez(args["out"], converged=res.converged, settling_time=res.settling_time, final_error=res.final_error,
@@ -217,7 +218,7 @@ _SCRIPT = textwrap.dedent(
 
 
 def _reference_small_sweep():
-    starts = grid_starts(EXP, {"q2": (2.6, 3.6, 5), "dq2": (-2.0, 2.0, 3)})
+    starts = GridStarts({"q2": (2.6, 3.6, 5), "dq2": (-2.0, 2.0, 3)}).points(EXP)
     return sweep(SYSTEM, EXP, starts, 0.6, Tolerance(angle=0.2, velocity=2.0, window=0.1), chunk_size=4)
 
 
@@ -275,9 +276,9 @@ def test_a_million_starts_run_in_bounded_memory():
         import resource, jax
         jax.config.update("jax_enable_x64", True)
         import idapbc_jax as ij
-        from idapbc_jax._doa import Tolerance, random_starts, sweep
+        from idapbc_jax.doa import RandomStarts, Tolerance, sweep
         exp = ij.Experiment(substeps=1)
-        starts = random_starts(exp, {"q2": (2.8, 3.5), "dq2": (-1, 1)}, 1_000_000)
+        starts = RandomStarts({"q2": (2.8, 3.5), "dq2": (-1, 1)}, n=1_000_000).points(exp)
         res = sweep(ij.System(), exp, starts, 2 * exp.sample_period, Tolerance(window=exp.sample_period))
         assert res.converged.shape == (1_000_000,) and res.finite.all()
         print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
@@ -291,7 +292,7 @@ def test_a_million_starts_run_in_bounded_memory():
 
 
 def test_float32_classification_agrees_with_float64():
-    starts = random_starts(EXP, {"q2": (2.7, 3.6), "dq2": (-3, 3)}, 96, seed=2)
+    starts = RandomStarts({"q2": (2.7, 3.6), "dq2": (-3, 3)}, n=96, seed=2).points(EXP)
     tol = Tolerance(window=0.5)
     r64 = sweep(SYSTEM, EXP, starts, 4.0, tol)
     r32 = sweep(SYSTEM, EXP, starts, 4.0, tol, dtype=jnp.float32)
@@ -307,7 +308,7 @@ def test_float32_classification_agrees_with_float64():
 
 
 def test_cli_doa_writes_result_summary_and_plots(tmp_path, capsys):
-    from idapbc_jax._cli import main
+    from idapbc_jax.cli import main
 
     out = tmp_path / "doa"
     rc = main(
@@ -343,7 +344,7 @@ def test_cli_doa_writes_result_summary_and_plots(tmp_path, capsys):
 
 
 def test_cli_doa_random_samples_continuous_float32(tmp_path, capsys):
-    from idapbc_jax._cli import main
+    from idapbc_jax.cli import main
 
     out = tmp_path / "r"
     rc = main(
@@ -390,7 +391,7 @@ def test_cli_doa_random_samples_continuous_float32(tmp_path, capsys):
     ],
 )
 def test_cli_doa_bad_input_is_one_line(tmp_path, capsys, argv, message):
-    from idapbc_jax._cli import main
+    from idapbc_jax.cli import main
 
     rc = main(["doa", *argv, "--out", str(tmp_path / "x")])
     err = capsys.readouterr().err

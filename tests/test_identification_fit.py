@@ -9,8 +9,7 @@ import pytest
 
 import idapbc_jax as ij
 import identification as idn
-from idapbc_jax._cli import main
-from identification._excite import excitation_profile
+from idapbc_jax.cli import main
 from identification._fit import FitSettings, _Problem
 
 TRUTH = ij.Dahl(sigma0=2000.0, fc=0.6, fv=0.2)  # not the paper's values: the fit starts from those
@@ -19,7 +18,7 @@ TRUTH = ij.Dahl(sigma0=2000.0, fc=0.6, fv=0.2)  # not the paper's values: the fi
 def twin_log(tmp_path, counts_arm, duration, seed=0):
     """Open-loop twin log driven by the excitation profile, with quantisation and noise."""
     exp = ij.Experiment(counts_arm=counts_arm, substeps=10, noise_arm=0.5 * 2 * np.pi / counts_arm, noise_pendulum=2e-4)
-    t, u = excitation_profile(duration, exp.sample_period, TRUTH.fc)
+    t, u = idn.excitation_profile(duration, exp.sample_period, TRUTH.fc)
     _, qm = jax.jit(ij.rollout_open_loop)(
         ij.System(friction=TRUTH), exp, jnp.zeros(5), jnp.asarray(u), jax.random.PRNGKey(seed)
     )
@@ -30,10 +29,10 @@ def twin_log(tmp_path, counts_arm, duration, seed=0):
 
 @pytest.mark.slow
 def test_recovers_dahl_parameters_from_the_twin(tmp_path):
-    log = idn.load_log(twin_log(tmp_path, 655360, 16.0), "furuta")
+    log = idn.load_log(twin_log(tmp_path, 655360, 16.0), joints=2)
     r = idn.fit(
         log,
-        "furuta",
+        idn.FurutaModel(),
         ("sigma0", "fc", "fv"),
         settings=FitSettings(window=0.5, substeps=5, max_iter=30),
         progress=lambda m: None,
@@ -50,10 +49,10 @@ def test_recovers_dahl_parameters_from_the_twin(tmp_path):
 
 @pytest.mark.slow
 def test_coarse_encoder_makes_sigma0_unidentifiable(tmp_path):
-    log = idn.load_log(twin_log(tmp_path, 4096, 8.0), "furuta")
+    log = idn.load_log(twin_log(tmp_path, 4096, 8.0), joints=2)
     r = idn.fit(
         log,
-        "furuta",
+        idn.FurutaModel(),
         ("sigma0", "fc", "fv"),
         settings=FitSettings(window=1.0, substeps=5, max_iter=20, gn_iter=3),
         progress=lambda m: None,
@@ -100,11 +99,12 @@ def test_fit_loss_gradient_matches_central_differences():
     # a smooth synthetic joint log (no quantisation): positions from the joint model itself
     p_true = {"sigma0": 2000.0, "fc": 0.6, "fv": 0.2, "inertia": 0.03, "offset": 0.05}
     x0 = jnp.array([0.0, 0.0, 0.0])
-    q, _ = idn.simulate_window("joint", {k: jnp.asarray(v) for k, v in p_true.items()}, x0, jnp.asarray(u), 2.5e-3, 4)
+    model = idn.JointModel(**{k: jnp.asarray(v) for k, v in p_true.items()})
+    q, _ = model.simulate_window(x0, jnp.asarray(u), 2.5e-3, 4)
     log = idn.Log(t=t, q=np.concatenate([[0.0], np.asarray(q)[:-1, 0]])[:, None], u=u, dt=2.5e-3, source="synthetic")
     start = {"sigma0": 2500.0, "fc": 0.5, "fv": 0.25, "inertia": 0.035, "offset": 0.0}
     prob = _Problem(
-        log, "joint", ("sigma0", "fc", "fv", "inertia", "offset"), start, FitSettings(window=0.25, substeps=4), ij.Rig()
+        log, idn.JointModel(), ("sigma0", "fc", "fv", "inertia", "offset"), start, FitSettings(window=0.25, substeps=4)
     )
     th = prob.theta0()
     g = np.asarray(jax.jit(jax.grad(prob.loss))(th))
@@ -122,7 +122,7 @@ def test_identify_cli_errors(tmp_path, capsys):
         (["identify", str(bad), "--out", str(tmp_path / "o")], "at least"),
         (["identify", str(tmp_path / "none.csv"), "--out", str(tmp_path / "o")], "no such file"),
         (["identify", str(bad), "--fit", "sigma0,mass", "--out", str(tmp_path / "o")], "unknown parameter"),
-        (["identify", str(bad), "--set", "fc=abc", "--out", str(tmp_path / "o")], "not a number"),
+        (["identify", str(bad), "--set", "fc=abc", "--out", str(tmp_path / "o")], "expected a number"),
         (["excite", "--duration", "-1", "--out", str(tmp_path / "p.csv")], "positive"),
     ]:
         rc = main(argv)

@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 
 import identification as idn
-from identification._excite import excitation_profile
 
 
 def write(path, header, rows):
@@ -21,16 +20,16 @@ def test_csv_npz_roundtrip(tmp_path):
     q = np.stack([np.sin(t), np.cos(t)], axis=1)
     u = np.sin(3 * t)
     idn.save_log_csv(tmp_path / "f.csv", t, q, u)
-    log = idn.load_log(tmp_path / "f.csv", "furuta")
+    log = idn.load_log(tmp_path / "f.csv", joints=2)
     assert log.q.shape == (200, 2) and log.dt == pytest.approx(0.0025)
     np.testing.assert_allclose(log.u, u, rtol=1e-10)
     np.savez(tmp_path / "j.npz", t=t, q=q[:, 0], u=u)
-    log = idn.load_log(tmp_path / "j.npz", "joint")
+    log = idn.load_log(tmp_path / "j.npz", joints=1)
     assert log.q.shape == (200, 1)
 
 
 def test_emps_mat_detected(shared_dir):
-    log = idn.load_log(shared_dir / "data" / "emps" / "DATA_EMPS.mat", "joint")
+    log = idn.load_log(shared_dir / "data" / "emps" / "DATA_EMPS.mat", joints=1)
     assert log.q.shape[0] == 24841 and log.dt == pytest.approx(1e-3, rel=1e-4)
     assert np.abs(log.u).max() > 100  # force = gtau * vir, in N
 
@@ -51,7 +50,7 @@ def test_emps_mat_detected(shared_dir):
 def test_bad_logs_name_file_and_problem(tmp_path, header, rows, words):
     p = write(tmp_path / "bad.csv", header, rows)
     with pytest.raises(idn.LogError) as e:
-        idn.load_log(p, "joint")
+        idn.load_log(p, joints=1)
     assert words in str(e.value) and "bad.csv" in str(e.value)
 
 
@@ -66,14 +65,14 @@ def test_unknown_format_and_missing_file(tmp_path):
 def test_furuta_log_needs_q2(tmp_path):
     p = write(tmp_path / "j.csv", "t,q1,u", good_rows())
     with pytest.raises(idn.LogError, match="'q2'"):
-        idn.load_log(p, "furuta")
+        idn.load_log(p, joints=2)
 
 
 def test_excitation_profile_within_limit_and_has_all_phases():
-    t, u = excitation_profile(20.0, 2.5e-3, 0.745, 4.0)
+    t, u = idn.excitation_profile(20.0, 2.5e-3, 0.745, 4.0)
     assert t.size == 8000 and np.abs(u).max() <= 4.0
     first = np.abs(u[: int(0.25 * 8000)]).max()
     assert first < 0.745  # presliding phase stays below breakaway
     assert np.abs(u[-3000:]).max() > 2 * 0.745  # sliding phase
     with pytest.raises(ValueError):
-        excitation_profile(-1.0)
+        idn.excitation_profile(-1.0)

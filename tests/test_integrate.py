@@ -11,7 +11,7 @@ from reference import radau
 from scipy.integrate import solve_ivp
 
 import idapbc_jax as ij
-from idapbc_jax import Experiment, System
+from idapbc_jax import Experiment, System, dynamics, integrate, twin
 
 SYS = System()
 EXP = Experiment(saturate=False)
@@ -24,7 +24,7 @@ STARTS = [
 
 def test_phi_functions_against_definitions():
     z = jnp.array([-60.0, -3.0, -0.7, -0.5000001, -0.4999999, -0.1, -1e-6, 0.0, 1e-6, 0.3, 2.0])
-    e, p1, p2, p3, _ = ij.phi_functions(z)
+    e, p1, p2, p3, _ = integrate.phi_functions(z)
     for zi, ei, a, b, c in zip(np.asarray(z), e, p1, p2, p3):
         # mpmath-free reference: long series in exact rational steps for small |z|, closed forms otherwise
         if abs(zi) < 1.0:
@@ -41,7 +41,7 @@ def test_phi_functions_against_definitions():
         assert float(b) == pytest.approx(r2, rel=1e-12)
         assert float(c) == pytest.approx(r3, rel=1e-11)
     # differentiable at the branch point and at 0
-    d = jax.grad(lambda x: ij.phi_functions(x)[3])(0.0)
+    d = jax.grad(lambda x: integrate.phi_functions(x)[3])(0.0)
     assert float(d) == pytest.approx(1 / 24, rel=1e-12)
 
 
@@ -51,7 +51,7 @@ def test_continuous_default_step_matches_radau(start):
     x0 = ij.initial_state(SYS.rig, *start)
     n = 5000
     ro = jax.jit(ij.rollout_continuous, static_argnums=(3,))(SYS, EXP, x0, n)
-    ref = radau(lambda x: ij.closed_loop_rate(SYS, EXP, x), x0, np.asarray(ro.t))
+    ref = radau(lambda x: dynamics.closed_loop_rate(SYS, EXP, x), x0, np.asarray(ro.t))
     err = np.abs(np.asarray(ro.x)[:, :2] - ref[:, :2]).max()
     assert err <= 1e-6, err
     # it really goes somewhere: settles at the target
@@ -69,12 +69,12 @@ def test_plant_at_50_rad_per_s_with_zoh_torque_matches_radau():
     )
     n = 100  # 0.25 s: full braking torque takes the arm from 50 rad/s through a reversal
     u = np.full(n, -4.0)
-    step = jax.jit(lambda y, uu: ij.plant_sample_step(SYS, exp, y, uu))
+    step = jax.jit(lambda y, uu: twin.plant_sample_step(SYS, exp, y, uu))
     ys, yr = [np.asarray(y0)], [np.asarray(y0)]
     y, r = y0, np.asarray(y0)
 
     def augmented(v):  # the held torque rides along as a constant state
-        return jnp.concatenate([ij.plant_rate(rig, fr, v[:5], v[5]), jnp.zeros(1)])
+        return jnp.concatenate([dynamics.plant_rate(rig, fr, v[:5], v[5]), jnp.zeros(1)])
 
     f = jax.jit(augmented)
     jac = jax.jit(jax.jacfwd(augmented))
@@ -103,7 +103,7 @@ def test_plant_at_50_rad_per_s_with_zoh_torque_matches_radau():
 def test_dahl_exact_step_against_radau():
     fr = ij.Dahl()
     for v, z0 in [(0.3, 0.0), (-2.0, 1e-4), (50.0, -2.69e-4), (0.0, 1e-4)]:
-        got = float(ij.dahl_bristle_step(fr, jnp.asarray(z0), jnp.asarray(v), 1e-3))
+        got = float(dynamics.dahl_bristle_step(fr, jnp.asarray(z0), jnp.asarray(v), 1e-3))
         ref = radau(lambda z, v=v: jnp.atleast_1d(ij.dahl_rate(fr, z[0], v)), [z0], np.array([0.0, 1e-3]))[-1, 0]
         assert got == pytest.approx(ref, abs=1e-13)
 
@@ -131,8 +131,8 @@ def test_second_call_same_shapes_does_not_recompile():
 
 def test_phi_doubling_identity():
     y = jnp.array([-400.0, -20.0, -2.0, -0.6, -0.26, -0.24, -0.1, -1e-8, 0.0, 0.2])
-    got = ij.phi_doubling(*ij.phi_functions(y))
-    for k, (g, ref) in enumerate(zip(got, ij.phi_functions(2.0 * y))):
+    got = integrate.phi_doubling(*integrate.phi_functions(y))
+    for k, (g, ref) in enumerate(zip(got, integrate.phi_functions(2.0 * y))):
         np.testing.assert_allclose(np.asarray(g), np.asarray(ref), rtol=5e-14, atol=1e-300, err_msg=f"k={k}")
 
 
@@ -143,11 +143,11 @@ def test_unrolled_step_and_sparse_linear_part_match_the_scanned_dense_step():
     dense_decay = jnp.array([0.0, 0.0, 0.0, 0.0, lam, lam_hat])
     dense_c = jnp.zeros((6, 6)).at[2, 4].set(-2764.0).at[2, 5].set(2764.0)
     sparse_c = ((2, 4, jnp.asarray(-2764.0)), (2, 5, jnp.asarray(2764.0)))
-    rate = partial(ij.closed_loop_rate, SYS, Experiment(saturate=False))
-    ref = ij.etdrk4_step(rate, x, dense_decay, 1e-4, dense_c)
+    rate = partial(dynamics.closed_loop_rate, SYS, Experiment(saturate=False))
+    ref = integrate.etdrk4_step(rate, x, dense_decay, 1e-4, dense_c)
     for decay, c in ((dense_decay, dense_c), (((4, lam), (5, lam_hat)), sparse_c), (((4, lam), (5, lam_hat)), dense_c)):
         for unroll in (False, True):
-            got = ij.etdrk4_step(rate, x, decay, 1e-4, c, unroll)
+            got = integrate.etdrk4_step(rate, x, decay, 1e-4, c, unroll)
             np.testing.assert_allclose(np.asarray(got), np.asarray(ref), rtol=1e-13, atol=1e-17)
 
 
@@ -155,8 +155,8 @@ def test_plant_rate_momentum_equation_is_the_gradient_of_the_hamiltonian():
     rng = np.random.default_rng(0)
     for _ in range(5):
         y = jnp.asarray(rng.normal(size=5) * [1.0, 1.0, 0.05, 0.02, 1e-4])
-        r = ij.plant_rate(SYS.rig, SYS.friction, y, 0.3)
-        grad_h = jax.grad(ij.hamiltonian, argnums=1)(SYS.rig, y[:2], y[2:4])
+        r = dynamics.plant_rate(SYS.rig, SYS.friction, y, 0.3)
+        grad_h = jax.grad(dynamics.hamiltonian, argnums=1)(SYS.rig, y[:2], y[2:4])
         dq = ij.velocities(SYS.rig, y[:2], y[2:4])
         f = ij.dahl_force(SYS.friction, y[4], dq[0])
         np.testing.assert_allclose(

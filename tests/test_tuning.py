@@ -9,10 +9,17 @@ import pytest
 
 import idapbc_jax as ij
 import tuning as tn
-from idapbc_jax._cli import main
+from idapbc_jax.cli import main
+from idapbc_jax.doa import RandomStarts, initial_states
 
 SYS = ij.System()
 RIG = SYS.rig
+
+
+def starts_in_box(system, experiment, n, seed):
+    """n training starts in tuning's default box (deviations from the equilibrium)."""
+    box = RandomStarts(tn.TRAINING_RANGES, n=n, seed=seed, relative=True)
+    return initial_states(system, box.points(experiment))
 
 
 def near_boundary_gains(c: tn.GainConstraints) -> ij.Gains:
@@ -21,7 +28,7 @@ def near_boundary_gains(c: tn.GainConstraints) -> ij.Gains:
     k1 = 0.7
     k2 = 0.97 * limit / k1
     g = ij.Gains(k1=k1, k2=k2, k3=1.0, kp=0.05, kv=0.5)
-    b = float(tn._constraints.k3_bound(RIG, g, c))
+    b = float(tn.k3_bound(RIG, g, c))
     return g.replace(k3=1.03 * b)
 
 
@@ -30,7 +37,7 @@ def test_gain_map_round_trip_and_admissible_everywhere():
     gm = tn.GainMap(RIG, ij.Gains(), c)
     th0 = gm.initial_theta()
     g = gm.gains(jnp.asarray(th0))
-    for k in tn.GAIN_NAMES:
+    for k in ij.GAIN_NAMES:
         assert float(getattr(g, k)) == pytest.approx(float(getattr(ij.Gains(), k)), rel=1e-12)
     rng = np.random.default_rng(0)
     for th in rng.normal(scale=5.0, size=(500, 5)):
@@ -51,25 +58,25 @@ def test_every_iterate_admissible_from_the_boundary(fixed):
     g0 = near_boundary_gains(c)
     system = SYS.replace(gains=g0)
     exp = ij.Experiment(substeps=2, counts_arm=None, counts_pendulum=None)
-    starts = tn.sample_starts(system, exp, tn.Box(), 2, seed=3)
+    starts = starts_in_box(system, exp, 2, 3)
     # a short horizon keeps iterations cheap; a large learning rate pushes at the boundary
     settings = tn.TuneSettings(steps=15, learning_rate=0.5, horizon=0.05, fixed=fixed, constraints=c)
     res = tn.tune(system, exp, starts, settings, progress=lambda m: None)
     assert len(res.history) == 16
     for h in res.history:
-        g = ij.Gains(**{k: h[k] for k in tn.GAIN_NAMES})
+        g = ij.Gains(**{k: h[k] for k in ij.GAIN_NAMES})
         assert h["k1"] * h["k2"] < RIG.a3 / RIG.a2  # (A1)
         assert ij.admissibility(RIG, g, c.delta).a3_holds  # (A3), checked independently
         assert h["kp"] > 0 and h["kv"] > 0
         for k in fixed:
             assert h[k] == pytest.approx(float(getattr(g0, k)), rel=1e-12)
-    moved = [k for k in tn.GAIN_NAMES if k not in fixed and abs(res.history[-1][k] / res.history[0][k] - 1) > 1e-3]
+    moved = [k for k in ij.GAIN_NAMES if k not in fixed and abs(res.history[-1][k] / res.history[0][k] - 1) > 1e-3]
     assert moved  # it did move
 
 
 def test_batch_cost_gradient_matches_central_differences():
     exp = ij.Experiment(counts_arm=None, counts_pendulum=None, substeps=5)
-    starts = tn.sample_starts(SYS, exp, tn.Box(), 3, seed=0)
+    starts = starts_in_box(SYS, exp, 3, 0)
 
     def cost(g):
         return tn.batch_cost(SYS.replace(gains=g), exp, starts, 40)
@@ -77,7 +84,7 @@ def test_batch_cost_gradient_matches_central_differences():
     g0 = jax.tree_util.tree_map(jnp.asarray, ij.Gains())
     grad = jax.jit(jax.grad(cost))(g0)
     f = jax.jit(cost)
-    for k in tn.GAIN_NAMES:
+    for k in ij.GAIN_NAMES:
         v = float(getattr(g0, k))
         h = 1e-6 * v
         fd = (float(f(g0.replace(**{k: jnp.asarray(v + h)}))) - float(f(g0.replace(**{k: jnp.asarray(v - h)})))) / (
@@ -97,7 +104,7 @@ def test_tune_cli_small(tmp_path, capsys):
     out, err = capsys.readouterr()
     assert rc == 0, err
     r = json.loads((tmp_path / "result.json").read_text())
-    assert set(r["gains"]["initial"]) == set(tn.GAIN_NAMES) and set(r["gains"]["tuned"]) == set(tn.GAIN_NAMES)
+    assert set(r["gains"]["initial"]) == set(ij.GAIN_NAMES) and set(r["gains"]["tuned"]) == set(ij.GAIN_NAMES)
     for split in ("train", "held_out"):
         assert {"initial", "tuned"} <= set(r["cost"][split])
     assert all(v > 0 for v in r["margins"]["tuned"].values() if isinstance(v, float))
@@ -110,8 +117,8 @@ def test_tune_cli_small(tmp_path, capsys):
     "argv, words",
     [
         (["tune", "--fix", "k9", "--out", "o"], "unknown gain"),
-        (["tune", "--box", "1:0,0:1,0:1,0:1", "--out", "o"], "LO <= HI"),
-        (["tune", "--box", "0:1,0:1", "--out", "o"], "4 ranges"),
+        (["tune", "--box", "q1=1:0", "--out", "o"], "LO <= HI"),
+        (["tune", "--box", "q1=0:1:3", "--out", "o"], "needs 2 values"),
         (["tune", "--steps", "0", "--out", "o"], "whole number"),
     ],
 )
@@ -127,13 +134,13 @@ def test_robust_tuning_lowers_held_out_cost_and_survives_friction_errors():
     """From the paper's gains: >= 30 % lower cost on held-out starts in the sampled twin, and still
     lower than the paper's gains on twins whose plant friction is off by -20 % and +20 %."""
     exp = ij.Experiment()
-    train = tn.sample_starts(SYS, exp, tn.Box(), 8, seed=0)
-    test = tn.sample_starts(SYS, exp, tn.Box(), 16, seed=1)
+    train = starts_in_box(SYS, exp, 8, 0)
+    test = starts_in_box(SYS, exp, 16, 1)
     settings = tn.TuneSettings(steps=8, learning_rate=0.05, horizon=5.0, robust_spread=(0.2, 0.2, 0.2))
     res = tn.tune(SYS, exp.replace(substeps=5), train, settings, progress=lambda m: None)
     n = 2000
     for h in res.history:
-        assert tn.satisfies(RIG, ij.Gains(**{k: h[k] for k in tn.GAIN_NAMES}), settings.constraints)
+        assert tn.satisfies(RIG, ij.Gains(**{k: h[k] for k in ij.GAIN_NAMES}), settings.constraints)
 
     def held_out(g, scale):
         fr = ij.Dahl(sigma0=2764.0 * scale, fc=0.745 * scale, fv=0.144 * scale)

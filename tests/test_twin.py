@@ -9,7 +9,7 @@ import pytest
 from reference import radau
 
 import idapbc_jax as ij
-from idapbc_jax import Dahl, Experiment, System
+from idapbc_jax import Dahl, Experiment, System, dynamics, twin
 
 SYS = System()
 X0 = ij.initial_state(SYS.rig, 0.0, math.pi - 0.2)
@@ -21,9 +21,9 @@ def run(exp, n=400, x0=X0, key=None, system=SYS):
 
 def test_quantize():
     step = 2 * math.pi / 4096
-    assert float(ij.quantize(jnp.asarray(0.4 * step), 4096)) == 0.0
-    assert float(ij.quantize(jnp.asarray(0.6 * step), 4096)) == pytest.approx(step)
-    assert float(ij.quantize(jnp.asarray(0.123), None)) == 0.123
+    assert float(twin.quantize(jnp.asarray(0.4 * step), 4096)) == 0.0
+    assert float(twin.quantize(jnp.asarray(0.6 * step), 4096)) == pytest.approx(step)
+    assert float(twin.quantize(jnp.asarray(0.123), None)) == 0.123
 
 
 def test_measurements_are_quantised_and_velocities_are_backward_differences():
@@ -54,7 +54,7 @@ def test_zoh_plant_matches_radau_over_the_samples():
     rig, fr = SYS.rig, SYS.friction
 
     def augmented(v):
-        return jnp.concatenate([ij.plant_rate(rig, fr, v[:5], v[5]), jnp.zeros(1)])
+        return jnp.concatenate([dynamics.plant_rate(rig, fr, v[:5], v[5]), jnp.zeros(1)])
 
     xs, us = np.asarray(r.x), np.asarray(r.u)
     for k in range(15):
@@ -86,9 +86,9 @@ def test_sampled_twin_approaches_continuous_loop_as_ts_shrinks():
 def test_exact_observer_step_matches_ode():
     fr = Dahl()
     for zhat, v, w in [(0.0, 0.5, 0.2), (1e-4, -3.0, 0.0), (-2e-4, 0.0, 0.1), (5e-5, 40.0, -1.0)]:
-        got = float(ij.observer_step_exact(fr, jnp.asarray(zhat), jnp.asarray(v), jnp.asarray(w), 2.5e-3))
+        got = float(dynamics.observer_step_exact(fr, jnp.asarray(zhat), jnp.asarray(v), jnp.asarray(w), 2.5e-3))
         ref = radau(
-            lambda z, v=v, w=w: jnp.atleast_1d(ij.observer_rate(fr, z[0], v, w)), [zhat], np.array([0.0, 2.5e-3])
+            lambda z, v=v, w=w: jnp.atleast_1d(dynamics.observer_rate(fr, z[0], v, w)), [zhat], np.array([0.0, 2.5e-3])
         )
         assert got == pytest.approx(ref[-1, 0], abs=1e-12)
 

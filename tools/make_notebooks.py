@@ -31,12 +31,14 @@ friction compensation (the paper's Figs. 3–6).""",
     ),
     (
         "code",
-        """import math, os
+        """%matplotlib inline
+import math, os
 import jax
 jax.config.update("jax_enable_x64", True)
 import numpy as np
-import matplotlib.pyplot as plt
+from IPython.display import display
 import idapbc_jax as ij
+from idapbc_jax.plots import plot_reproduction, plot_trajectory
 
 FAST = bool(os.environ.get("IDAPBC_NOTEBOOK_FAST"))  # the test suite runs a shorter experiment
 DURATION = 8.0 if FAST else ij.PAPER_DURATION
@@ -68,16 +70,8 @@ for case in ("uncompensated", "compensated"):
     ),
     (
         "code",
-        """fig, ax = plt.subplots(2, 2, figsize=(12, 6), sharex=True)
-for j, case in enumerate(("uncompensated", "compensated")):
-    tab = result[case]
-    ax[0, j].plot(tab["t"], np.degrees(tab["q1"])); ax[0, j].axhline(-90, color="k", ls="--", lw=0.8)
-    ax[1, j].plot(tab["t"], np.degrees(tab["q2"])); ax[1, j].axhline(180, color="k", ls="--", lw=0.8)
-    ax[0, j].set_title(("Figs. 3-4: without" if j == 0 else "Figs. 5-6: with") + " friction compensation")
-    ax[1, j].set_xlabel("Time [s]")
-ax[0, 0].set_ylabel("q1 [deg]"); ax[1, 0].set_ylabel("q2 [deg]")
-for a in ax.flat: a.grid(alpha=0.3)
-plt.tight_layout(); plt.show()""",
+        """figs = plot_reproduction(result, float(ij.Experiment().qd1))  # Figs. 3-6 and the overview, as Figures
+display(figs["overview"])""",
     ),
     (
         "md",
@@ -104,8 +98,7 @@ Along the continuous closed loop (no saturation), Hd_total = Hd + ½σ0 z̃² ne
         """sysm, exp = ij.System(), ij.Experiment(saturate=False)
 cont = ij.simulate(sysm, exp, ij.PAPER_START, 5.0, mode="continuous")
 print("max increase of Hd_total between outputs:", np.diff(cont["Hd"]).max())
-plt.figure(figsize=(7, 3)); plt.semilogy(cont["t"], cont["Hd"]); plt.xlabel("t [s]"); plt.ylabel("Hd_total [J]")
-plt.grid(alpha=0.3); plt.show()""",
+display(plot_trajectory(cont, title="continuous time, no saturation", qd1=float(exp.qd1)))""",
     ),
 ]
 
@@ -122,19 +115,22 @@ dither (its derivative is not zero) and uses 5 plant sub-steps; everything is ev
     ),
     (
         "code",
-        """import os, math
+        """%matplotlib inline
+import os, math
 import jax
 jax.config.update("jax_enable_x64", True)
 import numpy as np
-import matplotlib.pyplot as plt
+from IPython.display import display
 import idapbc_jax as ij
+from idapbc_jax.doa import RandomStarts, initial_states
 import tuning as tn
 
 FAST = bool(os.environ.get("IDAPBC_NOTEBOOK_FAST"))
 STEPS, ICS, TEST, HORIZON = (2, 2, 4, 1.0) if FAST else (8, 8, 32, 5.0)
 system, exp = ij.System(), ij.Experiment()
-train = tn.sample_starts(system, exp, tn.Box(), ICS, seed=0)
-test = tn.sample_starts(system, exp, tn.Box(), TEST, seed=1)""",
+def starts(n, seed):  # the default training box, as deviations from the equilibrium
+    return initial_states(system, RandomStarts(tn.TRAINING_RANGES, n=n, seed=seed, relative=True).points(exp))
+train, test = starts(ICS, 0), starts(TEST, 1)""",
     ),
     (
         "code",
@@ -145,7 +141,7 @@ print("margins:", {k: round(v, 4) for k, v in tn.constraint_margins(system.rig, 
     ),
     (
         "code",
-        """n = int(HORIZON / exp.sample_period)
+        """n = ij.sample_count(HORIZON, exp.sample_period)
 def held_out(g, scale=1.0):
     fr = ij.Dahl(sigma0=2764 * scale, fc=0.745 * scale, fv=0.144 * scale)
     return tn.cost_report(ij.System(friction=fr, gains=g, model_friction=ij.Dahl()), exp, test, n)["mean_cost"]
@@ -155,16 +151,10 @@ for scale in (1.0, 0.8, 1.2):
     ),
     (
         "code",
-        """fig, ax = plt.subplots(1, 2, figsize=(12, 3.8))
-ax[0].plot([h["cost"] for h in res.history], "o-"); ax[0].set_xlabel("iteration"); ax[0].set_ylabel("training cost")
-for label, g in (("Table I", res.initial), ("tuned", res.tuned)):
-    x = np.asarray(jax.vmap(lambda x0: ij.rollout_sampled(system.replace(gains=g), exp, x0, n).x)(test[:4]))
-    for b in range(x.shape[0]):
-        ax[1].plot(np.arange(n) * exp.sample_period, np.degrees(x[b, :, 0]), color="C0" if label == "Table I" else "C1",
-                   lw=0.8, label=label if b == 0 else None)
-ax[1].set_xlabel("t [s]"); ax[1].set_ylabel("q1 [deg]"); ax[1].legend()
-for a in ax: a.grid(alpha=0.3)
-plt.tight_layout(); plt.show()""",
+        """display(tn.plot_cost_history(res.history))
+runs = {label: np.asarray(jax.vmap(lambda x0, g=g: ij.rollout(system.replace(gains=g), exp, x0, n).x)(test[:4]))
+        for label, g in (("Table I gains", res.initial), ("tuned gains", res.tuned))}
+display(tn.plot_responses(np.arange(n) * exp.sample_period, runs, float(exp.qd1)))""",
     ),
 ]
 
@@ -184,30 +174,30 @@ optax's L-BFGS and a Gauss–Newton polish; standard errors from the Gauss–New
     ),
     (
         "code",
-        """import os
+        """%matplotlib inline
+import os
 import jax
 jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp
 import numpy as np
-import matplotlib.pyplot as plt
+from IPython.display import display
 import idapbc_jax as ij
 import identification as idn
-from identification._excite import excitation_profile
 
 FAST = bool(os.environ.get("IDAPBC_NOTEBOOK_FAST"))
 DURATION, ITERS, GN = (2.0, 2, 0) if FAST else (16.0, 30, 10)
 truth = ij.Dahl(sigma0=2000.0, fc=0.6, fv=0.2)
 exp = ij.Experiment(substeps=10, noise_arm=0.5 * 2 * np.pi / 655360, noise_pendulum=2e-4)
-t, u = excitation_profile(DURATION, exp.sample_period, truth.fc)
+t, u = idn.excitation_profile(DURATION, exp.sample_period, truth.fc)
 _, qm = jax.jit(ij.rollout_open_loop)(ij.System(friction=truth), exp, jnp.zeros(5), jnp.asarray(u), jax.random.PRNGKey(0))
 import tempfile
 path = os.path.join(tempfile.mkdtemp(), "twin_log.csv")
 idn.save_log_csv(path, t, np.asarray(qm), u)   # what a data logger on the rig would write
-log = idn.load_log(path, "furuta")""",
+log = idn.load_log(path, joints=2)""",
     ),
     (
         "code",
-        """res = idn.fit(log, "furuta", ("sigma0", "fc", "fv"),
+        """res = idn.fit(log, idn.FurutaModel(), ("sigma0", "fc", "fv"),
               settings=idn.FitSettings(window=0.5, substeps=5, max_iter=ITERS, gn_iter=GN), progress=lambda m: None)
 for k in res.names:
     print(f"{k:>7}: {res.values[k]:.5g} ± {res.std[k]:.2g}   (truth {getattr(truth, k):.5g})")
@@ -215,24 +205,18 @@ print("warnings:", res.warnings)""",
     ),
     (
         "code",
-        """fig, ax = plt.subplots(1, 2, figsize=(12, 4))
-ax[0].plot(res.t.ravel(), res.q_meas[..., 0].ravel(), lw=0.8, label="measured q1")
-ax[0].plot(res.t.ravel(), res.q_sim[..., 0].ravel(), "--", lw=0.8, label="simulated")
-ax[0].set_xlabel("t [s]"); ax[0].legend()
-ax[1].plot(res.v_sim.ravel(), res.friction.ravel(), ".", ms=1)
-ax[1].set_xlabel("dq1 [rad/s]"); ax[1].set_ylabel("friction [N m]"); ax[1].set_xlim(-0.5, 0.5)
-for a in ax: a.grid(alpha=0.3)
-plt.tight_layout(); plt.show()""",
+        """figs = idn.plot_fit(res)  # positions, residuals, friction_hysteresis, loss_history
+display(figs["positions"], figs["friction_hysteresis"])""",
     ),
     ("md", "## The EMPS benchmark (real data)"),
     (
         "code",
         """SHARED = os.environ.get("IDAPBC_SHARED", os.path.join("..", "..", "shared"))  # beside the checkout
-emps = idn.load_log(os.path.join(SHARED, "data", "emps", "DATA_EMPS.mat"), "joint")
+emps = idn.load_log(os.path.join(SHARED, "data", "emps", "DATA_EMPS.mat"))
 if FAST:  # the EMPS fit itself is covered by the test suite; here only its linear starting estimate
     print("initial (inverse-model least squares):", idn.initial_guess(emps))
 else:
-    r = idn.fit(emps, "joint", ("inertia", "fc", "fv", "offset", "sigma0"),
+    r = idn.fit(emps, idn.JointModel(), ("inertia", "fc", "fv", "offset", "sigma0"),
                 settings=idn.FitSettings(window=1.0, substeps=1, max_iter=5 if FAST else 40, gn_iter=GN), progress=lambda m: None)
     ref = {"inertia": 95.1089, "fc": 20.3935, "fv": 203.5034, "offset": -3.1648}
     for k in r.names:
@@ -259,19 +243,21 @@ last second; the settling time is when it entered for good.""",
     ),
     (
         "code",
-        """import math, os, tempfile
+        """%matplotlib inline
+import math, os
 import jax
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_num_cpu_devices", len(os.sched_getaffinity(0)))  # one JAX device per core
 import numpy as np
-import matplotlib.pyplot as plt
-from IPython.display import Image, display
+from IPython.display import display
+from matplotlib.figure import Figure
 import idapbc_jax as ij
+from idapbc_jax import certificate
+from idapbc_jax.doa import GridStarts, domain_of_attraction
 
 FAST = bool(os.environ.get("IDAPBC_NOTEBOOK_FAST"))  # the test suite runs a coarse grid
 N_Q2, N_DQ2, DURATION = (9, 7, 6.0) if FAST else (41, 41, 10.0)
 system, exp = ij.System(), ij.Experiment()
-OUT = tempfile.mkdtemp(prefix="doa_")  # result.npz, summary.json and PNGs of each sweep
 print(jax.device_count(), "devices;", N_Q2 * N_DQ2, "starts per sweep,", DURATION, "s each")""",
     ),
     ("md", "## The Lyapunov estimate, computed"),
@@ -282,20 +268,19 @@ print(f"c* = {est.level:.5f} J  (limited by: {est.limited_by})")
 print("q2 extent of L_V(c*) [deg]:", np.round(np.degrees(est.q2_interval), 2))
 print("Md > 0 on q2 [deg]:        ", np.round(np.degrees(est.md_interval), 2))
 q2 = np.linspace(np.pi - 0.9, np.pi + 0.9, 721)
-m = np.asarray(ij.min_potential_over_arm(system, exp, q2))
-fig, ax = plt.subplots(figsize=(7, 3.2))
+m = np.asarray(certificate.min_potential_over_arm(system, exp, q2))
+fig = Figure(figsize=(7, 3.2), layout="tight"); ax = fig.add_subplot()
 ax.plot(np.degrees(q2), m, label="m(q2) = min over q1 of Vd")
 ax.axhline(est.level, color="k", ls="--", label="c*")
 for v in est.md_interval:
     ax.axvline(math.degrees(v), color="tab:red", ls=":")
 ax.set_xlabel("q2 [deg]"); ax.set_ylabel("[J]"); ax.legend(); ax.grid(alpha=0.3)
-fig.savefig(os.path.join(OUT, "m_q2.png"), dpi=100); plt.close(fig)
-display(Image(filename=os.path.join(OUT, "m_q2.png")))""",
+display(fig)""",
     ),
     ("md", "## Three sweeps over q2 × q̇2 (q1 = qd1, arm at rest, z = 0)"),
     (
         "code",
-        """grid = {"q2": (math.radians(140), math.radians(220), N_Q2), "dq2": (-6.0, 6.0, N_DQ2)}
+        """grid = GridStarts({"q2": (math.radians(140), math.radians(220), N_Q2), "dq2": (-6.0, 6.0, N_DQ2)})
 cases = {
     "continuous, no saturation": ("continuous", exp.replace(saturate=False)),
     "continuous, saturated": ("continuous", exp),
@@ -303,18 +288,18 @@ cases = {
 }
 results = {}
 for name, (mode, e) in cases.items():
-    out = os.path.join(OUT, f"{mode}_{'sat' if e.saturate else 'nosat'}")
-    res, summ = ij.domain_of_attraction(system, e, out, grid=grid, duration=DURATION, mode=mode)
-    results[name] = (res, summ, out)
+    study = domain_of_attraction(system, e, grid, duration=DURATION, mode=mode)
+    results[name] = study
+    summ = study.summary
     print(f"{name:28s}: {100 * summ['fraction_converged']:5.1f} % converged, "
           f"{summ['converged_in_lyapunov_estimate']}/{summ['starts_in_lyapunov_estimate']} inside L_V converged, "
           f"{summ['converged_outside_lyapunov_estimate']} converged outside it, {summ['starts_per_second']:.0f} starts/s")""",
     ),
     (
         "code",
-        """for name, (res, summ, out) in results.items():
+        """for name, study in results.items():
     print(name)
-    display(Image(filename=f"{out}/doa_q2_dq2.png"))""",
+    display(study.figures()["doa_q2_dq2"])""",
     ),
     (
         "md",
@@ -336,12 +321,13 @@ whose starts all converge, against the extent of L_V(c*) on the same line.""",
         hi += 1
     return values[lo], values[hi]
 
-q2_axis = np.linspace(*grid["q2"][:2], N_Q2)
-dq2_axis = np.linspace(*grid["dq2"][:2], N_DQ2)
+axes = grid.axes(exp)
+q2_axis, dq2_axis = axes["q2"], axes["dq2"]
 rows = []
-for name, (res, summ, out) in results.items():
-    conv = res.converged.reshape(N_Q2, N_DQ2)
-    lyap = np.load(f"{out}/result.npz")["in_lyapunov"].reshape(N_Q2, N_DQ2)
+for name, study in results.items():
+    summ = study.summary
+    conv = study.result.converged.reshape(grid.shape)
+    lyap = study.in_lyapunov.reshape(grid.shape)
     j0, i0 = N_DQ2 // 2, N_Q2 // 2
     a = np.degrees(recovered(q2_axis, conv[:, j0], math.pi))
     b = recovered(dq2_axis, conv[i0, :], 0.0)
@@ -362,15 +348,15 @@ differently, and where they lie.""",
     (
         "code",
         """import jax.numpy as jnp
-r64 = results["sampled (the rig)"][0]
-r32, s32 = ij.domain_of_attraction(system, exp, None, grid=grid, duration=DURATION, mode="sampled",
-                                   dtype=jnp.float32)
+r64 = results["sampled (the rig)"].result
+study32 = domain_of_attraction(system, exp, grid, duration=DURATION, mode="sampled", dtype=jnp.float32)
+r32, s32 = study32.result, study32.summary
 diff = r32.converged != r64.converged
 both = r32.converged & r64.converged
-print(f"float32 {s32['starts_per_second']:.0f} starts/s vs float64 {results['sampled (the rig)'][1]['starts_per_second']:.0f}")
+print(f"float32 {s32['starts_per_second']:.0f} starts/s vs float64 {results['sampled (the rig)'].summary['starts_per_second']:.0f}")
 print(f"classified differently: {diff.sum()} of {diff.size} ({100 * diff.mean():.2f} %)")
 print(f"settling time |difference|: median {np.median(np.abs(r32.settling_time[both] - r64.settling_time[both])):.3f} s")
-in_l = np.load(results["sampled (the rig)"][2] + "/result.npz")["in_lyapunov"]
+in_l = results["sampled (the rig)"].in_lyapunov
 print(f"differences inside L_V(c*): {int((diff & in_l).sum())}")""",
     ),
 ]

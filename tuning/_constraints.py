@@ -23,12 +23,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from idapbc_jax import Gains, Rig
-from idapbc_jax._furuta_design import _a2_rhs, epsilon, k3_lower_bound
+from idapbc_jax import GAIN_NAMES, Gains, Rig, epsilon, k3_lower_bound
+from idapbc_jax.design import k3_bound_at
 
-__all__ = ["GainConstraints", "GainMap", "constraint_margins", "satisfies", "GAIN_NAMES"]
-
-GAIN_NAMES = ("k1", "k2", "k3", "kp", "kv")
+__all__ = ["GainConstraints", "GainMap", "constraint_margins", "satisfies", "k3_bound"]
 
 
 class GainConstraints(NamedTuple):
@@ -54,7 +52,7 @@ def k3_bound(rig: Rig, gains: Gains, c: GainConstraints):
     """B: (A3) bound for δ, or (A2) at the requested half-width."""
     if c.halfwidth is None:
         return k3_lower_bound(rig, gains, c.delta)
-    return _a2_rhs(rig, gains, c.halfwidth)
+    return k3_bound_at(rig, gains, c.halfwidth)
 
 
 def constraint_margins(rig: Rig, gains: Gains, c: GainConstraints) -> dict:

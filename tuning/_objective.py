@@ -18,7 +18,6 @@ any step whose gradient is not finite.
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import jax
@@ -26,13 +25,11 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from idapbc_jax import Dahl, Experiment, System, initial_state, rollout_continuous, rollout_sampled
+from idapbc_jax import Dahl, Experiment, System, rollout
 
 __all__ = [
     "CostWeights",
-    "Box",
-    "sample_starts",
-    "grid_starts",
+    "TRAINING_RANGES",
     "friction_draws",
     "rollout_costs",
     "batch_cost",
@@ -52,42 +49,9 @@ class CostWeights(NamedTuple):
     final_fraction: float = 0.1
 
 
-class Box(NamedTuple):
-    """Starts as deviations from the equilibrium: q1 − qd1, q2 − π [rad], dq1, dq2 [rad/s]."""
-
-    q1: tuple[float, float] = (-0.5, 0.5)
-    q2: tuple[float, float] = (-0.15, 0.15)
-    dq1: tuple[float, float] = (-0.5, 0.5)
-    dq2: tuple[float, float] = (-0.5, 0.5)
-
-    def validate(self) -> Box:
-        for name, (lo, hi) in zip(self._fields, self):
-            if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
-                raise ValueError(f"box range for {name} must be finite with low <= high, got {lo}:{hi}")
-        return self
-
-
-def _to_states(system: System, experiment: Experiment, dev: np.ndarray) -> Array:
-    qd1 = float(experiment.qd1)
-    rows = [initial_state(system.rig, qd1 + d[0], math.pi + d[1], d[2], d[3]) for d in dev]
-    return jnp.stack(rows)
-
-
-def sample_starts(system: System, experiment: Experiment, box: Box, n: int, seed: int = 0) -> Array:
-    """n starts drawn uniformly in the box, shape (n, 6)."""
-    box.validate()
-    rng = np.random.default_rng(seed)
-    lo = np.array([b[0] for b in box])
-    hi = np.array([b[1] for b in box])
-    return _to_states(system, experiment, lo + (hi - lo) * rng.random((n, 4)))
-
-
-def grid_starts(system: System, experiment: Experiment, box: Box, per_axis: int) -> Array:
-    """A full grid with ``per_axis`` points on every axis of the box, shape (per_axis⁴, 6)."""
-    box.validate()
-    axes = [np.linspace(lo, hi, per_axis) for lo, hi in box]
-    mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 4)
-    return _to_states(system, experiment, mesh)
+TRAINING_RANGES = {"q1": (-0.5, 0.5), "q2": (-0.15, 0.15), "dq1": (-0.5, 0.5), "dq2": (-0.5, 0.5)}
+"""The default box of training starts, as deviations from the equilibrium: q1 − qd1, q2 − π [rad],
+q̇1, q̇2 [rad/s] (use with ``RandomStarts(..., relative=True)`` of :mod:`idapbc_jax.doa`)."""
 
 
 def friction_draws(nominal: Dahl, spread: tuple[float, float, float], n: int, seed: int = 0) -> Dahl:
@@ -112,12 +76,8 @@ def friction_draws(nominal: Dahl, spread: tuple[float, float, float], n: int, se
 
 def _single_cost(system, experiment, x0, key, n, weights: CostWeights, mode: str, remat: bool):
     ts = experiment.sample_period
-    if mode == "sampled":
-        ro = rollout_sampled(system, experiment, x0, n, key=key, remat=remat)
-        x, u = ro.x, ro.u
-    else:
-        ro = rollout_continuous(system, experiment, x0, n, ts, max(1, int(round(ts / 1e-4))))
-        x, u = ro.x[:-1], ro.u[:-1]
+    ro = rollout(system, experiment, x0, n, mode, key=key, remat=remat)
+    x, u = ro.x, ro.u
     e1 = x[:, 0] - experiment.qd1
     e2 = x[:, 1] - jnp.pi
     ise = ts * jnp.sum(weights.q1 * e1**2 + weights.q2 * e2**2 + weights.u * u**2)

@@ -12,10 +12,11 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from idapbc_jax import Dahl, Experiment, Gains, System
+from idapbc_jax import GAIN_NAMES, Dahl, Experiment, Gains, System, sample_count
+from idapbc_jax.twin import check_mode
 
-from ._constraints import GAIN_NAMES, GainConstraints, GainMap, constraint_margins, satisfies
-from ._objective import CostWeights, batch_cost
+from ._constraints import GainConstraints, GainMap, constraint_margins, satisfies
+from ._objective import CostWeights, batch_cost, friction_draws
 
 __all__ = ["TuneSettings", "TuneResult", "tune"]
 
@@ -58,10 +59,6 @@ class TuneResult:
     best_step: int = 0
 
 
-def _gains_dict(g: Gains) -> dict:
-    return {k: float(getattr(g, k)) for k in GAIN_NAMES}
-
-
 def tune(
     system: System,
     experiment: Experiment,
@@ -74,8 +71,7 @@ def tune(
     Returns the initial gains, the gains of the iterate with the lowest training cost, and the
     history (cost, gains, constraint margins, seconds per iteration).
     """
-    if settings.mode not in ("sampled", "continuous"):
-        raise ValueError(f"mode must be 'sampled' or 'continuous', got {settings.mode!r}")
+    check_mode(settings.mode)
     if not settings.steps >= 1:
         raise ValueError(f"steps must be >= 1, got {settings.steps}")
     if progress is None:
@@ -84,11 +80,9 @@ def tune(
             print(msg, file=sys.stderr, flush=True)
 
     gmap = GainMap(system.rig, system.gains, settings.constraints, settings.fixed)
-    n = max(1, int(round(settings.horizon / experiment.sample_period)))
+    n = sample_count(settings.horizon, experiment.sample_period)
     frictions: Dahl | None = None
     if settings.robust_spread is not None:
-        from ._objective import friction_draws
-
         frictions = friction_draws(system.friction, settings.robust_spread, settings.robust_draws, settings.seed)
 
     train_exp = experiment
@@ -124,7 +118,7 @@ def tune(
         cost, grad = value_and_grad(theta)
         cost = float(cost)
         gains = gmap.gains(theta)
-        entry = {"iteration": it, "cost": cost, **_gains_dict(gains)}
+        entry = {"iteration": it, "cost": cost, **gains.as_dict()}
         entry.update({f"margin_{k}": v for k, v in constraint_margins(system.rig, gains, settings.constraints).items()})
         if math.isfinite(cost) and cost < best:
             best, result.tuned, result.best_step = cost, gains, it
@@ -148,5 +142,5 @@ def tune(
             + f"  ({entry['seconds']:.1f} s)"
         )
     # make the returned gains plain floats
-    result.tuned = Gains(**_gains_dict(result.tuned))
+    result.tuned = Gains(**result.tuned.as_dict())
     return result

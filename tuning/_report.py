@@ -1,4 +1,8 @@
-"""Files of a tuning run: result.json, history.csv and the PNGs (no physics here)."""
+"""What a tuning run shows: result.json, history.csv and its figures (no physics here).
+
+The plot functions return matplotlib ``Figure`` objects (``ax=`` to draw into yours); the
+command line saves them with :func:`idapbc_jax.io.save_figure`.
+"""
 
 from __future__ import annotations
 
@@ -6,18 +10,18 @@ import csv
 import math
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from idapbc_jax import GAIN_NAMES
+from idapbc_jax.plots import new_axes
 
-from idapbc_jax._io import write_json  # noqa: E402
-
-__all__ = ["write_history_csv", "plot_cost_history", "plot_responses", "plot_cost_distribution", "write_result"]
+__all__ = ["write_history_csv", "plot_cost_history", "plot_responses", "plot_cost_distribution"]
 
 
 def write_history_csv(path: Path, history: list[dict]) -> None:
+    """One row per iteration: cost, gains, constraint margins, seconds."""
     keys = list(history[0].keys())
     with open(path, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=keys)
@@ -26,14 +30,16 @@ def write_history_csv(path: Path, history: list[dict]) -> None:
             w.writerow({k: row[k] for k in keys})
 
 
-def plot_cost_history(path: Path, history: list[dict]) -> None:
+def plot_cost_history(history: list[dict], fig: Figure | None = None) -> Figure:
+    """The training cost and every gain relative to its initial value, per iteration."""
+    fig = Figure(figsize=(11, 3.8), layout="tight") if fig is None else fig
+    ax = fig.subplots(1, 2)
     it = [h["iteration"] for h in history]
-    fig, ax = plt.subplots(1, 2, figsize=(11, 3.8))
     ax[0].plot(it, [h["cost"] for h in history], "o-")
     ax[0].set_xlabel("iteration")
     ax[0].set_ylabel("training cost")
     ax[0].set_yscale("log")
-    for k in ("k1", "k2", "k3", "kp", "kv"):
+    for k in GAIN_NAMES:
         v = np.array([h[k] for h in history])
         ax[1].plot(it, v / v[0], label=k)
     ax[1].set_xlabel("iteration")
@@ -41,14 +47,16 @@ def plot_cost_history(path: Path, history: list[dict]) -> None:
     ax[1].legend()
     for a in ax:
         a.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return fig
 
 
-def plot_responses(path: Path, t: np.ndarray, runs: dict[str, np.ndarray], qd1: float) -> None:
-    """runs: label -> states (B, N, 6) from the same starts."""
-    fig, ax = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+def plot_responses(t: np.ndarray, runs: dict[str, np.ndarray], qd1: float, fig: Figure | None = None) -> Figure:
+    """q1, q2 [deg] against t [s] of several gain sets from the same starts.
+
+    runs: label -> states (B, N, 6).
+    """
+    fig = Figure(figsize=(9, 6), layout="tight") if fig is None else fig
+    ax = fig.subplots(2, 1, sharex=True)
     colors = {"Table I gains": "tab:blue", "tuned gains": "tab:orange"}
     for label, x in runs.items():
         for b in range(x.shape[0]):
@@ -63,25 +71,18 @@ def plot_responses(path: Path, t: np.ndarray, runs: dict[str, np.ndarray], qd1: 
     ax[0].legend()
     for a in ax:
         a.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return fig
 
 
-def plot_cost_distribution(path: Path, initial: list[float], tuned: list[float]) -> None:
-    fig, ax = plt.subplots(figsize=(7, 4))
+def plot_cost_distribution(initial: list[float], tuned: list[float], ax: Axes | None = None) -> Figure:
+    """Histograms of the per-start held-out costs of the initial and the tuned gains."""
+    fig, ax = new_axes(ax, (7, 4))
     hi = max(max(initial), max(tuned))
-    bins = np.linspace(0, hi * 1.01, 25)
+    bins = np.linspace(0, hi * 1.01, 25).tolist()
     ax.hist(initial, bins=bins, alpha=0.6, label=f"Table I gains (mean {np.mean(initial):.3g})")
     ax.hist(tuned, bins=bins, alpha=0.6, label=f"tuned gains (mean {np.mean(tuned):.3g})")
     ax.set_xlabel("cost per held-out start")
     ax.set_ylabel("starts")
     ax.legend()
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-def write_result(path: Path, result: dict) -> None:
-    write_json(path, result)
+    return fig

@@ -1,15 +1,18 @@
-"""Figures of a domain-of-attraction sweep (matplotlib). No physics here: arrays in (the
-classification, a Lyapunov mask computed by the caller), PNG out. Built on ``Figure`` objects,
-not pyplot, so that importing the library never switches a notebook's backend."""
+"""Figures of a domain-of-attraction sweep. No physics here: arrays in (the classification, a
+Lyapunov mask computed by the report), matplotlib ``Figure`` objects out. Built on ``Figure``,
+not pyplot, so that importing the library never switches a notebook's backend; pass ``fig=`` (an
+empty figure) or ``ax=`` to draw into your own."""
 
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import matplotlib.colors
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.figure import Figure
+
+from idapbc_jax.plots import new_axes
 
 __all__ = ["AXIS_LABELS", "axis_values", "plot_doa_slice", "plot_doa_scatter", "plot_doa_line"]
 
@@ -21,12 +24,9 @@ def axis_values(name: str, values: np.ndarray) -> np.ndarray:
     return np.degrees(values) if name in ("q1", "q2") else np.asarray(values)
 
 
-def _save(fig, path: str | Path, title: str = "") -> None:
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+def _two_panels(fig: Figure | None) -> tuple[Figure, np.ndarray]:
+    fig = Figure(figsize=(12, 4.8), layout="tight") if fig is None else fig
+    return fig, fig.subplots(1, 2, sharey=True)
 
 
 def _interval_lines(ax, names, interval, orientation_of, **kw):
@@ -52,7 +52,6 @@ def _overlay(ax, names, xg, yg, lyap_mask, md_interval):
 
 
 def plot_doa_slice(
-    path: str | Path,
     names: tuple[str, str],
     x: np.ndarray,
     y: np.ndarray,
@@ -61,7 +60,8 @@ def plot_doa_slice(
     lyap_grid: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     md_interval: tuple[float, float] | None = None,
     title: str = "",
-) -> None:
+    fig: Figure | None = None,
+) -> Figure:
     """Two heat maps of a 2-D grid slice: converged/failed and settling time [s].
 
     x (nx,), y (ny,) in SI units; converged, settling_time (nx, ny). ``lyap_grid`` =
@@ -69,8 +69,7 @@ def plot_doa_slice(
     its boundary; ``md_interval`` [rad] drawn as lines on the q2 axis.
     """
     xp, yp = axis_values(names[0], x), axis_values(names[1], y)
-    fig = Figure(figsize=(12, 4.8))
-    axes = fig.subplots(1, 2, sharey=True)
+    fig, axes = _two_panels(fig)
     frac = float(np.mean(converged))
     cmap = matplotlib.colors.ListedColormap(["#d9534f", "#5cb85c"])
     im = axes[0].pcolormesh(xp, yp, converged.T.astype(float), cmap=cmap, vmin=0, vmax=1, shading="nearest")
@@ -91,11 +90,12 @@ def plot_doa_slice(
         ax.set_xlim(xp.min(), xp.max())
         ax.set_ylim(yp.min(), yp.max())
     axes[0].set_ylabel(AXIS_LABELS[names[1]])
-    _save(fig, path, title)
+    if title:
+        fig.suptitle(title)
+    return fig
 
 
 def plot_doa_scatter(
-    path: str | Path,
     names: tuple[str, str],
     x: np.ndarray,
     y: np.ndarray,
@@ -103,11 +103,11 @@ def plot_doa_scatter(
     settling_time: np.ndarray,
     md_interval: tuple[float, float] | None = None,
     title: str = "",
-) -> None:
+    fig: Figure | None = None,
+) -> Figure:
     """Random or 1-D starts projected on two components: converged/failed and settling time."""
     xp, yp = axis_values(names[0], x), axis_values(names[1], y)
-    fig = Figure(figsize=(12, 4.8))
-    axes = fig.subplots(1, 2, sharey=True)
+    fig, axes = _two_panels(fig)
     axes[0].scatter(xp[~converged], yp[~converged], s=6, c="#d9534f", label="failed")
     axes[0].scatter(xp[converged], yp[converged], s=6, c="#5cb85c", label="converged")
     axes[0].set_title(f"converged: {100 * float(np.mean(converged)):.1f} % of {converged.size} starts")
@@ -118,11 +118,12 @@ def plot_doa_scatter(
         _overlay(ax, names, None, None, None, md_interval)
         ax.set_xlabel(AXIS_LABELS[names[0]])
     axes[0].set_ylabel(AXIS_LABELS[names[1]])
-    _save(fig, path, title)
+    if title:
+        fig.suptitle(title)
+    return fig
 
 
 def plot_doa_line(
-    path: str | Path,
     name: str,
     x: np.ndarray,
     converged: np.ndarray,
@@ -130,11 +131,11 @@ def plot_doa_line(
     lyap_inside: np.ndarray | None = None,
     md_interval: tuple[float, float] | None = None,
     title: str = "",
-) -> None:
+    ax: Axes | None = None,
+) -> Figure:
     """A 1-D sweep: settling time against the varied component, failed starts marked."""
     xp = axis_values(name, x)
-    fig = Figure(figsize=(8, 4))
-    ax = fig.subplots()
+    fig, ax = new_axes(ax, (8, 4))
     ax.plot(xp[converged], settling_time[converged], ".", color="#5cb85c", label="converged")
     ax.plot(xp[~converged], np.zeros(int(np.sum(~converged))), "x", color="#d9534f", label="failed")
     if lyap_inside is not None and np.any(lyap_inside):
@@ -147,4 +148,4 @@ def plot_doa_line(
     ax.set_title(title or f"converged: {100 * float(np.mean(converged)):.1f} %")
     ax.legend(fontsize=8)
     ax.grid(True, alpha=0.3)
-    _save(fig, path)
+    return fig

@@ -1,52 +1,80 @@
-"""``idapbc doa``: the domain of attraction by massive rollouts, from the command line."""
+"""``idapbc doa``: the domain of attraction by massive rollouts, from the command line.
+
+Start components q1, q2 are given in degrees unless suffixed (``170deg``, ``2.97rad``); rates in
+rad/s, z in rad.
+"""
 
 from __future__ import annotations
 
+import argparse
 import math
 import os
 import sys
+from typing import TypeVar
 
-from ._cli import (
+import jax
+import jax.numpy as jnp
+
+from idapbc_jax import MODES
+from idapbc_jax.doa import START_NAMES, GridStarts, RandomStarts, Tolerance, domain_of_attraction, write_study
+
+from ._common import (
     CliError,
+    Command,
     add_experiment_options,
+    add_qd1_option,
     add_system_options,
     build_experiment,
     build_system,
-    finite_float,
-    out_dir,
-    positive_float,
-    positive_int,
     progress,
-    register,
+    show_progress,
     warn,
 )
+from ._types import component_value, name_value, named_range, output_dir, positive_float, positive_int
+
+__all__ = ["DOA"]
+
+T = TypeVar("T")
 
 HELP = (
     "domain of attraction: classify starts on a grid or at random as converged/failed, with settling times, "
     "against the Lyapunov estimate L_V(c*)"
 )
+_DEFAULT_GRID_Q2 = ("q2", (math.radians(150), math.radians(210), 41))
+_DEFAULT_GRID_DQ2 = ("dq2", (-3.0, 3.0, 31))
 
 
-def _args(p) -> None:
+_start_value = component_value("deg")
+
+
+def _args(p: argparse.ArgumentParser) -> None:
     src = p.add_mutually_exclusive_group()
     src.add_argument(
         "--grid",
         nargs="+",
+        type=named_range(START_NAMES, "start component", points=True, value=_start_value),
         metavar="NAME=LO:HI:N",
         help="grid over start components q1, q2 [deg], dq1, dq2 [rad/s], z [rad] (default: q2=150:210:41 dq2=-3:3:31)",
     )
     src.add_argument("--samples", type=positive_int, help="this many random starts in the --box")
-    p.add_argument("--box", nargs="+", metavar="NAME=LO:HI", help="box of the random starts (same units as --grid)")
+    p.add_argument(
+        "--box",
+        nargs="+",
+        type=named_range(START_NAMES, "start component", points=False, value=_start_value),
+        metavar="NAME=LO:HI",
+        help="box of the random starts (same units as --grid)",
+    )
     p.add_argument(
         "--fixed",
         nargs="+",
+        type=name_value(START_NAMES, "--fixed", value=_start_value),
         metavar="NAME=VALUE",
         default=[],
         help="values of the components not varied (default: the equilibrium q1 = qd1, q2 = 180 deg, at rest, z = 0)",
     )
     p.add_argument("--duration", type=positive_float, default=10.0, help="simulated time per start [s] (default 10)")
-    p.add_argument("--mode", choices=("sampled", "continuous"), default="sampled", help="closed loop (default sampled)")
-    p.add_argument("--qd1", type=finite_float, default=-math.pi / 2, help="desired arm angle [rad] (default -pi/2)")
+    p.add_argument("--mode", choices=MODES, default="sampled", help="closed loop (default sampled)")
+    add_qd1_option(p)
     p.add_argument("--no-compensation", action="store_true", help="switch the friction compensation off")
     p.add_argument("--float32", action="store_true", help="run the rollouts in float32 (faster; see README)")
     p.add_argument("--angle-tol", type=positive_float, default=3.0, help="angle tolerance [deg] (default 3)")
@@ -63,53 +91,18 @@ def _args(p) -> None:
     g.add_argument("--coordinator", default=None, help="HOST:PORT of process 0")
     g.add_argument("--num-processes", type=positive_int, default=None, help="number of processes")
     g.add_argument("--process-id", type=int, default=None, help="this process's index, 0 .. N-1")
-    p.add_argument("--out", required=True, help="folder for result.npz, summary.json and the PNGs")
+    p.add_argument("--out", type=output_dir, required=True, help="folder for result.npz, summary.json and the PNGs")
     add_system_options(p)
     add_experiment_options(p)
 
 
-def _ranges(entries, n_fields, what):
-    from ._doa_report import parse_range
-
-    out = {}
-    for e in entries:
-        try:
-            name, r = parse_range(e, n_fields, what)
-        except ValueError as err:
-            raise CliError(str(err)) from None
-        if name in out:
-            raise CliError(f"{what} names {name} twice")
-        out[name] = r
-    return out
-
-
-def _fixed(entries):
-    from ._doa import START_NAMES
-
-    out = {}
-    for e in entries:
-        name, _, value = e.partition("=")
-        if name not in START_NAMES or not value:
-            raise CliError(f"--fixed entries are NAME=VALUE with NAME in {', '.join(START_NAMES)}, got {e!r}")
-        try:
-            v = float(value)
-        except ValueError:
-            raise CliError(f"--fixed {e!r}: VALUE must be a number") from None
-        if not math.isfinite(v):
-            raise CliError(f"--fixed {e!r}: VALUE must be finite")
-        out[name] = math.radians(v) if name in ("q1", "q2") else v
-    return out
-
-
-def _start_jax(args) -> None:
-    import jax
-
+def _start_jax(args: argparse.Namespace) -> None:
     dist = (args.coordinator, args.num_processes, args.process_id)
     if any(v is not None for v in dist) and not all(v is not None for v in dist):
         raise CliError("--coordinator, --num-processes and --process-id go together")
     if args.process_id is not None and not 0 <= args.process_id < args.num_processes:
         raise CliError(f"--process-id must lie in 0 .. {args.num_processes - 1}, got {args.process_id}")
-    n_cpu = args.devices or (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count())
+    n_cpu = args.devices or (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
     if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
         try:
             jax.config.update("jax_num_cpu_devices", int(n_cpu))
@@ -122,12 +115,16 @@ def _start_jax(args) -> None:
         )
 
 
-def _run(args) -> int:
-    import jax.numpy as jnp
+def _unique(entries: list[tuple[str, T]], flag: str) -> dict[str, T]:
+    out: dict[str, T] = {}
+    for name, r in entries:
+        if name in out:
+            raise CliError(f"{flag} names {name} twice")
+        out[name] = r
+    return out
 
-    from ._doa import Tolerance
-    from ._doa_report import domain_of_attraction
 
+def _run(args: argparse.Namespace) -> int:
     if args.samples is not None and not args.box:
         raise CliError("--samples needs a --box NAME=LO:HI ...")
     if args.box and args.samples is None:
@@ -136,40 +133,39 @@ def _run(args) -> int:
         raise CliError("doa sweeps are noise-free: drop --noise-arm/--noise-pendulum")
     if args.duration <= args.window:
         raise CliError(f"--duration {args.duration:g} s must exceed --window {args.window:g} s")
-    grid = _ranges(args.grid or ["q2=150:210:41", "dq2=-3:3:31"], 3, "--grid") if args.samples is None else None
-    box = _ranges(args.box, 2, "--box") if args.samples is not None else None
-    fixed = _fixed(args.fixed)
-    varied = set(grid or box)
-    both = varied & set(fixed)
+    fixed = _unique(args.fixed, "--fixed")
+    if args.samples is None:
+        ranges = _unique(args.grid or [_DEFAULT_GRID_Q2, _DEFAULT_GRID_DQ2], "--grid")
+    else:
+        ranges = _unique(args.box, "--box")
+    both = set(ranges) & set(fixed)
     if both:
         raise CliError(f"{', '.join(sorted(both))} is both varied and --fixed")
-    out = out_dir(args.out)
+    if args.samples is None:
+        starts: GridStarts | RandomStarts = GridStarts(ranges, fixed=fixed)
+    else:
+        starts = RandomStarts(ranges, fixed=fixed, n=args.samples, seed=args.seed)
     _start_jax(args)
     system = build_system(args)
     experiment = build_experiment(args, compensation=not args.no_compensation)
     tol = Tolerance(angle=math.radians(args.angle_tol), velocity=args.velocity_tol, window=args.window)
-    n = args.samples or math.prod(r[2] for r in grid.values())
-    progress(f"doa: {n} starts, {args.mode}, {args.duration:g} s each, {'float32' if args.float32 else 'float64'}")
-
-    def show(done, total, elapsed, eta):
-        progress(f"  {done}/{total} starts ({100 * done / total:.0f} %), {elapsed:.0f} s elapsed, ~{eta:.0f} s left")
-
-    result, summary = domain_of_attraction(
+    progress(
+        f"doa: {starts.size} starts, {args.mode}, {args.duration:g} s each, {'float32' if args.float32 else 'float64'}"
+    )
+    study = domain_of_attraction(
         system,
         experiment,
-        out,
-        grid=grid,
-        box=box,
-        samples=args.samples,
-        fixed=fixed,
+        starts,
         duration=args.duration,
         tolerance=tol,
         mode=args.mode,
         dtype=jnp.float32 if args.float32 else None,
         chunk_size=args.chunk,
-        seed=args.seed,
-        progress=show,
+        progress=show_progress,
     )
+    summary = study.summary
+    if jax.process_index() == 0:
+        write_study(study, args.out)
     lo, hi = summary["lyapunov_q2_interval_deg"]
     print(
         f"converged {summary['converged']}/{summary['starts']} ({100 * summary['fraction_converged']:.1f} %), "
@@ -180,8 +176,8 @@ def _run(args) -> int:
         f"{summary['converged_in_lyapunov_estimate']}/{summary['starts_in_lyapunov_estimate']} starts inside converged, "
         f"{summary['converged_outside_lyapunov_estimate']} converged outside"
     )
-    print(f"wrote {out}/result.npz, summary.json and PNGs", file=sys.stderr)
+    print(f"wrote {args.out}/result.npz, summary.json and PNGs", file=sys.stderr)
     return 0
 
 
-register("doa", _args, _run, HELP)
+DOA = Command("doa", HELP, _args, _run)

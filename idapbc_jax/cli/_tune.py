@@ -3,94 +3,95 @@
 from __future__ import annotations
 
 import argparse
-import math
 
-from idapbc_jax._cli import CliError, finite_float, out_dir, positive_float, positive_int, progress, register
+import jax
+import numpy as np
+
+import idapbc_jax as ij
+from idapbc_jax import GAIN_NAMES, MODES, sample_count
+from idapbc_jax.doa import START_NAMES, RandomStarts, initial_states
+from idapbc_jax.io import save_figure, write_json
+from tuning import (
+    TRAINING_RANGES,
+    CostWeights,
+    GainConstraints,
+    TuneSettings,
+    constraint_margins,
+    cost_report,
+    friction_draws,
+    plot_cost_distribution,
+    plot_cost_history,
+    plot_responses,
+    tune,
+    write_history_csv,
+)
+
+from ._common import CliError, Command, add_qd1_option, progress
+from ._types import (
+    component_value,
+    named_range,
+    names_list,
+    nonneg_float,
+    output_dir,
+    positive_float,
+    positive_int,
+)
+
+__all__ = ["TUNE"]
 
 BOX_HELP = (
-    "start box as deviations from the equilibrium, Q1LO:Q1HI,Q2LO:Q2HI,DQ1LO:DQ1HI,DQ2LO:DQ2HI "
-    "(q1 - qd1, q2 - pi in rad; rates in rad/s); default -0.5:0.5,-0.15:0.15,-0.5:0.5,-0.5:0.5"
+    "box of the starts as deviations from the equilibrium, NAME=LO:HI for q1 (q1 - qd1), q2 (q2 - pi) in rad "
+    "unless suffixed with deg, dq1, dq2 in rad/s, z in rad; the others start at the equilibrium "
+    "(default q1=-0.5:0.5 q2=-0.15:0.15 dq1=-0.5:0.5 dq2=-0.5:0.5)"
 )
 
 
-def parse_box(text: str):
-    from tuning import Box
-
-    parts = text.split(",")
-    if len(parts) != 4:
-        raise argparse.ArgumentTypeError(f"--box needs 4 ranges LO:HI separated by commas, got {text!r}")
-    ranges = []
-    for p in parts:
-        lohi = p.split(":")
-        if len(lohi) != 2:
-            raise argparse.ArgumentTypeError(f"each --box range is LO:HI, got {p!r}")
-        try:
-            lo, hi = float(lohi[0]), float(lohi[1])
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"--box ranges must be numbers, got {p!r}") from None
-        if not (math.isfinite(lo) and math.isfinite(hi)) or lo > hi:
-            raise argparse.ArgumentTypeError(f"--box range {p!r} must be finite with LO <= HI")
-        ranges.append((lo, hi))
-    return Box(*ranges)
+_deviation = component_value("rad")
 
 
 def _args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=positive_int, default=15, help="optimiser iterations (default 15)")
     p.add_argument("--ics", type=positive_int, default=8, help="training starts (default 8)")
     p.add_argument("--test-ics", type=positive_int, default=32, help="held-out starts (default 32)")
-    p.add_argument("--box", type=parse_box, default=None, help=BOX_HELP)
+    p.add_argument(
+        "--box",
+        nargs="+",
+        type=named_range(START_NAMES, "start component", points=False, value=_deviation),
+        metavar="NAME=LO:HI",
+        default=None,
+        help=BOX_HELP,
+    )
     p.add_argument("--robust", action="store_true", help="average the cost over plant friction draws")
     p.add_argument("--spread", type=positive_float, default=0.2, help="relative friction spread of --robust")
     p.add_argument("--draws", type=positive_int, default=3, help="friction draws of --robust (default 3)")
     p.add_argument("--horizon", type=positive_float, default=5.0, help="rollout length [s] (default 5)")
     p.add_argument("--lr", type=positive_float, default=0.05, help="Adam learning rate (default 0.05)")
-    p.add_argument("--mode", choices=("sampled", "continuous"), default="sampled")
-    p.add_argument("--fix", default="", help="gains to keep fixed, e.g. k1,k2")
+    p.add_argument("--mode", choices=MODES, default="sampled")
+    p.add_argument("--fix", type=names_list(GAIN_NAMES, "gain"), default=(), help="gains to keep fixed, e.g. k1,k2")
     p.add_argument("--delta", type=positive_float, default=0.15, help="δ of (A3) (default 0.15)")
     p.add_argument("--halfwidth", type=positive_float, default=None, help="require Md > 0 on |q2 - pi| <= this [rad]")
     p.add_argument("--train-substeps", type=positive_int, default=5, help="plant sub-steps while training (default 5)")
-    p.add_argument("--qd1", type=finite_float, default=-math.pi / 2, help="desired arm angle [rad]")
+    add_qd1_option(p)
     p.add_argument("--seed", type=int, default=0)
     for name, default in (("q1", 1.0), ("q2", 4.0), ("u", 0.01), ("saturation", 1.0), ("failure", 10.0)):
-        p.add_argument(f"--w-{name}", type=lambda s: abs(finite_float(s)), default=default, help=f"weight of {name}")
-    p.add_argument("--out", required=True, help="output directory")
+        p.add_argument(f"--w-{name}", type=nonneg_float, default=default, help=f"weight of {name}")
+    p.add_argument("--out", type=output_dir, required=True, help="output directory")
 
 
-def _run(args) -> int:
-    import jax
-    import numpy as np
-
-    import idapbc_jax as ij
-    from tuning import (
-        Box,
-        CostWeights,
-        GainConstraints,
-        TuneSettings,
-        constraint_margins,
-        cost_report,
-        friction_draws,
-        sample_starts,
-        tune,
-    )
-    from tuning._report import (
-        plot_cost_distribution,
-        plot_cost_history,
-        plot_responses,
-        write_history_csv,
-        write_result,
-    )
-
-    out = out_dir(args.out)
-    fixed = tuple(f.strip() for f in args.fix.split(",") if f.strip())
-    for f in fixed:
-        if f not in ("k1", "k2", "k3", "kp", "kv"):
-            raise CliError(f"--fix: unknown gain {f!r} (the gains are k1, k2, k3, kp, kv)")
+def _run(args: argparse.Namespace) -> int:
+    out, fixed = args.out, args.fix
     if args.spread >= 1:
         raise CliError(f"--spread must be < 1, got {args.spread}")
     system = ij.System()
     experiment = ij.Experiment(qd1=args.qd1)
     train_exp = experiment.replace(substeps=args.train_substeps)
-    box = args.box or Box()
+    box = dict(TRAINING_RANGES)
+    if args.box is not None:
+        box = {}
+        for name, r in args.box:
+            if name in box:
+                raise CliError(f"--box names {name} twice")
+            box[name] = r
     weights = CostWeights(q1=args.w_q1, q2=args.w_q2, u=args.w_u, saturation=args.w_saturation, failure=args.w_failure)
     constraints = GainConstraints(delta=args.delta, halfwidth=args.halfwidth)
     settings = TuneSettings(
@@ -105,14 +106,16 @@ def _run(args) -> int:
         robust_draws=args.draws,
         seed=args.seed,
     )
-    train = sample_starts(system, experiment, box, args.ics, seed=args.seed)
-    test = sample_starts(system, experiment, box, args.test_ics, seed=args.seed + 1)
+    train = initial_states(system, RandomStarts(box, n=args.ics, seed=args.seed, relative=True).points(experiment))
+    test = initial_states(
+        system, RandomStarts(box, n=args.test_ics, seed=args.seed + 1, relative=True).points(experiment)
+    )
     progress(f"tuning on {args.ics} starts ({args.horizon:g} s each{', robust' if args.robust else ''}) ...")
     try:
         res = tune(system, train_exp, train, settings, progress=progress)
     except ValueError as e:
         raise CliError(str(e)) from None
-    n = max(1, int(round(args.horizon / experiment.sample_period)))
+    n = sample_count(args.horizon, experiment.sample_period)
     progress("evaluating on the training and held-out starts in the sampled-data twin ...")
     report: dict = {"gains": {"initial": res.initial.as_dict(), "tuned": res.tuned.as_dict()}, "cost": {}}
     per_start = {}
@@ -152,7 +155,8 @@ def _run(args) -> int:
         "steps": args.steps,
         "ics": args.ics,
         "test_ics": args.test_ics,
-        "box": list(map(list, box)),
+        "box": {k: list(v) for k, v in box.items()},
+        "box_relative_to_equilibrium": True,
         "robust": args.robust,
         "spread": args.spread,
         "horizon_s": args.horizon,
@@ -164,16 +168,16 @@ def _run(args) -> int:
         "train_substeps": args.train_substeps,
         "evaluation_substeps": experiment.substeps,
     }
-    write_result(out / "result.json", report)
+    write_json(out / "result.json", report)
     write_history_csv(out / "history.csv", res.history)
-    plot_cost_history(out / "cost_history.png", res.history)
-    plot_cost_distribution(out / "held_out_costs.png", per_start["initial"], per_start["tuned"])
+    save_figure(plot_cost_history(res.history), out / "cost_history.png")
+    save_figure(plot_cost_distribution(per_start["initial"], per_start["tuned"]), out / "held_out_costs.png")
     show = test[: min(6, test.shape[0])]
     runs = {}
     for label, g in (("Table I gains", res.initial), ("tuned gains", res.tuned)):
         s = system.replace(gains=g)
-        runs[label] = np.asarray(jax.jit(jax.vmap(lambda x, s=s: ij.rollout_sampled(s, experiment, x, n).x))(show))
-    plot_responses(out / "responses.png", np.arange(n) * experiment.sample_period, runs, args.qd1)
+        runs[label] = np.asarray(jax.jit(jax.vmap(lambda x, s=s: ij.rollout(s, experiment, x, n).x))(show))
+    save_figure(plot_responses(np.arange(n) * experiment.sample_period, runs, args.qd1), out / "responses.png")
     print(
         f"held-out cost: Table I {ho['initial']:.4g} -> tuned {ho['tuned']:.4g} "
         f"({100 * report['cost']['held_out']['relative_reduction']:.1f} % lower)"
@@ -183,4 +187,4 @@ def _run(args) -> int:
     return 0
 
 
-register("tune", _args, _run, "batch-tune the gains inside the admissible set (A1)/(A3)")
+TUNE = Command("tune", "batch-tune the gains inside the admissible set (A1)/(A3)", _args, _run)

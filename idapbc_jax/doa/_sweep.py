@@ -4,8 +4,8 @@ A start is s = (q1, q2, q̇1, q̇2, z) [rad, rad, rad/s, rad/s, rad] with the ob
 at ẑ = 0. From each start the closed loop runs for ``duration`` seconds, either
 as the sampled twin (encoders, velocity estimate, saturation, ZOH, the exact
 observer update; :func:`idapbc_jax.rollout_sampled`) or in continuous time
-(:func:`idapbc_jax.closed_loop_step`, the experiment's saturation setting
-honoured). Every sample period Ts the true state is compared with the
+(the experiment's saturation setting honoured; both through
+:func:`idapbc_jax.twin.closed_loop_stepper`). Every sample period Ts the true state is compared with the
 equilibrium (qd1, π, 0, 0):
 
     inside(t) = |q1 − qd1| ≤ tol_angle, |wrap(q2 − π)| ≤ tol_angle,
@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
 from typing import NamedTuple
@@ -41,26 +41,12 @@ import numpy as np
 from jax import Array
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from ._integrate import closed_loop_step
-from ._params import Experiment, ParameterError, System
-from ._plant import momenta, velocities
-from ._twin import _encoders, sampled_loop_carry, sampled_loop_step
+from idapbc_jax import Experiment, ParameterError, System, momenta, sample_count, velocities
+from idapbc_jax.twin import check_mode, closed_loop_stepper
 
-__all__ = [
-    "START_NAMES",
-    "Tolerance",
-    "DoaResult",
-    "equilibrium_start",
-    "grid_starts",
-    "random_starts",
-    "settling",
-    "sweep",
-    "cast_parameters",
-]
+from ._starts import START_NAMES, equilibrium_start
 
-START_NAMES = ("q1", "q2", "dq1", "dq2", "z")
-"""The components of a start, in order: q1, q2 [rad], q̇1, q̇2 [rad/s], z [rad]."""
-MODES = ("sampled", "continuous")
+__all__ = ["Tolerance", "DoaResult", "classify_start", "sweep", "cast_parameters"]
 
 
 @dataclass(frozen=True)
@@ -104,77 +90,6 @@ class DoaResult(NamedTuple):
         return float(np.mean(self.converged)) if self.converged.size else float("nan")
 
 
-def equilibrium_start(experiment: Experiment) -> dict[str, float]:
-    """The equilibrium as a start: q1 = qd1, q2 = π, at rest, z = 0."""
-    return {"q1": float(experiment.qd1), "q2": math.pi, "dq1": 0.0, "dq2": 0.0, "z": 0.0}
-
-
-def _base(experiment: Experiment, fixed: Mapping[str, float] | None) -> dict[str, float]:
-    base = equilibrium_start(experiment)
-    for name, value in (fixed or {}).items():
-        if name not in START_NAMES:
-            raise ValueError(f"unknown start component {name!r}; choose from {', '.join(START_NAMES)}")
-        if not math.isfinite(float(value)):
-            raise ValueError(f"start component {name} must be finite, got {value!r}")
-        base[name] = float(value)
-    return base
-
-
-def _check_ranges(ranges: Mapping[str, Sequence[float]], n_fields: int) -> None:
-    if not ranges:
-        raise ValueError("give at least one start component to vary")
-    for name, r in ranges.items():
-        if name not in START_NAMES:
-            raise ValueError(f"unknown start component {name!r}; choose from {', '.join(START_NAMES)}")
-        if len(r) != n_fields:
-            raise ValueError(f"range of {name} needs {n_fields} values, got {len(r)}")
-        lo, hi = float(r[0]), float(r[1])
-        if not (math.isfinite(lo) and math.isfinite(hi)) or lo > hi:
-            raise ValueError(f"range of {name} must be finite with lo <= hi, got ({lo}, {hi})")
-
-
-def grid_starts(
-    experiment: Experiment,
-    ranges: Mapping[str, tuple[float, float, int]],
-    fixed: Mapping[str, float] | None = None,
-) -> np.ndarray:
-    """A tensor grid of starts, shape (∏n, 5), varying ``ranges`` = {name: (lo, hi, n)}.
-
-    Components not in ``ranges`` take ``fixed`` or else their equilibrium value
-    (:func:`equilibrium_start`). Row-major order over the ranges as given (the last varies fastest).
-    """
-    _check_ranges(ranges, 3)
-    for name, r in ranges.items():
-        if int(r[2]) != r[2] or int(r[2]) < 1:
-            raise ValueError(f"grid of {name} needs a positive whole number of points, got {r[2]!r}")
-    base = _base(experiment, fixed)
-    axes = [np.linspace(float(lo), float(hi), int(n)) for lo, hi, n in ranges.values()]
-    mesh = np.meshgrid(*axes, indexing="ij")
-    starts = np.tile(np.array([base[k] for k in START_NAMES]), (mesh[0].size, 1))
-    for name, values in zip(ranges, mesh):
-        starts[:, START_NAMES.index(name)] = values.reshape(-1)
-    return starts
-
-
-def random_starts(
-    experiment: Experiment,
-    ranges: Mapping[str, tuple[float, float]],
-    n: int,
-    seed: int = 0,
-    fixed: Mapping[str, float] | None = None,
-) -> np.ndarray:
-    """n starts drawn uniformly from the box ``ranges`` = {name: (lo, hi)}, shape (n, 5)."""
-    _check_ranges(ranges, 2)
-    if int(n) != n or n < 1:
-        raise ValueError(f"the number of starts must be a positive whole number, got {n!r}")
-    base = _base(experiment, fixed)
-    rng = np.random.default_rng(seed)
-    starts = np.tile(np.array([base[k] for k in START_NAMES]), (int(n), 1))
-    for name, (lo, hi) in ranges.items():
-        starts[:, START_NAMES.index(name)] = rng.uniform(float(lo), float(hi), int(n))
-    return starts
-
-
 def cast_parameters(tree, dtype):
     """Every floating leaf of a parameter pytree (System, Experiment) as a ``dtype`` array."""
     return jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype=dtype), tree)
@@ -188,7 +103,7 @@ def _error(experiment: Experiment, system: System, y: Array) -> Array:
     return jnp.stack([q[0] - experiment.qd1, e2, dq[0], dq[1]])
 
 
-def settling(
+def classify_start(
     system: System,
     experiment: Experiment,
     start: Array,
@@ -196,65 +111,44 @@ def settling(
     tolerance: Array,
     mode: str = "sampled",
 ) -> tuple[Array, Array, Array, Array]:
-    """Classify one start (shape (5,)) over ``n_checks`` sample periods.
+    """Classify one start s (shape (5,)) as converged or failed over ``n_checks`` sample periods.
 
-    ``tolerance`` = (tol_angle [rad], tol_velocity [rad/s], window [s]) as an array (traced, so
-    changing it does not recompile). Returns (converged, settling_time [s], finite, final_error (4,)).
-    Batch with :func:`jax.vmap`; ``n_checks`` and ``mode`` are static.
+    **Arguments:** ``tolerance`` = (tol_angle [rad], tol_velocity [rad/s], window [s]) as an array
+    (traced, so changing it does not recompile); ``n_checks`` and ``mode`` are static.
+
+    **Returns:** (converged, settling_time [s] (NaN where failed), finite, final_error (4,)), see
+    the module docstring. Batch with :func:`jax.vmap`.
     """
-    if mode not in MODES:
-        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    check_mode(mode)
     ts = experiment.sample_period
     dtype = start.dtype
     # x0 = (q, M(q)q̇, z, ẑ = 0) in the start's dtype (initial_state would promote to float64)
     x0 = jnp.concatenate([start[:2], momenta(system.rig, start[:2], start[2:4]), start[4:5], jnp.zeros(1, dtype)])
     tol_angle, tol_velocity, window = tolerance[0], tolerance[1], tolerance[2]
     limits = jnp.stack([tol_angle, tol_angle, tol_velocity, tol_velocity])
-
-    if mode == "sampled":
-        measure = _encoders(experiment, None, 1, dtype)
-        step = sampled_loop_step(system, experiment, lambda q, k: measure(q, 0), unroll=True)
-
-        def advance(c, k):
-            c, _ = step(c, k)
-            return c, c[0]
-
-        carry0 = sampled_loop_carry(x0)
-    else:
-        h = ts / experiment.substeps
-
-        def advance(c, k):
-            c, _ = jax.lax.scan(
-                lambda v, _: (closed_loop_step(system, experiment, v, h, unroll=True), None),
-                c,
-                None,
-                length=experiment.substeps,
-            )
-            return c, c
-
-        carry0 = x0
+    loop = closed_loop_stepper(system, experiment, mode, unroll=True)
 
     def body(carry, k):
         c, last_out, finite = carry
-        c, y = advance(c, k)
+        c, _ = loop.step(c, k)
+        y = loop.plant(c)
         err = _error(experiment, system, y)
         ok = jnp.all(jnp.isfinite(y))
         inside = ok & jnp.all(jnp.abs(err) <= limits)
         t = (k + 1).astype(dtype) * ts
         return (c, jnp.where(inside, last_out, t), finite & ok), None
 
-    carry = (carry0, jnp.zeros((), dtype), jnp.ones((), bool))
+    carry = (loop.init(x0), jnp.zeros((), dtype), jnp.ones((), bool))
     (c, last_out, finite), _ = jax.lax.scan(body, carry, jnp.arange(n_checks))
-    y_final = c[0] if mode == "sampled" else c
     duration = n_checks * ts
     converged = finite & (last_out <= duration - window)
     settle = jnp.where(converged, last_out, jnp.nan)
-    return converged, settle, finite, _error(experiment, system, y_final)
+    return converged, settle, finite, _error(experiment, system, loop.plant(c))
 
 
 @partial(jax.jit, static_argnames=("n_checks", "mode"))
-def _settling_batch(system, experiment, starts, n_checks, tolerance, mode):
-    return jax.vmap(lambda s: settling(system, experiment, s, n_checks, tolerance, mode))(starts)
+def _classify_batch(system, experiment, starts, n_checks, tolerance, mode):
+    return jax.vmap(lambda s: classify_start(system, experiment, s, n_checks, tolerance, mode))(starts)
 
 
 def _mesh() -> Mesh:
@@ -290,23 +184,20 @@ def sweep(
     Under ``jax.distributed`` every process must call this with the same arguments; all of
     them get the whole result.
     """
-    if mode not in MODES:
-        raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+    check_mode(mode)
     starts = np.asarray(starts, dtype=float)
     if starts.ndim != 2 or starts.shape[1] != len(START_NAMES):
-        raise ValueError(f"starts must have shape (N, 5) for {START_NAMES}, got {starts.shape}")
+        raise ParameterError(f"starts must have shape (N, 5) for {START_NAMES}, got {starts.shape}")
     if starts.shape[0] == 0:
-        raise ValueError("no starts to sweep")
+        raise ParameterError("no starts to sweep")
     if not np.all(np.isfinite(starts)):
         bad = int(np.argmax(~np.all(np.isfinite(starts), axis=1)))
-        raise ValueError(f"start {bad} is not finite: {starts[bad].tolist()}")
-    if not (math.isfinite(duration) and duration > 0):
-        raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
-    n_checks = max(1, int(round(duration / experiment.sample_period)))
+        raise ParameterError(f"start {bad} is not finite: {starts[bad].tolist()}")
+    n_checks = sample_count(duration, experiment.sample_period)
     if n_checks * experiment.sample_period <= tolerance.window:
-        raise ValueError(f"duration {duration:g} s must exceed the final window of {tolerance.window:g} s")
+        raise ParameterError(f"duration {duration:g} s must exceed the final window of {tolerance.window:g} s")
     if int(chunk_size) != chunk_size or chunk_size < 1:
-        raise ValueError(f"chunk_size must be a positive whole number, got {chunk_size!r}")
+        raise ParameterError(f"chunk_size must be a positive whole number, got {chunk_size!r}")
     dtype = jnp.dtype(dtype or jnp.asarray(1.0).dtype)
     mesh = _mesh()
     n_dev = mesh.devices.size
@@ -332,11 +223,11 @@ def sweep(
     finite = np.zeros(n, bool)
     final_error = np.full((n, 4), np.nan)
     t0 = time.perf_counter()
-    pending = _settling_batch(sys_c, exp_c, chunk_array(0), n_checks, tol, mode)
+    pending = _classify_batch(sys_c, exp_c, chunk_array(0), n_checks, tol, mode)
     for i in range(n_chunks):
         out = pending
         if i + 1 < n_chunks:  # dispatch the next chunk before waiting for this one
-            pending = _settling_batch(sys_c, exp_c, chunk_array(i + 1), n_checks, tol, mode)
+            pending = _classify_batch(sys_c, exp_c, chunk_array(i + 1), n_checks, tol, mode)
         lo, hi = i * chunk, min((i + 1) * chunk, n)
         c, s, f, e = (_gather(a) for a in out)
         converged[lo:hi], settle[lo:hi], finite[lo:hi], final_error[lo:hi] = (

@@ -1,0 +1,97 @@
+"""``idapbc identify`` and ``idapbc excite``: friction identification from the command line."""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from identification import (
+    MODELS,
+    PARAMETERS,
+    FitSettings,
+    LogError,
+    evaluate_free_run,
+    excitation_profile,
+    fit,
+    load_log,
+    write_report,
+)
+
+from ._common import CliError, Command, progress, warn
+from ._types import input_file, name_values, names_list, output_dir, output_file, positive_float, positive_int
+
+__all__ = ["IDENTIFY", "EXCITE"]
+
+_LOG = input_file(".csv", ".npz", ".mat")
+
+
+def _identify_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("log", type=_LOG, help="log file: .csv or .npz (t, q or q1[, q2], u) or the EMPS .mat")
+    p.add_argument("--model", choices=tuple(MODELS), default="joint")
+    p.add_argument(
+        "--fit",
+        type=names_list(PARAMETERS, "parameter"),
+        default=("sigma0", "fc", "fv"),
+        help="parameters to fit (default sigma0,fc,fv)",
+    )
+    p.add_argument(
+        "--set",
+        type=name_values(PARAMETERS, "--set"),
+        default={},
+        help="NAME=VALUE,...: fixed values or starting values",
+    )
+    p.add_argument("--window", type=positive_float, default=0.5, help="multiple-shooting window [s] (default 0.5)")
+    p.add_argument("--substeps", type=positive_int, default=None, help="integrator steps per sample")
+    p.add_argument("--max-iter", type=positive_int, default=60, help="L-BFGS iterations at most (default 60)")
+    p.add_argument("--validate", type=_LOG, default=None, help="a second log to validate on")
+    p.add_argument("--out", type=output_dir, required=True, help="output directory")
+
+
+def _identify(args: argparse.Namespace) -> int:
+    model = MODELS[args.model]()
+    try:
+        log = load_log(args.log, model.n_joints)
+        val_log = load_log(args.validate, model.n_joints) if args.validate else None
+    except LogError as e:
+        raise CliError(str(e)) from None
+    sub = args.substeps or max(1, int(round(log.dt / 2.5e-4)))
+    settings = FitSettings(window=args.window, substeps=sub, max_iter=args.max_iter, rtol=1e-8)
+    progress(f"fitting {','.join(args.fit)} of the {model.name} model to {log.t.size} samples ...")
+    try:
+        res = fit(log, model, args.fit, args.set, settings, progress=progress)
+        validation = evaluate_free_run(res, val_log, settings) if val_log is not None else None
+    except (ValueError, FloatingPointError) as e:
+        raise CliError(str(e)) from None
+    paths = write_report(res, args.out, settings, log.source, validation)
+    for k in res.names:
+        print(f"{k:>8} = {res.values[k]:.6g} ± {res.std[k]:.3g}")
+    print(f"RMS error {res.rms:.4g}, R² {res.r2:.6f}, {len(res.history) - 1} iterations ({res.stopped})")
+    if validation and val_log is not None:
+        print(f"validation on {val_log.source}: RMS {validation['rms']:.4g}, R² {validation['r2']:.6f}")
+    for w in res.warnings:
+        warn(w)
+    print(f"wrote {args.out}/" + ", ".join(p.name for p in paths))
+    return 0
+
+
+def _excite_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--duration", type=positive_float, required=True, help="profile length [s]")
+    p.add_argument("--ts", type=positive_float, default=2.5e-3, help="sample period [s] (default 0.0025)")
+    p.add_argument("--fc", type=positive_float, default=0.745, help="expected Coulomb level [N m] (default 0.745)")
+    p.add_argument("--torque-limit", type=positive_float, default=4.0, help="[N m] (default 4)")
+    p.add_argument("--out", type=output_file(".csv"), required=True, help="CSV file to write (columns t,u)")
+
+
+def _excite(args: argparse.Namespace) -> int:
+    try:
+        t, u = excitation_profile(args.duration, args.ts, args.fc, args.torque_limit)
+    except ValueError as e:
+        raise CliError(str(e)) from None
+    np.savetxt(args.out, np.column_stack([t, u]), delimiter=",", header="t,u", comments="", fmt="%.12g")
+    print(f"wrote {args.out} ({t.size} samples, |u| <= {np.abs(u).max():.3g} N m)")
+    return 0
+
+
+IDENTIFY = Command("identify", "fit Dahl friction (and inertia, offset) to a log", _identify_args, _identify)
+EXCITE = Command("excite", "write a torque profile for identifying the Dahl parameters", _excite_args, _excite)

@@ -1,0 +1,111 @@
+"""The ``idapbc`` command: one fixed table of subcommands over the core and the applications.
+
+It parses, validates, calls the library and writes files; it holds no physics. Every error is
+one line on stderr (``idapbc: error: ...``) and exit status 2 (1 for a failure that is not the
+user's); warnings are lines starting with ``idapbc: warning:``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import sys
+from collections.abc import Sequence
+
+from idapbc_jax import ParameterError, __version__
+
+from ._common import CliError, Command
+from ._doa import DOA
+from ._identify import EXCITE, IDENTIFY
+from ._simulate import INFO, REPRODUCE, SIMULATE
+from ._tune import TUNE
+
+__all__ = ["main", "build_parser", "COMMANDS"]
+
+COMMANDS: tuple[Command, ...] = (SIMULATE, REPRODUCE, INFO, IDENTIFY, EXCITE, TUNE, DOA)
+"""Every subcommand, in the order ``idapbc --help`` lists them."""
+_BY_NAME = {c.name: c for c in COMMANDS}
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line, no usage dump
+        raise CliError(message)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="idapbc",
+        allow_abbrev=False,
+        description="IDA-PBC with Dahl friction compensation: Furuta pendulum simulator",
+    )
+    parser.add_argument("--version", action="version", version=f"idapbc {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    for c in COMMANDS:
+        c.add_arguments(sub.add_parser(c.name, help=c.help, description=c.help, allow_abbrev=False))
+    return parser
+
+
+def _check_unknown_options(parser: argparse.ArgumentParser, argv: list[str]) -> None:
+    """Name an unknown flag before argparse complains about missing required ones."""
+    if not argv or argv[0] not in _BY_NAME:
+        return
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices[argv[0]]
+    known = set(sub._option_string_actions)
+    for tok in argv[1:]:
+        if tok == "--":
+            break
+        if tok.startswith("-") and not re.fullmatch(r"-[0-9.]+(e-?[0-9]+)?(,.*)?", tok):
+            name = tok.split("=", 1)[0]
+            if name not in known:
+                raise CliError(f"unknown option {name} for 'idapbc {argv[0]}' (see idapbc {argv[0]} --help)")
+
+
+def _join_negative_values(argv: list[str]) -> list[str]:
+    """``--x0 -0.1,3,0,0`` -> ``--x0=-0.1,3,0,0`` (argparse would take the value for a flag)."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        tok = argv[i]
+        nxt = argv[i + 1] if i + 1 < len(argv) else None
+        if tok.startswith("--") and "=" not in tok and nxt is not None and re.match(r"-[0-9.]", nxt):
+            out.append(f"{tok}={nxt}")
+            i += 2
+            continue
+        out.append(tok)
+        i += 1
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        parser = build_parser()
+        argv = _join_negative_values(argv)
+        if argv == ["--version"]:
+            print(f"idapbc {__version__}")
+            return 0
+        _check_unknown_options(parser, argv)
+        args = parser.parse_args(argv)
+        if args.command is None:
+            parser.print_help(sys.stderr)
+            raise CliError("a command is required: " + ", ".join(_BY_NAME))
+        import jax
+
+        if not os.environ.get("IDAPBC_FLOAT32"):
+            jax.config.update("jax_enable_x64", True)
+        return _BY_NAME[args.command].run(args) or 0
+    except CliError as e:
+        print(f"idapbc: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("idapbc: interrupted", file=sys.stderr)
+        return 130
+    except Exception as e:  # noqa: BLE001 - one line, never a traceback
+        kind = "error" if isinstance(e, (ParameterError, ValueError, OSError)) else f"error ({type(e).__name__})"
+        print(f"idapbc: {kind}: {e}".splitlines()[0], file=sys.stderr)
+        return 2 if isinstance(e, (ParameterError, ValueError)) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

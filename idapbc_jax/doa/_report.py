@@ -1,0 +1,211 @@
+"""A domain-of-attraction study end to end: starts -> sweep -> Lyapunov comparison -> figures, files.
+
+:func:`domain_of_attraction` computes everything (the sweep, L_V(c*), which starts lie in it,
+the summary and the arrays each figure needs) and returns a :class:`DoaStudy`;
+:meth:`DoaStudy.figures` draws them and :func:`write_study` writes them:
+
+- ``result.npz``: starts (N, 5), names, converged, settling_time (NaN where failed), finite,
+  final_error (N, 4), in_lyapunov (N,);
+- ``summary.json``: fraction converged, Lyapunov level c* and its q2 interval, the Md ≻ 0
+  interval, how many starts inside L_V(c*) converged, starts per second and the settings;
+- PNGs: the heat maps of every pair of varied components (grids), or scatter/line plots
+  (random starts, 1-D grids).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from matplotlib.figure import Figure
+
+from idapbc_jax import Experiment, LyapunovEstimate, System, lyapunov_estimate, starts_in_lyapunov_estimate
+from idapbc_jax.io import save_figure, write_json
+
+from ._plots import plot_doa_line, plot_doa_scatter, plot_doa_slice
+from ._starts import START_NAMES, GridStarts, RandomStarts
+from ._sweep import DoaResult, Tolerance, sweep
+
+__all__ = ["DoaSlice", "DoaStudy", "domain_of_attraction", "doa_summary", "write_study"]
+
+LYAPUNOV_GRID = 241
+"""Points per axis of the grid on which L_V(c*) is drawn in a slice."""
+
+
+def doa_summary(result: DoaResult, estimate: LyapunovEstimate, in_lyapunov: np.ndarray, settings: dict) -> dict:
+    """The numbers of summary.json (see the module docstring)."""
+    conv = result.converged
+    return {
+        "starts": int(conv.size),
+        "converged": int(np.sum(conv)),
+        "fraction_converged": result.fraction_converged,
+        "failed_non_finite": int(np.sum(~result.finite)),
+        "settling_time_median_s": float(np.nanmedian(result.settling_time)) if np.any(conv) else None,
+        "settling_time_max_s": float(np.nanmax(result.settling_time)) if np.any(conv) else None,
+        "lyapunov_level": estimate.level,
+        "lyapunov_limited_by": estimate.limited_by,
+        "lyapunov_q2_interval_rad": list(estimate.q2_interval),
+        "lyapunov_q2_interval_deg": [math.degrees(v) for v in estimate.q2_interval],
+        "admissible_q2_interval_rad": list(estimate.md_interval),
+        "admissible_q2_interval_deg": [math.degrees(v) for v in estimate.md_interval],
+        "starts_in_lyapunov_estimate": int(np.sum(in_lyapunov)),
+        "converged_in_lyapunov_estimate": int(np.sum(conv & in_lyapunov)),
+        "converged_outside_lyapunov_estimate": int(np.sum(conv & ~in_lyapunov)),
+        "seconds": result.seconds,
+        "starts_per_second": result.starts_per_second,
+        "devices": jax.device_count(),
+        "processes": jax.process_count(),
+        "settings": settings,
+    }
+
+
+class DoaSlice(NamedTuple):
+    """The (a, b) slice through a grid sweep, the other varied components at their middle value.
+
+    names (a, b); x (nx,), y (ny,) axis values [SI]; converged, settling_time (nx, ny);
+    lyapunov (xf, yf, mask (len(xf), len(yf))): L_V(c*) on a finer grid of the same slice.
+    """
+
+    names: tuple[str, str]
+    x: np.ndarray
+    y: np.ndarray
+    converged: np.ndarray
+    settling_time: np.ndarray
+    lyapunov: tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
+def _grid_slice(
+    starts: GridStarts, system: System, experiment: Experiment, estimate, result: DoaResult, a: str, b: str
+) -> DoaSlice:
+    axes = starts.axes(experiment)
+    middle = {k: len(v) // 2 for k, v in axes.items() if k not in (a, b)}
+    index = tuple(middle.get(k, slice(None)) for k in axes)  # combinations keep the order: a before b
+    x, y = axes[a], axes[b]
+    fixed = {k: float(v) for k, v in zip(START_NAMES, result.starts[0]) if k not in starts.varied}
+    fixed.update({k: float(axes[k][i]) for k, i in middle.items()})
+    n = LYAPUNOV_GRID
+    fine = GridStarts({a: (x[0], x[-1], n), b: (y[0], y[-1], n)}, fixed=fixed)
+    mask = starts_in_lyapunov_estimate(system, experiment, estimate, fine.points(experiment)).reshape(n, n)
+    return DoaSlice(
+        names=(a, b),
+        x=x,
+        y=y,
+        converged=result.converged.reshape(starts.shape)[index],
+        settling_time=result.settling_time.reshape(starts.shape)[index],
+        lyapunov=(np.linspace(x[0], x[-1], n), np.linspace(y[0], y[-1], n), np.asarray(mask)),
+    )
+
+
+@dataclass
+class DoaStudy:
+    """Everything a domain-of-attraction study computed (see :func:`domain_of_attraction`)."""
+
+    result: DoaResult
+    starts: GridStarts | RandomStarts
+    estimate: LyapunovEstimate
+    in_lyapunov: np.ndarray
+    summary: dict
+    slices: list[DoaSlice] = field(default_factory=list)
+
+    @property
+    def title(self) -> str:
+        s = self.summary["settings"]
+        sat = "saturated" if s["saturate"] else "no saturation"
+        return f"{s['mode']} closed loop, {s['duration_s']:g} s, {sat}, {s['dtype']}"
+
+    def figures(self) -> dict[str, Figure]:
+        """{file stem: Figure}: heat maps per pair (grids), scatter plots (random) or a line (1-D)."""
+        res, varied, md = self.result, self.starts.varied, self.estimate.md_interval
+        col = {name: START_NAMES.index(name) for name in START_NAMES}
+        if len(varied) == 1:
+            name = varied[0]
+            x = res.starts[:, col[name]]
+            return {
+                f"doa_{name}": plot_doa_line(
+                    name, x, res.converged, res.settling_time, self.in_lyapunov, md, self.title
+                )
+            }
+        if isinstance(self.starts, GridStarts):
+            return {
+                f"doa_{s.names[0]}_{s.names[1]}": plot_doa_slice(
+                    s.names, s.x, s.y, s.converged, s.settling_time, s.lyapunov, md, self.title
+                )
+                for s in self.slices
+            }
+        return {
+            f"doa_{a}_{b}": plot_doa_scatter(
+                (a, b), res.starts[:, col[a]], res.starts[:, col[b]], res.converged, res.settling_time, md, self.title
+            )
+            for a, b in itertools.combinations(varied, 2)
+        }
+
+
+def domain_of_attraction(
+    system: System,
+    experiment: Experiment,
+    starts: GridStarts | RandomStarts,
+    *,
+    duration: float = 10.0,
+    tolerance: Tolerance = Tolerance(),
+    mode: str = "sampled",
+    dtype=None,
+    chunk_size: int = 4096,
+    progress: Callable[[int, int, float, float], None] | None = None,
+) -> DoaStudy:
+    """Sweep ``starts`` (see :func:`sweep`), compare with the Lyapunov estimate L_V(c*) and
+    prepare the figures' arrays. Returns a :class:`DoaStudy`; nothing is written."""
+    points = starts.points(experiment)
+    estimate = lyapunov_estimate(system, experiment)
+    result = sweep(system, experiment, points, duration, tolerance, mode, chunk_size, dtype, progress)
+    in_lyap = starts_in_lyapunov_estimate(system, experiment, estimate, points)
+    settings = {
+        "mode": mode,
+        "duration_s": duration,
+        "dtype": jnp.dtype(dtype or jnp.asarray(1.0).dtype).name,
+        "saturate": bool(experiment.saturate),
+        "compensation": bool(experiment.compensation),
+        "sample_period_s": experiment.sample_period,
+        "substeps": experiment.substeps,
+        "qd1_rad": float(experiment.qd1),
+        "tolerance_angle_rad": tolerance.angle,
+        "tolerance_velocity_rad_s": tolerance.velocity,
+        "tolerance_window_s": tolerance.window,
+        "varied": list(starts.varied),
+        "starts": starts.describe(),
+        "gains": system.gains.as_dict(),
+    }
+    study = DoaStudy(result, starts, estimate, in_lyap, doa_summary(result, estimate, in_lyap, settings))
+    if isinstance(starts, GridStarts) and len(starts.varied) > 1:
+        study.slices = [
+            _grid_slice(starts, system, experiment, estimate, result, a, b)
+            for a, b in itertools.combinations(starts.varied, 2)
+        ]
+    return study
+
+
+def write_study(study: DoaStudy, out: str | Path) -> list[Path]:
+    """Write result.npz, summary.json and the PNGs into ``out``; returns the paths written."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    res = study.result
+    np.savez_compressed(
+        out / "result.npz",
+        starts=res.starts,
+        names=np.array(START_NAMES),
+        converged=res.converged,
+        settling_time=res.settling_time,
+        finite=res.finite,
+        final_error=res.final_error,
+        in_lyapunov=study.in_lyapunov,
+    )
+    write_json(out / "summary.json", study.summary)
+    paths = [out / "result.npz", out / "summary.json"]
+    paths += [save_figure(fig, out / f"{name}.png") for name, fig in study.figures().items()]
+    return paths

@@ -1,0 +1,7 @@
+"""Figures of simulated runs, as matplotlib ``Figure`` objects (``ax=``/``fig=`` to draw into yours)."""
+
+from ._plots import REPRODUCTION_FIGURES as REPRODUCTION_FIGURES
+from ._plots import new_axes as new_axes
+from ._plots import plot_joint as plot_joint
+from ._plots import plot_reproduction as plot_reproduction
+from ._plots import plot_trajectory as plot_trajectory

@@ -1,0 +1,14 @@
+"""The sampled-data twin of the rig in detail (expert tier): encoders, one sample of the loop
+as a scan body, the plant over one held sample, and the loop stepper shared by every rollout.
+"""
+
+from ._rollout import LoopStepper as LoopStepper
+from ._rollout import check_mode as check_mode
+from ._rollout import closed_loop_stepper as closed_loop_stepper
+from ._twin import SampledRollout as SampledRollout
+from ._twin import encoder_model as encoder_model
+from ._twin import plant_sample_step as plant_sample_step
+from ._twin import quantize as quantize
+from ._twin import rollout_sampled as rollout_sampled
+from ._twin import sampled_loop_carry as sampled_loop_carry
+from ._twin import sampled_loop_step as sampled_loop_step
