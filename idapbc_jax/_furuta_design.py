@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
@@ -274,12 +275,15 @@ def admissibility(rig: Rig, gains: Gains, delta: float = 0.15) -> Admissibility:
     )
 
 
+_md_entries_compiled = jax.jit(_md_entries)  # host-side scans and bisections: one program, not one per op
+
+
 def md_positive_on(rig: Rig, gains: Gains, q2_lo: float, q2_hi: float, n: int = 4001) -> bool:
     """Whether Md(q2) ≻ 0 (d1 > 0 and Δd > 0) at every q2 of a dense grid on [q2_lo, q2_hi]."""
     if not q2_hi >= q2_lo:
         raise ValueError(f"empty q2 interval [{q2_lo}, {q2_hi}]")
     q2 = np.linspace(q2_lo, q2_hi, n)
-    d1, d2, d3 = (np.asarray(x) for x in _md_entries(rig, gains, jnp.asarray(q2)))
+    d1, d2, d3 = (np.asarray(x) for x in _md_entries_compiled(rig, gains, jnp.asarray(q2)))
     det = d1 * d3 - d2**2
     return bool(np.all(d1 > 0) and np.all(det > 0) and np.all(np.isfinite(det)))
 
@@ -292,7 +296,7 @@ def admissible_q2_halfwidth(rig: Rig, gains: Gains, tol: float = 1e-12) -> float
     """
 
     def pos(theta):
-        d1, d2, d3 = (np.asarray(x) for x in _md_entries(rig, gains, jnp.asarray(np.pi + theta)))
+        d1, d2, d3 = (np.asarray(x) for x in _md_entries_compiled(rig, gains, jnp.asarray(np.pi + theta)))
         return (d1 > 0) & (d1 * d3 - d2**2 > 0)
 
     grid = np.linspace(0.0, np.pi / 2, 20001)

@@ -12,9 +12,10 @@ import math
 
 import numpy as np
 from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-__all__ = ["new_axes", "plot_trajectory", "plot_joint", "plot_reproduction", "REPRODUCTION_FIGURES"]
+__all__ = ["new_axes", "plot_trajectory", "plot_joint", "plot_reproduction", "REPRODUCTION_FIGURES", "summary_page"]
 
 
 def new_axes(ax: Axes | None, figsize: tuple[float, float]) -> tuple[Figure, Axes]:
@@ -67,9 +68,10 @@ def plot_joint(
 ) -> Figure:
     """One joint angle [deg] against time [s], in the layout of the paper's Figs. 3-6."""
     fig, ax = new_axes(ax, (7, 3.6))
-    ax.plot(t, np.degrees(angle_rad), lw=1.0)
+    ax.plot(t, np.degrees(angle_rad), lw=1.0, label=ylabel.split(" ")[0])
     if ref_deg is not None:
-        ax.axhline(ref_deg, color="k", lw=0.8, ls="--")
+        ax.axhline(ref_deg, color="k", lw=0.8, ls="--", label=f"reference {ref_deg:g} deg")
+    ax.legend(loc="best", fontsize=8)
     ax.set_xlabel("Time [s]")
     ax.set_ylabel(ylabel)
     ax.set_title(title)
@@ -88,7 +90,8 @@ REPRODUCTION_FIGURES = (
 
 
 def plot_reproduction(result: dict, qd1: float) -> dict[str, Figure]:
-    """The paper's Figs. 3-6 and a side-by-side overview, {name: Figure}.
+    """The paper's Figs. 3-6 and an overview, {name: Figure}: q1, q2 [deg] and u [N m] against
+    t [s] with both cases overlaid.
 
     ``result``: the output of :func:`idapbc_jax.reproduce_experiment`; ``qd1`` [rad].
     """
@@ -97,18 +100,41 @@ def plot_reproduction(result: dict, qd1: float) -> dict[str, Figure]:
         name: plot_joint(result[case]["t"], result[case][col], f"{col} [deg]", title, refs[col])
         for name, case, col, title in REPRODUCTION_FIGURES
     }
-    fig = Figure(figsize=(11, 6), layout="tight")
-    ax = fig.subplots(2, 2, sharex=True)
-    for j, case in enumerate(("uncompensated", "compensated")):
+    fig = Figure(figsize=(10, 8), layout="tight")
+    ax = fig.subplots(3, 1, sharex=True)
+    styles = {"uncompensated": {"color": "tab:red", "lw": 0.9}, "compensated": {"color": "tab:blue", "lw": 1.1}}
+    for case in ("uncompensated", "compensated"):
         tab = result[case]
         for i, col in enumerate(("q1", "q2")):
-            ax[i, j].plot(tab["t"], np.degrees(tab[col]), lw=1.0, label=col)
-            ax[i, j].axhline(refs[col], color="k", lw=0.8, ls="--", label="reference")
-            ax[i, j].grid(True, alpha=0.3)
-        ax[0, j].set_title(case)
-        ax[1, j].set_xlabel("Time [s]")
-    ax[0, 0].set_ylabel("q1 [deg]")
-    ax[1, 0].set_ylabel("q2 [deg]")
-    ax[0, 0].legend(loc="best", fontsize=8)
+            ax[i].plot(tab["t"], np.degrees(tab[col]), label=case, **styles[case])
+        ax[2].plot(tab["t"], tab["u"], label=case, alpha=0.8, **styles[case])
+    for i, col in enumerate(("q1", "q2")):
+        ax[i].axhline(refs[col], color="k", lw=0.8, ls="--", label=f"reference {refs[col]:g} deg")
+        ax[i].set_ylabel(f"{col} [deg]")
+    ax[2].set_ylabel("u [N m]")
+    ax[2].set_xlabel("Time [s]")
+    ax[0].set_title("without and with friction compensation")
+    for a in ax:
+        a.grid(True, alpha=0.3)
+        a.legend(loc="upper right", fontsize=8)
     figs["overview"] = fig
     return figs
+
+
+def summary_page(title: str, lines: list[str], figures: list[Figure], columns: int = 2) -> Figure:
+    """One page: ``title``, the key numbers (``lines`` of text) and ``figures`` drawn as images."""
+    rows = 1 + -(-len(figures) // columns)
+    page = Figure(figsize=(6.5 * columns, 1.2 + 4.2 * (rows - 1) + 0.22 * len(lines)), layout="constrained")
+    grid = page.add_gridspec(rows, columns, height_ratios=[0.3 + 0.17 * len(lines)] + [4] * (rows - 1))
+    text = page.add_subplot(grid[0, :])
+    text.axis("off")
+    text.set_title(title, loc="left", fontsize=13, fontweight="bold")
+    text.text(0, 1, "\n".join(lines), va="top", ha="left", family="monospace", fontsize=9, transform=text.transAxes)
+    for k, fig in enumerate(figures):
+        canvas = FigureCanvasAgg(fig)  # this figure's own canvas: no global backend is touched
+        canvas.draw()
+        image = np.asarray(canvas.buffer_rgba())
+        ax = page.add_subplot(grid[1 + k // columns, k % columns])
+        ax.imshow(image)
+        ax.axis("off")
+    return page

@@ -5,3 +5,4 @@ from ._plots import new_axes as new_axes
 from ._plots import plot_joint as plot_joint
 from ._plots import plot_reproduction as plot_reproduction
 from ._plots import plot_trajectory as plot_trajectory
+from ._plots import summary_page as summary_page

@@ -4,6 +4,7 @@ logs -> models -> multiple-shooting fit (optax L-BFGS through the simulator) -> 
 """
 
 from ._excite import excitation_profile as excitation_profile
+from ._excite import excitation_warnings as excitation_warnings
 from ._fit import FitResult as FitResult
 from ._fit import FitSettings as FitSettings
 from ._fit import evaluate_free_run as evaluate_free_run
@@ -12,6 +13,7 @@ from ._fit import fit_quality as fit_quality
 from ._logs import Log as Log
 from ._logs import LogError as LogError
 from ._logs import load_log as load_log
+from ._logs import parse_columns as parse_columns
 from ._logs import save_log_csv as save_log_csv
 from ._models import MODELS as MODELS
 from ._models import PARAMETERS as PARAMETERS

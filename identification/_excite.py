@@ -20,7 +20,36 @@ import numpy as np
 
 from idapbc_jax import sample_count
 
-__all__ = ["excitation_profile"]
+__all__ = ["excitation_profile", "excitation_warnings", "PHASES"]
+
+
+PHASES = (
+    (0.25, ((0.3, 0.5), (0.6, 0.5))),
+    (0.35, ((1.3, 0.4), (1.6, 0.4))),
+    (0.40, ((2.5, 1.0), (4.0, 1.0))),
+)
+"""(fraction of the duration, ((amplitude / fc, frequency [Hz]), ...)) of the three phases."""
+
+
+def excitation_warnings(duration: float, fc: float, torque_limit: float) -> list[str]:
+    """What makes a profile of these settings unable to show presliding and sliding."""
+    out = []
+    if 1.3 * fc >= torque_limit:
+        out.append(
+            f"fc = {fc:g} N m against the torque limit {torque_limit:g} N m: the sliding phases (1.3 to 4 fc) are "
+            "clipped below breakaway, so the profile cannot make the joint slide"
+        )
+    elif 4.0 * fc > torque_limit:
+        out.append(f"the fastest sliding phase (4 fc = {4 * fc:g} N m) is clipped at the limit {torque_limit:g} N m")
+    if 0.6 * fc >= torque_limit:
+        out.append("even the presliding phase exceeds the torque limit")
+    need = max(len(parts) / (frac * min(f for _, f in parts)) for frac, parts in PHASES)
+    if duration < need:
+        out.append(
+            f"--duration {duration:g} s is too short for one full period of every phase (needs >= {need:g} s): "
+            "the presliding and slow-reversal phases are cut"
+        )
+    return out
 
 
 def excitation_profile(duration: float, ts: float = 2.5e-3, fc: float = 0.745, torque_limit: float = 4.0):
@@ -32,13 +61,8 @@ def excitation_profile(duration: float, ts: float = 2.5e-3, fc: float = 0.745, t
     n = sample_count(duration, ts)
     t = np.arange(n) * ts
     u = np.zeros(n)
-    phases = [
-        (0.25, [(0.3, 0.5), (0.6, 0.5)]),
-        (0.35, [(1.3, 0.4), (1.6, 0.4)]),
-        (0.40, [(2.5, 1.0), (4.0, 1.0)]),
-    ]
     start = 0.0
-    for frac, parts in phases:
+    for frac, parts in PHASES:
         seg = frac * duration / len(parts)
         for amp, freq in parts:
             lo, hi = start, start + seg

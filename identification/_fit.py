@@ -204,7 +204,10 @@ def fit(
     history: list[float] = []
     stopped = "max_iter"
     calm = 0
+    t_loop = time.perf_counter()
     for it in range(settings.max_iter):
+        if it == 1:  # the first step compiled; time the rest
+            t_loop = time.perf_counter()
         theta, state, value, grad = step(theta, state)
         value = float(value)
         if not math.isfinite(value):
@@ -212,7 +215,9 @@ def fit(
         history.append(value)
         gmax = float(jnp.max(jnp.abs(grad)))
         if it % 10 == 0:
-            progress(f"iter {it:4d}  loss {value:.6e}  |grad| {gmax:.2e}")
+            per = (time.perf_counter() - t_loop) / it if it else 0.0
+            left = f", at most ~{per * (settings.max_iter - it - 1):.0f} s left" if it else ""
+            progress(f"iter {it:4d}/{settings.max_iter}  loss {value:.6e}  |grad| {gmax:.2e}{left}")
         if len(history) > 1 and abs(history[-2] - value) <= settings.rtol * max(abs(value), 1e-300):
             calm += 1
         else:

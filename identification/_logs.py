@@ -1,26 +1,44 @@
-"""Logs in, the way users have them: CSV, NPZ, or the EMPS benchmark's .mat files.
+"""Logs in, the way users have them: CSV, NPZ, the EMPS benchmark's .mat files, or arrays.
 
 A log is a fixed-period record of the input ``u`` and the measured position(s): ``q`` (or ``q1``)
-for one joint, ``q1`` and ``q2`` for the full Furuta pendulum. Every problem (unreadable file,
-missing column, NaN rows, uneven or decreasing time stamps, too few samples) raises one
-:class:`LogError` naming the file and the problem; nothing is silently dropped.
+for one joint, ``q1`` and ``q2`` for the full Furuta pendulum. CSV headers are matched without
+regard to case, lines starting with ``#`` are comments, and the delimiter (comma, semicolon, tab
+or spaces) is sniffed. Other column names are mapped with ``columns`` ({"t": "time_s",
+"q": "theta"}, each optionally scaled: "theta*0.001"). Arrays and mappings (a dict, an NPZ file, a
+pandas DataFrame: anything indexed by column name) become logs through :meth:`Log.from_arrays`
+and :meth:`Log.from_mapping`. Every problem (unreadable file, missing column, NaN rows, uneven or
+decreasing time stamps, too few samples) raises one :class:`LogError` naming the source and the
+problem; nothing is silently dropped.
 """
 
 from __future__ import annotations
 
 import csv
+import io
+from collections.abc import Mapping
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
-__all__ = ["Log", "LogError", "load_log", "save_log_csv", "MIN_SAMPLES"]
+__all__ = ["Log", "LogError", "load_log", "save_log_csv", "parse_columns", "MIN_SAMPLES"]
 
 MIN_SAMPLES = 50
 
 
 class LogError(ValueError):
     """A log cannot be used; the message names the file and the problem."""
+
+
+def _position_names(cols: Mapping[str, Any], joints: int, source: str) -> list[str]:
+    if joints == 1:
+        for pos in (["q"], ["q1"]):
+            if pos[0] in cols:
+                return pos
+        raise LogError(f"{source}: missing the position column 'q' (or 'q1'); columns are {sorted(cols)}")
+    if joints == 2:
+        return ["q1", "q2"]
+    raise LogError(f"a log has 1 or 2 position columns, not {joints!r}")
 
 
 class Log(NamedTuple):
@@ -36,28 +54,124 @@ class Log(NamedTuple):
     def joints(self) -> int:
         return self.q.shape[1]
 
+    @classmethod
+    def from_arrays(cls, t, q, u, source: str = "arrays") -> Log:
+        """A checked log from t (N,) [s], q (N,) or (N, n_joints) and u (N,)."""
+        t, u = np.asarray(t, dtype=float).ravel(), np.asarray(u, dtype=float).ravel()
+        q = np.asarray(q, dtype=float)
+        q = q[:, None] if q.ndim == 1 else q
+        if q.ndim != 2 or q.shape[1] not in (1, 2):
+            raise LogError(f"{source}: q must have shape (N,), (N, 1) or (N, 2), got {q.shape}")
+        n = {"t": t.shape[0], "q": q.shape[0], "u": u.shape[0]}
+        if len(set(n.values())) != 1:
+            raise LogError(f"{source}: columns of different lengths {n}")
+        bad = ~(np.isfinite(t) & np.all(np.isfinite(q), axis=1) & np.isfinite(u))
+        if bad.any():
+            rows = np.nonzero(bad)[0]
+            raise LogError(
+                f"{source}: {rows.size} row(s) with NaN or missing values (first at sample {rows[0]}); "
+                "fill or cut them before identifying"
+            )
+        if t.shape[0] < MIN_SAMPLES:
+            raise LogError(f"{source}: only {t.shape[0]} samples; at least {MIN_SAMPLES} are needed")
+        d = np.diff(t)
+        if np.any(d <= 0):
+            i = int(np.nonzero(d <= 0)[0][0])
+            raise LogError(
+                f"{source}: time stamps do not increase at sample {i + 1} (t = {t[i]:.9g} then {t[i + 1]:.9g})"
+            )
+        dt = float(np.median(d))
+        if np.max(np.abs(d - dt)) > 1e-3 * dt:
+            i = int(np.argmax(np.abs(d - dt)))
+            raise LogError(
+                f"{source}: uneven sampling: step {d[i]:.6g} s at sample {i + 1} against the median {dt:.6g} s "
+                "(a fixed sample period is needed)"
+            )
+        return cls(t=t, q=q, u=u, dt=dt, source=source)
+
+    @classmethod
+    def from_mapping(
+        cls,
+        data: Mapping[str, Any],
+        joints: int = 1,
+        columns: Mapping[str, str] | None = None,
+        source: str = "mapping",
+    ) -> Log:
+        """A log from columns by name (a dict, an NPZ, a pandas DataFrame, ...).
+
+        ``columns`` maps the log's names (t, q or q1[, q2], u) to the data's, each optionally
+        followed by ``*SCALE`` ("theta*0.001"); names are matched without regard to case.
+        """
+        cols = _renamed(data, columns or {}, source)
+        pos = _position_names(cols, joints, source)
+        for c in ["t", *pos, "u"]:
+            if c not in cols:
+                raise LogError(f"{source}: missing the column {c!r}; columns are {sorted(cols)}")
+        return cls.from_arrays(cols["t"], np.stack([cols[c] for c in pos], axis=1), cols["u"], source)
+
+
+def parse_columns(text: str) -> dict[str, str]:
+    """'t=time_s,q=theta*0.001,u=torque' -> {"t": "time_s", "q": "theta*0.001", "u": "torque"}."""
+    out = {}
+    for part in (p.strip() for p in text.split(",") if p.strip()):
+        name, sep, col = part.partition("=")
+        if not sep or not name.strip() or not col.strip():
+            raise LogError(f"--columns entries are NAME=COLUMN[*SCALE], got {part!r}")
+        name = name.strip().lower()
+        if name not in ("t", "q", "q1", "q2", "u"):
+            raise LogError(f"--columns: unknown log column {name!r}; the log's columns are t, q (or q1, q2), u")
+        out[name] = col.strip()
+    return out
+
+
+def _renamed(data: Mapping[str, Any], columns: Mapping[str, str], source: str) -> dict[str, np.ndarray]:
+    """The data's columns under the log's names: lower-cased, then ``columns`` applied."""
+    by_lower: dict[str, Any] = {}
+    for k in data.keys():
+        key = str(k).strip().lower()
+        if key in by_lower:
+            raise LogError(f"{source}: the columns {k!r} and another differ only in case")
+        by_lower[key] = k
+    out = {key: np.asarray(data[k], dtype=float).ravel() for key, k in by_lower.items()}
+    for name, spec in columns.items():
+        col, _, scale = spec.partition("*")
+        col = col.strip().lower()
+        if col not in by_lower:
+            raise LogError(f"{source}: --columns names {spec!r}, but the columns are {sorted(by_lower)}")
+        try:
+            factor = float(scale) if scale else 1.0
+        except ValueError:
+            raise LogError(f"{source}: --columns {name}={spec}: the scale {scale!r} is not a number") from None
+        out[name] = out[col] * factor
+    return out
+
 
 def _columns_from_csv(path: Path) -> dict[str, np.ndarray]:
     try:
-        with open(path, newline="") as fh:
-            rows = list(csv.reader(fh))
+        text = path.read_text()
     except (OSError, UnicodeDecodeError) as e:
         raise LogError(f"{path}: cannot read ({e})") from None
-    if not rows:
+    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    if not lines:
         raise LogError(f"{path}: empty file")
+    try:
+        dialect: Any = csv.Sniffer().sniff("\n".join(lines[:20]), delimiters=",;\t ")
+    except csv.Error:
+        dialect = csv.excel
+    rows = list(csv.reader(io.StringIO("\n".join(lines)), dialect))
+    if dialect.delimiter == " ":
+        rows = [[c for c in r if c.strip()] for r in rows]
     header = [h.strip() for h in rows[0]]
     if len(set(header)) != len(header):
         raise LogError(f"{path}: repeated column names in the header {header}")
     data = []
     for i, r in enumerate(rows[1:], start=2):
-        if not r or all(not c.strip() for c in r):
-            continue
         if len(r) != len(header):
-            raise LogError(f"{path}: line {i} has {len(r)} fields, the header has {len(header)}")
+            raise LogError(f"{path}: data line {i} has {len(r)} fields, the header has {len(header)}")
         try:
             data.append([float(c) if c.strip() else float("nan") for c in r])
         except ValueError:
-            raise LogError(f"{path}: line {i} has a value that is not a number: {r}") from None
+            raise LogError(f"{path}: data line {i} has a value that is not a number: {r}") from None
     arr = np.array(data, dtype=float).reshape(-1, len(header))
     return {h: arr[:, j] for j, h in enumerate(header)}
 
@@ -90,8 +204,9 @@ def _columns_from_mat(path: Path) -> dict[str, np.ndarray]:
     return {k: np.asarray(d[k], dtype=float).ravel() for k in keys if np.asarray(d[k]).size > 1}
 
 
-def load_log(path: str | Path, joints: int = 1) -> Log:
-    """Read a log of one joint (``joints=1``: t, q or q1, u) or of the Furuta pendulum (2: t, q1, q2, u)."""
+def load_log(path: str | Path, joints: int = 1, columns: Mapping[str, str] | None = None) -> Log:
+    """Read a log of one joint (``joints=1``: t, q or q1, u) or of the Furuta pendulum (2: t, q1, q2,
+    u) from .csv, .npz or .mat; ``columns`` maps other names (see :meth:`Log.from_mapping`)."""
     path = Path(path)
     if not path.exists():
         raise LogError(f"{path}: no such file")
@@ -104,44 +219,7 @@ def load_log(path: str | Path, joints: int = 1) -> Log:
         cols = _columns_from_mat(path)
     else:
         raise LogError(f"{path}: unknown log format {suffix!r} (use .csv, .npz or .mat)")
-    if joints == 1:
-        pos = ["q"] if "q" in cols else ["q1"] if "q1" in cols else None
-        if pos is None:
-            raise LogError(f"{path}: missing the position column 'q' (or 'q1'); columns are {sorted(cols)}")
-    elif joints == 2:
-        pos = ["q1", "q2"]
-    else:
-        raise LogError(f"a log has 1 or 2 position columns, not {joints!r}")
-    for c in ["t", *pos, "u"]:
-        if c not in cols:
-            raise LogError(f"{path}: missing the column {c!r}; columns are {sorted(cols)}")
-    n = {c: cols[c].shape[0] for c in ["t", *pos, "u"]}
-    if len(set(n.values())) != 1:
-        raise LogError(f"{path}: columns of different lengths {n}")
-    t = cols["t"]
-    q = np.stack([cols[c] for c in pos], axis=1)
-    u = cols["u"]
-    bad = ~(np.isfinite(t) & np.all(np.isfinite(q), axis=1) & np.isfinite(u))
-    if bad.any():
-        rows = np.nonzero(bad)[0]
-        raise LogError(
-            f"{path}: {rows.size} row(s) with NaN or missing values (first at sample {rows[0]}); "
-            "fill or cut them before identifying"
-        )
-    if t.shape[0] < MIN_SAMPLES:
-        raise LogError(f"{path}: only {t.shape[0]} samples; at least {MIN_SAMPLES} are needed")
-    d = np.diff(t)
-    if np.any(d <= 0):
-        i = int(np.nonzero(d <= 0)[0][0])
-        raise LogError(f"{path}: time stamps do not increase at sample {i + 1} (t = {t[i]:.9g} then {t[i + 1]:.9g})")
-    dt = float(np.median(d))
-    if np.max(np.abs(d - dt)) > 1e-3 * dt:
-        i = int(np.argmax(np.abs(d - dt)))
-        raise LogError(
-            f"{path}: uneven sampling: step {d[i]:.6g} s at sample {i + 1} against the median {dt:.6g} s "
-            "(a fixed sample period is needed)"
-        )
-    return Log(t=t, q=q, u=u, dt=dt, source=str(path))
+    return Log.from_mapping(cols, joints, columns, str(path))
 
 
 def save_log_csv(path: str | Path, t: np.ndarray, q: np.ndarray, u: np.ndarray) -> None:

@@ -12,6 +12,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from idapbc_jax.io import save_figure, write_json
+from idapbc_jax.plots import summary_page
 
 from ._fit import FitResult, FitSettings
 
@@ -46,7 +47,12 @@ def result_dict(res: FitResult, validation: dict | None, settings: FitSettings, 
 
 
 def _joint_label(j: int, nj: int) -> str:
-    return f"q{j + 1}" if nj > 1 else "q"
+    return f"q{j + 1} [rad]" if nj > 1 else "q [rad or m]"
+
+
+def _window_marks(ax, starts) -> None:
+    for i, t0 in enumerate(starts):
+        ax.axvline(t0, color="0.75", lw=0.6, zorder=0, label="window start" if i == 0 else None)
 
 
 def plot_fit(res: FitResult) -> dict[str, Figure]:
@@ -72,33 +78,52 @@ def plot_fit(res: FitResult) -> dict[str, Figure]:
     fig = Figure(figsize=(10, 2 + 2 * nj), layout="tight")
     ax = fig.subplots(nj, 1, sharex=True, squeeze=False)
     for j in range(nj):
-        ax[j, 0].plot(t, qs[:, j] - qm[:, j], lw=0.6)
+        _window_marks(ax[j, 0], res.t[:, 0] - np.diff(res.t[0, :2]))
+        ax[j, 0].plot(t, qs[:, j] - qm[:, j], lw=0.6, label="simulated - measured")
         ax[j, 0].set_ylabel(f"residual {_joint_label(j, nj)}")
         ax[j, 0].grid(alpha=0.3)
+    ax[0, 0].legend(loc="upper right", fontsize=8)
     ax[-1, 0].set_xlabel("t [s]")
     figs["residuals"] = fig
     fig = Figure(figsize=(6, 4.5), layout="tight")
     ax1 = fig.add_subplot()
-    ax1.plot(res.v_sim.ravel(), res.friction.ravel(), ".", ms=1, alpha=0.5)
-    ax1.set_xlabel("velocity")
-    ax1.set_ylabel("friction force f = sigma0 z + fv v")
+    ax1.plot(res.v_sim.ravel(), res.friction.ravel(), ".", ms=1, alpha=0.5, label="along the fitted windows")
+    ax1.set_xlabel("velocity [rad/s or m/s]")
+    ax1.set_ylabel("friction f = sigma0 z + fv v [N m or N]")
+    ax1.legend(loc="upper left", fontsize=8)
     ax1.set_title("Dahl friction along the fit (hysteresis at reversals)")
     ax1.grid(alpha=0.3)
     figs["friction_hysteresis"] = fig
     fig = Figure(figsize=(6, 3.5), layout="tight")
     ax1 = fig.add_subplot()
-    ax1.semilogy(res.history)
+    ax1.semilogy(res.history, label="L-BFGS, then Levenberg-Marquardt")
     ax1.set_xlabel("iteration")
-    ax1.set_ylabel("loss")
+    ax1.set_ylabel("loss [resolution steps²]")
+    ax1.legend(fontsize=8)
     ax1.grid(alpha=0.3)
     figs["loss_history"] = fig
     return figs
 
 
 def write_report(
-    res: FitResult, out: str | Path, settings: FitSettings, source: str, validation: dict | None = None
+    res: FitResult,
+    out: str | Path,
+    settings: FitSettings,
+    source: str,
+    validation: dict | None = None,
+    metadata: dict | None = None,
 ) -> list[Path]:
-    """Write result.json and the PNGs of :func:`plot_fit` into ``out``; returns the paths."""
+    """Write result.json (with ``metadata``: configuration, provenance) and the PNGs of
+    :func:`plot_fit` into ``out``; returns the paths."""
     out = Path(out)
-    write_json(out / "result.json", result_dict(res, validation, settings, source))
-    return [out / "result.json"] + [save_figure(f, out / f"{k}.png") for k, f in plot_fit(res).items()]
+    write_json(out / "result.json", {**result_dict(res, validation, settings, source), **(metadata or {})})
+    figures = plot_fit(res)
+    paths = [out / "result.json"] + [save_figure(f, out / f"{k}.png") for k, f in figures.items()]
+    lines = [f"{k:>8} = {res.values[k]:.6g} ± {res.std[k]:.3g}" for k in res.names]
+    lines.append(f"RMS error {res.rms:.4g}, R² {res.r2:.6f}, {len(res.history) - 1} iterations ({res.stopped})")
+    if validation is not None:
+        lines.append(f"validation on {validation['source']}: RMS {validation['rms']:.4g}, R² {validation['r2']:.6f}")
+    lines += [f"warning: {w}" for w in res.warnings]
+    page = summary_page(f"idapbc identify: {res.model.name} model, {source}", lines, list(figures.values()))
+    paths.append(save_figure(page, out / "summary.png"))
+    return paths

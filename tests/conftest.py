@@ -6,6 +6,9 @@ from pathlib import Path
 import jax
 import pytest
 
+# the CLI's persistent compilation cache stays out of the tests (test_workflow checks it in its own folder)
+os.environ.setdefault("IDAPBC_NO_CACHE", "1")
+
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_dtype_promotion", "strict")
 jax.config.update("jax_numpy_rank_promotion", "raise")

@@ -315,14 +315,14 @@ def test_cli_doa_writes_result_summary_and_plots(tmp_path, capsys):
         [
             "doa",
             "--grid",
-            "q2=165:195:3",
+            "q2=165deg:195deg:3",
             "dq2=-1:1:2",
             "--duration",
             "2.5",
             "--window",
             "0.5",
             "--angle-tol",
-            "5",
+            "5deg",
             "--out",
             str(out),
         ]
@@ -353,10 +353,10 @@ def test_cli_doa_random_samples_continuous_float32(tmp_path, capsys):
             "--samples",
             "6",
             "--box",
-            "q2=170:190",
+            "q2=170deg:190deg",
             "dq1=-0.5:0.5",
             "--fixed",
-            "q1=-80",
+            "q1=-80deg",
             "--mode",
             "continuous",
             "--no-saturation",
@@ -385,7 +385,7 @@ def test_cli_doa_random_samples_continuous_float32(tmp_path, capsys):
         (["--grid", "q2=170:190"], "needs 3 values"),
         (["--grid", "q2=190:170:3"], "LO <= HI"),
         (["--samples", "10"], "--samples needs a --box"),
-        (["--grid", "q2=170:190:3", "--fixed", "q2=180"], "both varied and --fixed"),
+        (["--grid", "q2=170deg:190deg:3", "--fixed", "q2=180deg"], "both varied and --fixed"),
         (["--duration", "0.5"], "must exceed --window"),
         (["--coordinator", "localhost:1234"], "go together"),
     ],
@@ -404,3 +404,16 @@ def test_importing_the_library_leaves_matplotlib_alone():
     code = "import sys, idapbc_jax; assert 'matplotlib.pyplot' not in sys.modules, 'pyplot imported'"
     proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr[-1000:]
+
+
+def test_cli_angles_are_radians_and_a_bare_degree_value_is_warned_of(tmp_path, capsys):
+    from idapbc_jax.cli import main
+
+    rc = main(["doa", "--grid", "q2=170:190:2", "--duration", "1.5", "--window", "0.5", "--out", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert rc == 0
+    assert "looks like degrees" in err and "170deg" in err
+    res = np.load(tmp_path / "result.npz")
+    np.testing.assert_allclose(res["starts"][:, 1], [170.0, 190.0])  # read as rad, as the warning says
+    meta = json.loads(str(res["metadata"]))
+    assert meta["units"]["starts"].startswith("q1, q2 [rad]") and meta["config"]["experiment"]["qd1"] == EXP.qd1

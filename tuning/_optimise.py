@@ -136,10 +136,13 @@ def tune(
             theta = new
         entry["seconds"] = time.perf_counter() - t0
         result.history.append(entry)
+        # the first iteration compiles: the time left is estimated from the later ones
+        later = [h["seconds"] for h in result.history[1:]] or [entry["seconds"]]
+        left = (settings.steps - it) * sum(later) / len(later)
         progress(
             f"iter {it:4d}/{settings.steps}  cost {cost:.6g}  "
             + " ".join(f"{k}={entry[k]:.4g}" for k in GAIN_NAMES)
-            + f"  ({entry['seconds']:.1f} s)"
+            + f"  ({entry['seconds']:.1f} s, ~{left:.0f} s left)"
         )
     # make the returned gains plain floats
     result.tuned = Gains(**result.tuned.as_dict())

@@ -57,7 +57,7 @@ def plot_responses(t: np.ndarray, runs: dict[str, np.ndarray], qd1: float, fig: 
     """
     fig = Figure(figsize=(9, 6), layout="tight") if fig is None else fig
     ax = fig.subplots(2, 1, sharex=True)
-    colors = {"Table I gains": "tab:blue", "tuned gains": "tab:orange"}
+    colors = {"Table I gains": "tab:blue", "initial gains": "tab:blue", "tuned gains": "tab:orange"}
     for label, x in runs.items():
         for b in range(x.shape[0]):
             kw = {"label": label} if b == 0 else {}

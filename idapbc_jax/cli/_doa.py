@@ -1,7 +1,7 @@
 """``idapbc doa``: the domain of attraction by massive rollouts, from the command line.
 
-Start components q1, q2 are given in degrees unless suffixed (``170deg``, ``2.97rad``); rates in
-rad/s, z in rad.
+Start components q1, q2 are angles in rad unless suffixed ``deg`` (``q2=150deg:210deg:41``); rates
+in rad/s, z in rad.
 """
 
 from __future__ import annotations
@@ -14,8 +14,9 @@ from typing import TypeVar
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from idapbc_jax import MODES
+from idapbc_jax import MODES, admissible_q2_halfwidth
 from idapbc_jax.doa import START_NAMES, GridStarts, RandomStarts, Tolerance, domain_of_attraction, write_study
 
 from ._common import (
@@ -26,11 +27,13 @@ from ._common import (
     add_system_options,
     build_experiment,
     build_system,
+    check_memory,
     progress,
+    provenance,
     show_progress,
     warn,
 )
-from ._types import component_value, name_value, named_range, output_dir, positive_float, positive_int
+from ._types import angle, component_value, name_value, named_range, output_dir, positive_float, positive_int
 
 __all__ = ["DOA"]
 
@@ -44,7 +47,7 @@ _DEFAULT_GRID_Q2 = ("q2", (math.radians(150), math.radians(210), 41))
 _DEFAULT_GRID_DQ2 = ("dq2", (-3.0, 3.0, 31))
 
 
-_start_value = component_value("deg")
+_start_value = component_value(2 * math.pi + math.pi)  # a bare q1, q2 beyond 3π rad looks like degrees
 
 
 def _args(p: argparse.ArgumentParser) -> None:
@@ -54,7 +57,8 @@ def _args(p: argparse.ArgumentParser) -> None:
         nargs="+",
         type=named_range(START_NAMES, "start component", points=True, value=_start_value),
         metavar="NAME=LO:HI:N",
-        help="grid over start components q1, q2 [deg], dq1, dq2 [rad/s], z [rad] (default: q2=150:210:41 dq2=-3:3:31)",
+        help="grid over start components q1, q2 [rad, or deg suffix], dq1, dq2 [rad/s], z [rad] "
+        "(default: q2=150deg:210deg:41 dq2=-3:3:31)",
     )
     src.add_argument("--samples", type=positive_int, help="this many random starts in the --box")
     p.add_argument(
@@ -70,14 +74,19 @@ def _args(p: argparse.ArgumentParser) -> None:
         type=name_value(START_NAMES, "--fixed", value=_start_value),
         metavar="NAME=VALUE",
         default=[],
-        help="values of the components not varied (default: the equilibrium q1 = qd1, q2 = 180 deg, at rest, z = 0)",
+        help="values of the components not varied (default: the equilibrium q1 = qd1, q2 = pi, at rest, z = 0)",
     )
     p.add_argument("--duration", type=positive_float, default=10.0, help="simulated time per start [s] (default 10)")
     p.add_argument("--mode", choices=MODES, default="sampled", help="closed loop (default sampled)")
     add_qd1_option(p)
     p.add_argument("--no-compensation", action="store_true", help="switch the friction compensation off")
     p.add_argument("--float32", action="store_true", help="run the rollouts in float32 (faster; see README)")
-    p.add_argument("--angle-tol", type=positive_float, default=3.0, help="angle tolerance [deg] (default 3)")
+    p.add_argument(
+        "--angle-tol",
+        type=angle(0.5, "--angle-tol"),
+        default=math.radians(3.0),
+        help="angle tolerance [rad, or deg suffix] (default 3deg)",
+    )
     p.add_argument("--velocity-tol", type=positive_float, default=0.5, help="rate tolerance [rad/s] (default 0.5)")
     p.add_argument("--window", type=positive_float, default=1.0, help="final window that must stay inside [s] (1)")
     p.add_argument("--chunk", type=positive_int, default=4096, help="starts per chunk (bounds memory; default 4096)")
@@ -129,8 +138,6 @@ def _run(args: argparse.Namespace) -> int:
         raise CliError("--samples needs a --box NAME=LO:HI ...")
     if args.box and args.samples is None:
         raise CliError("--box goes with --samples N")
-    if args.noise_arm > 0 or args.noise_pendulum > 0:
-        raise CliError("doa sweeps are noise-free: drop --noise-arm/--noise-pendulum")
     if args.duration <= args.window:
         raise CliError(f"--duration {args.duration:g} s must exceed --window {args.window:g} s")
     fixed = _unique(args.fixed, "--fixed")
@@ -145,13 +152,28 @@ def _run(args: argparse.Namespace) -> int:
         starts: GridStarts | RandomStarts = GridStarts(ranges, fixed=fixed)
     else:
         starts = RandomStarts(ranges, fixed=fixed, n=args.samples, seed=args.seed)
-    _start_jax(args)
-    system = build_system(args)
+    check_memory(starts.size * 13 * 8 * 3, "this sweep", "use fewer starts per run")
     experiment = build_experiment(args, compensation=not args.no_compensation)
-    tol = Tolerance(angle=math.radians(args.angle_tol), velocity=args.velocity_tol, window=args.window)
+    if float(experiment.noise_arm) > 0 or float(experiment.noise_pendulum) > 0:
+        raise CliError(
+            "doa sweeps are noise-free: set the position noise to 0 (--noise-arm/--noise-pendulum, --config)"
+        )
+    _start_jax(args)  # before anything computes with JAX: it sets the number of CPU devices
+    system = build_system(args)
+    if args.angle_tol <= 0:
+        raise CliError(f"--angle-tol must be positive, got {args.angle_tol:g} rad")
+    tol = Tolerance(angle=args.angle_tol, velocity=args.velocity_tol, window=args.window)
     progress(
         f"doa: {starts.size} starts, {args.mode}, {args.duration:g} s each, {'float32' if args.float32 else 'float64'}"
     )
+    half = admissible_q2_halfwidth(system.rig, system.gains)
+    q2 = starts.points(experiment)[:, 1]
+    outside = int(np.sum(np.abs(np.remainder(q2, 2 * math.pi) - math.pi) >= half))
+    if outside:
+        progress(
+            f"  {outside} of {starts.size} starts lie outside the interval where Md > 0 "
+            f"(|q2 - pi| < {half:.4f} rad), where the stability proof does not apply"
+        )
     study = domain_of_attraction(
         system,
         experiment,
@@ -165,7 +187,7 @@ def _run(args: argparse.Namespace) -> int:
     )
     summary = study.summary
     if jax.process_index() == 0:
-        write_study(study, args.out)
+        write_study(study, args.out, provenance(args, system, experiment, {"starts": args.seed}))
     lo, hi = summary["lyapunov_q2_interval_deg"]
     print(
         f"converged {summary['converged']}/{summary['starts']} ({100 * summary['fraction_converged']:.1f} %), "

@@ -10,15 +10,18 @@ from identification import (
     MODELS,
     PARAMETERS,
     FitSettings,
+    FurutaModel,
     LogError,
     evaluate_free_run,
     excitation_profile,
+    excitation_warnings,
     fit,
     load_log,
+    parse_columns,
     write_report,
 )
 
-from ._common import CliError, Command, progress, warn
+from ._common import CliError, Command, add_config_option, configured, progress, provenance, warn
 from ._types import input_file, name_values, names_list, output_dir, output_file, positive_float, positive_int
 
 __all__ = ["IDENTIFY", "EXCITE"]
@@ -45,14 +48,29 @@ def _identify_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--substeps", type=positive_int, default=None, help="integrator steps per sample")
     p.add_argument("--max-iter", type=positive_int, default=60, help="L-BFGS iterations at most (default 60)")
     p.add_argument("--validate", type=_LOG, default=None, help="a second log to validate on")
+    p.add_argument(
+        "--columns",
+        type=_columns,
+        default=None,
+        help="map the log's columns: t=time_s,q=theta*0.001,u=torque (NAME=COLUMN[*SCALE]; headers match in any case)",
+    )
     p.add_argument("--out", type=output_dir, required=True, help="output directory")
+    add_config_option(p)
+
+
+def _columns(text: str) -> dict[str, str]:
+    try:
+        return parse_columns(text)
+    except LogError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def _identify(args: argparse.Namespace) -> int:
-    model = MODELS[args.model]()
+    system, experiment = configured(args)
+    model = MODELS[args.model]() if args.model == "joint" else FurutaModel(rig=system.rig)
     try:
-        log = load_log(args.log, model.n_joints)
-        val_log = load_log(args.validate, model.n_joints) if args.validate else None
+        log = load_log(args.log, model.n_joints, args.columns)
+        val_log = load_log(args.validate, model.n_joints, args.columns) if args.validate else None
     except LogError as e:
         raise CliError(str(e)) from None
     sub = args.substeps or max(1, int(round(log.dt / 2.5e-4)))
@@ -63,7 +81,7 @@ def _identify(args: argparse.Namespace) -> int:
         validation = evaluate_free_run(res, val_log, settings) if val_log is not None else None
     except (ValueError, FloatingPointError) as e:
         raise CliError(str(e)) from None
-    paths = write_report(res, args.out, settings, log.source, validation)
+    paths = write_report(res, args.out, settings, log.source, validation, provenance(args, system, experiment))
     for k in res.names:
         print(f"{k:>8} = {res.values[k]:.6g} ± {res.std[k]:.3g}")
     print(f"RMS error {res.rms:.4g}, R² {res.r2:.6f}, {len(res.history) - 1} iterations ({res.stopped})")
@@ -78,14 +96,22 @@ def _identify(args: argparse.Namespace) -> int:
 def _excite_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=positive_float, required=True, help="profile length [s]")
     p.add_argument("--ts", type=positive_float, default=2.5e-3, help="sample period [s] (default 0.0025)")
-    p.add_argument("--fc", type=positive_float, default=0.745, help="expected Coulomb level [N m] (default 0.745)")
-    p.add_argument("--torque-limit", type=positive_float, default=4.0, help="[N m] (default 4)")
+    p.add_argument(
+        "--fc", type=positive_float, default=None, help="expected Coulomb level [N m] (default 0.745, or --config)"
+    )
+    p.add_argument("--torque-limit", type=positive_float, default=None, help="[N m] (default 4, or --config)")
     p.add_argument("--out", type=output_file(".csv"), required=True, help="CSV file to write (columns t,u)")
+    add_config_option(p)
 
 
 def _excite(args: argparse.Namespace) -> int:
+    system, experiment = configured(args)
+    fc = float(system.friction.fc) if args.fc is None else args.fc
+    limit = float(experiment.torque_limit) if args.torque_limit is None else args.torque_limit
+    for w in excitation_warnings(args.duration, fc, limit):
+        warn(w)
     try:
-        t, u = excitation_profile(args.duration, args.ts, args.fc, args.torque_limit)
+        t, u = excitation_profile(args.duration, args.ts, fc, limit)
     except ValueError as e:
         raise CliError(str(e)) from None
     np.savetxt(args.out, np.column_stack([t, u]), delimiter=",", header="t,u", comments="", fmt="%.12g")

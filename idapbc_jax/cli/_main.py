@@ -12,18 +12,20 @@ import os
 import re
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from idapbc_jax import ParameterError, __version__
 
-from ._common import CliError, Command
+from ._common import CliError, Command, warn
 from ._doa import DOA
 from ._identify import EXCITE, IDENTIFY
-from ._simulate import INFO, REPRODUCE, SIMULATE
+from ._simulate import CONFIG, INFO, REPRODUCE, SIMULATE
 from ._tune import TUNE
+from ._types import take_pending_warnings
 
 __all__ = ["main", "build_parser", "COMMANDS"]
 
-COMMANDS: tuple[Command, ...] = (SIMULATE, REPRODUCE, INFO, IDENTIFY, EXCITE, TUNE, DOA)
+COMMANDS: tuple[Command, ...] = (SIMULATE, REPRODUCE, INFO, CONFIG, IDENTIFY, EXCITE, TUNE, DOA)
 """Every subcommand, in the order ``idapbc --help`` lists them."""
 _BY_NAME = {c.name: c for c in COMMANDS}
 
@@ -33,6 +35,25 @@ class _Parser(argparse.ArgumentParser):
         raise CliError(message)
 
 
+def cache_dir() -> Path:
+    """Where compiled programs are kept between calls: $IDAPBC_CACHE_DIR, else the user's cache."""
+    if os.environ.get("IDAPBC_CACHE_DIR"):
+        return Path(os.environ["IDAPBC_CACHE_DIR"])
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "idapbc" / "jax"
+
+
+def _use_compilation_cache(jax) -> None:
+    """JAX's persistent compilation cache: a second identical call loads what the first compiled."""
+    path = cache_dir()
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        warn(f"no compilation cache: cannot create {path} ({e.strerror or e})")
+        return
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)  # the many small ones add up
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="idapbc",
@@ -40,6 +61,11 @@ def build_parser() -> argparse.ArgumentParser:
         description="IDA-PBC with Dahl friction compensation: Furuta pendulum simulator",
     )
     parser.add_argument("--version", action="version", version=f"idapbc {__version__}")
+    parser.add_argument(
+        "--no-cache",
+        action="store_true",
+        help=f"do not use the persistent compilation cache ({cache_dir()}; also IDAPBC_NO_CACHE=1)",
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for c in COMMANDS:
         c.add_arguments(sub.add_parser(c.name, help=c.help, description=c.help, allow_abbrev=False))
@@ -48,6 +74,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _check_unknown_options(parser: argparse.ArgumentParser, argv: list[str]) -> None:
     """Name an unknown flag before argparse complains about missing required ones."""
+    if argv[:1] == ["--no-cache"]:
+        argv = argv[1:]
     if not argv or argv[0] not in _BY_NAME:
         return
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices[argv[0]]
@@ -86,7 +114,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"idapbc {__version__}")
             return 0
         _check_unknown_options(parser, argv)
+        take_pending_warnings()
         args = parser.parse_args(argv)
+        for w in take_pending_warnings():
+            warn(w)
+        args.argv = list(argv)  # recorded in the result files
         if args.command is None:
             parser.print_help(sys.stderr)
             raise CliError("a command is required: " + ", ".join(_BY_NAME))
@@ -94,8 +126,11 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         if not os.environ.get("IDAPBC_FLOAT32"):
             jax.config.update("jax_enable_x64", True)
+        if not (args.no_cache or os.environ.get("IDAPBC_NO_CACHE")):
+            _use_compilation_cache(jax)
         return _BY_NAME[args.command].run(args) or 0
     except CliError as e:
+        take_pending_warnings()
         print(f"idapbc: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -1,57 +1,135 @@
-"""``idapbc simulate``, ``idapbc reproduce`` and ``idapbc info``: the core from the command line."""
+"""``idapbc simulate``, ``reproduce``, ``info`` and ``config``: the core from the command line."""
 
 from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from idapbc_jax import (
     MODES,
     PAPER_DURATION,
     TABLE_COLUMNS,
-    Experiment,
-    Rig,
     design_report,
+    momenta,
     reproduce_experiment,
+    rollout_open_loop,
+    sample_count,
     simulate,
 )
-from idapbc_jax.io import json_ready, save_figure, write_json, write_table_csv
-from idapbc_jax.plots import plot_reproduction, plot_trajectory
+from idapbc_jax.io import config_toml, json_ready, read_table_csv, save_figure, write_table_csv
+from idapbc_jax.plots import plot_reproduction, plot_trajectory, summary_page
 
 from ._common import (
     CliError,
     Command,
+    add_config_option,
     add_experiment_options,
     add_gain_options,
     add_qd1_option,
     add_system_options,
     build_experiment,
     build_system,
+    check_memory,
     check_start,
+    configured,
     gains_from,
+    meta_path,
     noise_key,
     progress,
+    provenance,
     warn,
+    write_result,
 )
-from ._types import float_list, output_dir, output_file, positive_float
+from ._types import float_list, input_file, output_dir, output_file, positive_float
 
-__all__ = ["SIMULATE", "REPRODUCE", "INFO"]
+__all__ = ["SIMULATE", "REPRODUCE", "INFO", "CONFIG"]
+
+TABLE_UNITS = {
+    "t": "s",
+    "q1": "rad",
+    "q2": "rad",
+    "dq1": "rad/s",
+    "dq2": "rad/s",
+    "u": "N m",
+    "z": "rad",
+    "z_hat": "rad",
+    "Hd": "J",
+}
+LOG_COLUMNS = ("t", "q1", "q2", "u")
+_BYTES_PER_ROW = 400  # the scan's states, the columns, their numpy copies and the text
 
 
 def _simulate_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mode", choices=MODES, default="sampled")
-    p.add_argument("--x0", type=float_list(4, "(Q1,Q2,DQ1,DQ2)"), required=True, help="Q1,Q2,DQ1,DQ2 [rad, rad/s]")
+    p.add_argument(
+        "--x0",
+        type=float_list(4, "(Q1,Q2,DQ1,DQ2)", angles=2),
+        default=None,
+        help="Q1,Q2,DQ1,DQ2 [rad (or deg suffix), rad/s]; with --torque default 0,0,0,0 (hanging, at rest)",
+    )
     add_qd1_option(p)
-    p.add_argument("--duration", type=positive_float, required=True, help="simulated time [s]")
+    p.add_argument("--duration", type=positive_float, default=None, help="simulated time [s] (--torque: its length)")
+    p.add_argument(
+        "--torque",
+        type=input_file(".csv"),
+        default=None,
+        help="drive the rig open loop with this torque profile (CSV t,u, e.g. from idapbc excite): writes a log "
+        "t,q1,q2,u of the encoder readings for idapbc identify",
+    )
     p.add_argument("--no-compensation", action="store_true", help="switch the friction compensation off")
     p.add_argument("--observer", choices=("exact", "euler"), default=None, help="observer discretisation (sampled)")
     p.add_argument("--output-dt", type=positive_float, default=1e-3, help="output spacing in continuous mode [s]")
-    p.add_argument("--out", type=output_file(".csv"), required=True, help="CSV file to write")
+    p.add_argument("--out", type=output_file(".csv"), required=True, help="CSV file to write (and its .meta.json)")
     p.add_argument("--plot", type=output_file(".png"), default=None, help="PNG file to write")
     add_system_options(p)
     add_experiment_options(p)
+
+
+def _open_loop(args: argparse.Namespace, system, experiment) -> int:
+    try:
+        prof = read_table_csv(args.torque)
+    except (OSError, ValueError) as e:
+        raise CliError(f"--torque {args.torque}: cannot read ({e})") from None
+    if "t" not in prof or "u" not in prof or prof["t"].size < 2:
+        raise CliError(f"--torque {args.torque}: needs columns t,u and at least two rows")
+    dt = float(np.median(np.diff(prof["t"])))
+    if abs(dt - experiment.sample_period) > 1e-6 * experiment.sample_period:
+        raise CliError(
+            f"--torque {args.torque} is sampled every {dt:.6g} s, the twin every {experiment.sample_period:.6g} s: "
+            f"pass --ts {dt:.6g}"
+        )
+    u = prof["u"]
+    if args.duration is not None:
+        u = u[: sample_count(args.duration, dt)]
+    if not np.all(np.isfinite(u)):
+        raise CliError(f"--torque {args.torque}: the torque has non-finite values")
+    check_memory(u.size * _BYTES_PER_ROW, "this run", "use a shorter profile")
+    if experiment.saturate and np.abs(u).max() > float(experiment.torque_limit):
+        warn(f"the profile reaches {np.abs(u).max():.3g} N m and is clipped at the limit {experiment.torque_limit:g}")
+    x0 = np.zeros(4) if args.x0 is None else np.asarray(args.x0)
+    y0 = jnp.concatenate(
+        [jnp.asarray(x0[:2]), momenta(system.rig, jnp.asarray(x0[:2]), jnp.asarray(x0[2:])), jnp.zeros(1)]
+    )
+    progress(f"driving the rig open loop with {u.size} samples of {args.torque} ...")
+    key = noise_key(args, experiment)
+    _, qm = jax.jit(rollout_open_loop)(system, experiment, y0, jnp.asarray(u), key)
+    applied = np.clip(u, -float(experiment.torque_limit), float(experiment.torque_limit)) if experiment.saturate else u
+    qm = np.asarray(qm)
+    table = {"t": np.arange(u.size) * dt, "q1": qm[:, 0], "q2": qm[:, 1], "u": applied}
+    write_table_csv(args.out, table, LOG_COLUMNS)
+    meta = {
+        "columns": {k: TABLE_UNITS[k] for k in LOG_COLUMNS},
+        "what": "encoder readings of the open-loop rig under the torque profile (a log for idapbc identify)",
+        **provenance(args, system, experiment, {"noise": args.seed if key is not None else None}),
+    }
+    write_result(meta_path(args.out), meta)
+    print(f"wrote {args.out} ({u.size} rows) and {meta_path(args.out).name}")
+    return 0
 
 
 def _simulate(args: argparse.Namespace) -> int:
@@ -62,11 +140,18 @@ def _simulate(args: argparse.Namespace) -> int:
     if args.observer is not None:
         overrides["observer"] = args.observer
     experiment = build_experiment(args, **overrides)
+    if args.torque is not None:
+        return _open_loop(args, system, experiment)
+    if args.x0 is None or args.duration is None:
+        raise CliError("simulate needs --x0 and --duration (or --torque PROFILE for an open-loop run)")
+    dt = args.output_dt if args.mode == "continuous" else experiment.sample_period
+    check_memory(
+        sample_count(args.duration, dt) * _BYTES_PER_ROW, "this run", "shorten --duration or raise --output-dt"
+    )
     check_start(system, args.x0[1])
     progress(f"simulating {args.duration:g} s in {args.mode} mode ...")
-    table = simulate(
-        system, experiment, args.x0, args.duration, mode=args.mode, key=noise_key(args), output_dt=args.output_dt
-    )
+    key = noise_key(args, experiment)
+    table = simulate(system, experiment, args.x0, args.duration, mode=args.mode, key=key, output_dt=args.output_dt)
     finite_rows = np.all(np.isfinite(np.column_stack([table[k] for k in TABLE_COLUMNS])), axis=1)
     if not finite_rows.all():
         bad = int(np.argmin(finite_rows))
@@ -74,10 +159,18 @@ def _simulate(args: argparse.Namespace) -> int:
             f"the simulation diverged (non-finite state from t = {table['t'][bad]:.6g} s); rows from there are nan/inf"
         )
     write_table_csv(args.out, table, TABLE_COLUMNS)
-    print(f"wrote {args.out} ({len(table['t'])} rows)")
+    meta = {
+        "columns": TABLE_UNITS,
+        "mode": args.mode,
+        "x0": list(args.x0),
+        "duration_s": args.duration,
+        **provenance(args, system, experiment, {"noise": args.seed if key is not None else None}),
+    }
+    write_result(meta_path(args.out), meta)
+    print(f"wrote {args.out} ({len(table['t'])} rows) and {meta_path(args.out).name}")
     if args.plot is not None:
         title = f"{args.mode}, {'no ' if args.no_compensation else ''}compensation"
-        save_figure(plot_trajectory(table, title=title, qd1=args.qd1), args.plot)
+        save_figure(plot_trajectory(table, title=title, qd1=float(experiment.qd1)), args.plot)
         print(f"wrote {args.plot}")
     return 0
 
@@ -86,6 +179,8 @@ def _reproduce_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=output_dir, required=True, help="directory for the figures, CSVs and summary.json")
     p.add_argument("--duration", type=positive_float, default=None, help="experiment length [s] (default 20)")
     p.add_argument("--window", type=positive_float, default=5.0, help="final window of the summary [s] (default 5)")
+    add_system_options(p)
+    add_experiment_options(p)
 
 
 def _reproduce(args: argparse.Namespace) -> int:
@@ -93,32 +188,43 @@ def _reproduce(args: argparse.Namespace) -> int:
     duration = PAPER_DURATION if args.duration is None else args.duration
     if args.window > duration:
         raise CliError(f"--window {args.window:g} is longer than the experiment ({duration:g} s)")
-    experiment = Experiment()
+    system, experiment = build_system(args), build_experiment(args)
     progress(f"running the paper's experiment ({duration:g} s, with and without compensation) ...")
-    result = reproduce_experiment(experiment=experiment, duration=duration, window=args.window)
+    result = reproduce_experiment(system, experiment, duration=duration, window=args.window)
     for case in ("compensated", "uncompensated"):
         write_table_csv(out / f"{case}.csv", result[case], TABLE_COLUMNS)
-    for name, fig in plot_reproduction(result, float(experiment.qd1)).items():
+    figures = plot_reproduction(result, float(experiment.qd1))
+    for name, fig in figures.items():
         save_figure(fig, out / f"{name}.png")
-    write_json(out / "summary.json", result["summary"])
     s = result["summary"]
+    lines = [
+        f"{case:>14}: q1 mean error {s[case]['q1_mean_error_deg']:+.3f} deg, q1 p-p {s[case]['q1_peak_to_peak_deg']:.3f} "
+        f"deg, q2 p-p {s[case]['q2_peak_to_peak_deg']:.3f} deg (last {args.window:g} s), |u|max {s[case]['u_max']:.3f} N m"
+        for case in ("compensated", "uncompensated")
+    ]
+    page = summary_page(f"idapbc reproduce: {duration:g} s", lines, [figures["overview"]], columns=1)
+    save_figure(page, out / "summary.png")
+    write_result(out / "summary.json", {**s, "columns": TABLE_UNITS, **provenance(args, system, experiment)})
     for case in ("compensated", "uncompensated"):
         c = s[case]
         print(
             f"{case:>14}: q1 mean error {c['q1_mean_error_deg']:+.3f} deg, q1 p-p {c['q1_peak_to_peak_deg']:.3f} deg, "
             f"q2 p-p {c['q2_peak_to_peak_deg']:.3f} deg (last {args.window:g} s), |u|max {c['u_max']:.3f} N m"
         )
-    print(f"wrote {out}/summary.json, compensated.csv, uncompensated.csv, fig3..fig6 and overview.png")
+    print(f"wrote {out}/summary.json, compensated.csv, uncompensated.csv, fig3..fig6, overview.png and summary.png")
     return 0
 
 
 def _info_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print JSON")
+    add_config_option(p)
     add_gain_options(p)
+    p.add_argument("--gains", type=input_file(".toml", ".json"), default=None, help="gains from a file")
 
 
 def _info(args: argparse.Namespace) -> int:
-    rep = design_report(Rig(), gains_from(args), args.delta)  # reports (A1)/(A3), holds or not
+    rig = configured(args)[0].rig
+    rep = design_report(rig, gains_from(args), args.delta)  # reports (A1)/(A3), holds or not
     if args.json:
         print(json.dumps(json_ready(rep), indent=2))
         return 0
@@ -143,6 +249,20 @@ def _info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _config_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", type=output_file(".toml"), required=True, help="TOML file to write")
+    add_system_options(p)
+    add_experiment_options(p)
+    add_qd1_option(p)
+
+
+def _config(args: argparse.Namespace) -> int:
+    system, experiment = build_system(args), build_experiment(args)
+    Path(args.out).write_text(config_toml(system, experiment))
+    print(f"wrote {args.out}: edit it and pass it to any command with --config {args.out}")
+    return 0
+
+
 SIMULATE = Command(
     "simulate", "simulate one start in continuous time or in the sampled-data twin", _simulate_args, _simulate
 )
@@ -150,3 +270,9 @@ REPRODUCE = Command(
     "reproduce", "reproduce the paper's experiment (Figs. 3-6) in the sampled-data twin", _reproduce_args, _reproduce
 )
 INFO = Command("info", "design constants, epsilon, the k3 bound, admissible interval, paper errata", _info_args, _info)
+CONFIG = Command(
+    "config",
+    "write a configuration (rig, friction, gains, experiment) with units and comments",
+    _config_args,
+    _config,
+)

@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import argparse
+import math
 
 import jax
 import numpy as np
 
 import idapbc_jax as ij
-from idapbc_jax import GAIN_NAMES, MODES, sample_count
+from idapbc_jax import GAIN_NAMES, MODES, admissible_q2_halfwidth, sample_count
 from idapbc_jax.doa import START_NAMES, RandomStarts, initial_states
 from idapbc_jax.io import save_figure, write_json
+from idapbc_jax.plots import summary_page
 from tuning import (
     TRAINING_RANGES,
     CostWeights,
@@ -26,8 +28,20 @@ from tuning import (
     write_history_csv,
 )
 
-from ._common import CliError, Command, add_qd1_option, progress
+from ._common import (
+    CliError,
+    Command,
+    add_experiment_options,
+    add_qd1_option,
+    add_system_options,
+    build_experiment,
+    build_system,
+    progress,
+    provenance,
+    warn,
+)
 from ._types import (
+    angle,
     component_value,
     named_range,
     names_list,
@@ -46,7 +60,7 @@ BOX_HELP = (
 )
 
 
-_deviation = component_value("rad")
+_deviation = component_value(math.pi)  # a bare deviation beyond pi rad looks like degrees
 
 
 def _args(p: argparse.ArgumentParser) -> None:
@@ -68,22 +82,37 @@ def _args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lr", type=positive_float, default=0.05, help="Adam learning rate (default 0.05)")
     p.add_argument("--mode", choices=MODES, default="sampled")
     p.add_argument("--fix", type=names_list(GAIN_NAMES, "gain"), default=(), help="gains to keep fixed, e.g. k1,k2")
-    p.add_argument("--delta", type=positive_float, default=0.15, help="δ of (A3) (default 0.15)")
-    p.add_argument("--halfwidth", type=positive_float, default=None, help="require Md > 0 on |q2 - pi| <= this [rad]")
+    p.add_argument(
+        "--halfwidth",
+        type=angle(1.0, "--halfwidth"),
+        default=None,
+        help="require Md > 0 on |q2 - pi| <= this [rad, or deg suffix] instead of (A3) for --delta",
+    )
     p.add_argument("--train-substeps", type=positive_int, default=5, help="plant sub-steps while training (default 5)")
     add_qd1_option(p)
-    p.add_argument("--seed", type=int, default=0)
     for name, default in (("q1", 1.0), ("q2", 4.0), ("u", 0.01), ("saturation", 1.0), ("failure", 10.0)):
         p.add_argument(f"--w-{name}", type=nonneg_float, default=default, help=f"weight of {name}")
     p.add_argument("--out", type=output_dir, required=True, help="output directory")
+    add_system_options(p)  # the initial gains (--gains FILE continues a tuning), the plant's friction
+    add_experiment_options(p)
+
+
+MIN_HORIZON = 2.0
+"""[s] Below this a rollout from the box's edge has not settled with the Table I gains."""
 
 
 def _run(args: argparse.Namespace) -> int:
     out, fixed = args.out, args.fix
     if args.spread >= 1:
         raise CliError(f"--spread must be < 1, got {args.spread}")
-    system = ij.System()
-    experiment = ij.Experiment(qd1=args.qd1)
+    system = build_system(args)
+    experiment = build_experiment(args)
+    if args.horizon < MIN_HORIZON:
+        warn(
+            f"--horizon {args.horizon:g} s is shorter than the closed loop's settling (about {MIN_HORIZON:g} s or more "
+            "from the box's edge): the failure term cannot tell a converging start from a failing one"
+        )
+    half = admissible_q2_halfwidth(system.rig, system.gains)
     train_exp = experiment.replace(substeps=args.train_substeps)
     box = dict(TRAINING_RANGES)
     if args.box is not None:
@@ -106,6 +135,12 @@ def _run(args: argparse.Namespace) -> int:
         robust_draws=args.draws,
         seed=args.seed,
     )
+    q2_lo, q2_hi = box.get("q2", (0.0, 0.0))
+    if max(abs(q2_lo), abs(q2_hi)) >= half:
+        warn(
+            f"the --box q2 range {q2_lo:g}:{q2_hi:g} rad reaches beyond the interval where Md > 0 "
+            f"(|q2 - pi| < {half:.4f} rad): the controller is not defined there"
+        )
     train = initial_states(system, RandomStarts(box, n=args.ics, seed=args.seed, relative=True).points(experiment))
     test = initial_states(
         system, RandomStarts(box, n=args.test_ics, seed=args.seed + 1, relative=True).points(experiment)
@@ -136,7 +171,7 @@ def _run(args: argparse.Namespace) -> int:
             d = ij.Dahl(sigma0=float(fr.sigma0[i]), fc=float(fr.fc[i]), fv=float(fr.fv[i]))
             report["cost"]["held_out_friction"][lab] = {
                 label: cost_report(
-                    ij.System(friction=d, gains=g, model_friction=system.friction),
+                    ij.System(rig=system.rig, friction=d, gains=g, model_friction=system.friction),
                     experiment,
                     test,
                     n,
@@ -168,22 +203,45 @@ def _run(args: argparse.Namespace) -> int:
         "train_substeps": args.train_substeps,
         "evaluation_substeps": experiment.substeps,
     }
+    report["units"] = {"cost": "J-like (see tuning._objective)", "box": "rad, rad/s (deviations)"}
+    report.update(provenance(args, system, experiment, {"starts": args.seed, "held_out_starts": args.seed + 1}))
     write_json(out / "result.json", report)
+    if (
+        report["cost"]["held_out"]["initial_converged_fraction"] == 0
+        and report["cost"]["held_out"]["tuned_converged_fraction"] == 0
+    ):
+        warn(
+            f"no held-out start converged within --horizon {args.horizon:g} s, with either gain set: "
+            "the horizon is too short or the box too wide, and the costs say little"
+        )
     write_history_csv(out / "history.csv", res.history)
-    save_figure(plot_cost_history(res.history), out / "cost_history.png")
-    save_figure(plot_cost_distribution(per_start["initial"], per_start["tuned"]), out / "held_out_costs.png")
+    figures = {
+        "cost_history": plot_cost_history(res.history),
+        "held_out_costs": plot_cost_distribution(per_start["initial"], per_start["tuned"]),
+    }
     show = test[: min(6, test.shape[0])]
     runs = {}
-    for label, g in (("Table I gains", res.initial), ("tuned gains", res.tuned)):
+    for label, g in (("initial gains", res.initial), ("tuned gains", res.tuned)):
         s = system.replace(gains=g)
         runs[label] = np.asarray(jax.jit(jax.vmap(lambda x, s=s: ij.rollout(s, experiment, x, n).x))(show))
-    save_figure(plot_responses(np.arange(n) * experiment.sample_period, runs, args.qd1), out / "responses.png")
+    figures["responses"] = plot_responses(np.arange(n) * experiment.sample_period, runs, float(experiment.qd1))
+    for name, fig in figures.items():
+        save_figure(fig, out / f"{name}.png")
+    lines = [
+        f"held-out cost: initial {ho['initial']:.4g} -> tuned {ho['tuned']:.4g} "
+        f"({100 * ho['relative_reduction']:.1f} % lower)",
+        "initial gains: " + ", ".join(f"{k} = {v:.4g}" for k, v in res.initial.as_dict().items()),
+        "tuned gains:   " + ", ".join(f"{k} = {v:.4g}" for k, v in res.tuned.as_dict().items()),
+        f"converged held-out starts: {100 * ho['initial_converged_fraction']:.0f} % -> "
+        f"{100 * ho['tuned_converged_fraction']:.0f} %",
+    ]
+    save_figure(summary_page("idapbc tune", lines, list(figures.values())), out / "summary.png")
     print(
-        f"held-out cost: Table I {ho['initial']:.4g} -> tuned {ho['tuned']:.4g} "
+        f"held-out cost: initial {ho['initial']:.4g} -> tuned {ho['tuned']:.4g} "
         f"({100 * report['cost']['held_out']['relative_reduction']:.1f} % lower)"
     )
     print("tuned gains: " + ", ".join(f"{k} = {v:.4g}" for k, v in res.tuned.as_dict().items()))
-    print(f"wrote {out}/result.json, history.csv, cost_history.png, responses.png, held_out_costs.png")
+    print(f"wrote {out}/result.json, history.csv, cost_history.png, responses.png, held_out_costs.png, summary.png")
     return 0
 
 

@@ -4,8 +4,8 @@ Each is an argparse ``type=`` callable: it returns the parsed value or raises
 ``argparse.ArgumentTypeError`` with one line naming what is wrong, which the parser turns into
 ``idapbc: error: argument --x: ...`` and exit status 2, before any work is done.
 
-Angles: a number with an optional unit suffix, ``170deg`` or ``2.97rad``; without one, the
-option's stated unit applies.
+Angles: radians on the whole command line, or a number with the suffix ``deg`` (``170deg``);
+``2.97rad`` is accepted too. A bare value that looks like degrees gets a warning.
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import sys
 from collections.abc import Callable, Collection
 from pathlib import Path
 from typing import TypeVar
@@ -24,6 +25,10 @@ __all__ = [
     "positive_int",
     "nonneg_int",
     "float_list",
+    "ANGLE_UNIT",
+    "warn",
+    "warn_after_parsing",
+    "take_pending_warnings",
     "angle",
     "component_value",
     "parse_angle",
@@ -87,12 +92,14 @@ def nonneg_int(text: str) -> int:
     return _whole(text, 0)
 
 
-def float_list(n: int | None = None, names: str = "") -> Callable[[str], list[float]]:
-    """Comma-separated finite numbers, exactly ``n`` of them when given (``names`` says which)."""
+def float_list(n: int | None = None, names: str = "", angles: int = 0) -> Callable[[str], list[float]]:
+    """Comma-separated finite numbers, exactly ``n`` of them when given (``names`` says which);
+    the first ``angles`` of them are angles (rad unless suffixed ``deg``)."""
 
     def parse(text: str) -> list[float]:
+        parts = [p.strip() for p in text.split(",")]
         try:
-            vals = [finite_float(p.strip()) for p in text.split(",")]
+            vals = [parse_angle(p) if i < angles else finite_float(p) for i, p in enumerate(parts)]
         except Bad:
             raise Bad(f"expected comma-separated finite numbers, got {text!r}") from None
         if n is not None and len(vals) != n:
@@ -102,30 +109,60 @@ def float_list(n: int | None = None, names: str = "") -> Callable[[str], list[fl
     return parse
 
 
-def parse_angle(text: str, unit: str) -> float:
+def warn(msg: str) -> None:
+    """A warning line on stderr: the run goes on."""
+    print(f"idapbc: warning: {msg}", file=sys.stderr)
+
+
+_PENDING: list[str] = []
+
+
+def warn_after_parsing(msg: str) -> None:
+    """A warning found while parsing: printed once the whole command line parsed (an error wins)."""
+    _PENDING.append(msg)
+
+
+def take_pending_warnings() -> list[str]:
+    """The warnings of :func:`warn_after_parsing` so far, cleared."""
+    out = list(_PENDING)
+    _PENDING.clear()
+    return out
+
+
+ANGLE_UNIT = "rad"
+"""The unit of an angle written without a suffix, on the whole command line."""
+
+
+def parse_angle(text: str, unit: str = ANGLE_UNIT, limit: float = 2 * math.pi, what: str = "angle") -> float:
     """An angle in radians from ``text``: a finite number, in ``unit`` ("deg" or "rad") unless it
-    ends in an explicit ``deg`` or ``rad``."""
-    num = text.strip()
+    ends in an explicit ``deg`` or ``rad``. A value without a suffix whose size exceeds ``limit``
+    [rad] looks like degrees: it is read as radians, with a warning."""
+    num, suffix = text.strip(), None
     if num.lower().endswith(("deg", "rad")):
-        num, unit = num[:-3].strip(), num[-3:].lower()
+        num, suffix = num[:-3].strip(), num[-3:].lower()
     try:
         v = float(num)
     except ValueError:
         raise Bad(f"expected an angle (a number, optionally followed by deg or rad), got {text!r}") from None
     if not math.isfinite(v):
         raise Bad(f"expected a finite angle, got {text!r}")
-    return math.radians(v) if unit == "deg" else v
+    if (suffix or unit) == "deg":
+        return math.radians(v)
+    if suffix is None and abs(v) > limit:
+        warn_after_parsing(f"{what} {text} is read as {v:g} rad, which looks like degrees: write {text}deg for degrees")
+    return v
 
 
-def angle(unit: str = "rad") -> Callable[[str], float]:
-    """An angle, returned in radians; ``unit`` applies where the text has no suffix."""
-    return lambda text: parse_angle(text, unit)
+def angle(limit: float = 2 * math.pi, what: str = "angle") -> Callable[[str], float]:
+    """An angle (rad unless suffixed ``deg``), returned in radians; see :func:`parse_angle`."""
+    return lambda text: parse_angle(text, ANGLE_UNIT, limit, what)
 
 
-def component_value(unit: str, angles: Collection[str] = ("q1", "q2")) -> Callable[[str, str], float]:
+def component_value(limit: float, angles: Collection[str] = ("q1", "q2")) -> Callable[[str, str], float]:
     """value(name, text) for NAME=VALUE and range types: the components named in ``angles`` are
-    angles (``unit`` unless suffixed, returned in radians), the others finite numbers."""
-    return lambda name, text: parse_angle(text, unit) if name in angles else finite_float(text)
+    angles (rad unless suffixed ``deg``, a bare value above ``limit`` warned of), the others
+    finite numbers."""
+    return lambda name, text: parse_angle(text, ANGLE_UNIT, limit, name) if name in angles else finite_float(text)
 
 
 def names_list(choices: Collection[str], what: str) -> Callable[[str], tuple[str, ...]]:

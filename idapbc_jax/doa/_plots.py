@@ -104,8 +104,12 @@ def plot_doa_scatter(
     md_interval: tuple[float, float] | None = None,
     title: str = "",
     fig: Figure | None = None,
+    lyap_grid: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> Figure:
-    """Random or 1-D starts projected on two components: converged/failed and settling time."""
+    """Random starts projected on two components: converged/failed and settling time [s].
+
+    ``lyap_grid`` = (xf, yf, mask) draws the boundary of L_V(c*) in the (x, y) plane through the
+    other components' values (see :func:`plot_doa_slice`)."""
     xp, yp = axis_values(names[0], x), axis_values(names[1], y)
     fig, axes = _two_panels(fig)
     axes[0].scatter(xp[~converged], yp[~converged], s=6, c="#d9534f", label="failed")
@@ -115,7 +119,11 @@ def plot_doa_scatter(
     fig.colorbar(sc, ax=axes[1], label="settling time [s]")
     axes[1].set_title("settling time of the converged starts")
     for ax in axes:
-        _overlay(ax, names, None, None, None, md_interval)
+        if lyap_grid is not None:
+            xf, yf, mask = lyap_grid
+            _overlay(ax, names, axis_values(names[0], xf), axis_values(names[1], yf), mask, md_interval)
+        else:
+            _overlay(ax, names, None, None, None, md_interval)
         ax.set_xlabel(AXIS_LABELS[names[0]])
     axes[0].set_ylabel(AXIS_LABELS[names[1]])
     if title:

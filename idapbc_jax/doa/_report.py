@@ -15,6 +15,7 @@ the summary and the arrays each figure needs) and returns a :class:`DoaStudy`;
 from __future__ import annotations
 
 import itertools
+import json
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -27,7 +28,8 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from idapbc_jax import Experiment, LyapunovEstimate, System, lyapunov_estimate, starts_in_lyapunov_estimate
-from idapbc_jax.io import save_figure, write_json
+from idapbc_jax.io import json_ready, save_figure, write_json
+from idapbc_jax.plots import summary_page
 
 from ._plots import plot_doa_line, plot_doa_scatter, plot_doa_slice
 from ._starts import START_NAMES, GridStarts, RandomStarts
@@ -81,6 +83,16 @@ class DoaSlice(NamedTuple):
     lyapunov: tuple[np.ndarray, np.ndarray, np.ndarray]
 
 
+def _lyapunov_plane(
+    system, experiment, estimate, a: str, b: str, xlim: tuple[float, float], ylim: tuple[float, float], through
+):
+    """(xf, yf, mask): which points of the (a, b) plane through ``through`` lie in L_V(c*)."""
+    n = LYAPUNOV_GRID
+    fine = GridStarts({a: (xlim[0], xlim[1], n), b: (ylim[0], ylim[1], n)}, fixed=through)
+    mask = starts_in_lyapunov_estimate(system, experiment, estimate, fine.points(experiment)).reshape(n, n)
+    return np.linspace(xlim[0], xlim[1], n), np.linspace(ylim[0], ylim[1], n), np.asarray(mask)
+
+
 def _grid_slice(
     starts: GridStarts, system: System, experiment: Experiment, estimate, result: DoaResult, a: str, b: str
 ) -> DoaSlice:
@@ -88,19 +100,26 @@ def _grid_slice(
     middle = {k: len(v) // 2 for k, v in axes.items() if k not in (a, b)}
     index = tuple(middle.get(k, slice(None)) for k in axes)  # combinations keep the order: a before b
     x, y = axes[a], axes[b]
-    fixed = {k: float(v) for k, v in zip(START_NAMES, result.starts[0]) if k not in starts.varied}
-    fixed.update({k: float(axes[k][i]) for k, i in middle.items()})
-    n = LYAPUNOV_GRID
-    fine = GridStarts({a: (x[0], x[-1], n), b: (y[0], y[-1], n)}, fixed=fixed)
-    mask = starts_in_lyapunov_estimate(system, experiment, estimate, fine.points(experiment)).reshape(n, n)
+    through = {k: float(v) for k, v in zip(START_NAMES, result.starts[0]) if k not in starts.varied}
+    through.update({k: float(axes[k][i]) for k, i in middle.items()})
     return DoaSlice(
         names=(a, b),
         x=x,
         y=y,
         converged=result.converged.reshape(starts.shape)[index],
         settling_time=result.settling_time.reshape(starts.shape)[index],
-        lyapunov=(np.linspace(x[0], x[-1], n), np.linspace(y[0], y[-1], n), np.asarray(mask)),
+        lyapunov=_lyapunov_plane(system, experiment, estimate, a, b, (x[0], x[-1]), (y[0], y[-1]), through),
     )
+
+
+def _scatter_plane(starts: RandomStarts, system, experiment, estimate, result: DoaResult, a: str, b: str):
+    """L_V(c*) in the (a, b) plane of a random sweep, the other components at the box's middle."""
+    col = {k: START_NAMES.index(k) for k in START_NAMES}
+    pts = result.starts
+    through = {k: float(np.median(pts[:, col[k]])) for k in START_NAMES if k not in (a, b)}
+    xlim = (float(pts[:, col[a]].min()), float(pts[:, col[a]].max()))
+    ylim = (float(pts[:, col[b]].min()), float(pts[:, col[b]].max()))
+    return _lyapunov_plane(system, experiment, estimate, a, b, xlim, ylim, through)
 
 
 @dataclass
@@ -113,6 +132,7 @@ class DoaStudy:
     in_lyapunov: np.ndarray
     summary: dict
     slices: list[DoaSlice] = field(default_factory=list)
+    planes: dict[tuple[str, str], tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=dict)
 
     @property
     def title(self) -> str:
@@ -141,7 +161,14 @@ class DoaStudy:
             }
         return {
             f"doa_{a}_{b}": plot_doa_scatter(
-                (a, b), res.starts[:, col[a]], res.starts[:, col[b]], res.converged, res.settling_time, md, self.title
+                (a, b),
+                res.starts[:, col[a]],
+                res.starts[:, col[b]],
+                res.converged,
+                res.settling_time,
+                md,
+                self.title,
+                lyap_grid=self.planes.get((a, b)),
             )
             for a, b in itertools.combinations(varied, 2)
         }
@@ -187,14 +214,32 @@ def domain_of_attraction(
             _grid_slice(starts, system, experiment, estimate, result, a, b)
             for a, b in itertools.combinations(starts.varied, 2)
         ]
+    if isinstance(starts, RandomStarts):
+        study.planes = {
+            (a, b): _scatter_plane(starts, system, experiment, estimate, result, a, b)
+            for a, b in itertools.combinations(starts.varied, 2)
+        }
     return study
 
 
-def write_study(study: DoaStudy, out: str | Path) -> list[Path]:
-    """Write result.npz, summary.json and the PNGs into ``out``; returns the paths written."""
+UNITS = {
+    "starts": "q1, q2 [rad], dq1, dq2 [rad/s], z [rad]",
+    "settling_time": "s",
+    "final_error": "q1 - qd1, wrap(q2 - pi) [rad], dq1, dq2 [rad/s]",
+}
+"""The units of the arrays in result.npz."""
+
+
+def write_study(study: DoaStudy, out: str | Path, metadata: dict | None = None) -> list[Path]:
+    """Write result.npz, summary.json and the PNGs into ``out``; returns the paths written.
+
+    ``metadata`` (the configuration and provenance of the run, say) goes into summary.json and, as
+    JSON text with the units, into result.npz's ``metadata``.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     res = study.result
+    summary = {**study.summary, "units": UNITS, **(metadata or {})}
     np.savez_compressed(
         out / "result.npz",
         starts=res.starts,
@@ -204,8 +249,22 @@ def write_study(study: DoaStudy, out: str | Path) -> list[Path]:
         finite=res.finite,
         final_error=res.final_error,
         in_lyapunov=study.in_lyapunov,
+        metadata=np.array(json.dumps(json_ready({"units": UNITS, **(metadata or {})}))),
     )
-    write_json(out / "summary.json", study.summary)
+    write_json(out / "summary.json", summary)
     paths = [out / "result.npz", out / "summary.json"]
-    paths += [save_figure(fig, out / f"{name}.png") for name, fig in study.figures().items()]
+    figures = study.figures()
+    paths += [save_figure(fig, out / f"{name}.png") for name, fig in figures.items()]
+    s = study.summary
+    lo, hi = s["lyapunov_q2_interval_deg"]
+    lines = [
+        f"converged {s['converged']}/{s['starts']} ({100 * s['fraction_converged']:.1f} %), "
+        f"{s['failed_non_finite']} non-finite; {s['starts_per_second']:.1f} starts/s on {s['devices']} device(s)",
+        f"Lyapunov estimate: c* = {s['lyapunov_level']:.6g} J ({s['lyapunov_limited_by']}), q2 in ({lo:.2f}, {hi:.2f}) deg",
+        f"inside it: {s['converged_in_lyapunov_estimate']}/{s['starts_in_lyapunov_estimate']} converged; "
+        f"{s['converged_outside_lyapunov_estimate']} converged outside",
+        f"settling time: median {s['settling_time_median_s']} s, max {s['settling_time_max_s']} s",
+    ]
+    page = summary_page(f"idapbc doa: {study.title}", lines, list(figures.values()), columns=1)
+    paths.append(save_figure(page, out / "summary.png"))
     return paths
