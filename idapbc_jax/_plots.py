@@ -9,20 +9,38 @@ passed.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
-from matplotlib.axes import Axes
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 
-__all__ = ["new_axes", "plot_trajectory", "plot_joint", "plot_reproduction", "REPRODUCTION_FIGURES", "summary_page"]
+if TYPE_CHECKING:  # matplotlib is imported when a figure is drawn, not with the library
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
+
+__all__ = [
+    "new_figure",
+    "new_axes",
+    "plot_trajectory",
+    "plot_joint",
+    "plot_reproduction",
+    "REPRODUCTION_FIGURES",
+    "summary_page",
+]
+
+
+def new_figure(**kwargs) -> Figure:
+    """A ``matplotlib.figure.Figure(**kwargs)``, matplotlib imported on first use (not with the library)."""
+    from matplotlib.figure import Figure
+
+    return Figure(**kwargs)
 
 
 def new_axes(ax: Axes | None, figsize: tuple[float, float]) -> tuple[Figure, Axes]:
     """``(ax.figure, ax)`` when an axes is given, else a new one-axes figure of ``figsize`` [in]."""
     if ax is not None:
         return ax.figure, ax  # type: ignore[return-value]
-    fig = Figure(figsize=figsize, layout="tight")
+    fig = new_figure(figsize=figsize, layout="tight")
     return fig, fig.add_subplot()
 
 
@@ -34,7 +52,7 @@ def plot_trajectory(
     ``table``: the columns of :data:`idapbc_jax.TABLE_COLUMNS`; ``qd1`` [rad] drawn as the
     reference; ``fig``: an empty figure to draw into.
     """
-    fig = Figure(figsize=(8, 9), layout="tight") if fig is None else fig
+    fig = new_figure(figsize=(8, 9), layout="tight") if fig is None else fig
     ax = fig.subplots(4, 1, sharex=True)
     t = table["t"]
     ax[0].plot(t, np.degrees(table["q1"]), label="q1")
@@ -100,7 +118,7 @@ def plot_reproduction(result: dict, qd1: float) -> dict[str, Figure]:
         name: plot_joint(result[case]["t"], result[case][col], f"{col} [deg]", title, refs[col])
         for name, case, col, title in REPRODUCTION_FIGURES
     }
-    fig = Figure(figsize=(10, 8), layout="tight")
+    fig = new_figure(figsize=(10, 8), layout="tight")
     ax = fig.subplots(3, 1, sharex=True)
     styles = {"uncompensated": {"color": "tab:red", "lw": 0.9}, "compensated": {"color": "tab:blue", "lw": 1.1}}
     for case in ("uncompensated", "compensated"):
@@ -124,13 +142,15 @@ def plot_reproduction(result: dict, qd1: float) -> dict[str, Figure]:
 def summary_page(title: str, lines: list[str], figures: list[Figure], columns: int = 2) -> Figure:
     """One page: ``title``, the key numbers (``lines`` of text) and ``figures`` drawn as images."""
     rows = 1 + -(-len(figures) // columns)
-    page = Figure(figsize=(6.5 * columns, 1.2 + 4.2 * (rows - 1) + 0.22 * len(lines)), layout="constrained")
+    page = new_figure(figsize=(6.5 * columns, 1.2 + 4.2 * (rows - 1) + 0.22 * len(lines)), layout="constrained")
     grid = page.add_gridspec(rows, columns, height_ratios=[0.3 + 0.17 * len(lines)] + [4] * (rows - 1))
     text = page.add_subplot(grid[0, :])
     text.axis("off")
     text.set_title(title, loc="left", fontsize=13, fontweight="bold")
     text.text(0, 1, "\n".join(lines), va="top", ha="left", family="monospace", fontsize=9, transform=text.transAxes)
     for k, fig in enumerate(figures):
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+
         canvas = FigureCanvasAgg(fig)  # this figure's own canvas: no global backend is touched
         canvas.draw()
         image = np.asarray(canvas.buffer_rgba())

@@ -2,6 +2,7 @@
 
 from ._plots import REPRODUCTION_FIGURES as REPRODUCTION_FIGURES
 from ._plots import new_axes as new_axes
+from ._plots import new_figure as new_figure
 from ._plots import plot_joint as plot_joint
 from ._plots import plot_reproduction as plot_reproduction
 from ._plots import plot_trajectory as plot_trajectory

@@ -7,14 +7,18 @@ result.json and the PNGs.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-from matplotlib.figure import Figure
 
 from idapbc_jax.io import save_figure, write_json
-from idapbc_jax.plots import summary_page
+from idapbc_jax.plots import new_figure, summary_page
 
 from ._fit import FitResult, FitSettings
+
+if TYPE_CHECKING:  # matplotlib is imported when a figure is drawn, not with the library
+    from matplotlib.figure import Figure
+
 
 __all__ = ["result_dict", "plot_fit", "write_report", "FIGURES"]
 
@@ -65,7 +69,7 @@ def plot_fit(res: FitResult) -> dict[str, Figure]:
     qm = res.q_meas.reshape(-1, nj)
     qs = res.q_sim.reshape(-1, nj)
     figs = {}
-    fig = Figure(figsize=(10, 3 + 2 * nj), layout="tight")
+    fig = new_figure(figsize=(10, 3 + 2 * nj), layout="tight")
     ax = fig.subplots(nj, 1, sharex=True, squeeze=False)
     for j in range(nj):
         ax[j, 0].plot(t, qm[:, j], lw=0.8, label="measured")
@@ -75,7 +79,7 @@ def plot_fit(res: FitResult) -> dict[str, Figure]:
     ax[0, 0].legend()
     ax[-1, 0].set_xlabel("t [s]")
     figs["positions"] = fig
-    fig = Figure(figsize=(10, 2 + 2 * nj), layout="tight")
+    fig = new_figure(figsize=(10, 2 + 2 * nj), layout="tight")
     ax = fig.subplots(nj, 1, sharex=True, squeeze=False)
     for j in range(nj):
         _window_marks(ax[j, 0], res.t[:, 0] - np.diff(res.t[0, :2]))
@@ -85,7 +89,7 @@ def plot_fit(res: FitResult) -> dict[str, Figure]:
     ax[0, 0].legend(loc="upper right", fontsize=8)
     ax[-1, 0].set_xlabel("t [s]")
     figs["residuals"] = fig
-    fig = Figure(figsize=(6, 4.5), layout="tight")
+    fig = new_figure(figsize=(6, 4.5), layout="tight")
     ax1 = fig.add_subplot()
     ax1.plot(res.v_sim.ravel(), res.friction.ravel(), ".", ms=1, alpha=0.5, label="along the fitted windows")
     ax1.set_xlabel("velocity [rad/s or m/s]")
@@ -94,7 +98,7 @@ def plot_fit(res: FitResult) -> dict[str, Figure]:
     ax1.set_title("Dahl friction along the fit (hysteresis at reversals)")
     ax1.grid(alpha=0.3)
     figs["friction_hysteresis"] = fig
-    fig = Figure(figsize=(6, 3.5), layout="tight")
+    fig = new_figure(figsize=(6, 3.5), layout="tight")
     ax1 = fig.add_subplot()
     ax1.semilogy(res.history, label="L-BFGS, then Levenberg-Marquardt")
     ax1.set_xlabel("iteration")

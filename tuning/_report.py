@@ -9,13 +9,17 @@ from __future__ import annotations
 import csv
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-from matplotlib.axes import Axes
-from matplotlib.figure import Figure
 
 from idapbc_jax import GAIN_NAMES
-from idapbc_jax.plots import new_axes
+from idapbc_jax.plots import new_axes, new_figure
+
+if TYPE_CHECKING:  # matplotlib is imported when a figure is drawn, not with the library
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
 
 __all__ = ["write_history_csv", "plot_cost_history", "plot_responses", "plot_cost_distribution"]
 
@@ -32,7 +36,7 @@ def write_history_csv(path: Path, history: list[dict]) -> None:
 
 def plot_cost_history(history: list[dict], fig: Figure | None = None) -> Figure:
     """The training cost and every gain relative to its initial value, per iteration."""
-    fig = Figure(figsize=(11, 3.8), layout="tight") if fig is None else fig
+    fig = new_figure(figsize=(11, 3.8), layout="tight") if fig is None else fig
     ax = fig.subplots(1, 2)
     it = [h["iteration"] for h in history]
     ax[0].plot(it, [h["cost"] for h in history], "o-")
@@ -55,7 +59,7 @@ def plot_responses(t: np.ndarray, runs: dict[str, np.ndarray], qd1: float, fig: 
 
     runs: label -> states (B, N, 6).
     """
-    fig = Figure(figsize=(9, 6), layout="tight") if fig is None else fig
+    fig = new_figure(figsize=(9, 6), layout="tight") if fig is None else fig
     ax = fig.subplots(2, 1, sharex=True)
     colors = {"Table I gains": "tab:blue", "initial gains": "tab:blue", "tuned gains": "tab:orange"}
     for label, x in runs.items():

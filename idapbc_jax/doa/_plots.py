@@ -6,13 +6,16 @@ empty figure) or ``ax=`` to draw into your own."""
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
-import matplotlib.colors
 import numpy as np
-from matplotlib.axes import Axes
-from matplotlib.figure import Figure
 
-from idapbc_jax.plots import new_axes
+from idapbc_jax.plots import new_axes, new_figure
+
+if TYPE_CHECKING:  # matplotlib is imported when a figure is drawn, not with the library
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
 
 __all__ = ["AXIS_LABELS", "axis_values", "plot_doa_slice", "plot_doa_scatter", "plot_doa_line"]
 
@@ -25,7 +28,7 @@ def axis_values(name: str, values: np.ndarray) -> np.ndarray:
 
 
 def _two_panels(fig: Figure | None) -> tuple[Figure, np.ndarray]:
-    fig = Figure(figsize=(12, 4.8), layout="tight") if fig is None else fig
+    fig = new_figure(figsize=(12, 4.8), layout="tight") if fig is None else fig
     return fig, fig.subplots(1, 2, sharey=True)
 
 
@@ -71,7 +74,9 @@ def plot_doa_slice(
     xp, yp = axis_values(names[0], x), axis_values(names[1], y)
     fig, axes = _two_panels(fig)
     frac = float(np.mean(converged))
-    cmap = matplotlib.colors.ListedColormap(["#d9534f", "#5cb85c"])
+    from matplotlib.colors import ListedColormap
+
+    cmap = ListedColormap(["#d9534f", "#5cb85c"])
     im = axes[0].pcolormesh(xp, yp, converged.T.astype(float), cmap=cmap, vmin=0, vmax=1, shading="nearest")
     cb = fig.colorbar(im, ax=axes[0], ticks=[0.25, 0.75])
     cb.ax.set_yticklabels(["failed", "converged"])

@@ -20,12 +20,11 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from matplotlib.figure import Figure
 
 from idapbc_jax import Experiment, LyapunovEstimate, System, lyapunov_estimate, starts_in_lyapunov_estimate
 from idapbc_jax.io import json_ready, save_figure, write_json
@@ -34,6 +33,10 @@ from idapbc_jax.plots import summary_page
 from ._plots import plot_doa_line, plot_doa_scatter, plot_doa_slice
 from ._starts import START_NAMES, GridStarts, RandomStarts
 from ._sweep import DoaResult, Tolerance, sweep
+
+if TYPE_CHECKING:  # matplotlib is imported when a figure is drawn, not with the library
+    from matplotlib.figure import Figure
+
 
 __all__ = ["DoaSlice", "DoaStudy", "domain_of_attraction", "doa_summary", "write_study"]
 
