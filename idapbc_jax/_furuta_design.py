@@ -35,6 +35,8 @@ __all__ = [
     "epsilon",
     "k3_lower_bound",
     "k3_bound_at",
+    "k3_bound_on",
+    "K3_BOUND_POINTS",
     "admissibility",
     "Admissibility",
     "md_positive_on",
@@ -229,9 +231,27 @@ def k3_bound_at(rig: Rig, gains: Gains, theta: ArrayLike) -> Array:
     return r.r3**2 * c2 / ((gains.k1 * gains.k2 * rig.a3 + rig.a2 * jnp.sin(theta) ** 2) * (-r.r1 + r.r2 * c2))
 
 
+K3_BOUND_POINTS = 513
+"""Points of the grid on [0, θ] over which :func:`k3_bound_on` takes the largest bound."""
+
+
+def k3_bound_on(rig: Rig, gains: Gains, theta: ArrayLike) -> Array:
+    """The smallest k3 that keeps Md ≻ 0 on all of |q2 − π| ≤ θ: the largest :func:`k3_bound_at`
+    over [0, θ] (on a grid of :data:`K3_BOUND_POINTS`, endpoints included; differentiable).
+
+    The printed (A3) evaluates the bound at the edge θ only. That suffices where the bound grows
+    towards the edge, as for Table I, but not in general: for small k1 k2 it is largest at the
+    upright position (for k1 = 0.255, k2 = 0.196, 0.294 at θ = 0 against 0.084 at the edge), and a
+    k3 between the two leaves Md indefinite near upright (docs/errata.md).
+    """
+    s = jnp.linspace(0.0, 1.0, K3_BOUND_POINTS)
+    return jnp.max(jax.vmap(lambda f: k3_bound_at(rig, gains, f * theta))(s))
+
+
 def k3_lower_bound(rig: Rig, gains: Gains, delta: ArrayLike) -> Array:
-    """(A3): k3 must exceed r3² cos²(ε−δ)/([k1k2a3 + a2 sin²(ε−δ)][−r1 + r2 cos²(ε−δ)]), 0 < δ < ε."""
-    return k3_bound_at(rig, gains, epsilon(rig, gains) - delta)
+    """(A3), made sufficient: k3 must exceed the largest r3² cos²θ/([k1k2a3 + a2 sin²θ][−r1 + r2 cos²θ])
+    over 0 ≤ θ ≤ ε − δ, 0 < δ < ε (the paper takes θ = ε − δ only; see :func:`k3_bound_on`)."""
+    return k3_bound_on(rig, gains, epsilon(rig, gains) - delta)
 
 
 class Admissibility(NamedTuple):

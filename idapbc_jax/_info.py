@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from ._furuta_design import admissibility, admissible_q2_halfwidth
+from ._furuta_design import admissibility, admissible_q2_halfwidth, k3_bound_at
 from ._params import Gains, Rig
 
 __all__ = ["design_report", "PRINTED_PAPER"]
@@ -51,6 +51,18 @@ def design_report(rig: Rig, gains: Gains, delta: float = 0.15) -> dict:
             f"the computed epsilon (bound {adm.k3_bound:.4f}), not with 0.45 rad",
         },
     ]
+    if adm.delta_valid:
+        edge = float(k3_bound_at(rig, gains, eps - delta))
+        if edge < adm.k3_bound * (1 - 1e-9):
+            discrepancies.append(
+                {
+                    "what": "(A3), Appendix",
+                    "printed": f"k3 > {edge:.6g} (the bound at the edge q2 = pi -+ (epsilon - delta))",
+                    "used": f"k3 > {adm.k3_bound:.6g} (the largest bound over the interval)",
+                    "why": "for these gains the bound is larger inside the interval than at its edge, so the "
+                    "printed (A3) would leave Md indefinite there (docs/errata.md)",
+                }
+            )
     return {
         "a1": float(rig.a1),
         "a2": float(rig.a2),

@@ -7,6 +7,7 @@ from ._furuta_design import design_constants as design_constants
 from ._furuta_design import desired_inertia_determinant as desired_inertia_determinant
 from ._furuta_design import interconnection_j2 as interconnection_j2
 from ._furuta_design import k3_bound_at as k3_bound_at
+from ._furuta_design import k3_bound_on as k3_bound_on
 from ._furuta_design import md_positive_on as md_positive_on
 from ._furuta_design import md_rows_of_md_minv as md_rows_of_md_minv
 from ._furuta_design import psi as psi

@@ -128,3 +128,51 @@ def test_vd_minimum_at_equilibrium():
     np.testing.assert_allclose(np.asarray(g), 0.0, atol=1e-14)
     h = np.asarray(jax.hessian(lambda q: ij.desired_potential(RIG, GAINS, QD1, q))(q0))
     assert np.linalg.eigvalsh(h).min() > 0
+
+
+def random_admissible_gains(rng):
+    """Gains with k1 != k2 over a decade each, inside (A1) and (A3) for delta = 0.15."""
+    while True:
+        k1, k2 = 10 ** rng.uniform(-1, 0.3, 2)
+        if not k1 * k2 < 0.9 * RIG.a3 / RIG.a2 or abs(k1 / k2 - 1) < 0.2:
+            continue
+        g = Gains(
+            k1=float(k1),
+            k2=float(k2),
+            k3=1.0,
+            kp=float(10 ** rng.uniform(-1.5, 0)),
+            kv=float(10 ** rng.uniform(0, 1.5)),
+        )
+        adm = ij.admissibility(RIG, g, 0.15)
+        if adm.delta_valid:
+            return g.replace(k3=float(adm.k3_bound * 10 ** rng.uniform(0.02, 0.5)))
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_design_holds_for_random_gains_with_k1_not_k2(seed):
+    """Matching equations, closed form = generic law, Md > 0 on the (A3) interval and not beyond ε."""
+    rng = np.random.default_rng(100 + seed)
+    gains = random_admissible_gains(rng)
+    adm = ij.admissibility(RIG, gains, 0.15)
+    assert adm.ok
+    q, p = admissible_states(100, seed=seed, gains=gains)
+    design = ij.furuta_design(RIG, gains, QD1)
+    kin, pot = jax.vmap(lambda qq, pp: ida_design.matching_residuals(design, qq, pp))(q, p)
+    assert np.abs(np.asarray(kin)).max() < 1e-10 and np.abs(np.asarray(pot)).max() < 1e-11
+    generic = jax.vmap(lambda qq, pp: ida_design.ida_pbc_law(design, gains.kv, qq, pp)[0])(q, p)
+    closed = jax.vmap(lambda qq, pp: ij.furuta_ida_pbc(RIG, gains, QD1, qq, pp))(q, p)
+    np.testing.assert_allclose(np.asarray(generic), np.asarray(closed), rtol=1e-9, atol=1e-9)
+    lo, hi = adm.interval
+    assert ida_design.md_positive_on(RIG, gains, lo, hi)
+    eps = float(ij.epsilon(RIG, gains))
+    # d3 of Md changes sign at |q2 - pi| = epsilon: just inside it is positive, just outside it is not
+    d3 = [float(ij.desired_inertia(RIG, gains, jnp.array([0.0, math.pi + s * eps]))[1, 1]) for s in (0.999, 1.001)]
+    assert d3[0] > 0 > d3[1]
+    # the certificate: Hd_total never increases along the continuous loop (no saturation)
+    system = ij.System(gains=gains)
+    exp = ij.Experiment(saturate=False)
+    from idapbc_jax import certificate
+
+    xs = jnp.concatenate([q, p, jnp.zeros((q.shape[0], 2))], axis=1)
+    rate = jax.vmap(lambda x: certificate.hd_total_rate(system, exp, x))(xs)
+    assert float(jnp.max(rate)) <= 1e-12

@@ -4,14 +4,15 @@ Every image of the map satisfies, with a relative margin m (default 2 %):
 
 * (A1) and ε > δ:  P = k1 k2 = (1 − m) P_max σ(θ_P), where P_max is the smaller of a3/a2 (A1)
   and the product at which ε(k1, k2) = δ (ε falls as k1 k2 grows; above it (A3) has no meaning);
-* (A3):  k3 = (1 + m) B(k1, k2, δ) + softplus(θ3), B the right side of (A3);
+* (A3):  k3 = (1 + m) B(k1, k2, δ) + softplus(θ3), B the bound of (A3) made sufficient (the largest
+  right side over the interval, :func:`idapbc_jax.design.k3_bound_on`);
 * kp = exp(θp) > 0, kv = exp(θv) > 0.
 
 With k1 and k2 both free, k1 = exp(θ1) and k2 = P/k1. Any gain can be fixed: a fixed k1 (or k2)
 leaves the other one as P/k1; a fixed k3 is kept and, because then (A3) constrains k1 k2, every
 step is checked and shortened (halved) until it holds (:func:`satisfies`). Instead of δ the user
 may ask for the q2 half-width θ on which Md ≻ 0: then P_max is the product at which ε = θ and B is
-the right side of (A2) at θ.
+the largest right side of (A2) on [0, θ].
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from idapbc_jax import GAIN_NAMES, Gains, Rig, epsilon, k3_lower_bound
-from idapbc_jax.design import k3_bound_at
+from idapbc_jax.design import k3_bound_on
 
 __all__ = ["GainConstraints", "GainMap", "constraint_margins", "satisfies", "k3_bound"]
 
@@ -52,7 +53,7 @@ def k3_bound(rig: Rig, gains: Gains, c: GainConstraints):
     """B: (A3) bound for δ, or (A2) at the requested half-width."""
     if c.halfwidth is None:
         return k3_lower_bound(rig, gains, c.delta)
-    return k3_bound_at(rig, gains, c.halfwidth)
+    return k3_bound_on(rig, gains, c.halfwidth)
 
 
 def constraint_margins(rig: Rig, gains: Gains, c: GainConstraints) -> dict:
