@@ -135,3 +135,17 @@ def test_excite_cli(tmp_path, capsys):
     assert main(["excite", "--duration", "10", "--out", str(out)]) == 0
     data = np.loadtxt(out, delimiter=",", skiprows=1)
     assert data.shape == (4000, 2) and np.abs(data[:, 1]).max() <= 4.0
+
+
+@pytest.mark.parametrize(
+    "n, dt, window", [(400, 2.5e-3, 0.25), (1001, 1e-3, 0.1), (777, 5e-4, 0.05), (123, 2e-3, 0.06)]
+)
+def test_shooting_windows_tile_the_whole_log(n, dt, window):
+    """Windows start at sample 0, follow each other without gaps and leave less than one window."""
+    t = np.arange(n) * dt
+    log = idn.Log.from_arrays(t, np.sin(t), np.cos(t))
+    prob = _Problem(log, idn.JointModel(), ("fc",), idn.JointModel().start_values(log), FitSettings(window=window))
+    assert prob.starts[0] == 0 and np.all(np.diff(prob.starts) == prob.W)
+    last = prob.starts[-1] + prob.W  # the last sample the windows reach
+    assert n - prob.W <= last + 1 <= n
+    np.testing.assert_array_equal(np.asarray(prob.q_meas)[:, -1, 0], log.q[prob.starts + prob.W, 0])
