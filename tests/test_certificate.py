@@ -37,7 +37,7 @@ def test_rate_equals_closed_form():
     closed = jax.vmap(lambda x: certificate.hd_total_rate_closed_form(SYS, EXP, x))(xs)
     scale = np.maximum(np.abs(np.asarray(closed)), 1.0)
     assert (np.abs(np.asarray(auto - closed)) / scale).max() < 1e-9
-    assert np.all(np.asarray(closed) <= 0)
+    assert np.all(np.asarray(auto) <= 1e-12)  # the rate of the implemented loop, by autodiff
 
 
 def test_rate_differs_without_compensation():

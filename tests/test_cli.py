@@ -72,18 +72,42 @@ def test_simulate_continuous_rows_and_certificate(tmp_path, capsys):
 
 
 def test_no_compensation_and_euler_observer(tmp_path, capsys):
-    a, b = tmp_path / "a.csv", tmp_path / "b.csv"
-    assert (
-        run_cli(capsys, "simulate", "--x0", "0,3.0,0,0", "--duration", "0.3", "--no-compensation", "--out", str(a))[0]
-        == 0
-    )
-    rc, _, err = run_cli(
-        capsys, "simulate", "--x0", "0,3.0,0,0", "--duration", "0.3", "--observer", "euler", "--out", str(b)
-    )
-    assert rc == 0
-    ta, tb = read_table_csv(a), read_table_csv(b)
-    assert not np.allclose(ta["u"], tb["u"])
-    assert np.abs(tb["z_hat"]).max() > 1.0 or not np.all(np.isfinite(tb["z_hat"]))  # Euler diverges
+    """Each switch against the same baseline run: one change at a time."""
+    runs = {}
+    for name, extra in (("base", []), ("nocomp", ["--no-compensation"]), ("euler", ["--observer", "euler"])):
+        out = tmp_path / f"{name}.csv"
+        rc, _, err = run_cli(capsys, "simulate", "--x0", "0,3.0,0,0", "--duration", "0.3", *extra, "--out", str(out))
+        assert rc == 0, err
+        runs[name] = read_table_csv(out)
+    base, nocomp, euler = runs["base"], runs["nocomp"], runs["euler"]
+    assert np.abs(base["z_hat"]).max() < 1e-2  # the exact observer stays within the bristle range
+    assert not np.allclose(base["u"], nocomp["u"])  # the compensation acts
+    np.testing.assert_allclose(base["z_hat"], nocomp["z_hat"], atol=1e-3)  # ... and only through u
+    assert np.abs(euler["z_hat"]).max() > 1.0 or not np.all(np.isfinite(euler["z_hat"]))  # Euler diverges
+
+
+def test_simulate_options_change_what_they_should(tmp_path, capsys):
+    def sim(*extra, duration="0.4"):
+        out = tmp_path / "o.csv"
+        rc, _, err = run_cli(capsys, "simulate", "--x0", "0,3.0,0,0", "--duration", duration, *extra, "--out", str(out))
+        assert rc == 0, err
+        return read_table_csv(out)
+
+    base = sim()
+    assert len(sim("--ts", "0.005")["t"]) == 80 and len(base["t"]) == 160
+    assert len(sim("--mode", "continuous", "--output-dt", "0.002")["t"]) == 201
+    coarse = sim("--substeps", "5")
+    assert 0 < np.abs(coarse["q2"] - base["q2"]).max() < 5e-3  # 0.5 ms against 0.1 ms steps (measured 1.7e-3 rad)
+    noisy = [sim("--noise-pendulum", "1e-3", "--seed", s) for s in ("1", "1", "2")]
+    np.testing.assert_array_equal(noisy[0]["u"], noisy[1]["u"])
+    assert not np.allclose(noisy[0]["u"], noisy[2]["u"]) and not np.allclose(noisy[0]["u"], base["u"])
+    filt = sim("--velocity", "filtered")
+    assert not np.allclose(filt["u"], base["u"]) and np.abs(filt["q2"] - base["q2"]).max() < 0.05
+    # continuous time with saturation: a start that needs more than the motor has
+    far = sim("--mode", "continuous", "--x0", "0,2.75,0,2", duration="1.0")
+    assert np.abs(far["u"]).max() == pytest.approx(4.0) and np.all(np.abs(far["u"]) <= 4.0 + 1e-12)
+    free = sim("--mode", "continuous", "--x0", "0,2.75,0,2", "--no-saturation", duration="1.0")
+    assert abs(free["u"][0]) > 4.5  # the loop asks for more than the motor has
 
 
 @pytest.mark.parametrize(

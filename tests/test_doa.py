@@ -208,8 +208,8 @@ _SCRIPT = textwrap.dedent(
     if args.get("coordinator"):
         jax.distributed.initialize(args["coordinator"], args["nproc"], args["pid"])
     exp = ij.Experiment()
-    starts = GridStarts({"q2": (2.6, 3.6, 5), "dq2": (-2.0, 2.0, 3)}).points(exp)
-    res = sweep(ij.System(), exp, starts, 0.6, Tolerance(angle=0.2, velocity=2.0, window=0.1), chunk_size=4)
+    starts = GridStarts({"q2": (2.7, 3.5, 5), "dq2": (-1.5, 1.5, 3)}).points(exp)
+    res = sweep(ij.System(), exp, starts, 1.5, Tolerance(angle=0.15, velocity=1.5, window=0.2), chunk_size=4)
     if jax.process_index() == 0:
         np.savez(args["out"], converged=res.converged, settling_time=res.settling_time, final_error=res.final_error,
                  devices=jax.device_count(), processes=jax.process_count())
@@ -218,8 +218,11 @@ _SCRIPT = textwrap.dedent(
 
 
 def _reference_small_sweep():
-    starts = GridStarts({"q2": (2.6, 3.6, 5), "dq2": (-2.0, 2.0, 3)}).points(EXP)
-    return sweep(SYSTEM, EXP, starts, 0.6, Tolerance(angle=0.2, velocity=2.0, window=0.1), chunk_size=4)
+    """15 starts, a mix: some converge (with settling times up to about 1 s), others fail."""
+    starts = GridStarts({"q2": (2.7, 3.5, 5), "dq2": (-1.5, 1.5, 3)}).points(EXP)
+    ref = sweep(SYSTEM, EXP, starts, 1.5, Tolerance(angle=0.15, velocity=1.5, window=0.2), chunk_size=4)
+    assert 3 <= ref.converged.sum() <= 12 and np.nanmax(ref.settling_time) > 0.3  # the comparison can fail
+    return ref
 
 
 def _run_script(args, env_extra=None):
@@ -417,3 +420,22 @@ def test_cli_angles_are_radians_and_a_bare_degree_value_is_warned_of(tmp_path, c
     np.testing.assert_allclose(res["starts"][:, 1], [170.0, 190.0])  # read as rad, as the warning says
     meta = json.loads(str(res["metadata"]))
     assert meta["units"]["starts"].startswith("q1, q2 [rad]") and meta["config"]["experiment"]["qd1"] == EXP.qd1
+
+
+def test_cli_doa_one_and_three_varied_components_make_their_figures(tmp_path, capsys):
+    from idapbc_jax.cli import main
+
+    common = ["--duration", "1.5", "--window", "0.3"]
+    assert main(["doa", "--grid", "q2=170deg:190deg:5", *common, "--out", str(tmp_path / "one")]) == 0
+    assert (tmp_path / "one" / "doa_q2.png").stat().st_size > 10_000
+    grid = ["q1=-100deg:-80deg:3", "q2=175deg:185deg:3", "dq2=-0.5:0.5:2"]
+    assert main(["doa", "--grid", *grid, *common, "--out", str(tmp_path / "three")]) == 0
+    capsys.readouterr()
+    for pair in ("q1_q2", "q1_dq2", "q2_dq2"):
+        assert (tmp_path / "three" / f"doa_{pair}.png").stat().st_size > 10_000
+    res = np.load(tmp_path / "three" / "result.npz")
+    assert res["starts"].shape == (18, 5)
+    np.testing.assert_allclose(np.degrees(np.unique(res["starts"][:, 0])), [-100, -90, -80])
+    # the two starts at qd1, upright, with a rate of 0.5 rad/s converge
+    mid = np.nonzero(np.all(np.isclose(res["starts"][:, :2], [EXP.qd1, math.pi]), axis=1))[0]
+    assert mid.size == 2 and res["converged"][mid].all()

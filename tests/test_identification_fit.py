@@ -22,6 +22,7 @@ def twin_log(tmp_path, counts_arm, duration, seed=0):
     _, qm = jax.jit(ij.rollout_open_loop)(
         ij.System(friction=TRUTH), exp, jnp.zeros(5), jnp.asarray(u), jax.random.PRNGKey(seed)
     )
+    tmp_path.mkdir(parents=True, exist_ok=True)
     path = tmp_path / f"twin_{counts_arm}.csv"
     idn.save_log_csv(path, t, np.asarray(qm), u)
     return path
@@ -149,3 +150,17 @@ def test_shooting_windows_tile_the_whole_log(n, dt, window):
     last = prob.starts[-1] + prob.W  # the last sample the windows reach
     assert n - prob.W <= last + 1 <= n
     np.testing.assert_array_equal(np.asarray(prob.q_meas)[:, -1, 0], log.q[prob.starts + prob.W, 0])
+
+
+@pytest.mark.slow
+def test_identify_cli_furuta_model_with_validation_on_another_log(tmp_path, capsys):
+    fit_log, val_log = twin_log(tmp_path, 655360, 8.0, seed=0), twin_log(tmp_path / "v", 655360, 8.0, seed=1)
+    argv = ["identify", str(fit_log), "--model", "furuta", "--fit", "fc,fv", "--window", "1", "--max-iter", "8"]
+    assert main([*argv, "--validate", str(val_log), "--out", str(tmp_path / "o")]) == 0, capsys.readouterr().err
+    r = json.loads((tmp_path / "o" / "result.json").read_text())
+    assert r["model"] == "furuta" and r["fixed"]["sigma0"] == pytest.approx(ij.Dahl().sigma0)
+    assert (
+        abs(r["params"]["fc"]["value"] / TRUTH.fc - 1) < 0.03 and abs(r["params"]["fv"]["value"] / TRUTH.fv - 1) < 0.03
+    )
+    v = r["validation"]
+    assert v["source"] == str(val_log) and v["r2"] > 0.999 and v["rms"] < 1e-2  # sigma0 is the paper's, not the truth

@@ -1,6 +1,7 @@
 """Gain tuning: constraints by construction, gradients, and the improvement it must show."""
 
 import json
+import math
 
 import jax
 import jax.numpy as jnp
@@ -108,6 +109,8 @@ def test_tune_cli_small(tmp_path, capsys):
     for split in ("train", "held_out"):
         assert {"initial", "tuned"} <= set(r["cost"][split])
     assert all(v > 0 for v in r["margins"]["tuned"].values() if isinstance(v, float))
+    # trained on the dithered 5-sub-step twin, evaluated on the exact one: this can fail
+    assert r["cost"]["train"]["tuned"] <= r["cost"]["train"]["initial"] * 1.001
     for name in ("history.csv", "cost_history.png", "responses.png", "held_out_costs.png"):
         assert (tmp_path / name).stat().st_size > 100
     assert (tmp_path / "history.csv").read_text().splitlines()[0].startswith("iteration,cost,k1,k2,k3,kp,kv")
@@ -151,3 +154,31 @@ def test_robust_tuning_lowers_held_out_cost_and_survives_friction_errors():
     assert tuned <= 0.7 * base, (base, tuned)
     for scale in (0.8, 1.2):
         assert held_out(res.tuned, scale) < held_out(res.initial, scale), scale
+
+
+def test_worst_draw_aggregate_is_at_least_the_mean():
+    exp = ij.Experiment(substeps=5)
+    starts = starts_in_box(SYS, exp, 3, 4)
+    draws = tn.friction_draws(SYS.friction, (0.3, 0.3, 0.3), 3)
+    mean = float(tn.batch_cost(SYS, exp, starts, 100, frictions=draws, aggregate="mean"))
+    worst = float(tn.batch_cost(SYS, exp, starts, 100, frictions=draws, aggregate="max"))
+    per_draw, _ = tn.rollout_costs(SYS, exp, starts, 100, frictions=draws)
+    means = np.mean(np.asarray(per_draw), axis=1)
+    assert worst == pytest.approx(float(means.max()), rel=1e-12) and mean == pytest.approx(float(means.mean()))
+    assert means.min() < mean < worst
+    with pytest.raises(ValueError, match="aggregate"):
+        tn.batch_cost(SYS, exp, starts, 100, frictions=draws, aggregate="median")
+
+
+@pytest.mark.slow
+def test_tune_cli_robust_worst_case_continuous_with_halfwidth(tmp_path, capsys):
+    """The options no other test runs: --robust --aggregate max, --mode continuous, --halfwidth."""
+    argv = ["tune", "--steps", "2", "--ics", "2", "--test-ics", "2", "--horizon", "1.0", "--robust", "--draws", "3"]
+    argv += ["--aggregate", "max", "--mode", "continuous", "--halfwidth", "25deg", "--out", str(tmp_path)]
+    assert main(argv) == 0, capsys.readouterr().err
+    r = json.loads((tmp_path / "result.json").read_text())
+    assert r["settings"]["aggregate"] == "max" and r["settings"]["mode"] == "continuous"
+    assert r["settings"]["halfwidth"] == pytest.approx(math.radians(25))
+    tuned = ij.Gains(**r["gains"]["tuned"])
+    assert ij.admissible_q2_halfwidth(RIG, tuned) >= math.radians(25)  # Md > 0 on the asked half-width
+    assert set(r["cost"]["held_out_friction"]) == {"nominal", "-20%", "+20%"}

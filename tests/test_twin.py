@@ -1,6 +1,9 @@
 """The sampled-data twin: encoders, velocity estimate, ZOH, saturation, observer."""
 
 import math
+import os
+import subprocess
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -145,3 +148,43 @@ def test_model_friction_mismatch_changes_compensation_only():
     c = run(Experiment(compensation=False), n=50)
     d = run(Experiment(compensation=False), n=50, system=wrong)
     np.testing.assert_allclose(np.asarray(c.u), np.asarray(d.u), rtol=0, atol=0)
+
+
+def test_quantize_gradient_is_straight_through_and_dither_is_one_count():
+    step = 2 * np.pi / 4096
+    g = jax.vmap(jax.grad(lambda a: twin.quantize(a, 4096)))(jnp.linspace(-1.0, 1.0, 7))
+    np.testing.assert_array_equal(np.asarray(g), 1.0)  # the identity, not rounding's zero
+    exp = Experiment(quantization="dither", counts_arm=None, counts_pendulum=4096)
+    measure = twin.encoder_model(exp, jax.random.PRNGKey(0), 20000, jnp.float64)
+    q = jnp.array([0.3, 3.0])
+    reads = np.asarray(jax.vmap(lambda k: measure(q, k))(jnp.arange(20000)))
+    np.testing.assert_array_equal(reads[:, 0], 0.3)  # an ideal arm encoder: no dither
+    err = reads[:, 1] - 3.0
+    assert np.abs(err).max() <= 0.5 * step + 1e-15  # uniform over one count ...
+    assert abs(np.std(err) / (step / np.sqrt(12)) - 1) < 0.03  # ... with its standard deviation
+    with pytest.raises(ValueError, match="needs a PRNG key"):
+        twin.encoder_model(exp, None, 10, jnp.float64)
+
+
+def test_float32_with_x64_off_is_the_users_default_and_stays_close(tmp_path):
+    """Without jax_enable_x64 (the user's default) and with IDAPBC_FLOAT32 on the command line."""
+    code = (
+        "import math, numpy as np, idapbc_jax as ij\n"
+        "t = ij.simulate(ij.System(), ij.Experiment(), [0.0, math.pi - 0.1, 0, 0], 2.0)\n"
+        "assert t['q2'].dtype == np.float32, t['q2'].dtype\n"
+        "np.save(r'%s', np.stack([t['q1'], t['q2'], t['u']]))\n" % (tmp_path / "f32.npy")
+    )
+    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_")}
+    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    f32 = np.load(tmp_path / "f32.npy")
+    ref = ij.simulate(SYS, Experiment(), [0.0, math.pi - 0.1, 0, 0], 2.0)
+    assert np.abs(f32[1] - ref["q2"]).max() < 1e-2  # measured 3.7e-3 rad: float32 rounding through the encoders
+    out = tmp_path / "cli.csv"
+    env["IDAPBC_FLOAT32"] = "1"
+    cmd = [sys.executable, "-m", "idapbc_jax", "simulate", "--x0", "0,3.0416,0,0", "--duration", "2", "--out", str(out)]
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    cli = np.loadtxt(out, delimiter=",", skiprows=1)
+    ref = ij.simulate(SYS, Experiment(), [0.0, 3.0416, 0, 0], 2.0)
+    assert np.abs(cli[:, 2] - ref["q2"]).max() < 1e-2 and np.abs(cli[:, 2] - ref["q2"]).max() > 0

@@ -78,6 +78,12 @@ def _args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robust", action="store_true", help="average the cost over plant friction draws")
     p.add_argument("--spread", type=positive_float, default=0.2, help="relative friction spread of --robust")
     p.add_argument("--draws", type=positive_int, default=3, help="friction draws of --robust (default 3)")
+    p.add_argument(
+        "--aggregate",
+        choices=("mean", "max"),
+        default="mean",
+        help="--robust: the mean over the friction draws, or the worst draw (default mean)",
+    )
     p.add_argument("--horizon", type=positive_float, default=5.0, help="rollout length [s] (default 5)")
     p.add_argument("--lr", type=positive_float, default=0.05, help="Adam learning rate (default 0.05)")
     p.add_argument("--mode", choices=MODES, default="sampled")
@@ -133,6 +139,7 @@ def _run(args: argparse.Namespace) -> int:
         weights=weights,
         robust_spread=(args.spread,) * 3 if args.robust else None,
         robust_draws=args.draws,
+        robust_aggregate=args.aggregate,
         seed=args.seed,
     )
     q2_lo, q2_hi = box.get("q2", (0.0, 0.0))
@@ -194,6 +201,7 @@ def _run(args: argparse.Namespace) -> int:
         "box_relative_to_equilibrium": True,
         "robust": args.robust,
         "spread": args.spread,
+        "aggregate": args.aggregate,
         "horizon_s": args.horizon,
         "mode": args.mode,
         "fixed": list(fixed),
