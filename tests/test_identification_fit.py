@@ -164,3 +164,33 @@ def test_identify_cli_furuta_model_with_validation_on_another_log(tmp_path, caps
     )
     v = r["validation"]
     assert v["source"] == str(val_log) and v["r2"] > 0.999 and v["rms"] < 1e-2  # sigma0 is the paper's, not the truth
+
+
+@pytest.mark.slow
+def test_emps_fit_from_perturbed_starts_beats_its_start_and_validates_on_held_out_data(shared_dir):
+    """Started 30 % away from the benchmark's reference (not from the IDIM-LS guess, which already
+    lies within 1 %), the fit must move: its loss falls more than 20-fold, it lands within 10 %
+    of the reference, and it predicts the held-out DATA_EMPS_PULSES run."""
+    log = idn.load_log(shared_dir / "data" / "emps" / "DATA_EMPS.mat")
+    ref = {"inertia": 95.1089, "fc": 20.3935, "fv": 203.5034, "offset": -3.1648}
+    start = {
+        "inertia": ref["inertia"] * 1.3,
+        "fc": ref["fc"] * 0.7,
+        "fv": ref["fv"] * 1.3,
+        "offset": 0.0,
+        "sigma0": 1e5,
+    }
+    settings = FitSettings(window=1.0, substeps=1, max_iter=30)
+    start_loss = float(
+        _Problem(log, idn.JointModel(), tuple(start), start, settings).loss(
+            _Problem(log, idn.JointModel(), tuple(start), start, settings).theta0()
+        )
+    )
+    r = idn.fit(log, idn.JointModel(), tuple(start), start, settings, progress=lambda m: None)
+    assert r.loss < 0.05 * start_loss, (r.loss, start_loss)  # measured: 78 times lower
+    for k in ("inertia", "fc", "fv"):
+        assert abs(r.values[k] / ref[k] - 1) < 0.10, (k, r.values[k])
+    assert abs(r.values["offset"] - ref["offset"]) < 1.0
+    held_out = idn.load_log(shared_dir / "data" / "emps" / "DATA_EMPS_PULSES.mat")
+    v = idn.evaluate_free_run(r, held_out, settings)
+    assert v["r2"] > 0.99, v
