@@ -135,7 +135,9 @@ def test_tune_cli_bad_input(argv, words, capsys, tmp_path, monkeypatch):
 @pytest.mark.slow
 def test_robust_tuning_lowers_held_out_cost_and_survives_friction_errors():
     """From the paper's gains: >= 30 % lower cost on held-out starts in the sampled twin, and still
-    lower than the paper's gains on twins whose plant friction is off by -20 % and +20 %."""
+    lower than the paper's gains on plant frictions it was not trained on: each parameter off on its
+    own, and all three off in directions of their own, none of them a training draw (which are the
+    nominal and all three scaled together by 0.8 and 1.2)."""
     exp = ij.Experiment()
     train = starts_in_box(SYS, exp, 8, 0)
     test = starts_in_box(SYS, exp, 16, 1)
@@ -146,13 +148,13 @@ def test_robust_tuning_lowers_held_out_cost_and_survives_friction_errors():
         assert tn.satisfies(RIG, ij.Gains(**{k: h[k] for k in ij.GAIN_NAMES}), settings.constraints)
 
     def held_out(g, scale):
-        fr = ij.Dahl(sigma0=2764.0 * scale, fc=0.745 * scale, fv=0.144 * scale)
+        fr = ij.Dahl(sigma0=2764.0 * scale[0], fc=0.745 * scale[1], fv=0.144 * scale[2])
         s = ij.System(friction=fr, gains=g, model_friction=ij.Dahl())
         return tn.cost_report(s, exp, test, n)["mean_cost"]
 
-    base, tuned = held_out(res.initial, 1.0), held_out(res.tuned, 1.0)
+    base, tuned = held_out(res.initial, (1, 1, 1)), held_out(res.tuned, (1, 1, 1))
     assert tuned <= 0.7 * base, (base, tuned)
-    for scale in (0.8, 1.2):
+    for scale in ((0.7, 1, 1), (1, 1.15, 1), (1, 1, 0.75), (1.1, 0.85, 1.25)):
         assert held_out(res.tuned, scale) < held_out(res.initial, scale), scale
 
 

@@ -66,7 +66,11 @@ print("Md > 0 on q2 [deg]:", np.round(rep['md_positive_q2_interval_deg'], 2))"""
 for case in ("uncompensated", "compensated"):
     s = result["summary"][case]
     print(f"{case:>14}: q1 mean error {s['q1_mean_error_deg']:+.3f} deg, q1 p-p {s['q1_peak_to_peak_deg']:.3f} deg, "
-          f"q2 p-p {s['q2_peak_to_peak_deg']:.3f} deg (last 5 s), max|u| {s['u_max']:.2f} N m")""",
+          f"q2 p-p {s['q2_peak_to_peak_deg']:.3f} deg (last 5 s), max|u| {s['u_max']:.2f} N m")
+unc, comp = result["summary"]["uncompensated"], result["summary"]["compensated"]
+# the headline, checked whenever the notebook runs: the compensation removes the limit cycle
+assert unc["q1_peak_to_peak_deg"] > 5 * comp["q1_peak_to_peak_deg"], (unc, comp)
+assert comp["u_max"] <= 4.0 + 1e-9 and comp["finite"]""",
     ),
     (
         "code",
@@ -98,6 +102,7 @@ Along the continuous closed loop (no saturation), Hd_total = Hd + ½σ0 z̃² ne
         """sysm, exp = ij.System(), ij.Experiment(saturate=False)
 cont = ij.simulate(sysm, exp, ij.PAPER_START, 5.0, mode="continuous")
 print("max increase of Hd_total between outputs:", np.diff(cont["Hd"]).max())
+assert np.diff(cont["Hd"]).max() <= 1e-9  # the certificate: Hd_total never increases
 display(plot_trajectory(cont, title="continuous time, no saturation", qd1=float(exp.qd1)))""",
     ),
 ]
@@ -293,7 +298,9 @@ for name, (mode, e) in cases.items():
     summ = study.summary
     print(f"{name:28s}: {100 * summ['fraction_converged']:5.1f} % converged, "
           f"{summ['converged_in_lyapunov_estimate']}/{summ['starts_in_lyapunov_estimate']} inside L_V converged, "
-          f"{summ['converged_outside_lyapunov_estimate']} converged outside it, {summ['starts_per_second']:.0f} starts/s")""",
+          f"{summ['converged_outside_lyapunov_estimate']} converged outside it, {summ['starts_per_second']:.0f} starts/s")
+    # the headline, checked whenever the notebook runs: every start inside L_V(c*) converges
+    assert summ["converged_in_lyapunov_estimate"] == summ["starts_in_lyapunov_estimate"] > 0, name""",
     ),
     (
         "code",
@@ -357,7 +364,8 @@ print(f"float32 {s32['starts_per_second']:.0f} starts/s vs float64 {results['sam
 print(f"classified differently: {diff.sum()} of {diff.size} ({100 * diff.mean():.2f} %)")
 print(f"settling time |difference|: median {np.median(np.abs(r32.settling_time[both] - r64.settling_time[both])):.3f} s")
 in_l = results["sampled (the rig)"].in_lyapunov
-print(f"differences inside L_V(c*): {int((diff & in_l).sum())}")""",
+print(f"differences inside L_V(c*): {int((diff & in_l).sum())}")
+assert int((diff & in_l).sum()) == 0 and diff.mean() < 0.05  # float32 never flips a certified start""",
     ),
 ]
 
