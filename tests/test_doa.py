@@ -227,6 +227,7 @@ def _reference_small_sweep():
 
 def _run_script(args, env_extra=None):
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env["JAX_PLATFORMS"] = "cpu"  # host devices, also where a GPU build of jax is installed
     env.update(env_extra or {})
     return subprocess.Popen(
         [sys.executable, "-c", _SCRIPT, json.dumps(args)],
@@ -288,6 +289,7 @@ def test_a_million_starts_run_in_bounded_memory():
         """
     )
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env["JAX_PLATFORMS"] = "cpu"  # host devices, also where a GPU build of jax is installed
     proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
     rss_gb = int(proc.stdout.strip().splitlines()[-1]) / 1024**2  # ru_maxrss is in KiB on Linux

@@ -43,9 +43,11 @@ def _interval_lines(ax, names, interval, orientation_of, **kw):
         kw.pop("label", None)
 
 
-def _overlay(ax, names, xg, yg, lyap_mask, md_interval):
+def _overlay(ax, names, lyap_grid, md_interval):
+    """L_V(c*) (``lyap_grid`` = (xf, yf, mask) in SI units, or None) and the Md ≻ 0 lines on ``ax``."""
     orient = {names[0]: "x", names[1]: "y"}
-    if lyap_mask is not None and np.any(lyap_mask):
+    if lyap_grid is not None and np.any(lyap_grid[2]):
+        xg, yg, lyap_mask = axis_values(names[0], lyap_grid[0]), axis_values(names[1], lyap_grid[1]), lyap_grid[2]
         ax.contour(xg, yg, lyap_mask.astype(float).T, levels=[0.5], colors="white", linewidths=1.8)
         ax.contour(xg, yg, lyap_mask.astype(float).T, levels=[0.5], colors="black", linewidths=0.9, linestyles="--")
         ax.plot([], [], "k--", lw=0.9, label="Lyapunov estimate L_V(c*)")
@@ -86,11 +88,7 @@ def plot_doa_slice(
     fig.colorbar(im2, ax=axes[1], label="settling time [s]")
     axes[1].set_title("settling time (blank: failed)")
     for ax in axes:
-        if lyap_grid is not None:
-            xf, yf, mask = lyap_grid
-            _overlay(ax, names, axis_values(names[0], xf), axis_values(names[1], yf), mask, md_interval)
-        else:
-            _overlay(ax, names, None, None, None, md_interval)
+        _overlay(ax, names, lyap_grid, md_interval)
         ax.set_xlabel(AXIS_LABELS[names[0]])
         ax.set_xlim(xp.min(), xp.max())
         ax.set_ylim(yp.min(), yp.max())
@@ -124,11 +122,7 @@ def plot_doa_scatter(
     fig.colorbar(sc, ax=axes[1], label="settling time [s]")
     axes[1].set_title("settling time of the converged starts")
     for ax in axes:
-        if lyap_grid is not None:
-            xf, yf, mask = lyap_grid
-            _overlay(ax, names, axis_values(names[0], xf), axis_values(names[1], yf), mask, md_interval)
-        else:
-            _overlay(ax, names, None, None, None, md_interval)
+        _overlay(ax, names, lyap_grid, md_interval)
         ax.set_xlabel(AXIS_LABELS[names[0]])
     axes[0].set_ylabel(AXIS_LABELS[names[1]])
     if title:
