@@ -152,14 +152,17 @@ def add_experiment_options(p: argparse.ArgumentParser) -> None:
 
 
 def configured(args: argparse.Namespace) -> tuple[System, Experiment]:
-    """The System and Experiment of ``--config``, or the defaults."""
+    """The System and Experiment of ``--config``, or the defaults (the file is read once per run)."""
+    cached = getattr(args, "configured_", None)
+    if cached is not None:
+        return cached
     path = getattr(args, "config", None)
-    if path is None:
-        return System(), Experiment()
     try:
-        return load_config(path)
+        pair = (System(), Experiment()) if path is None else load_config(path)
     except ConfigError as e:
         raise CliError(str(e)) from None
+    args.configured_ = pair
+    return pair
 
 
 def _json(path: Path) -> dict | None:
