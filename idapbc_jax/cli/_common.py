@@ -45,6 +45,7 @@ __all__ = [
     "provenance",
     "file_sha256",
     "check_memory",
+    "unique_names",
     "write_result",
     "meta_path",
     "UNITS",
@@ -279,6 +280,16 @@ def check_start(system: System, q2: float) -> None:
             f"q2(0) = {q2:.6g} rad ({math.degrees(q2):.2f} deg) lies outside the interval where Md > 0, "
             f"({math.pi - half:.4f}, {math.pi + half:.4f}) rad; the stability proof does not cover this start"
         )
+
+
+def unique_names(entries: list[tuple[str, Any]], flag: str) -> dict[str, Any]:
+    """{name: value} of parsed NAME=... entries of ``flag``; a name given twice is an error."""
+    out: dict[str, Any] = {}
+    for name, value in entries:
+        if name in out:
+            raise CliError(f"{flag} names {name} twice")
+        out[name] = value
+    return out
 
 
 def _available_memory() -> int | None:

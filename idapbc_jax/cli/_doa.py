@@ -10,7 +10,6 @@ import argparse
 import math
 import os
 import sys
-from typing import TypeVar
 
 import jax
 import jax.numpy as jnp
@@ -31,13 +30,13 @@ from ._common import (
     progress,
     provenance,
     show_progress,
+    unique_names,
     warn,
 )
 from ._types import angle, component_value, name_value, named_range, output_dir, positive_float, positive_int
 
 __all__ = ["DOA"]
 
-T = TypeVar("T")
 
 HELP = (
     "domain of attraction: classify starts on a grid or at random as converged/failed, with settling times, "
@@ -124,15 +123,6 @@ def _start_jax(args: argparse.Namespace) -> None:
         )
 
 
-def _unique(entries: list[tuple[str, T]], flag: str) -> dict[str, T]:
-    out: dict[str, T] = {}
-    for name, r in entries:
-        if name in out:
-            raise CliError(f"{flag} names {name} twice")
-        out[name] = r
-    return out
-
-
 def _run(args: argparse.Namespace) -> int:
     if args.samples is not None and not args.box:
         raise CliError("--samples needs a --box NAME=LO:HI ...")
@@ -140,11 +130,11 @@ def _run(args: argparse.Namespace) -> int:
         raise CliError("--box goes with --samples N")
     if args.duration <= args.window:
         raise CliError(f"--duration {args.duration:g} s must exceed --window {args.window:g} s")
-    fixed = _unique(args.fixed, "--fixed")
+    fixed = unique_names(args.fixed, "--fixed")
     if args.samples is None:
-        ranges = _unique(args.grid or [_DEFAULT_GRID_Q2, _DEFAULT_GRID_DQ2], "--grid")
+        ranges = unique_names(args.grid or [_DEFAULT_GRID_Q2, _DEFAULT_GRID_DQ2], "--grid")
     else:
-        ranges = _unique(args.box, "--box")
+        ranges = unique_names(args.box, "--box")
     both = set(ranges) & set(fixed)
     if both:
         raise CliError(f"{', '.join(sorted(both))} is both varied and --fixed")

@@ -38,6 +38,7 @@ from ._common import (
     build_system,
     progress,
     provenance,
+    unique_names,
     warn,
 )
 from ._types import (
@@ -120,13 +121,7 @@ def _run(args: argparse.Namespace) -> int:
         )
     half = admissible_q2_halfwidth(system.rig, system.gains)
     train_exp = experiment.replace(substeps=args.train_substeps)
-    box = dict(TRAINING_RANGES)
-    if args.box is not None:
-        box = {}
-        for name, r in args.box:
-            if name in box:
-                raise CliError(f"--box names {name} twice")
-            box[name] = r
+    box = dict(TRAINING_RANGES) if args.box is None else unique_names(args.box, "--box")
     weights = CostWeights(q1=args.w_q1, q2=args.w_q2, u=args.w_u, saturation=args.w_saturation, failure=args.w_failure)
     constraints = GainConstraints(delta=args.delta, halfwidth=args.halfwidth)
     settings = TuneSettings(
