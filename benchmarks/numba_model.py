@@ -151,6 +151,72 @@ def _substep(P, y, u, h, w):
 
 
 @_jit
+def _mechanics(P, q2, p1, p2):
+    """(q̇1, q̇2, ∂H/∂q2) at (q2, p), as idapbc_jax._integrate._mechanics."""
+    s, c = math.sin(q2), math.cos(q2)
+    m11 = P[A1] + P[A2] * s * s
+    m12 = P[A3] * c
+    det = m11 * P[A2] - m12 * m12
+    dq1 = (P[A2] * p1 - m12 * p2) / det
+    dq2 = (-m12 * p1 + m11 * p2) / det
+    dh2 = -0.5 * (2 * P[A2] * s * c * dq1 * dq1 - 2 * P[A3] * s * dq1 * dq2) + P[A4] * s
+    return dq1, dq2, dh2
+
+
+@_jit
+def _bristle(P, z, dq1, h):
+    """(z(h), mean of z over h) at constant q̇1, as idapbc_jax.dynamics.dahl_bristle_update."""
+    lam = P[SIG] / P[FC] * abs(dq1)
+    x = lam * h
+    if x < 0.1:  # φ1(−x), φ2(−x) by their series
+        ph1 = _INV_FACT[9]
+        ph2 = _INV_FACT[10]
+        for j in range(7, -1, -1):
+            sign = 1.0 if j % 2 == 0 else -1.0
+            ph1 = ph1 * x + sign * _INV_FACT[j + 1]
+            ph2 = ph2 * x + sign * _INV_FACT[j + 2]
+    else:
+        em1 = math.expm1(-x)
+        ph1 = -em1 / x
+        ph2 = (em1 + x) / (x * x)
+    dz = dq1 - lam * z
+    return z + h * ph1 * dz, z + h * ph2 * dz
+
+
+@_jit
+def _semi_implicit_substep(P, y, u, h):
+    """One semi-implicit step of the plant (idapbc_jax.integrate.semi_implicit_plant_step), in place on y."""
+    dq1, _, dh2 = _mechanics(P, y[1], y[2], y[3])
+    z_new, z_mean = _bristle(P, y[4], dq1, h)
+    p1n = y[2] + h * (u - P[SIG] * z_mean - P[FV] * dq1)
+    p2n = y[3] - h * dh2
+    dq1n, dq2n = _velocities(P, y[1], p1n, p2n)
+    y[0] += h * dq1n
+    y[1] += h * dq2n
+    y[2], y[3], y[4] = p1n, p2n, z_new
+
+
+@_jit
+def _midpoint_substep(P, y, u, h):
+    """One exponential-midpoint step of the plant (idapbc_jax.integrate.midpoint_plant_step), in place on y."""
+    dq1, dq2, dh2 = _mechanics(P, y[1], y[2], y[3])
+    _, z_half = _bristle(P, y[4], dq1, 0.5 * h)
+    p1m = y[2] + 0.5 * h * (u - P[SIG] * z_half - P[FV] * dq1)
+    p2m = y[3] - 0.5 * h * dh2
+    dq1m, dq2m, dh2m = _mechanics(P, y[1] + 0.5 * h * dq2, p1m, p2m)
+    z_new, z_mean = _bristle(P, y[4], dq1m, h)
+    y[0] += h * dq1m
+    y[1] += h * dq2m
+    y[2] += h * (u - P[SIG] * z_mean - P[FV] * dq1m)
+    y[3] -= h * dh2m
+    y[4] = z_new
+
+
+SCHEMES = {"etdrk4": 0, "semi-implicit": 1, "midpoint": 2}
+"""The ``scheme`` argument of :func:`rollout_batch` for each ``Experiment.integrator``."""
+
+
+@_jit
 def _control(P, q1, q2, p1, p2, zhat):
     """u = u_es + u_di + u_fric, saturated (idapbc_jax.furuta_ida_pbc + friction_compensation)."""
     a1, a2, a3, a4 = P[A1], P[A2], P[A3], P[A4]
@@ -196,8 +262,10 @@ def _quantize(angle, step):
 
 
 @_jit
-def rollout_one(P, x0, n_samples, substeps, out_final):
-    """Sampled twin from x0 = (q1, q2, p1, p2, z, ẑ) for n_samples samples; final state into out_final."""
+def rollout_one(P, x0, n_samples, substeps, scheme, out_final):
+    """Sampled twin from x0 = (q1, q2, p1, p2, z, ẑ) for n_samples samples; final state into out_final.
+
+    ``scheme``: the plant step, see :data:`SCHEMES`."""
     ts = P[TS]
     h = ts / substeps
     y = np.empty(5)
@@ -222,8 +290,15 @@ def rollout_one(P, x0, n_samples, substeps, out_final):
         x = -P[SIG] / P[FC] * abs(v1) * ts
         ph = _phi(x)
         zhat = ph[0] * zhat + ts * ph[1] * (v1 - wd)
-        for _ in range(substeps):
-            _substep(P, y, u, h, w)
+        if scheme == 1:
+            for _ in range(substeps):
+                _semi_implicit_substep(P, y, u, h)
+        elif scheme == 2:
+            for _ in range(substeps):
+                _midpoint_substep(P, y, u, h)
+        else:
+            for _ in range(substeps):
+                _substep(P, y, u, h, w)
         qp1, qp2 = qm1, qm2
     for i in range(5):
         out_final[i] = y[i]
@@ -231,9 +306,9 @@ def rollout_one(P, x0, n_samples, substeps, out_final):
 
 
 @numba.njit(parallel=True, cache=False)
-def rollout_batch(P, x0s, n_samples, substeps):
+def rollout_batch(P, x0s, n_samples, substeps, scheme=0):
     """rollout_one over the rows of x0s (N, 6) on all cores; returns the final states (N, 6)."""
     out = np.empty_like(x0s)
     for i in numba.prange(x0s.shape[0]):
-        rollout_one(P, x0s[i], n_samples, substeps, out[i])
+        rollout_one(P, x0s[i], n_samples, substeps, scheme, out[i])
     return out

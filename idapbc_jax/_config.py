@@ -50,6 +50,7 @@ CONFIG_UNITS: dict[str, dict[str, str]] = {
         "qd1": "rad, desired arm angle",
         "sample_period": "s, controller sample period Ts",
         "substeps": "plant integrator steps per sample",
+        "integrator": "etdrk4 | midpoint | semi-implicit, the plant integrator",
         "counts_arm": "encoder counts/rev of the arm, 0 = ideal",
         "counts_pendulum": "encoder counts/rev of the pendulum, 0 = ideal",
         "torque_limit": "N m, motor limit",

@@ -14,6 +14,20 @@ For the components with L = 0 the step *is* classical RK4.
     x⁺ = e^{Lh} x + h[(φ1 − 3φ2 + 4φ3) N(x) + (2φ2 − 4φ3)(N(a) + N(b)) + (4φ3 − φ2) N(c)]
 
 with N(x) = f(x) − Lx and φk the usual φ-functions evaluated at Lh.
+
+The cheaper **semi-implicit** step (:func:`semi_implicit_plant_step`, ``Experiment(integrator=
+"semi-implicit")``) keeps the bristle exact and treats the mechanics at first order: with q̇ and
+the torque u held over the step h,
+
+    z⁺ = z + h φ1(−λh) ż,   z̄ = z + h φ2(−λh) ż          (eq. 2 solved, z̄ its mean)
+    p⁺ = p + h (−∇qH(q, p) + e1 (u − σ0 z̄ − fv q̇1))      (eq. 5, the exact mean friction)
+    q⁺ = q + h M(q2)⁻¹ p⁺                                 (the new momenta: semi-implicit Euler)
+
+One evaluation of the vector field per step instead of ETDRK4's four, and no φ-functions beyond
+φ1, φ2 of one scalar. The **midpoint** step (:func:`midpoint_plant_step`) takes such a step over
+h/2 to the midpoint and then the whole step with the midpoint's rates and velocity: second order
+for two evaluations. The domain-of-attraction sweep uses it (its default is chosen by measuring
+verdicts against a fine ETDRK4 reference, BENCHMARKS.md); simulation keeps ETDRK4.
 """
 
 from __future__ import annotations
@@ -27,14 +41,19 @@ import jax.numpy as jnp
 from jax import Array
 
 from ._closed_loop import closed_loop_rate, closed_loop_torque
-from ._dahl import dahl_decay_rate
-from ._params import Experiment, System
-from ._plant import velocities
+from ._dahl import dahl_bristle_update, dahl_decay_rate
+from ._furuta_design import passive_output
+from ._observer import observer_step_exact
+from ._params import Dahl, Experiment, Rig, System
+from ._plant import velocities, velocity_components
 
 __all__ = [
     "phi_functions",
     "etdrk4_step",
     "closed_loop_step",
+    "semi_implicit_plant_step",
+    "midpoint_plant_step",
+    "PLANT_STEPS",
     "ContinuousRollout",
     "rollout_continuous",
     "DEFAULT_DT",
@@ -261,11 +280,69 @@ def friction_coupling(system: System, n: int, observer_gain: Array | None = None
     return entries
 
 
+def _mechanics(rig: Rig, q2: Array, p1: Array, p2: Array) -> tuple[Array, Array, Array]:
+    """(q̇1, q̇2, ∂H/∂q2) at (q2, p): ∂H/∂q2 = −½ q̇ᵀ(∂M/∂q2)q̇ + a4 sin q2 (see ``plant_rate``)."""
+    dq1, dq2 = velocity_components(rig, q2, p1, p2)
+    s, c = jnp.sin(q2), jnp.cos(q2)
+    dm11, dm12 = 2.0 * rig.a2 * s * c, -rig.a3 * s
+    return dq1, dq2, -0.5 * (dm11 * dq1**2 + 2.0 * dm12 * dq1 * dq2) + rig.a4 * s
+
+
+def midpoint_plant_step(rig: Rig, friction: Dahl, y: Array, u: Array, h: float) -> Array:
+    """One exponential-midpoint step h [s] of the plant y = (q1, q2, p1, p2, z) under the held torque u.
+
+    A half step as in :func:`semi_implicit_plant_step` gives the midpoint state; the full step then
+    moves q and p with the midpoint's rates and the bristle exactly at the midpoint's velocity
+    (its mean friction over h): explicit midpoint for the mechanics, second order in h, with the
+    stiff bristle still exact whatever λh. Two evaluations of the mechanics per step.
+    """
+    q1, q2, p1, p2, z = y[0], y[1], y[2], y[3], y[4]
+    dq1, dq2, dh2 = _mechanics(rig, q2, p1, p2)
+    _, z_half = dahl_bristle_update(friction, z, dq1, 0.5 * h)
+    p1m = p1 + 0.5 * h * (u - friction.sigma0 * z_half - friction.fv * dq1)
+    p2m = p2 - 0.5 * h * dh2
+    dq1m, dq2m, dh2m = _mechanics(rig, q2 + 0.5 * h * dq2, p1m, p2m)
+    z_new, z_mean = dahl_bristle_update(friction, z, dq1m, h)
+    p1_new = p1 + h * (u - friction.sigma0 * z_mean - friction.fv * dq1m)
+    return jnp.stack([q1 + h * dq1m, q2 + h * dq2m, p1_new, p2 - h * dh2m, z_new])
+
+
+def semi_implicit_plant_step(rig: Rig, friction: Dahl, y: Array, u: Array, h: float) -> Array:
+    """One semi-implicit step h [s] of the plant y = (q1, q2, p1, p2, z) under the held torque u.
+
+    The bristle exact at constant q̇1, the friction its exact mean, the momenta by explicit Euler
+    and the angles from the new momenta (see the module docstring); first order in h.
+    """
+    q1, q2, p1, p2, z = y[0], y[1], y[2], y[3], y[4]
+    dq1, dq2, dh2 = _mechanics(rig, q2, p1, p2)
+    z_new, z_mean = dahl_bristle_update(friction, z, dq1, h)
+    p1_new = p1 + h * (u - friction.sigma0 * z_mean - friction.fv * dq1)
+    p2_new = p2 - h * dh2
+    dq1_new, dq2_new = velocity_components(rig, q2, p1_new, p2_new)
+    return jnp.stack([q1 + h * dq1_new, q2 + h * dq2_new, p1_new, p2_new, z_new])
+
+
+PLANT_STEPS = {"semi-implicit": semi_implicit_plant_step, "midpoint": midpoint_plant_step}
+"""The plant steps of the cheap integrators, by ``Experiment.integrator`` (ETDRK4 is :func:`etdrk4_step`)."""
+
+
+def _closed_loop_cheap(system: System, experiment: Experiment, x: Array, h: float) -> Array:
+    """The continuous-time loop over h with u, q̇1 and the passive output held (first order in u)."""
+    u = closed_loop_torque(system, experiment, x)
+    dq1 = velocities(system.rig, x[:2], x[2:4])[0]
+    w = passive_output(system.rig, system.gains, x[:2], x[2:4])
+    y = PLANT_STEPS[experiment.integrator](system.rig, system.friction, x[:5], u, h)
+    zhat = observer_step_exact(system.controller_friction, x[5], dq1, w, h)
+    return jnp.concatenate([y, zhat[None]])
+
+
 def closed_loop_step(system: System, experiment: Experiment, x: Array, h: float, unroll: bool = False) -> Array:
-    """One step of the continuous-time closed loop, state shape (6,).
+    """One step of the continuous-time closed loop, state shape (6,), by ``experiment.integrator``.
 
     ``unroll``: the ETDRK4 stages written out (faster forward, see :func:`etdrk4_step`).
     """
+    if experiment.integrator in PLANT_STEPS:
+        return _closed_loop_cheap(system, experiment, x, h)
     dq1 = velocities(system.rig, x[:2], x[2:4])[0]
     lam = dahl_decay_rate(system.friction, dq1)
     lam_hat = dahl_decay_rate(system.controller_friction, dq1)

@@ -28,10 +28,13 @@ __all__ = [
     "System",
     "ParameterError",
     "VELOCITY_ESTIMATORS",
+    "INTEGRATORS",
     "OBSERVER_DISCRETIZATIONS",
 ]
 
 VELOCITY_ESTIMATORS = ("backward", "filtered", "exact")
+INTEGRATORS = ("etdrk4", "midpoint", "semi-implicit")
+"""The plant integrators of :class:`Experiment` (see :mod:`idapbc_jax._integrate`)."""
 OBSERVER_DISCRETIZATIONS = ("exact", "euler")
 
 
@@ -225,6 +228,7 @@ def _meta_experiment(cls):
         meta=(
             "sample_period",
             "substeps",
+            "integrator",
             "counts_arm",
             "counts_pendulum",
             "velocity_estimator",
@@ -247,7 +251,11 @@ class Experiment(_Replace):
     Gaussian position noise (used only when a PRNG key is given).
 
     Static: ``sample_period`` Ts [s] (2.5 ms); ``substeps`` plant integrator
-    steps per sample (25: a 0.1 ms step, as in continuous time); ``counts_arm`` / ``counts_pendulum`` encoder counts per
+    steps per sample (25: a 0.1 ms step, as in continuous time); ``integrator`` the plant
+    step, one of :data:`INTEGRATORS`: ``"etdrk4"`` (fourth order, the bristle exact; the default
+    of simulation), ``"midpoint"`` (second order, two evaluations per step) or ``"semi-implicit"``
+    (first order, one evaluation), the bristle exact in both: the cheap steps of the
+    domain-of-attraction sweep, see :mod:`idapbc_jax._integrate`; ``counts_arm`` / ``counts_pendulum`` encoder counts per
     revolution (``None`` = no quantisation). The paper gives no resolutions;
     the defaults are our choice and documented in the README: 655 360
     counts/rev on the arm (the DM1004-C direct-drive's built-in encoder) and
@@ -270,6 +278,7 @@ class Experiment(_Replace):
     noise_pendulum: Any = 0.0
     sample_period: float = 2.5e-3
     substeps: int = 25
+    integrator: str = "etdrk4"
     counts_arm: int | None = 655360
     counts_pendulum: int | None = 4096
     velocity_estimator: str = "backward"
@@ -290,6 +299,8 @@ class Experiment(_Replace):
             raise ParameterError(f"{name}.sample_period must be a positive number, got {ts!r}")
         if not isinstance(self.substeps, int) or self.substeps < 1:
             raise ParameterError(f"{name}.substeps must be an integer >= 1, got {self.substeps!r}")
+        if self.integrator not in INTEGRATORS:
+            raise ParameterError(f"{name}.integrator must be one of {INTEGRATORS}, got {self.integrator!r}")
         for c in ("counts_arm", "counts_pendulum"):
             v = getattr(self, c)
             if v is not None and (not isinstance(v, int) or v < 2):

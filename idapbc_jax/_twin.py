@@ -6,7 +6,7 @@ encoder resolution, plus optional Gaussian noise), estimates the velocities
 compensation from these estimates, saturates it at the motor limit and holds
 it over the sample (ZOH), and updates its observer ẑ exactly over the sample
 (or by forward Euler). Between samples the plant (q, p, z) is integrated with
-``substeps`` ETDRK4 steps of the exact Dahl model.
+``substeps`` steps of the exact Dahl model (ETDRK4 unless ``Experiment.integrator`` says otherwise).
 
 Plant state ``y = (q1, q2, p1, p2, z)``; controller state: the previous
 measured positions, the filtered velocity estimate and ẑ. At the first sample
@@ -25,7 +25,7 @@ from jax import Array
 from ._closed_loop import control_torque, plant_rate
 from ._dahl import dahl_decay_rate
 from ._furuta_design import passive_output
-from ._integrate import etdrk4_step, friction_coupling
+from ._integrate import PLANT_STEPS, etdrk4_step, friction_coupling
 from ._observer import observer_step_euler, observer_step_exact
 from ._params import Experiment, System
 from ._plant import momenta, velocities, velocity_components
@@ -74,7 +74,7 @@ def quantize(angle: Array, counts: int | None) -> Array:
 
 
 def plant_sample_step(system: System, experiment: Experiment, y: Array, u: Array, unroll: bool = False) -> Array:
-    """Plant state after one sample with the torque u held (``substeps`` ETDRK4 steps).
+    """Plant state after one sample with the torque u held (``substeps`` steps of ``experiment.integrator``).
 
     ``unroll``: write the ETDRK4 stages out (faster forward, see :func:`etdrk4_step`).
     """
@@ -82,6 +82,8 @@ def plant_sample_step(system: System, experiment: Experiment, y: Array, u: Array
     coupling = friction_coupling(system, 5)
 
     def sub(yy, _):
+        if experiment.integrator in PLANT_STEPS:
+            return PLANT_STEPS[experiment.integrator](system.rig, system.friction, yy, u, h), None
         dq1, _ = velocity_components(system.rig, yy[1], yy[2], yy[3])
         decay = ((4, dahl_decay_rate(system.friction, dq1)),)
         return etdrk4_step(

@@ -8,6 +8,7 @@ from ._closed_loop import closed_loop_rate as closed_loop_rate
 from ._closed_loop import friction_compensation as friction_compensation
 from ._closed_loop import plant_rate as plant_rate
 from ._dahl import dahl_bristle_step as dahl_bristle_step
+from ._dahl import dahl_bristle_update as dahl_bristle_update
 from ._dahl import dahl_decay_rate as dahl_decay_rate
 from ._observer import observer_rate as observer_rate
 from ._observer import observer_step_euler as observer_step_euler

@@ -32,3 +32,51 @@ def test_numba_model_matches_rollout_sampled():
     got = nm.rollout_batch(nm.pack(other, exp), x0, 40, exp.substeps)
     ref = jax.vmap(lambda x: ij.rollout_sampled(other, exp, x, 40).x_final)(jnp.asarray(x0))
     np.testing.assert_allclose(got, np.asarray(ref), rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("integrator", ["semi-implicit", "midpoint"])
+def test_numba_cheap_schemes_match_the_jax_twin(integrator):
+    system, exp = ij.System(), ij.Experiment(integrator=integrator, substeps=5)
+    rng = np.random.default_rng(5)
+    starts = [
+        (exp.qd1 + rng.uniform(-0.5, 0.5), math.pi + rng.uniform(-0.4, 0.4), rng.uniform(-1, 1), rng.uniform(-2, 2))
+        for _ in range(6)
+    ]
+    x0 = np.stack([np.asarray(ij.initial_state(system.rig, *s, 1e-4, -5e-5)) for s in starts])
+    got = nm.rollout_batch(nm.pack(system, exp), x0, 40, exp.substeps, nm.SCHEMES[integrator])
+    ref = jax.vmap(lambda x: ij.rollout_sampled(system, exp, x, 40).x_final)(jnp.asarray(x0))
+    np.testing.assert_allclose(got, np.asarray(ref), rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.slow
+def test_rollouts_benchmark_runs_and_reports_the_per_substep_comparison(tmp_path):
+    """The benchmark script itself, on a few starts: every row is measured and the JSON written."""
+    import json
+    import subprocess
+
+    out = tmp_path / "r.json"
+    env = {"JAX_PLATFORMS": "cpu", "PATH": "/usr/bin:/bin", "IDAPBC_NO_CACHE": "1"}
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "benchmarks/rollouts.py",
+            "--starts",
+            "8",
+            "--scipy-starts",
+            "1",
+            "--duration",
+            "0.6",
+            "--json",
+            str(out),
+        ],
+        cwd=REPO,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    doc = json.loads(out.read_text())
+    methods = [r["method"] for r in doc["rows"]]
+    assert any(m.startswith("numba") and "x" in m for m in methods) and len(doc["per_substep"]) == 3
+    assert all(r["rate"] > 0 for r in doc["rows"]) and "per plant sub-step" in proc.stdout

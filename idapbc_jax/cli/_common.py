@@ -20,6 +20,7 @@ from typing import Any, NamedTuple
 
 import idapbc_jax
 from idapbc_jax import GAIN_NAMES, Dahl, Experiment, Gains, System, admissibility, admissible_q2_halfwidth
+from idapbc_jax.integrate import INTEGRATORS
 from idapbc_jax.io import ConfigError, config_dict, load_config
 
 from ._types import angle, input_file, nonneg_float, nonneg_int, positive_float, positive_int, warn
@@ -137,6 +138,12 @@ def add_experiment_options(p: argparse.ArgumentParser) -> None:
         "--substeps", type=positive_int, default=None, help="plant steps per sample (default 25, i.e. 0.1 ms)"
     )
     g.add_argument(
+        "--integrator",
+        choices=INTEGRATORS,
+        default=None,
+        help="plant integrator (default etdrk4; doa: the measured sweep default, see README)",
+    )
+    g.add_argument(
         "--counts-arm", type=nonneg_int, default=None, help="arm encoder counts/rev, 0 = ideal (default 655360)"
     )
     g.add_argument(
@@ -244,6 +251,7 @@ def build_experiment(args: argparse.Namespace, **overrides) -> Experiment:
         ("qd1", "qd1"),
         ("ts", "sample_period"),
         ("substeps", "substeps"),
+        ("integrator", "integrator"),
         ("velocity", "velocity_estimator"),
         ("torque_limit", "torque_limit"),
         ("noise_arm", "noise_arm"),
