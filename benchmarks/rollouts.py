@@ -15,7 +15,10 @@ rounding encoders, backward differences, compensation, saturation):
 * scipy loop: what users write today, a Python loop over starts and samples calling
   ``solve_ivp`` (LSODA, rtol 1e-8, atol 1e-10) on the plant over each sample;
 * gradient: ``jax.grad`` of tuning's batch cost (16 starts, 5 s) with respect to the
-  five gains, in rollout-gradients per second.
+  five gains, in rollout-gradients per second;
+* the sweep's default scheme (``SweepFidelity()``): the JAX sweep without early exit (the same
+  work as the numba loop) and numba's loop of the same scheme, and the cost of each per start and
+  plant sub-step (the per-sample controller included).
 
 Prints a table of rollouts/s and the ratios to numba and to scipy, and the machine.
 """
@@ -163,10 +166,10 @@ def main() -> int:
         )
 
     # gradient of a batch cost with respect to the gains
-    from tuning import batch_cost, sample_starts
-    from tuning._objective import Box
+    from idapbc_jax.doa import initial_states
+    from tuning import TRAINING_RANGES, batch_cost
 
-    g_starts = sample_starts(system, exp, Box(), 16, seed=0)
+    g_starts = initial_states(system, RandomStarts(TRAINING_RANGES, n=16, seed=0, relative=True).points(exp))
 
     def cost(gains):
         return batch_cost(system.replace(gains=gains), exp, g_starts, n_samples)
@@ -176,6 +179,39 @@ def main() -> int:
     t0 = time.perf_counter()
     jax.block_until_ready(grad(system.gains))
     record("JAX grad of the batch cost wrt gains (16 starts)", 16, time.perf_counter() - t0, "rollout-gradients/s")
+
+    # the sweep's cheap default scheme, JAX against numba on the same work (no early exit)
+    from idapbc_jax.doa import SweepFidelity
+
+    fid = SweepFidelity()
+    cheap = fid.apply(exp)
+    per_substep: list[dict] = []
+    for dtype in (jnp.float64, jnp.float32):
+        marks = []
+        sweep(
+            system,
+            cheap,
+            starts,
+            args.duration,
+            tol,
+            chunk_size=args.starts,
+            dtype=dtype,
+            early_exit=False,
+            progress=lambda done, total, elapsed, eta: marks.append(elapsed),
+        )
+        secs = marks[1] - marks[0]
+        name = f"JAX sweep {jnp.dtype(dtype).name}, {fid.integrator} x {fid.substeps}"
+        record(name, args.starts, secs)
+        per_substep.append({"method": name, "ns": secs / (args.starts * n_samples * fid.substeps) * 1e9})
+    if nm is not None:
+        P = nm.pack(system, cheap)
+        nm.rollout_batch(P, x0s[:4], 4, fid.substeps, nm.SCHEMES[fid.integrator])  # compile
+        t0 = time.perf_counter()
+        nm.rollout_batch(P, x0s, n_samples, fid.substeps, nm.SCHEMES[fid.integrator])
+        secs = time.perf_counter() - t0
+        name = f"numba ({numba.get_num_threads()} threads), {fid.integrator} x {fid.substeps}"
+        record(name, len(x0s), secs)
+        per_substep.append({"method": name, "ns": secs / (len(x0s) * n_samples * fid.substeps) * 1e9})
 
     by = {r["method"]: r["rate"] for r in rows}
     numba_rate = next((v for k, v in by.items() if k.startswith("numba")), None)
@@ -207,9 +243,16 @@ def main() -> int:
         rn = f"{r['rate'] / numba_rate:.3f}" if numba_rate else "-"
         rs = f"{r['rate'] / scipy_rate:.0f}" if scipy_rate else "-"
         print(f"| {r['method']:<48} | {r['rate']:>12.2f} | {r['unit']:<19} | {rn:>8} | {rs:>8} |")
+    print(f"\nper plant sub-step (the sweep's default scheme, {fid.integrator} x {fid.substeps}, whole duration):")
+    base = next((r["ns"] for r in per_substep if r["method"].startswith("numba")), None)
+    for r in per_substep:
+        ratio = f"{r['ns'] / base:.2f}x numba" if base else ""
+        print(f"  {r['method']:<48} {r['ns']:8.1f} ns per start and sub-step  {ratio}")
     if args.json:
         Path(args.json).write_text(
-            json.dumps({"machine": machine, "duration_s": args.duration, "rows": rows}, indent=2)
+            json.dumps(
+                {"machine": machine, "duration_s": args.duration, "rows": rows, "per_substep": per_substep}, indent=2
+            )
         )
     return 0
 

@@ -17,28 +17,42 @@ from conftest import REPO
 import idapbc_jax as ij
 from idapbc_jax import design
 from idapbc_jax.certificate import lyapunov_estimate, min_potential_over_arm, starts_in_lyapunov_estimate
-from idapbc_jax.doa import GridStarts, RandomStarts, Tolerance, classify_start, sweep
+from idapbc_jax.doa import GridStarts, RandomStarts, SweepFidelity, Tolerance, classify_start, sweep
 
 SYSTEM = ij.System()
 EXP = ij.Experiment()
 TS = EXP.sample_period
 
 
-def _settle_reference(states, qd1, tol_angle, tol_vel, window, ts):
-    """The classification rule applied in numpy to a stored trajectory (states at t = ts, 2ts, ...)."""
+def _verdict_reference(states, qd1, tol: Tolerance, ts):
+    """The sweep's rule applied in numpy to a stored trajectory (states at t = ts, 2ts, ...).
+
+    Returns (converged, settling time, time of the verdict): converged at the first check where the
+    state has been inside for a whole window, failed at the first check beyond the divergence
+    bound, failed at the end if neither happened.
+    """
     q, p = states[:, :2], states[:, 2:4]
     dq = np.asarray(jax.vmap(lambda a, b: ij.velocities(SYSTEM.rig, a, b))(jnp.asarray(q), jnp.asarray(p)))
     e2 = np.remainder(q[:, 1], 2 * np.pi) - np.pi
-    inside = (np.abs(q[:, 0] - qd1) <= tol_angle) & (np.abs(e2) <= tol_angle)
-    inside &= (np.abs(dq[:, 0]) <= tol_vel) & (np.abs(dq[:, 1]) <= tol_vel)
-    outside = np.nonzero(~inside)[0]
-    last_out = 0.0 if outside.size == 0 else (outside[-1] + 1) * ts
-    n = states.shape[0]
-    return last_out <= n * ts - window, last_out
+    e1 = q[:, 0] - qd1
+    inside = (np.abs(e1) <= tol.angle) & (np.abs(e2) <= tol.angle)
+    inside &= (np.abs(dq[:, 0]) <= tol.velocity) & (np.abs(dq[:, 1]) <= tol.velocity)
+    beyond = (np.abs(e2) > tol.fail_angle) | (np.abs(e1) > tol.fail_arm)
+    beyond |= (np.abs(dq[:, 0]) > tol.fail_velocity) | (np.abs(dq[:, 1]) > tol.fail_velocity)
+    w = int(math.ceil(tol.window / ts - 1e-9))
+    last_out = 0
+    for k in range(states.shape[0]):
+        if beyond[k] or not np.all(np.isfinite(states[k])):
+            return False, math.nan, (k + 1) * ts
+        if not inside[k]:
+            last_out = k + 1
+        elif k + 1 - last_out >= w:
+            return True, last_out * ts, (k + 1) * ts
+    return False, math.nan, states.shape[0] * ts
 
 
 def test_classification_matches_the_stored_trajectory():
-    """Converged flag and settling time equal the rule applied to rollout_sampled's trajectory.
+    """Verdicts, settling times and verdict times equal the rule applied to rollout_sampled's trajectory.
 
     Ideal encoders: the sweep's unrolled ETDRK4 and the rollout's scanned one agree to rounding,
     and rounding differences must not be amplified by an encoder count flipping."""
@@ -47,39 +61,60 @@ def test_classification_matches_the_stored_trajectory():
         [
             [EXP.qd1, math.radians(170), 0.0, 0.0, 0.0],  # recovers
             [EXP.qd1 + 0.3, math.radians(186), 0.5, -1.0, 1e-4],  # recovers
-            [EXP.qd1, math.radians(150), 0.0, 0.0, 0.0],  # falls
+            [EXP.qd1, math.radians(150), 0.0, 0.0, 0.0],  # falls: beyond the bound
             [EXP.qd1, math.radians(180), 0.0, 2.9, 0.0],  # near the edge
+            [EXP.qd1 + 1.0, math.radians(180), 4.0, 0.0, 0.0],  # the arm far off: slow
         ]
     )
-    n, tol = 1600, Tolerance(angle=math.radians(3), velocity=0.5, window=0.5)
+    n, tol = 1600, Tolerance(angle=math.radians(3), velocity=0.5, window=0.5, fail_arm=1.5)
     res = sweep(SYSTEM, exp, starts, n * TS, tol)
+    verdicts = []
     for i, s in enumerate(starts):
         x0 = ij.initial_state(SYSTEM.rig, *s, 0.0)
         roll = ij.rollout_sampled(SYSTEM, exp, x0, n)
         states = np.concatenate([np.asarray(roll.x[1:]), np.asarray(roll.x_final)[None]])
-        conv, last_out = _settle_reference(states, EXP.qd1, tol.angle, tol.velocity, tol.window, TS)
+        conv, settle, decided = _verdict_reference(states, EXP.qd1, tol, TS)
+        verdicts.append(conv)
         assert res.converged[i] == conv, i
+        assert abs(res.decided_at[i] - decided) <= TS + 1e-12, (i, res.decided_at[i], decided)
         if conv:
-            assert abs(res.settling_time[i] - last_out) <= TS + 1e-12, (i, res.settling_time[i], last_out)
+            assert abs(res.settling_time[i] - settle) <= TS + 1e-12, (i, res.settling_time[i], settle)
         else:
             assert np.isnan(res.settling_time[i])
-    assert list(res.converged[:3]) == [True, True, False]
+    assert verdicts[:3] == [True, True, False]
+    assert res.decided_at[2] < 1.0 and res.simulated < 1.0  # the fall is decided early, and the chunk stops
+
+
+def test_early_exit_gives_the_verdicts_of_the_whole_duration():
+    """Random starts over the default box at the sweep's default fidelity: with early exit every array
+    is the same as without it, and less than 80 % of the work was done."""
+    exp = SweepFidelity().apply(EXP)
+    box = {"q1": (-0.6, 0.6), "q2": (-0.5, 0.5), "dq1": (-2, 2), "dq2": (-4, 4)}
+    starts = RandomStarts(box, n=64, seed=7, relative=True).points(exp)
+    fast = sweep(SYSTEM, exp, starts, 10.0, chunk_size=16)
+    full = sweep(SYSTEM, exp, starts, 10.0, chunk_size=16, early_exit=False)
+    assert 0.1 < fast.fraction_converged < 0.9  # both verdicts occur
+    for name in ("converged", "finite", "settling_time", "decided_at", "final_error"):
+        np.testing.assert_array_equal(getattr(fast, name), getattr(full, name), err_msg=name)
+    assert full.simulated == 1.0 and fast.simulated < 0.8, fast.simulated
 
 
 def test_continuous_mode_matches_rollout_continuous():
     s = np.array([EXP.qd1 + 0.2, math.radians(172), 0.0, 0.5, 0.0])
     n_checks = 1600
     exp = EXP.replace(saturate=False)
-    conv, settle, finite, err = jax.jit(
-        lambda a: classify_start(SYSTEM, exp, a, n_checks, jnp.array([0.05, 0.5, 0.5]), "continuous")
-    )(jnp.asarray(s))
+    tol = Tolerance(angle=0.05, velocity=0.5, window=0.5)
+    conv, settle, finite, err = jax.jit(lambda a: classify_start(SYSTEM, exp, a, n_checks, tol, "continuous"))(
+        jnp.asarray(s)
+    )
     x0 = ij.initial_state(SYSTEM.rig, *s, 0.0)
     roll = ij.rollout_continuous(SYSTEM, exp, x0, n_checks * 5, output_dt=TS / 5, steps_per_output=5)
     states = np.asarray(roll.x[5::5])
-    ref_conv, ref_last = _settle_reference(states, EXP.qd1, 0.05, 0.5, 0.5, TS)
+    ref_conv, ref_settle, ref_decided = _verdict_reference(states, EXP.qd1, tol, TS)
     assert bool(conv) and ref_conv and bool(finite)
-    assert abs(float(settle) - ref_last) <= TS + 1e-12
-    np.testing.assert_allclose(float(err[0]), states[-1, 0] - EXP.qd1, atol=1e-9)
+    assert abs(float(settle) - ref_settle) <= TS + 1e-12
+    k = int(round(ref_decided / TS)) - 1  # the error is that of the state at the verdict
+    np.testing.assert_allclose(float(err[0]), states[k, 0] - EXP.qd1, atol=1e-9)
 
 
 def test_diverging_rollouts_are_failed_not_errors():
@@ -341,6 +376,10 @@ def test_cli_doa_writes_result_summary_and_plots(tmp_path, capsys):
     est = lyapunov_estimate(SYSTEM, EXP)
     assert summary["lyapunov_level"] == pytest.approx(est.level, rel=1e-12)
     assert summary["fraction_converged"] == pytest.approx(res["converged"].mean())
+    lo, hi = summary["fraction_converged_ci95"]
+    assert lo <= summary["fraction_converged"] <= hi and hi - lo > 0.2  # six starts: a wide interval
+    assert summary["settings"]["integrator"] == "semi-implicit" and summary["settings"]["certify"] is not None
+    assert summary["uncertain"] == int(res["uncertain"].sum()) and res["evaluated"].all()
     assert summary["starts_in_lyapunov_estimate"] == int(res["in_lyapunov"].sum()) > 0
     assert summary["starts_per_second"] > 0
     np.testing.assert_allclose(summary["admissible_q2_interval_rad"], est.md_interval)
@@ -380,7 +419,31 @@ def test_cli_doa_random_samples_continuous_float32(tmp_path, capsys):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["settings"]["dtype"] == "float32" and summary["settings"]["mode"] == "continuous"
     assert summary["settings"]["saturate"] is False
+    assert summary["settings"]["certify"] is None and summary["uncertain"] is None  # random starts: off by default
     assert (out / "doa_q2_dq1.png").exists()
+
+
+def test_cli_doa_refined_grid(tmp_path, capsys):
+    """--refine 2 on 9 points of q2 at rest: the result is on the 33-point lattice, with fewer starts run."""
+    from idapbc_jax.cli import main
+
+    out = tmp_path / "ref"
+    args = ["doa", "--grid", "q2=140deg:220deg:9", "--duration", "3", "--window", "0.5"]
+    rc = main([*args, "--refine", "2", "--integrator", "etdrk4", "--substeps", "3", "--out", str(out)])
+    cap = capsys.readouterr()
+    assert rc == 0, cap.err
+    res = np.load(out / "result.npz")
+    assert res["starts"].shape == (33, 5)
+    summary = json.loads((out / "summary.json").read_text())
+    r = summary["refinement"]
+    assert r["shape"] == [33] and r["evaluated"] == int(res["evaluated"].sum()) < 33
+    assert summary["settings"]["integrator"] == "etdrk4" and summary["settings"]["substeps"] == 3
+    assert "refined to 33" in cap.out
+    conv = res["converged"]
+    assert conv[16] and not conv[0] and not conv[-1]  # upright at rest recovers, 40 deg off does not
+    # a refinement of random starts is refused before any work
+    rc = main(["doa", "--samples", "4", "--box", "q2=3:3.2", "--refine", "1", "--out", str(tmp_path / "x")])
+    assert rc == 2 and "--refine refines a --grid" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize(

@@ -15,8 +15,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from idapbc_jax import MODES, admissible_q2_halfwidth
-from idapbc_jax.doa import START_NAMES, GridStarts, RandomStarts, Tolerance, domain_of_attraction, write_study
+from idapbc_jax import MODES, Experiment, admissible_q2_halfwidth
+from idapbc_jax.doa import (
+    MAX_REFINED_POINTS,
+    START_NAMES,
+    GridStarts,
+    RandomStarts,
+    SweepFidelity,
+    Tolerance,
+    domain_of_attraction,
+    fraction_text,
+    write_study,
+)
 
 from ._common import (
     CliError,
@@ -27,13 +37,23 @@ from ._common import (
     build_experiment,
     build_system,
     check_memory,
+    configured,
     progress,
     provenance,
     show_progress,
     unique_names,
     warn,
 )
-from ._types import angle, component_value, name_value, named_range, output_dir, positive_float, positive_int
+from ._types import (
+    angle,
+    component_value,
+    name_value,
+    named_range,
+    nonneg_int,
+    output_dir,
+    positive_float,
+    positive_int,
+)
 
 __all__ = ["DOA"]
 
@@ -87,8 +107,28 @@ def _args(p: argparse.ArgumentParser) -> None:
         help="angle tolerance [rad, or deg suffix] (default 3deg)",
     )
     p.add_argument("--velocity-tol", type=positive_float, default=0.5, help="rate tolerance [rad/s] (default 0.5)")
-    p.add_argument("--window", type=positive_float, default=1.0, help="final window that must stay inside [s] (1)")
-    p.add_argument("--chunk", type=positive_int, default=4096, help="starts per chunk (bounds memory; default 4096)")
+    p.add_argument(
+        "--window", type=positive_float, default=1.0, help="how long the state must stay inside to converge [s] (1)"
+    )
+    p.add_argument(
+        "--certify",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="mark starts whose verdict flips under one encoder count or the other integrator as uncertain "
+        "(default: on for grids, where only boundary starts are re-run; off for --samples)",
+    )
+    p.add_argument(
+        "--refine",
+        type=nonneg_int,
+        default=0,
+        metavar="LEVELS",
+        help="refine the grid's boundary LEVELS times: cells whose corners disagree are split in two along "
+        "every varied axis (default 0)",
+    )
+    p.add_argument(
+        "--no-early-exit", action="store_true", help="run every chunk for the whole duration (same verdicts, slower)"
+    )
+    p.add_argument("--chunk", type=positive_int, default=1024, help="starts per chunk (bounds memory; default 1024)")
     p.add_argument(
         "--devices",
         type=positive_int,
@@ -142,7 +182,22 @@ def _run(args: argparse.Namespace) -> int:
         starts: GridStarts | RandomStarts = GridStarts(ranges, fixed=fixed)
     else:
         starts = RandomStarts(ranges, fixed=fixed, n=args.samples, seed=args.seed)
-    check_memory(starts.size * 13 * 8 * 3, "this sweep", "use fewer starts per run")
+        if args.refine:
+            raise CliError("--refine refines a --grid, not random --samples")
+    size = starts.refined(args.refine).size if isinstance(starts, GridStarts) else starts.size
+    if size > MAX_REFINED_POINTS:
+        raise CliError(f"--refine {args.refine} makes a lattice of {size:,} points (at most {MAX_REFINED_POINTS:,})")
+    check_memory(size * 16 * 8 * 3, "this sweep", "use fewer starts per run")
+    default = SweepFidelity()
+    fidelity = SweepFidelity(args.integrator or default.integrator, args.substeps or default.substeps)
+    conf = configured(args)[1]
+    if (conf.integrator, conf.substeps) != (Experiment().integrator, Experiment().substeps) and (
+        args.integrator is None or args.substeps is None
+    ):
+        warn(
+            f"the configuration's {conf.integrator} x {conf.substeps} sub-steps are simulation's fidelity; the sweep "
+            f"runs {fidelity.integrator} x {fidelity.substeps} (--integrator and --substeps set it)"
+        )
     experiment = build_experiment(args, compensation=not args.no_compensation)
     if float(experiment.noise_arm) > 0 or float(experiment.noise_pendulum) > 0:
         raise CliError(
@@ -154,7 +209,13 @@ def _run(args: argparse.Namespace) -> int:
         raise CliError(f"--angle-tol must be positive, got {args.angle_tol:g} rad")
     tol = Tolerance(angle=args.angle_tol, velocity=args.velocity_tol, window=args.window)
     progress(
-        f"doa: {starts.size} starts, {args.mode}, {args.duration:g} s each, {'float32' if args.float32 else 'float64'}"
+        f"doa: {starts.size} starts, {args.mode}, {args.duration:g} s each, {'float32' if args.float32 else 'float64'}, "
+        f"{fidelity.integrator} x {fidelity.substeps} sub-steps"
+        + (
+            f", boundary refined {args.refine} times to {'x'.join(map(str, starts.refined(args.refine).shape))}"
+            if args.refine and isinstance(starts, GridStarts)
+            else ""
+        )
     )
     half = admissible_q2_halfwidth(system.rig, system.gains)
     q2 = starts.points(experiment)[:, 1]
@@ -173,16 +234,27 @@ def _run(args: argparse.Namespace) -> int:
         mode=args.mode,
         dtype=jnp.float32 if args.float32 else None,
         chunk_size=args.chunk,
+        fidelity=fidelity,
+        certify=args.certify,
+        refine=args.refine,
+        early_exit=not args.no_early_exit,
         progress=show_progress,
+        log=progress,
     )
     summary = study.summary
     if jax.process_index() == 0:
         write_study(study, args.out, provenance(args, system, experiment, {"starts": args.seed}))
     lo, hi = summary["lyapunov_q2_interval_deg"]
     print(
-        f"converged {summary['converged']}/{summary['starts']} ({100 * summary['fraction_converged']:.1f} %), "
+        f"converged {summary['converged']}/{summary['starts']}: {fraction_text(summary)}; "
         f"{summary['starts_per_second']:.1f} starts/s on {summary['devices']} device(s)"
     )
+    if summary["refinement"] is not None:
+        r = summary["refinement"]
+        print(
+            f"refined to {'x'.join(map(str, r['shape']))}: {r['evaluated']} of {r['full_grid']} starts run "
+            f"({100 * r['cost_fraction']:.1f} % of the full grid)"
+        )
     print(
         f"Lyapunov level c* = {summary['lyapunov_level']:.6g} J, q2 in ({lo:.2f}, {hi:.2f}) deg; "
         f"{summary['converged_in_lyapunov_estimate']}/{summary['starts_in_lyapunov_estimate']} starts inside converged, "

@@ -66,12 +66,14 @@ def plot_doa_slice(
     md_interval: tuple[float, float] | None = None,
     title: str = "",
     fig: Figure | None = None,
+    uncertain: np.ndarray | None = None,
 ) -> Figure:
     """Two heat maps of a 2-D grid slice: converged/failed and settling time [s].
 
     x (nx,), y (ny,) in SI units; converged, settling_time (nx, ny). ``lyap_grid`` =
     (xf, yf, mask) on a finer grid, mask (len(xf), len(yf)) True inside L_V(c*), drawn as
-    its boundary; ``md_interval`` [rad] drawn as lines on the q2 axis.
+    its boundary; ``md_interval`` [rad] drawn as lines on the q2 axis; ``uncertain`` (nx, ny),
+    the starts whose verdict a tiny perturbation flips, drawn as a grey band.
     """
     xp, yp = axis_values(names[0], x), axis_values(names[1], y)
     fig, axes = _two_panels(fig)
@@ -82,7 +84,13 @@ def plot_doa_slice(
     im = axes[0].pcolormesh(xp, yp, converged.T.astype(float), cmap=cmap, vmin=0, vmax=1, shading="nearest")
     cb = fig.colorbar(im, ax=axes[0], ticks=[0.25, 0.75])
     cb.ax.set_yticklabels(["failed", "converged"])
-    axes[0].set_title(f"converged: {100 * frac:.1f} % of the slice")
+    title0 = f"converged: {100 * frac:.1f} % of the slice"
+    if uncertain is not None and np.any(uncertain):
+        band = np.ma.masked_where(~uncertain.T, np.ones(uncertain.T.shape))
+        axes[0].pcolormesh(xp, yp, band, cmap=ListedColormap(["#8c8c8c"]), shading="nearest", alpha=0.9)
+        axes[0].plot([], [], "s", color="#8c8c8c", label="uncertain")
+        title0 += f", {100 * float(np.mean(uncertain)):.1f} % uncertain"
+    axes[0].set_title(title0)
     st = np.where(converged, settling_time, np.nan)
     im2 = axes[1].pcolormesh(xp, yp, st.T, cmap="viridis", shading="nearest")
     fig.colorbar(im2, ax=axes[1], label="settling time [s]")
@@ -108,15 +116,19 @@ def plot_doa_scatter(
     title: str = "",
     fig: Figure | None = None,
     lyap_grid: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    uncertain: np.ndarray | None = None,
 ) -> Figure:
     """Random starts projected on two components: converged/failed and settling time [s].
 
     ``lyap_grid`` = (xf, yf, mask) draws the boundary of L_V(c*) in the (x, y) plane through the
-    other components' values (see :func:`plot_doa_slice`)."""
+    other components' values (see :func:`plot_doa_slice`); ``uncertain`` (N,) marks the starts
+    whose verdict a tiny perturbation flips."""
     xp, yp = axis_values(names[0], x), axis_values(names[1], y)
     fig, axes = _two_panels(fig)
     axes[0].scatter(xp[~converged], yp[~converged], s=6, c="#d9534f", label="failed")
     axes[0].scatter(xp[converged], yp[converged], s=6, c="#5cb85c", label="converged")
+    if uncertain is not None and np.any(uncertain):
+        axes[0].scatter(xp[uncertain], yp[uncertain], s=14, marker="x", c="#555555", label="uncertain")
     axes[0].set_title(f"converged: {100 * float(np.mean(converged)):.1f} % of {converged.size} starts")
     sc = axes[1].scatter(xp[converged], yp[converged], s=6, c=settling_time[converged], cmap="viridis")
     fig.colorbar(sc, ax=axes[1], label="settling time [s]")
@@ -139,12 +151,16 @@ def plot_doa_line(
     md_interval: tuple[float, float] | None = None,
     title: str = "",
     ax: Axes | None = None,
+    uncertain: np.ndarray | None = None,
 ) -> Figure:
-    """A 1-D sweep: settling time against the varied component, failed starts marked."""
+    """A 1-D sweep: settling time against the varied component, failed (and uncertain) starts marked."""
     xp = axis_values(name, x)
     fig, ax = new_axes(ax, (8, 4))
     ax.plot(xp[converged], settling_time[converged], ".", color="#5cb85c", label="converged")
     ax.plot(xp[~converged], np.zeros(int(np.sum(~converged))), "x", color="#d9534f", label="failed")
+    if uncertain is not None and np.any(uncertain):
+        for i, v in enumerate(xp[uncertain]):
+            ax.axvline(v, color="#8c8c8c", lw=0.8, alpha=0.6, label="uncertain" if i == 0 else None, zorder=0)
     if lyap_inside is not None and np.any(lyap_inside):
         ax.axvspan(xp[lyap_inside].min(), xp[lyap_inside].max(), color="0.85", label="in L_V(c*)", zorder=0)
     if name == "q2" and md_interval is not None:

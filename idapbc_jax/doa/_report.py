@@ -1,13 +1,17 @@
 """A domain-of-attraction study end to end: starts -> sweep -> Lyapunov comparison -> figures, files.
 
-:func:`domain_of_attraction` computes everything (the sweep, L_V(c*), which starts lie in it,
-the summary and the arrays each figure needs) and returns a :class:`DoaStudy`;
-:meth:`DoaStudy.figures` draws them and :func:`write_study` writes them:
+:func:`domain_of_attraction` computes everything (the sweep at the measured :class:`SweepFidelity`,
+the uncertain starts (:mod:`._certify`, on by default for grids), the boundary refinement of a
+grid (:mod:`._refine`), L_V(c*), which starts lie in it, the summary and the arrays each figure
+needs) and returns a :class:`DoaStudy`; :meth:`DoaStudy.figures` draws them and
+:func:`write_study` writes them:
 
 - ``result.npz``: starts (N, 5), names, converged, settling_time (NaN where failed), finite,
-  final_error (N, 4), in_lyapunov (N,);
-- ``summary.json``: fraction converged, Lyapunov level c* and its q2 interval, the Md ≻ 0
-  interval, how many starts inside L_V(c*) converged, starts per second and the settings;
+  final_error (N, 4), decided_at (N,), uncertain (N,), evaluated (N,), in_lyapunov (N,);
+- ``summary.json``: fraction converged with its 95 % Wilson interval, the uncertain fraction
+  and what flipped it, Lyapunov level c* and its q2 interval, the Md ≻ 0 interval, how many starts
+  inside L_V(c*) converged, starts per second, the work early exit and refinement saved, and the
+  settings;
 - PNGs: the heat maps of every pair of varied components (grids), or scatter/line plots
   (random starts, 1-D grids).
 """
@@ -26,19 +30,28 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from idapbc_jax import Experiment, LyapunovEstimate, System, lyapunov_estimate, starts_in_lyapunov_estimate
+from idapbc_jax import (
+    Experiment,
+    LyapunovEstimate,
+    ParameterError,
+    System,
+    lyapunov_estimate,
+    starts_in_lyapunov_estimate,
+)
 from idapbc_jax.io import json_ready, save_figure, write_json
 from idapbc_jax.plots import summary_page
 
+from ._certify import Certify, boundary_mask, uncertain_starts, wilson_interval
 from ._plots import plot_doa_line, plot_doa_scatter, plot_doa_slice
+from ._refine import refine_grid
 from ._starts import START_NAMES, GridStarts, RandomStarts
-from ._sweep import DoaResult, Tolerance, sweep
+from ._sweep import DoaResult, SweepFidelity, Tolerance, sweep
 
 if TYPE_CHECKING:  # matplotlib is imported when a figure is drawn, not with the library
     from matplotlib.figure import Figure
 
 
-__all__ = ["DoaSlice", "DoaStudy", "domain_of_attraction", "doa_summary", "write_study"]
+__all__ = ["DoaSlice", "DoaStudy", "domain_of_attraction", "doa_summary", "fraction_text", "write_study"]
 
 LYAPUNOV_GRID = 241
 """Points per axis of the grid on which L_V(c*) is drawn in a slice."""
@@ -47,10 +60,17 @@ LYAPUNOV_GRID = 241
 def doa_summary(result: DoaResult, estimate: LyapunovEstimate, in_lyapunov: np.ndarray, settings: dict) -> dict:
     """The numbers of summary.json (see the module docstring)."""
     conv = result.converged
+    k, n = int(np.sum(conv)), int(conv.size)
+    uncertain = result.uncertain
     return {
-        "starts": int(conv.size),
-        "converged": int(np.sum(conv)),
+        "starts": n,
+        "converged": k,
         "fraction_converged": result.fraction_converged,
+        "fraction_converged_ci95": list(wilson_interval(k, n)),
+        "uncertain": None if uncertain is None else int(np.sum(uncertain)),
+        "fraction_uncertain": None if uncertain is None else float(np.mean(uncertain)),
+        "evaluated": int(n if result.evaluated is None else np.sum(result.evaluated)),
+        "simulated_fraction": result.simulated,
         "failed_non_finite": int(np.sum(~result.finite)),
         "settling_time_median_s": float(np.nanmedian(result.settling_time)) if np.any(conv) else None,
         "settling_time_max_s": float(np.nanmax(result.settling_time)) if np.any(conv) else None,
@@ -74,8 +94,9 @@ def doa_summary(result: DoaResult, estimate: LyapunovEstimate, in_lyapunov: np.n
 class DoaSlice(NamedTuple):
     """The (a, b) slice through a grid sweep, the other varied components at their middle value.
 
-    names (a, b); x (nx,), y (ny,) axis values [SI]; converged, settling_time (nx, ny);
-    lyapunov (xf, yf, mask (len(xf), len(yf))): L_V(c*) on a finer grid of the same slice.
+    names (a, b); x (nx,), y (ny,) axis values [SI]; converged, settling_time, uncertain (nx, ny)
+    (uncertain None where not certified); lyapunov (xf, yf, mask (len(xf), len(yf))): L_V(c*) on a
+    finer grid of the same slice.
     """
 
     names: tuple[str, str]
@@ -84,6 +105,7 @@ class DoaSlice(NamedTuple):
     converged: np.ndarray
     settling_time: np.ndarray
     lyapunov: tuple[np.ndarray, np.ndarray, np.ndarray]
+    uncertain: np.ndarray | None = None
 
 
 def _lyapunov_plane(
@@ -111,6 +133,7 @@ def _grid_slice(
         y=y,
         converged=result.converged.reshape(starts.shape)[index],
         settling_time=result.settling_time.reshape(starts.shape)[index],
+        uncertain=None if result.uncertain is None else result.uncertain.reshape(starts.shape)[index],
         lyapunov=_lyapunov_plane(system, experiment, estimate, a, b, (x[0], x[-1]), (y[0], y[-1]), through),
     )
 
@@ -152,13 +175,13 @@ class DoaStudy:
             x = res.starts[:, col[name]]
             return {
                 f"doa_{name}": plot_doa_line(
-                    name, x, res.converged, res.settling_time, self.in_lyapunov, md, self.title
+                    name, x, res.converged, res.settling_time, self.in_lyapunov, md, self.title, uncertain=res.uncertain
                 )
             }
         if isinstance(self.starts, GridStarts):
             return {
                 f"doa_{s.names[0]}_{s.names[1]}": plot_doa_slice(
-                    s.names, s.x, s.y, s.converged, s.settling_time, s.lyapunov, md, self.title
+                    s.names, s.x, s.y, s.converged, s.settling_time, s.lyapunov, md, self.title, uncertain=s.uncertain
                 )
                 for s in self.slices
             }
@@ -172,6 +195,7 @@ class DoaStudy:
                 md,
                 self.title,
                 lyap_grid=self.planes.get((a, b)),
+                uncertain=res.uncertain,
             )
             for a, b in itertools.combinations(varied, 2)
         }
@@ -186,14 +210,60 @@ def domain_of_attraction(
     tolerance: Tolerance = Tolerance(),
     mode: str = "sampled",
     dtype=None,
-    chunk_size: int = 4096,
+    chunk_size: int = 1024,
+    fidelity: SweepFidelity | None = SweepFidelity(),
+    certify: Certify | bool | None = None,
+    refine: int = 0,
+    early_exit: bool = True,
     progress: Callable[[int, int, float, float], None] | None = None,
+    log: Callable[[str], None] | None = None,
 ) -> DoaStudy:
-    """Sweep ``starts`` (see :func:`sweep`), compare with the Lyapunov estimate L_V(c*) and
-    prepare the figures' arrays. Returns a :class:`DoaStudy`; nothing is written."""
-    points = starts.points(experiment)
+    """Sweep ``starts`` (see :func:`sweep`), mark the uncertain ones, compare with the Lyapunov
+    estimate L_V(c*) and prepare the figures' arrays. Returns a :class:`DoaStudy`; nothing is written.
+
+    **Arguments:**
+    - ``fidelity``: the plant integration of the sweep (default: the measured
+      :class:`SweepFidelity`); ``None`` keeps the experiment's own integrator and sub-steps;
+    - ``certify``: a :class:`Certify`, ``True`` (the default perturbations) or ``False``; ``None``
+      (the default) certifies grids, where only the boundary starts are re-run, and not random
+      starts, where every start would be;
+    - ``refine``: boundary refinement levels of a grid (:func:`refine_grid`); the study is then on
+      ``starts.refined(refine)``;
+    - ``log(line)``: a line per refinement level and certification.
+    """
+    if refine and not isinstance(starts, GridStarts):
+        raise ParameterError("boundary refinement needs a grid of starts")
+    grid = starts if isinstance(starts, GridStarts) else None
+    if certify is None:
+        certify = isinstance(starts, GridStarts)
+    cert = Certify() if certify is True else (certify or None)
+    run_exp = experiment if fidelity is None else fidelity.apply(experiment)
     estimate = lyapunov_estimate(system, experiment)
-    result = sweep(system, experiment, points, duration, tolerance, mode, chunk_size, dtype, progress)
+    refinement = None
+    if refine and grid is not None:
+        result, refinement = refine_grid(
+            system, run_exp, grid, refine, duration, tolerance, mode, dtype, chunk_size, cert, progress=log
+        )
+        starts = grid.refined(refine)
+        points = result.starts
+        flips = refinement["flips"]
+    else:
+        points = starts.points(run_exp)
+        result = sweep(system, run_exp, points, duration, tolerance, mode, chunk_size, dtype, progress, early_exit)
+        flips = None
+        if cert is not None:
+            if isinstance(starts, GridStarts):
+                candidates = boundary_mask(result.converged.reshape(starts.shape)).reshape(-1)
+            else:
+                candidates = np.ones(result.converged.shape, bool)
+            if log is not None:
+                log(
+                    f"  certify: re-running {int(candidates.sum())} starts under {len(_labels(run_exp, cert))} perturbations"
+                )
+            unc, flips, secs = uncertain_starts(
+                system, run_exp, result, candidates, duration, tolerance, cert, mode, dtype, chunk_size
+            )
+            result = result._replace(uncertain=unc, seconds=result.seconds + secs)
     in_lyap = starts_in_lyapunov_estimate(system, experiment, estimate, points)
     settings = {
         "mode": mode,
@@ -202,16 +272,26 @@ def domain_of_attraction(
         "saturate": bool(experiment.saturate),
         "compensation": bool(experiment.compensation),
         "sample_period_s": experiment.sample_period,
-        "substeps": experiment.substeps,
+        "integrator": run_exp.integrator,
+        "substeps": run_exp.substeps,
+        "early_exit": early_exit,
+        "certify": None if cert is None else {"counts": cert.counts, "other_integrator": cert.other_integrator},
+        "refine_levels": refine,
         "qd1_rad": float(experiment.qd1),
         "tolerance_angle_rad": tolerance.angle,
         "tolerance_velocity_rad_s": tolerance.velocity,
         "tolerance_window_s": tolerance.window,
+        "fail_angle_rad": tolerance.fail_angle,
+        "fail_arm_rad": tolerance.fail_arm,
+        "fail_velocity_rad_s": tolerance.fail_velocity,
         "varied": list(starts.varied),
         "starts": starts.describe(),
         "gains": system.gains.as_dict(),
     }
-    study = DoaStudy(result, starts, estimate, in_lyap, doa_summary(result, estimate, in_lyap, settings))
+    summary = doa_summary(result, estimate, in_lyap, settings)
+    summary["flips"] = flips
+    summary["refinement"] = refinement
+    study = DoaStudy(result, starts, estimate, in_lyap, summary)
     if isinstance(starts, GridStarts) and len(starts.varied) > 1:
         study.slices = [
             _grid_slice(starts, system, experiment, estimate, result, a, b)
@@ -225,12 +305,28 @@ def domain_of_attraction(
     return study
 
 
+def _labels(experiment: Experiment, certify: Certify) -> list[str]:
+    from ._certify import perturbations
+
+    return [label for label, _, _ in perturbations(experiment, certify)]
+
+
 UNITS = {
     "starts": "q1, q2 [rad], dq1, dq2 [rad/s], z [rad]",
     "settling_time": "s",
+    "decided_at": "s, time of the verdict (NaN where a refined grid filled the start in)",
     "final_error": "q1 - qd1, wrap(q2 - pi) [rad], dq1, dq2 [rad/s]",
 }
 """The units of the arrays in result.npz."""
+
+
+def fraction_text(summary: dict) -> str:
+    """The converged fraction, its 95 % interval and the uncertain fraction of a summary, as text."""
+    lo, hi = summary["fraction_converged_ci95"]
+    text = f"{100 * summary['fraction_converged']:.1f} % (95 % CI {100 * lo:.1f}-{100 * hi:.1f} %)"
+    if summary.get("uncertain") is not None:
+        text += f", {100 * summary['fraction_uncertain']:.1f} % uncertain"
+    return text
 
 
 def write_study(study: DoaStudy, out: str | Path, metadata: dict | None = None) -> list[Path]:
@@ -251,6 +347,9 @@ def write_study(study: DoaStudy, out: str | Path, metadata: dict | None = None) 
         settling_time=res.settling_time,
         finite=res.finite,
         final_error=res.final_error,
+        decided_at=res.decided_at,
+        uncertain=np.zeros(res.converged.shape, bool) if res.uncertain is None else res.uncertain,
+        evaluated=np.ones(res.converged.shape, bool) if res.evaluated is None else res.evaluated,
         in_lyapunov=study.in_lyapunov,
         metadata=np.array(json.dumps(json_ready({"units": UNITS, **(metadata or {})}))),
     )
@@ -261,7 +360,7 @@ def write_study(study: DoaStudy, out: str | Path, metadata: dict | None = None) 
     s = study.summary
     lo, hi = s["lyapunov_q2_interval_deg"]
     lines = [
-        f"converged {s['converged']}/{s['starts']} ({100 * s['fraction_converged']:.1f} %), "
+        f"converged {s['converged']}/{s['starts']} ({fraction_text(s)}), "
         f"{s['failed_non_finite']} non-finite; {s['starts_per_second']:.1f} starts/s on {s['devices']} device(s)",
         f"Lyapunov estimate: c* = {s['lyapunov_level']:.6g} J ({s['lyapunov_limited_by']}), q2 in ({lo:.2f}, {hi:.2f}) deg",
         f"inside it: {s['converged_in_lyapunov_estimate']}/{s['starts_in_lyapunov_estimate']} converged; "

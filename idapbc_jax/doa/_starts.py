@@ -113,6 +113,13 @@ class GridStarts(_Starts):
     def size(self) -> int:
         return math.prod(self.shape)
 
+    def refined(self, levels: int) -> GridStarts:
+        """The grid with every interval split in 2^levels: (n − 1)·2^levels + 1 points per varied axis."""
+        if not isinstance(levels, int) or levels < 0:
+            raise ParameterError(f"refinement levels must be a whole number >= 0, got {levels!r}")
+        ranges = {k: (lo, hi, (n - 1) * 2**levels + 1) for k, (lo, hi, n) in self.ranges.items()}
+        return GridStarts(ranges, fixed=dict(self.fixed), relative=self.relative)
+
     def axes(self, experiment: Experiment) -> dict[str, np.ndarray]:
         """{name: (n,) absolute values along that axis}."""
         offset = self._offset(experiment)

@@ -1,7 +1,7 @@
 """The sampled estimate of the domain of attraction: rollouts from many starts.
 
 A start is s = (q1, q2, q̇1, q̇2, z) [rad, rad, rad/s, rad/s, rad] with the observer
-at ẑ = 0. From each start the closed loop runs for ``duration`` seconds, either
+at ẑ = 0. From each start the closed loop runs for at most ``duration`` seconds, either
 as the sampled twin (encoders, velocity estimate, saturation, ZOH, the exact
 observer update; :func:`idapbc_jax.rollout_sampled`) or in continuous time
 (the experiment's saturation setting honoured; both through
@@ -12,18 +12,25 @@ equilibrium (qd1, π, 0, 0):
                 |q̇1| ≤ tol_velocity, |q̇2| ≤ tol_velocity
 
 (q2 wrapped to (−π, π]: the controller is 2π-periodic in q2; q1 is not wrapped:
-φ is not periodic in q1). The settling time is the last check time at which the
-state was outside (0 if never), and the start **converged** if every state was
-finite and it settled at least ``window`` seconds before the end, i.e. it is
-inside at the end and stayed inside over the final window. Non-finite rollouts
-are failed (their settling time is NaN), never an error.
+φ is not periodic in q1). The verdict is reached at the first check where one of these holds:
+
+- **converged**: the state has been inside at every check of the last ``window`` seconds; its
+  settling time is the last check time at which it was outside (0 if never);
+- **failed**: the state left the divergence bound, |wrap(q2 − π)| > fail_angle (the pendulum
+  fell below it), |q1 − qd1| > fail_arm or a rate beyond fail_velocity, or it is not finite.
+
+A start with no verdict after ``duration`` failed too (it did not settle in time). Settling
+times are NaN where failed; non-finite rollouts are failed, never an error. From the verdict on,
+a start's state is frozen: the result does not depend on how long the others run, so each chunk
+stops as soon as all its starts have a verdict (**early exit**) and returns the same verdicts as
+running the whole duration (``early_exit=False``).
 
 The rollout carries only these statistics through ``lax.scan`` (no trajectory
 is stored), so a chunk of starts costs O(chunk) memory whatever the duration.
 :func:`sweep` runs the starts in fixed-size chunks (one compilation), each
-sharded over all JAX devices of all processes (``jax.sharding``; under
-``jax.distributed`` every process runs the same command and computes its
-devices' share), and reports progress with an estimate of the time left.
+sharded over all JAX devices of all processes (``jax.shard_map``, each device stopping on its own
+when its starts are decided; under ``jax.distributed`` every process runs the same command and
+computes its devices' share), and reports progress with an estimate of the time left.
 """
 
 from __future__ import annotations
@@ -46,26 +53,81 @@ from idapbc_jax.twin import check_mode, closed_loop_stepper
 
 from ._starts import START_NAMES, equilibrium_start
 
-__all__ = ["Tolerance", "DoaResult", "classify_start", "sweep", "cast_parameters"]
+__all__ = [
+    "SweepFidelity",
+    "Tolerance",
+    "DoaResult",
+    "classify_start",
+    "sweep",
+    "cast_parameters",
+    "UNDECIDED",
+    "CONVERGED",
+    "FAILED",
+]
+
+UNDECIDED, CONVERGED, FAILED = 0, 1, 2
+"""A start's status while it runs: no verdict yet, converged, failed."""
+
+_BLOCK = 40
+"""Samples between the early-exit checks of a chunk (0.1 s at Ts = 2.5 ms)."""
+
+
+@dataclass(frozen=True)
+class SweepFidelity:
+    """How finely a sweep integrates the plant: ``integrator`` (one of ``INTEGRATORS``) and ``substeps`` per sample.
+
+    The default is the cheapest setting whose verdicts agree with a 100-sub-step ETDRK4 reference
+    on at least 98.5 % of the starts, with the converged fraction inside its statistical error
+    (``benchmarks/doa_convergence.py``, BENCHMARKS.md); simulation keeps ETDRK4 at 25.
+    """
+
+    integrator: str = "semi-implicit"
+    substeps: int = 5
+
+    def __post_init__(self) -> None:
+        Experiment(integrator=self.integrator, substeps=self.substeps)  # the experiment's own checks
+
+    def apply(self, experiment: Experiment) -> Experiment:
+        """``experiment`` with this integrator and sub-step count."""
+        return experiment.replace(integrator=self.integrator, substeps=self.substeps)
 
 
 @dataclass(frozen=True)
 class Tolerance:
-    """When a state counts as at the equilibrium, and for how long it must stay there.
+    """When a state counts as at the equilibrium, for how long it must stay there, and when it has failed.
 
     angle [rad] on |q1 − qd1| and |wrap(q2 − π)|; velocity [rad/s] on |q̇1|, |q̇2|;
-    window [s]: the final stretch of the rollout over which the state must stay inside.
+    window [s]: how long the state must stay inside to converge. The divergence bound (a verdict
+    of failed as soon as it is left): fail_angle [rad] on |wrap(q2 − π)| (default π/2: the
+    pendulum fell below the horizontal), fail_arm [rad] on |q1 − qd1| (2π), fail_velocity [rad/s]
+    on |q̇1|, |q̇2| (50); ``math.inf`` switches a bound off. The defaults are measured
+    (BENCHMARKS.md): no start beyond them converged later.
     """
 
     angle: float = math.radians(3.0)
     velocity: float = 0.5
     window: float = 1.0
+    fail_angle: float = math.pi / 2
+    fail_arm: float = 2 * math.pi
+    fail_velocity: float = 50.0
 
     def __post_init__(self) -> None:
         for name in ("angle", "velocity", "window"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ParameterError(f"Tolerance.{name} must be a positive finite number, got {v!r}")
+        for name, inner in (("fail_angle", "angle"), ("fail_arm", "angle"), ("fail_velocity", "velocity")):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and not math.isnan(v) and v > getattr(self, inner)):
+                raise ParameterError(f"Tolerance.{name} must exceed Tolerance.{inner} (or be inf), got {v!r}")
+
+    def limits(self, dtype) -> Array:
+        """(tol_angle, tol_velocity, fail_angle, fail_arm, fail_velocity) as one array (traced: no recompilation)."""
+        return jnp.asarray([self.angle, self.velocity, self.fail_angle, self.fail_arm, self.fail_velocity], dtype=dtype)
+
+    def window_samples(self, sample_period: float) -> int:
+        """The window in whole sample periods (at least 1)."""
+        return max(1, int(math.ceil(self.window / sample_period - 1e-9)))
 
 
 class DoaResult(NamedTuple):
@@ -73,8 +135,13 @@ class DoaResult(NamedTuple):
 
     starts (N, 5) as given; converged (N,) bool; settling_time (N,) [s], NaN where
     failed; finite (N,) bool, whether the rollout stayed finite; final_error (N, 4)
-    (q1 − qd1, wrap(q2 − π), q̇1, q̇2) at the end; seconds: wall time of the
-    rollouts; starts_per_second.
+    (q1 − qd1, wrap(q2 − π), q̇1, q̇2) when the verdict was reached (at the end if none);
+    decided_at (N,) [s] the time of the verdict (the duration where none); seconds: wall time
+    of the rollouts; starts_per_second; simulated: the fraction of the sample periods of
+    N × duration that were actually run (below 1 by early exit); uncertain (N,) bool or None,
+    the starts whose verdict a tiny perturbation flips (:mod:`idapbc_jax.doa._certify`);
+    evaluated (N,) bool or None, the starts actually run on a refined grid (the others take the
+    verdict of their cell, :mod:`idapbc_jax.doa._refine`).
     """
 
     starts: np.ndarray
@@ -82,8 +149,12 @@ class DoaResult(NamedTuple):
     settling_time: np.ndarray
     finite: np.ndarray
     final_error: np.ndarray
+    decided_at: np.ndarray
     seconds: float
     starts_per_second: float
+    simulated: float = 1.0
+    uncertain: np.ndarray | None = None
+    evaluated: np.ndarray | None = None
 
     @property
     def fraction_converged(self) -> float:
@@ -103,52 +174,119 @@ def _error(experiment: Experiment, system: System, y: Array) -> Array:
     return jnp.stack([q[0] - experiment.qd1, e2, dq[0], dq[1]])
 
 
+class _Verdicts(NamedTuple):
+    """The per-start pieces of a sweep: init(start) -> carry, step(carry, k) -> carry, finish."""
+
+    init: Callable
+    step: Callable
+    finish: Callable
+
+
+def _verdicts(system, experiment, limits: Array, n_window, n_checks: int, mode: str) -> _Verdicts:
+    ts = experiment.sample_period
+    loop = closed_loop_stepper(system, experiment, mode, unroll=True)
+    inner = jnp.stack([limits[0], limits[0], limits[1], limits[1]])
+    outer = jnp.stack([limits[3], limits[2], limits[4], limits[4]])
+
+    def init(start):
+        dtype = start.dtype
+        # x0 = (q, M(q)q̇, z, ẑ = 0) in the start's dtype (initial_state would promote to float64)
+        x0 = jnp.concatenate([start[:2], momenta(system.rig, start[:2], start[2:4]), start[4:5], jnp.zeros(1, dtype)])
+        c = loop.init(x0)
+        zero = jnp.zeros((), jnp.int32)
+        err = _error(experiment, system, loop.plant(c))
+        return (c, zero, zero, jnp.full((), n_checks, jnp.int32), jnp.ones((), bool), err)
+
+    def step(carry, k):
+        c, last_out, status, decided, finite, err = carry
+        active = (status == UNDECIDED) & (k < n_checks)
+        c_new, _ = loop.step(c, k)
+        y = loop.plant(c_new)
+        e = _error(experiment, system, y)
+        ok = jnp.all(jnp.isfinite(y))
+        inside = ok & jnp.all(jnp.abs(e) <= inner)
+        out = ~ok | jnp.any(jnp.abs(e) > outer)
+        now = k + 1
+        last = jnp.where(inside, last_out, now)
+        verdict = jnp.where(out, FAILED, jnp.where(inside & (now - last >= n_window), CONVERGED, UNDECIDED))
+        keep = lambda new, old: jnp.where(active, new, old)  # noqa: E731
+        c = jax.tree_util.tree_map(keep, c_new, c)
+        return (
+            c,
+            keep(last, last_out),
+            keep(verdict.astype(jnp.int32), status),
+            jnp.where(active & (verdict != UNDECIDED), now, decided),
+            keep(finite & ok, finite),
+            keep(e, err),
+        )
+
+    def finish(carry):
+        _, last_out, status, decided, finite, err = carry
+        converged = status == CONVERGED
+        dtype = err.dtype
+        settle = jnp.where(converged, last_out.astype(dtype) * ts, jnp.nan)
+        return converged, settle, finite, err, decided.astype(dtype) * ts
+
+    return _Verdicts(init, step, finish)
+
+
 def classify_start(
     system: System,
     experiment: Experiment,
     start: Array,
     n_checks: int,
-    tolerance: Array,
+    tolerance: Tolerance = Tolerance(),
     mode: str = "sampled",
 ) -> tuple[Array, Array, Array, Array]:
-    """Classify one start s (shape (5,)) as converged or failed over ``n_checks`` sample periods.
+    """Classify one start s (shape (5,)) as converged or failed within ``n_checks`` sample periods.
 
-    **Arguments:** ``tolerance`` = (tol_angle [rad], tol_velocity [rad/s], window [s]) as an array
-    (traced, so changing it does not recompile); ``n_checks`` and ``mode`` are static.
+    The rule of the module docstring, run for all ``n_checks`` samples (no early exit; the state
+    frozen at the verdict). ``n_checks`` and ``mode`` are static.
 
-    **Returns:** (converged, settling_time [s] (NaN where failed), finite, final_error (4,)), see
-    the module docstring. Batch with :func:`jax.vmap`.
+    **Returns:** (converged, settling_time [s] (NaN where failed), finite, error (4,) at the
+    verdict). Batch with :func:`jax.vmap`.
     """
     check_mode(mode)
-    ts = experiment.sample_period
-    dtype = start.dtype
-    # x0 = (q, M(q)q̇, z, ẑ = 0) in the start's dtype (initial_state would promote to float64)
-    x0 = jnp.concatenate([start[:2], momenta(system.rig, start[:2], start[2:4]), start[4:5], jnp.zeros(1, dtype)])
-    tol_angle, tol_velocity, window = tolerance[0], tolerance[1], tolerance[2]
-    limits = jnp.stack([tol_angle, tol_angle, tol_velocity, tol_velocity])
-    loop = closed_loop_stepper(system, experiment, mode, unroll=True)
-
-    def body(carry, k):
-        c, last_out, finite = carry
-        c, _ = loop.step(c, k)
-        y = loop.plant(c)
-        err = _error(experiment, system, y)
-        ok = jnp.all(jnp.isfinite(y))
-        inside = ok & jnp.all(jnp.abs(err) <= limits)
-        t = (k + 1).astype(dtype) * ts
-        return (c, jnp.where(inside, last_out, t), finite & ok), None
-
-    carry = (loop.init(x0), jnp.zeros((), dtype), jnp.ones((), bool))
-    (c, last_out, finite), _ = jax.lax.scan(body, carry, jnp.arange(n_checks))
-    duration = n_checks * ts
-    converged = finite & (last_out <= duration - window)
-    settle = jnp.where(converged, last_out, jnp.nan)
-    return converged, settle, finite, _error(experiment, system, loop.plant(c))
+    limits = tolerance.limits(start.dtype)
+    v = _verdicts(system, experiment, limits, tolerance.window_samples(experiment.sample_period), n_checks, mode)
+    carry, _ = jax.lax.scan(lambda c, k: (v.step(c, k), None), v.init(start), jnp.arange(n_checks, dtype=jnp.int32))
+    return v.finish(carry)[:4]
 
 
-@partial(jax.jit, static_argnames=("n_checks", "mode"))
-def _classify_batch(system, experiment, starts, n_checks, tolerance, mode):
-    return jax.vmap(lambda s: classify_start(system, experiment, s, n_checks, tolerance, mode))(starts)
+def _classify_local(system, experiment, starts, limits, n_window, n_checks, mode, early_exit):
+    """One device's share of a chunk: blocks of samples in a ``while_loop`` until all are decided."""
+    v = _verdicts(system, experiment, limits, n_window, n_checks, mode)
+    step = jax.vmap(v.step, in_axes=(0, None))
+
+    def block(state):
+        k0, carry = state
+        carry, _ = jax.lax.scan(lambda c, j: (step(c, k0 + j), None), carry, jnp.arange(_BLOCK, dtype=jnp.int32))
+        return k0 + _BLOCK, carry
+
+    def more(state):
+        k0, carry = state
+        going = k0 < n_checks
+        if early_exit:
+            going = going & jnp.any(carry[2] == UNDECIDED)
+        return going
+
+    k_end, carry = jax.lax.while_loop(more, block, (jnp.zeros((), jnp.int32), jax.vmap(v.init)(starts)))
+    run = jnp.full(starts.shape[:1], jnp.minimum(k_end, n_checks), jnp.int32)
+    return (*jax.vmap(v.finish)(carry), run)
+
+
+@partial(jax.jit, static_argnames=("n_checks", "mode", "early_exit"))
+def _classify_batch(system, experiment, starts, limits, n_window, n_checks, mode, early_exit=True):
+    mesh = _mesh()
+    spec, rep = PartitionSpec("starts"), PartitionSpec()
+    local = jax.shard_map(
+        partial(_classify_local, n_checks=n_checks, mode=mode, early_exit=early_exit),
+        mesh=mesh,
+        in_specs=(rep, rep, spec, rep, rep),
+        out_specs=spec,
+        check_vma=False,
+    )
+    return local(system, experiment, starts, limits, n_window)
 
 
 def _mesh() -> Mesh:
@@ -170,9 +308,10 @@ def sweep(
     duration: float,
     tolerance: Tolerance = Tolerance(),
     mode: str = "sampled",
-    chunk_size: int = 4096,
+    chunk_size: int = 1024,
     dtype=None,
     progress: Callable[[int, int, float, float], None] | None = None,
+    early_exit: bool = True,
 ) -> DoaResult:
     """Classify every start (rows of ``starts``, shape (N, 5)); see the module docstring.
 
@@ -181,6 +320,7 @@ def sweep(
     devices; the last chunk is padded with equilibrium starts that are dropped), each chunk
     sharded over ``jax.devices()``. ``dtype``: float64 (default when x64 is on) or float32
     for throughput. ``progress(done, total, elapsed_s, eta_s)`` is called after each chunk.
+    ``early_exit=False`` runs every chunk for the whole duration (same verdicts, more work).
     Under ``jax.distributed`` every process must call this with the same arguments; all of
     them get the whole result.
     """
@@ -202,13 +342,15 @@ def sweep(
     mesh = _mesh()
     n_dev = mesh.devices.size
     n = starts.shape[0]
-    chunk = int(math.ceil(min(chunk_size, n) / n_dev) * n_dev)
+    # chunks of a power of two (or chunk_size) starts: few shapes, so few compilations across calls
+    chunk = int(math.ceil(min(chunk_size, 2 ** math.ceil(math.log2(n))) / n_dev) * n_dev)
     n_chunks = int(math.ceil(n / chunk))
     sharding = NamedSharding(mesh, PartitionSpec("starts"))
     replicated = NamedSharding(mesh, PartitionSpec())
     sys_c = jax.device_put(cast_parameters(system, dtype), replicated)
     exp_c = jax.device_put(cast_parameters(experiment, dtype), replicated)
-    tol = jax.device_put(jnp.asarray([tolerance.angle, tolerance.velocity, tolerance.window], dtype=dtype), replicated)
+    limits = jax.device_put(tolerance.limits(dtype), replicated)
+    n_window = jax.device_put(jnp.asarray(tolerance.window_samples(experiment.sample_period), jnp.int32), replicated)
     pad = np.array([equilibrium_start(experiment)[k] for k in START_NAMES])
 
     def chunk_array(i):
@@ -218,23 +360,30 @@ def sweep(
         rows = rows.astype(dtype)
         return jax.make_array_from_callback(rows.shape, sharding, lambda idx: rows[idx])
 
+    def launch(i):
+        return _classify_batch(sys_c, exp_c, chunk_array(i), limits, n_window, n_checks, mode, early_exit)
+
     converged = np.zeros(n, bool)
     settle = np.full(n, np.nan)
     finite = np.zeros(n, bool)
     final_error = np.full((n, 4), np.nan)
+    decided = np.full(n, np.nan)
+    run = np.zeros(n)
     t0 = time.perf_counter()
-    pending = _classify_batch(sys_c, exp_c, chunk_array(0), n_checks, tol, mode)
+    pending = launch(0)
     for i in range(n_chunks):
         out = pending
         if i + 1 < n_chunks:  # dispatch the next chunk before waiting for this one
-            pending = _classify_batch(sys_c, exp_c, chunk_array(i + 1), n_checks, tol, mode)
+            pending = launch(i + 1)
         lo, hi = i * chunk, min((i + 1) * chunk, n)
-        c, s, f, e = (_gather(a) for a in out)
-        converged[lo:hi], settle[lo:hi], finite[lo:hi], final_error[lo:hi] = (
-            c[: hi - lo],
-            s[: hi - lo],
-            f[: hi - lo],
-            e[: hi - lo],
+        c, s, f, e, d, r = (_gather(a)[: hi - lo] for a in out)
+        converged[lo:hi], settle[lo:hi], finite[lo:hi], final_error[lo:hi], decided[lo:hi], run[lo:hi] = (
+            c,
+            s,
+            f,
+            e,
+            d,
+            r,
         )
         if progress is not None:
             elapsed = time.perf_counter() - t0
@@ -246,6 +395,8 @@ def sweep(
         settling_time=settle,
         finite=finite,
         final_error=final_error,
+        decided_at=decided,
         seconds=seconds,
         starts_per_second=n / seconds,
+        simulated=float(np.mean(run) / n_checks),
     )
