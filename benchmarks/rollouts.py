@@ -6,8 +6,9 @@ Rows (all the same model: the sampled twin with Ts = 2.5 ms, 25 plant sub-steps,
 rounding encoders, backward differences, compensation, saturation):
 
 * JAX sweep, float64 / float32: ``idapbc_jax.sweep``'s batched rollouts (the
-  domain-of-attraction path: unrolled ETDRK4, statistics-only carry), one chunk of
-  N starts sharded over one JAX device per core;
+  domain-of-attraction path: unrolled ETDRK4, statistics-only carry, early exit off so that
+  every start runs the whole duration, as in the numba loop), one chunk of N starts sharded
+  over one JAX device per core;
 * JAX rollout_sampled, float64: ``jax.vmap(rollout_sampled)``, full trajectories
   (the gradient path: stages in a scan), same sharding;
 * numba, all cores: ``benchmarks/numba_model.py``, a prange loop over starts of
@@ -84,6 +85,7 @@ def main() -> int:
             tol,
             chunk_size=args.starts,
             dtype=dtype,
+            early_exit=False,  # the whole duration, as the numba loop: the same work
             progress=lambda done, total, elapsed, eta: marks.append(elapsed),
         )
         record(f"JAX sweep {jnp.dtype(dtype).name}", args.starts, marks[1] - marks[0])
@@ -99,6 +101,46 @@ def main() -> int:
     full(xs).block_until_ready()
     record("JAX rollout_sampled float64 (trajectories)", n_full, time.perf_counter() - t0)
 
+    # gradient of a batch cost with respect to the gains
+    from idapbc_jax.doa import initial_states
+    from tuning import TRAINING_RANGES, batch_cost
+
+    g_starts = initial_states(system, RandomStarts(TRAINING_RANGES, n=16, seed=0, relative=True).points(exp))
+
+    def cost(gains):
+        return batch_cost(system.replace(gains=gains), exp, g_starts, n_samples)
+
+    grad = jax.jit(jax.grad(cost))
+    jax.block_until_ready(grad(system.gains))
+    t0 = time.perf_counter()
+    jax.block_until_ready(grad(system.gains))
+    record("JAX grad of the batch cost wrt gains (16 starts)", 16, time.perf_counter() - t0, "rollout-gradients/s")
+
+    # the sweep's cheap default scheme, JAX against numba on the same work (no early exit)
+    from idapbc_jax.doa import SweepFidelity
+
+    fid = SweepFidelity()
+    cheap = fid.apply(exp)
+    per_substep: list[dict] = []
+    for dtype in (jnp.float64, jnp.float32):
+        marks = []
+        sweep(
+            system,
+            cheap,
+            starts,
+            args.duration,
+            tol,
+            chunk_size=args.starts,
+            dtype=dtype,
+            early_exit=False,
+            progress=lambda done, total, elapsed, eta: marks.append(elapsed),
+        )
+        secs = marks[1] - marks[0]
+        name = f"JAX sweep {jnp.dtype(dtype).name}, {fid.integrator} x {fid.substeps}"
+        record(name, args.starts, secs)
+        per_substep.append({"method": name, "ns": secs / (args.starts * n_samples * fid.substeps) * 1e9})
+    # numba last of all: its worker threads keep spinning after a parallel loop and would slow
+    # every JAX row measured after it (by 1.7x on this machine)
     # numba
     try:
         import numba
@@ -113,6 +155,15 @@ def main() -> int:
         t0 = time.perf_counter()
         nm.rollout_batch(P, x0s, n_samples, exp.substeps)
         record(f"numba ({numba.get_num_threads()} threads)", len(x0s), time.perf_counter() - t0)
+    if nm is not None:
+        P = nm.pack(system, cheap)
+        nm.rollout_batch(P, x0s[:4], 4, fid.substeps, nm.SCHEMES[fid.integrator])  # compile
+        t0 = time.perf_counter()
+        nm.rollout_batch(P, x0s, n_samples, fid.substeps, nm.SCHEMES[fid.integrator])
+        secs = time.perf_counter() - t0
+        name = f"numba ({numba.get_num_threads()} threads), {fid.integrator} x {fid.substeps}"
+        record(name, len(x0s), secs)
+        per_substep.append({"method": name, "ns": secs / (len(x0s) * n_samples * fid.substeps) * 1e9})
 
     # scipy loop
     from scipy.integrate import solve_ivp
@@ -164,54 +215,6 @@ def main() -> int:
             f"twin uses {fixed} ({fixed / np.mean(nfev):.0f}x as many)",
             file=sys.stderr,
         )
-
-    # gradient of a batch cost with respect to the gains
-    from idapbc_jax.doa import initial_states
-    from tuning import TRAINING_RANGES, batch_cost
-
-    g_starts = initial_states(system, RandomStarts(TRAINING_RANGES, n=16, seed=0, relative=True).points(exp))
-
-    def cost(gains):
-        return batch_cost(system.replace(gains=gains), exp, g_starts, n_samples)
-
-    grad = jax.jit(jax.grad(cost))
-    jax.block_until_ready(grad(system.gains))
-    t0 = time.perf_counter()
-    jax.block_until_ready(grad(system.gains))
-    record("JAX grad of the batch cost wrt gains (16 starts)", 16, time.perf_counter() - t0, "rollout-gradients/s")
-
-    # the sweep's cheap default scheme, JAX against numba on the same work (no early exit)
-    from idapbc_jax.doa import SweepFidelity
-
-    fid = SweepFidelity()
-    cheap = fid.apply(exp)
-    per_substep: list[dict] = []
-    for dtype in (jnp.float64, jnp.float32):
-        marks = []
-        sweep(
-            system,
-            cheap,
-            starts,
-            args.duration,
-            tol,
-            chunk_size=args.starts,
-            dtype=dtype,
-            early_exit=False,
-            progress=lambda done, total, elapsed, eta: marks.append(elapsed),
-        )
-        secs = marks[1] - marks[0]
-        name = f"JAX sweep {jnp.dtype(dtype).name}, {fid.integrator} x {fid.substeps}"
-        record(name, args.starts, secs)
-        per_substep.append({"method": name, "ns": secs / (args.starts * n_samples * fid.substeps) * 1e9})
-    if nm is not None:
-        P = nm.pack(system, cheap)
-        nm.rollout_batch(P, x0s[:4], 4, fid.substeps, nm.SCHEMES[fid.integrator])  # compile
-        t0 = time.perf_counter()
-        nm.rollout_batch(P, x0s, n_samples, fid.substeps, nm.SCHEMES[fid.integrator])
-        secs = time.perf_counter() - t0
-        name = f"numba ({numba.get_num_threads()} threads), {fid.integrator} x {fid.substeps}"
-        record(name, len(x0s), secs)
-        per_substep.append({"method": name, "ns": secs / (len(x0s) * n_samples * fid.substeps) * 1e9})
 
     by = {r["method"]: r["rate"] for r in rows}
     numba_rate = next((v for k, v in by.items() if k.startswith("numba")), None)

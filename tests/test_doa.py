@@ -86,17 +86,18 @@ def test_classification_matches_the_stored_trajectory():
 
 
 def test_early_exit_gives_the_verdicts_of_the_whole_duration():
-    """Random starts over the default box at the sweep's default fidelity: with early exit every array
-    is the same as without it, and less than 80 % of the work was done."""
+    """Random starts over the issue's box at the sweep's default fidelity: with early exit (a queue of
+    32 starts per device through 4 lanes, so lanes are handed on many times; two chunks, the last
+    one padded) every array is the same as without it, and at most 60 % of the work was done."""
     exp = SweepFidelity().apply(EXP)
     box = {"q1": (-0.6, 0.6), "q2": (-0.5, 0.5), "dq1": (-2, 2), "dq2": (-4, 4)}
-    starts = RandomStarts(box, n=64, seed=7, relative=True).points(exp)
-    fast = sweep(SYSTEM, exp, starts, 10.0, chunk_size=16)
-    full = sweep(SYSTEM, exp, starts, 10.0, chunk_size=16, early_exit=False)
+    starts = RandomStarts(box, n=100, seed=7, relative=True).points(exp)
+    fast = sweep(SYSTEM, exp, starts, 10.0, chunk_size=64, lanes=4)
+    full = sweep(SYSTEM, exp, starts, 10.0, chunk_size=64, early_exit=False)
     assert 0.1 < fast.fraction_converged < 0.9  # both verdicts occur
     for name in ("converged", "finite", "settling_time", "decided_at", "final_error"):
         np.testing.assert_array_equal(getattr(fast, name), getattr(full, name), err_msg=name)
-    assert full.simulated == 1.0 and fast.simulated < 0.8, fast.simulated
+    assert full.simulated == 1.0 and fast.simulated < 0.6, fast.simulated
 
 
 def test_continuous_mode_matches_rollout_continuous():

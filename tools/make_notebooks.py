@@ -258,7 +258,7 @@ from IPython.display import display
 from matplotlib.figure import Figure
 import idapbc_jax as ij
 from idapbc_jax import certificate
-from idapbc_jax.doa import GridStarts, domain_of_attraction
+from idapbc_jax.doa import GridStarts, domain_of_attraction, fraction_text
 
 FAST = bool(os.environ.get("IDAPBC_NOTEBOOK_FAST"))  # the test suite runs a coarse grid
 N_Q2, N_DQ2, DURATION = (9, 7, 6.0) if FAST else (41, 41, 10.0)
@@ -296,7 +296,7 @@ for name, (mode, e) in cases.items():
     study = domain_of_attraction(system, e, grid, duration=DURATION, mode=mode)
     results[name] = study
     summ = study.summary
-    print(f"{name:28s}: {100 * summ['fraction_converged']:5.1f} % converged, "
+    print(f"{name:28s}: {fraction_text(summ)} converged, "
           f"{summ['converged_in_lyapunov_estimate']}/{summ['starts_in_lyapunov_estimate']} inside L_V converged, "
           f"{summ['converged_outside_lyapunov_estimate']} converged outside it, {summ['starts_per_second']:.0f} starts/s")
     # the headline, checked whenever the notebook runs: every start inside L_V(c*) converges
@@ -350,7 +350,9 @@ for name, study in results.items():
         """## float32: how much does it change the classification?
 
 The same sampled sweep in float32 (about 1.7× the throughput on this CPU): the fraction of starts classified
-differently, and where they lie.""",
+differently, and where they lie. (Every sweep here runs the measured sweep default, the exponential midpoint rule
+with 3 sub-steps per sample, and marks the boundary starts whose verdict one encoder count or another integrator
+flips as uncertain: see the README.)""",
     ),
     (
         "code",

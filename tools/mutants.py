@@ -105,11 +105,18 @@ FAULTS = (
         ("tests/test_design.py::test_design_holds_for_random_gains_with_k1_not_k2",),
     ),
     Fault(
-        "DoA final window ignored",
+        "DoA window ignored",
         "idapbc_jax/doa/_sweep.py",
-        "converged = finite & (last_out <= duration - window)",
-        "converged = finite & (last_out <= duration)",
+        "jnp.where(inside & (now - last >= n_window), CONVERGED, UNDECIDED)",
+        "jnp.where(inside, CONVERGED, UNDECIDED)",
         ("tests/test_doa.py::test_classification_matches_the_stored_trajectory",),
+    ),
+    Fault(
+        "DoA state not frozen at the verdict",
+        "idapbc_jax/doa/_sweep.py",
+        "keep = lambda new, old: jnp.where(active, new, old)  # noqa: E731",
+        "keep = lambda new, old: new  # noqa: E731",
+        ("tests/test_doa.py::test_early_exit_gives_the_verdicts_of_the_whole_duration",),
     ),
     Fault(
         "CLI angles in degrees read as radians twice",

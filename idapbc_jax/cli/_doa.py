@@ -128,7 +128,7 @@ def _args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--no-early-exit", action="store_true", help="run every chunk for the whole duration (same verdicts, slower)"
     )
-    p.add_argument("--chunk", type=positive_int, default=1024, help="starts per chunk (bounds memory; default 1024)")
+    p.add_argument("--chunk", type=positive_int, default=16384, help="starts per chunk (bounds memory; default 16384)")
     p.add_argument(
         "--devices",
         type=positive_int,

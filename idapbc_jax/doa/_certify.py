@@ -102,10 +102,13 @@ def uncertain_starts(
     certify: Certify = Certify(),
     mode: str = "sampled",
     dtype=None,
-    chunk_size: int = 1024,
+    chunk_size: int = 16384,
     progress: Callable[[int, int, float, float], None] | None = None,
+    fixed_chunk: bool = False,
 ) -> tuple[np.ndarray, dict[str, int], float]:
     """Which of ``result``'s starts are uncertain, re-running those flagged in ``candidates`` (N,).
+
+    ``fixed_chunk``: see :func:`sweep` (the refinement's repeated calls share their programs).
 
     **Returns:** (uncertain (N,) bool, {perturbation: how many verdicts it flipped}, seconds).
     """
@@ -117,7 +120,9 @@ def uncertain_starts(
         return uncertain, {label: 0 for label, _, _ in perturbations(experiment, certify)}, seconds
     base = result.starts[idx]
     for label, exp, shift in perturbations(experiment, certify):
-        res = sweep(system, exp, base + shift, duration, tolerance, mode, chunk_size, dtype, progress)
+        res = sweep(
+            system, exp, base + shift, duration, tolerance, mode, chunk_size, dtype, progress, fixed_chunk=fixed_chunk
+        )
         seconds += res.seconds
         flipped = res.converged != result.converged[idx]
         flips[label] = int(flipped.sum())

@@ -19,6 +19,9 @@ if TYPE_CHECKING:  # matplotlib is imported when a figure is drawn, not with the
 
 __all__ = ["AXIS_LABELS", "axis_values", "plot_doa_slice", "plot_doa_scatter", "plot_doa_line"]
 
+MAX_SCATTER = 20_000
+"""The most starts a scatter plot draws (a random subset beyond)."""
+
 AXIS_LABELS = {"q1": "q1 [deg]", "q2": "q2 [deg]", "dq1": "dq1 [rad/s]", "dq2": "dq2 [rad/s]", "z": "z [rad]"}
 
 
@@ -122,14 +125,22 @@ def plot_doa_scatter(
 
     ``lyap_grid`` = (xf, yf, mask) draws the boundary of L_V(c*) in the (x, y) plane through the
     other components' values (see :func:`plot_doa_slice`); ``uncertain`` (N,) marks the starts
-    whose verdict a tiny perturbation flips."""
+    whose verdict a tiny perturbation flips. Beyond ``MAX_SCATTER`` starts a random subset of that
+    many is drawn (said in the title); the fractions are those of all starts."""
     xp, yp = axis_values(names[0], x), axis_values(names[1], y)
+    n_all = converged.size
+    frac_all = float(np.mean(converged))
+    if n_all > MAX_SCATTER:
+        pick = np.random.default_rng(0).choice(n_all, MAX_SCATTER, replace=False)
+        xp, yp, converged, settling_time = xp[pick], yp[pick], converged[pick], settling_time[pick]
+        uncertain = None if uncertain is None else uncertain[pick]
     fig, axes = _two_panels(fig)
     axes[0].scatter(xp[~converged], yp[~converged], s=6, c="#d9534f", label="failed")
     axes[0].scatter(xp[converged], yp[converged], s=6, c="#5cb85c", label="converged")
     if uncertain is not None and np.any(uncertain):
         axes[0].scatter(xp[uncertain], yp[uncertain], s=14, marker="x", c="#555555", label="uncertain")
-    axes[0].set_title(f"converged: {100 * float(np.mean(converged)):.1f} % of {converged.size} starts")
+    shown = f" ({converged.size} drawn)" if n_all > converged.size else ""
+    axes[0].set_title(f"converged: {100 * frac_all:.1f} % of {n_all} starts{shown}")
     sc = axes[1].scatter(xp[converged], yp[converged], s=6, c=settling_time[converged], cmap="viridis")
     fig.colorbar(sc, ax=axes[1], label="settling time [s]")
     axes[1].set_title("settling time of the converged starts")

@@ -31,6 +31,9 @@ from ._sweep import DoaResult, Tolerance, sweep
 
 __all__ = ["MAX_REFINED_POINTS", "refine_grid"]
 
+_REFINE_CHUNK = 2048
+"""The chunk of every sweep of a refinement (padded; the queue makes the padding cheap)."""
+
 MAX_REFINED_POINTS = 20_000_000
 """The largest refined lattice :func:`refine_grid` accepts (its arrays, not its rollouts)."""
 
@@ -71,7 +74,7 @@ def refine_grid(
     tolerance: Tolerance = Tolerance(),
     mode: str = "sampled",
     dtype=None,
-    chunk_size: int = 1024,
+    chunk_size: int = 16384,
     certify: Certify | None = Certify(),
     margin: int = 1,
     progress: Callable[[str], None] | None = None,
@@ -106,13 +109,14 @@ def refine_grid(
     flips: dict[str, int] = {}
     per_level: list[int] = []
     t_start = time.perf_counter()
+    chunk = min(chunk_size, _REFINE_CHUNK)  # one shape for every level: one compilation per program
 
     def run(idx: np.ndarray, lattice: tuple[slice, ...]) -> None:
         nonlocal seconds
         per_level.append(int(idx.size))
         if idx.size == 0:
             return
-        res = sweep(system, experiment, points[idx], duration, tolerance, mode, chunk_size, dtype)
+        res = sweep(system, experiment, points[idx], duration, tolerance, mode, chunk, dtype, fixed_chunk=True)
         seconds += res.seconds
         simulated_runs.append((idx.size, res.simulated))
         verdict.reshape(-1)[idx] = res.converged.astype(np.int8)

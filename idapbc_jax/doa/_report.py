@@ -210,7 +210,7 @@ def domain_of_attraction(
     tolerance: Tolerance = Tolerance(),
     mode: str = "sampled",
     dtype=None,
-    chunk_size: int = 1024,
+    chunk_size: int = 16384,
     fidelity: SweepFidelity | None = SweepFidelity(),
     certify: Certify | bool | None = None,
     refine: int = 0,

@@ -21,15 +21,17 @@ equilibrium (qd1, π, 0, 0):
 
 A start with no verdict after ``duration`` failed too (it did not settle in time). Settling
 times are NaN where failed; non-finite rollouts are failed, never an error. From the verdict on,
-a start's state is frozen: the result does not depend on how long the others run, so each chunk
-stops as soon as all its starts have a verdict (**early exit**) and returns the same verdicts as
-running the whole duration (``early_exit=False``).
+a start's state is frozen: the result does not depend on how long the others run. With
+**early exit** (the default) each device works through its share of a chunk as a queue: 256
+starts side by side, and every 0.1 s of simulated time each decided start hands its lane to the
+next one, so the work is each start's own time to its verdict. The verdicts are those of running
+every start for the whole duration (``early_exit=False``, tested).
 
 The rollout carries only these statistics through ``lax.scan`` (no trajectory
 is stored), so a chunk of starts costs O(chunk) memory whatever the duration.
 :func:`sweep` runs the starts in fixed-size chunks (one compilation), each
-sharded over all JAX devices of all processes (``jax.shard_map``, each device stopping on its own
-when its starts are decided; under ``jax.distributed`` every process runs the same command and
+sharded over all JAX devices of all processes (``jax.shard_map``, each device working through
+its own queue; under ``jax.distributed`` every process runs the same command and
 computes its devices' share), and reports progress with an estimate of the time left.
 """
 
@@ -70,6 +72,8 @@ UNDECIDED, CONVERGED, FAILED = 0, 1, 2
 
 _BLOCK = 40
 """Samples between the early-exit checks of a chunk (0.1 s at Ts = 2.5 ms)."""
+_LANES = 256
+"""Starts a device integrates side by side; a decided start's lane takes the next start of its queue."""
 
 
 @dataclass(frozen=True)
@@ -81,8 +85,8 @@ class SweepFidelity:
     (``benchmarks/doa_convergence.py``, BENCHMARKS.md); simulation keeps ETDRK4 at 25.
     """
 
-    integrator: str = "semi-implicit"
-    substeps: int = 5
+    integrator: str = "midpoint"
+    substeps: int = 3
 
     def __post_init__(self) -> None:
         Experiment(integrator=self.integrator, substeps=self.substeps)  # the experiment's own checks
@@ -210,7 +214,7 @@ def _verdicts(system, experiment, limits: Array, n_window, n_checks: int, mode: 
         last = jnp.where(inside, last_out, now)
         verdict = jnp.where(out, FAILED, jnp.where(inside & (now - last >= n_window), CONVERGED, UNDECIDED))
         keep = lambda new, old: jnp.where(active, new, old)  # noqa: E731
-        c = jax.tree_util.tree_map(keep, c_new, c)
+        c = c_new  # the verdict fields below are frozen; the state itself need not be
         return (
             c,
             keep(last, last_out),
@@ -253,8 +257,59 @@ def classify_start(
     return v.finish(carry)[:4]
 
 
-def _classify_local(system, experiment, starts, limits, n_window, n_checks, mode, early_exit):
+def _classify_queue(system, experiment, starts, limits, n_window, n_checks, mode, lanes):
+    """One device's share of a chunk as a queue: ``lanes`` starts side by side, blocks of samples in
+    a ``while_loop``; after each block every decided lane writes its result and takes the next start.
+
+    The lanes stay busy until the queue runs dry, so the work is the sum of the starts' own times
+    to a verdict, not the slowest start's time for every start. Each start runs exactly as alone.
+    """
+    v = _verdicts(system, experiment, limits, n_window, n_checks, mode)
+    step = jax.vmap(v.step)
+    m = starts.shape[0]
+    lanes = min(lanes, m)
+    carry = jax.vmap(v.init)(starts[:lanes])
+    outs = tuple(jnp.zeros((m, *a.shape[1:]), a.dtype) for a in jax.vmap(v.finish)(carry))
+    state = (
+        jnp.arange(lanes, dtype=jnp.int32),  # the start each lane runs (m: idle)
+        carry,
+        jnp.zeros(lanes, jnp.int32),  # each lane's sample counter
+        jnp.asarray(lanes, jnp.int32),  # the next start of the queue
+        outs,
+        jnp.zeros((), jnp.int32),  # blocks run
+    )
+
+    def block(state):
+        idx, carry, k, nxt, outs, blocks = state
+
+        def one(ck, _):
+            c, kk = ck
+            return (step(c, kk), kk + 1), None
+
+        (carry, k), _ = jax.lax.scan(one, (carry, k), None, length=_BLOCK)
+        done = (carry[2] != UNDECIDED) | (k >= n_checks)
+        res = jax.vmap(v.finish)(carry)
+        dest = jnp.where(done & (idx < m), idx, m)  # m is out of bounds: dropped
+        outs = tuple(o.at[dest].set(r, mode="drop") for o, r in zip(outs, res))
+        new = nxt + jnp.cumsum(done, dtype=jnp.int32) - 1
+        take = done & (new < m)
+        fresh = jax.vmap(v.init)(starts[jnp.clip(new, 0, m - 1)])
+        carry = jax.tree_util.tree_map(
+            lambda f, c: jnp.where(take.reshape((-1,) + (1,) * (c.ndim - 1)), f, c), fresh, carry
+        )
+        k = jnp.where(take, 0, k)
+        idx = jnp.where(take, new, jnp.where(done, m, idx))
+        return idx, carry, k, nxt + jnp.sum(done, dtype=jnp.int32), outs, blocks + 1
+
+    idx, _, _, _, outs, blocks = jax.lax.while_loop(lambda st: jnp.any(st[0] < m), block, state)
+    work = (blocks * _BLOCK * lanes).astype(outs[-1].dtype) / m  # lane-samples per start
+    return (*outs, jnp.full((m,), work))
+
+
+def _classify_local(system, experiment, starts, limits, n_window, n_checks, mode, early_exit, lanes):
     """One device's share of a chunk: blocks of samples in a ``while_loop`` until all are decided."""
+    if early_exit:
+        return _classify_queue(system, experiment, starts, limits, n_window, n_checks, mode, lanes)
     v = _verdicts(system, experiment, limits, n_window, n_checks, mode)
     step = jax.vmap(v.step, in_axes=(0, None))
 
@@ -272,15 +327,15 @@ def _classify_local(system, experiment, starts, limits, n_window, n_checks, mode
 
     k_end, carry = jax.lax.while_loop(more, block, (jnp.zeros((), jnp.int32), jax.vmap(v.init)(starts)))
     run = jnp.full(starts.shape[:1], jnp.minimum(k_end, n_checks), jnp.int32)
-    return (*jax.vmap(v.finish)(carry), run)
+    return (*jax.vmap(v.finish)(carry), run.astype(starts.dtype))
 
 
-@partial(jax.jit, static_argnames=("n_checks", "mode", "early_exit"))
-def _classify_batch(system, experiment, starts, limits, n_window, n_checks, mode, early_exit=True):
+@partial(jax.jit, static_argnames=("n_checks", "mode", "early_exit", "lanes"))
+def _classify_batch(system, experiment, starts, limits, n_window, n_checks, mode, early_exit=True, lanes=_LANES):
     mesh = _mesh()
     spec, rep = PartitionSpec("starts"), PartitionSpec()
     local = jax.shard_map(
-        partial(_classify_local, n_checks=n_checks, mode=mode, early_exit=early_exit),
+        partial(_classify_local, n_checks=n_checks, mode=mode, early_exit=early_exit, lanes=lanes),
         mesh=mesh,
         in_specs=(rep, rep, spec, rep, rep),
         out_specs=spec,
@@ -308,19 +363,24 @@ def sweep(
     duration: float,
     tolerance: Tolerance = Tolerance(),
     mode: str = "sampled",
-    chunk_size: int = 1024,
+    chunk_size: int = 16384,
     dtype=None,
     progress: Callable[[int, int, float, float], None] | None = None,
     early_exit: bool = True,
+    lanes: int = _LANES,
+    fixed_chunk: bool = False,
 ) -> DoaResult:
     """Classify every start (rows of ``starts``, shape (N, 5)); see the module docstring.
 
     duration [s] is rounded to whole sample periods and must exceed ``tolerance.window``.
     The starts run in chunks of ``chunk_size`` (rounded up to a multiple of the number of
-    devices; the last chunk is padded with equilibrium starts that are dropped), each chunk
+    devices; the last chunk is padded with starts that are dropped), each chunk
     sharded over ``jax.devices()``. ``dtype``: float64 (default when x64 is on) or float32
     for throughput. ``progress(done, total, elapsed_s, eta_s)`` is called after each chunk.
-    ``early_exit=False`` runs every chunk for the whole duration (same verdicts, more work).
+    ``early_exit=False`` runs every chunk for the whole duration (same verdicts, more work);
+    ``lanes``: the starts each device integrates side by side in its queue (early exit);
+    ``fixed_chunk``: always ``chunk_size`` starts per chunk (padded), so that calls with different
+    numbers of starts share one compiled program (else a short sweep runs a power-of-two chunk).
     Under ``jax.distributed`` every process must call this with the same arguments; all of
     them get the whole result.
     """
@@ -336,14 +396,17 @@ def sweep(
     n_checks = sample_count(duration, experiment.sample_period)
     if n_checks * experiment.sample_period <= tolerance.window:
         raise ParameterError(f"duration {duration:g} s must exceed the final window of {tolerance.window:g} s")
-    if int(chunk_size) != chunk_size or chunk_size < 1:
-        raise ParameterError(f"chunk_size must be a positive whole number, got {chunk_size!r}")
+    for name, v in (("chunk_size", chunk_size), ("lanes", lanes)):
+        if int(v) != v or v < 1:
+            raise ParameterError(f"{name} must be a positive whole number, got {v!r}")
     dtype = jnp.dtype(dtype or jnp.asarray(1.0).dtype)
     mesh = _mesh()
     n_dev = mesh.devices.size
     n = starts.shape[0]
     # chunks of a power of two (or chunk_size) starts: few shapes, so few compilations across calls
-    chunk = int(math.ceil(min(chunk_size, 2 ** math.ceil(math.log2(n))) / n_dev) * n_dev)
+    chunk = int(
+        math.ceil((chunk_size if fixed_chunk else min(chunk_size, 2 ** math.ceil(math.log2(n)))) / n_dev) * n_dev
+    )
     n_chunks = int(math.ceil(n / chunk))
     sharding = NamedSharding(mesh, PartitionSpec("starts"))
     replicated = NamedSharding(mesh, PartitionSpec())
@@ -352,6 +415,8 @@ def sweep(
     limits = jax.device_put(tolerance.limits(dtype), replicated)
     n_window = jax.device_put(jnp.asarray(tolerance.window_samples(experiment.sample_period), jnp.int32), replicated)
     pad = np.array([equilibrium_start(experiment)[k] for k in START_NAMES])
+    if tolerance.fail_angle < math.pi:  # hanging down: beyond the bound at the first check, so a pad costs one block
+        pad[1] = 0.0
 
     def chunk_array(i):
         rows = starts[i * chunk : (i + 1) * chunk]
@@ -361,7 +426,7 @@ def sweep(
         return jax.make_array_from_callback(rows.shape, sharding, lambda idx: rows[idx])
 
     def launch(i):
-        return _classify_batch(sys_c, exp_c, chunk_array(i), limits, n_window, n_checks, mode, early_exit)
+        return _classify_batch(sys_c, exp_c, chunk_array(i), limits, n_window, n_checks, mode, early_exit, lanes)
 
     converged = np.zeros(n, bool)
     settle = np.full(n, np.nan)
