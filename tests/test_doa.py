@@ -379,7 +379,8 @@ def test_cli_doa_writes_result_summary_and_plots(tmp_path, capsys):
     assert summary["fraction_converged"] == pytest.approx(res["converged"].mean())
     lo, hi = summary["fraction_converged_ci95"]
     assert lo <= summary["fraction_converged"] <= hi and hi - lo > 0.2  # six starts: a wide interval
-    assert summary["settings"]["integrator"] == "semi-implicit" and summary["settings"]["certify"] is not None
+    assert summary["settings"]["integrator"] == "midpoint" and summary["settings"]["substeps"] == 3
+    assert summary["settings"]["certify"] is not None
     assert summary["uncertain"] == int(res["uncertain"].sum()) and res["evaluated"].all()
     assert summary["starts_in_lyapunov_estimate"] == int(res["in_lyapunov"].sum()) > 0
     assert summary["starts_per_second"] > 0
@@ -421,6 +422,8 @@ def test_cli_doa_random_samples_continuous_float32(tmp_path, capsys):
     assert summary["settings"]["dtype"] == "float32" and summary["settings"]["mode"] == "continuous"
     assert summary["settings"]["saturate"] is False
     assert summary["settings"]["certify"] is None and summary["uncertain"] is None  # random starts: off by default
+    # the measured sweep default is the sampled twin's; continuous time keeps ETDRK4 x 25
+    assert (summary["settings"]["integrator"], summary["settings"]["substeps"]) == ("etdrk4", 25)
     assert (out / "doa_q2_dq1.png").exists()
 
 

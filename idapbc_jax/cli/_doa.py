@@ -191,8 +191,10 @@ def _run(args: argparse.Namespace) -> int:
     default = SweepFidelity()
     fidelity = SweepFidelity(args.integrator or default.integrator, args.substeps or default.substeps)
     conf = configured(args)[1]
-    if (conf.integrator, conf.substeps) != (Experiment().integrator, Experiment().substeps) and (
-        args.integrator is None or args.substeps is None
+    if (
+        args.mode == "sampled"
+        and (conf.integrator, conf.substeps) != (Experiment().integrator, Experiment().substeps)
+        and (args.integrator is None or args.substeps is None)
     ):
         warn(
             f"the configuration's {conf.integrator} x {conf.substeps} sub-steps are simulation's fidelity; the sweep "
@@ -210,7 +212,11 @@ def _run(args: argparse.Namespace) -> int:
     tol = Tolerance(angle=args.angle_tol, velocity=args.velocity_tol, window=args.window)
     progress(
         f"doa: {starts.size} starts, {args.mode}, {args.duration:g} s each, {'float32' if args.float32 else 'float64'}, "
-        f"{fidelity.integrator} x {fidelity.substeps} sub-steps"
+        + (
+            f"{fidelity.integrator} x {fidelity.substeps} sub-steps"
+            if args.mode == "sampled"
+            else f"{experiment.integrator} x {experiment.substeps} sub-steps"
+        )
         + (
             f", boundary refined {args.refine} times to {'x'.join(map(str, starts.refined(args.refine).shape))}"
             if args.refine and isinstance(starts, GridStarts)

@@ -4,7 +4,8 @@ A verdict near the boundary of the domain of attraction is fragile: the encoders
 makes the boundary ragged at the scale of one count, and a change of integrator or step moves it
 by as much. A start is **uncertain** when its verdict changes under a tiny perturbation
 (:class:`Certify`): its angles shifted by one encoder count, or the plant integrated by another
-integrator at the same sub-steps (ETDRK4, or the midpoint step where the sweep runs ETDRK4). On a grid only the starts that have a
+integrator at the same sub-steps (ETDRK4, or the midpoint step where the sweep runs ETDRK4; in
+continuous time, the same integrator at twice the sub-steps). On a grid only the starts that have a
 neighbour with the other verdict (:func:`boundary_mask`) can be uncertain at the grid's
 resolution, and only they are re-run; random starts have no neighbours, and all are re-run.
 
@@ -62,15 +63,24 @@ class Certify:
             raise ParameterError("Certify needs at least one perturbation")
 
 
-def perturbations(experiment: Experiment, certify: Certify) -> list[tuple[str, Experiment, np.ndarray]]:
-    """[(label, experiment, shift (5,) added to every start)] of ``certify``."""
+def perturbations(
+    experiment: Experiment, certify: Certify, mode: str = "sampled"
+) -> list[tuple[str, Experiment, np.ndarray]]:
+    """[(label, experiment, shift (5,) added to every start)] of ``certify``.
+
+    In continuous mode the cheap steps hold the torque over each step (first order) and are no
+    peer of ETDRK4 there, so the integrator's perturbation is the same integrator at twice the
+    sub-steps."""
     out = []
     if certify.counts:
         step = [1e-4 if c is None else 2 * math.pi / c for c in (experiment.counts_arm, experiment.counts_pendulum)]
         shift = np.zeros(len(START_NAMES))
         shift[:2] = np.array(step) * certify.counts
         out.append((f"angles + {certify.counts} count(s)", experiment, shift))
-    if certify.other_integrator:
+    if certify.other_integrator and mode == "continuous":
+        finer = experiment.replace(substeps=2 * experiment.substeps)
+        out.append((f"{finer.substeps} sub-steps", finer, np.zeros(len(START_NAMES))))
+    elif certify.other_integrator:
         other = "midpoint" if experiment.integrator == "etdrk4" else "etdrk4"
         out.append((f"{other} integrator", experiment.replace(integrator=other), np.zeros(len(START_NAMES))))
     return out
@@ -117,9 +127,9 @@ def uncertain_starts(
     flips: dict[str, int] = {}
     seconds = 0.0
     if idx.size == 0:
-        return uncertain, {label: 0 for label, _, _ in perturbations(experiment, certify)}, seconds
+        return uncertain, {label: 0 for label, _, _ in perturbations(experiment, certify, mode)}, seconds
     base = result.starts[idx]
-    for label, exp, shift in perturbations(experiment, certify):
+    for label, exp, shift in perturbations(experiment, certify, mode):
         res = sweep(
             system, exp, base + shift, duration, tolerance, mode, chunk_size, dtype, progress, fixed_chunk=fixed_chunk
         )

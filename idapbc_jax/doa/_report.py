@@ -222,8 +222,10 @@ def domain_of_attraction(
     estimate L_V(c*) and prepare the figures' arrays. Returns a :class:`DoaStudy`; nothing is written.
 
     **Arguments:**
-    - ``fidelity``: the plant integration of the sweep (default: the measured
-      :class:`SweepFidelity`); ``None`` keeps the experiment's own integrator and sub-steps;
+    - ``fidelity``: the plant integration of a sampled-mode sweep (default: the measured
+      :class:`SweepFidelity`); ``None``, and continuous mode (where the cheap steps hold the torque
+      over each step and certification flags 7-13 % of a grid), keep the experiment's own
+      integrator and sub-steps;
     - ``certify``: a :class:`Certify`, ``True`` (the default perturbations) or ``False``; ``None``
       (the default) certifies grids, where only the boundary starts are re-run, and not random
       starts, where every start would be;
@@ -237,7 +239,8 @@ def domain_of_attraction(
     if certify is None:
         certify = isinstance(starts, GridStarts)
     cert = Certify() if certify is True else (certify or None)
-    run_exp = experiment if fidelity is None else fidelity.apply(experiment)
+    # the fidelity was measured on the sampled twin; continuous time keeps the experiment's integrator
+    run_exp = experiment if fidelity is None or mode != "sampled" else fidelity.apply(experiment)
     estimate = lyapunov_estimate(system, experiment)
     refinement = None
     if refine and grid is not None:
@@ -258,7 +261,7 @@ def domain_of_attraction(
                 candidates = np.ones(result.converged.shape, bool)
             if log is not None:
                 log(
-                    f"  certify: re-running {int(candidates.sum())} starts under {len(_labels(run_exp, cert))} perturbations"
+                    f"  certify: re-running {int(candidates.sum())} starts under {len(_labels(run_exp, cert, mode))} perturbations"
                 )
             unc, flips, secs = uncertain_starts(
                 system, run_exp, result, candidates, duration, tolerance, cert, mode, dtype, chunk_size
@@ -305,10 +308,10 @@ def domain_of_attraction(
     return study
 
 
-def _labels(experiment: Experiment, certify: Certify) -> list[str]:
+def _labels(experiment: Experiment, certify: Certify, mode: str) -> list[str]:
     from ._certify import perturbations
 
-    return [label for label, _, _ in perturbations(experiment, certify)]
+    return [label for label, _, _ in perturbations(experiment, certify, mode)]
 
 
 UNITS = {
