@@ -24,8 +24,10 @@ times are NaN where failed; non-finite rollouts are failed, never an error. From
 a start's state is frozen: the result does not depend on how long the others run. With
 **early exit** (the default) each device works through its share of a chunk as a queue: 256
 starts side by side, and every 0.1 s of simulated time each decided start hands its lane to the
-next one, so the work is each start's own time to its verdict. The verdicts are those of running
-every start for the whole duration (``early_exit=False``, tested).
+next one, so the work is each start's own time to its verdict. The verdicts and settling times are
+those of running every start for the whole duration (``early_exit=False``, tested). The states at
+the verdict can differ at rounding level (XLA may vectorise the queue's lanes differently from a
+full chunk), which the quantised loop can amplify; a verdict at the boundary could then flip.
 
 The rollout carries only these statistics through ``lax.scan`` (no trajectory
 is stored), so a chunk of starts costs O(chunk) memory whatever the duration.
@@ -262,7 +264,7 @@ def _classify_queue(system, experiment, starts, limits, n_window, n_checks, mode
     a ``while_loop``; after each block every decided lane writes its result and takes the next start.
 
     The lanes stay busy until the queue runs dry, so the work is the sum of the starts' own times
-    to a verdict, not the slowest start's time for every start. Each start runs exactly as alone.
+    to a verdict, not the slowest start's time for every start. Each start runs as it would alone.
     """
     v = _verdicts(system, experiment, limits, n_window, n_checks, mode)
     step = jax.vmap(v.step)
@@ -395,7 +397,7 @@ def sweep(
         raise ParameterError(f"start {bad} is not finite: {starts[bad].tolist()}")
     n_checks = sample_count(duration, experiment.sample_period)
     if n_checks * experiment.sample_period <= tolerance.window:
-        raise ParameterError(f"duration {duration:g} s must exceed the final window of {tolerance.window:g} s")
+        raise ParameterError(f"duration {duration:g} s must exceed the window of {tolerance.window:g} s")
     for name, v in (("chunk_size", chunk_size), ("lanes", lanes)):
         if int(v) != v or v < 1:
             raise ParameterError(f"{name} must be a positive whole number, got {v!r}")
