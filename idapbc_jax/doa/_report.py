@@ -224,8 +224,7 @@ def domain_of_attraction(
     **Arguments:**
     - ``fidelity``: the plant integration of a sampled-mode sweep (default: the measured
       :class:`SweepFidelity`); ``None``, and continuous mode (where the cheap steps hold the torque
-      over each step and certification flags 7-13 % of a grid), keep the experiment's own
-      integrator and sub-steps;
+      over each step: first order), keep the experiment's own integrator and sub-steps;
     - ``certify``: a :class:`Certify`, ``True`` (the default perturbations) or ``False``; ``None``
       (the default) certifies grids, where only the boundary starts are re-run, and not random
       starts, where every start would be;
