@@ -55,8 +55,8 @@ def _velocities(P, q2, p1, p2):
 
 
 @_jit
-def _plant_rate(P, y, u, out):
-    q2, p1, p2, z = y[1], y[2], y[3], y[4]
+def _mechanics(P, q2, p1, p2):
+    """(q̇1, q̇2, ∂H/∂q2) at (q2, p), as idapbc_jax._plant.hamiltonian_rates."""
     s, c = math.sin(q2), math.cos(q2)
     m11 = P[A1] + P[A2] * s * s
     m12 = P[A3] * c
@@ -67,6 +67,13 @@ def _plant_rate(P, y, u, out):
     dm11 = 2 * P[A2] * s * c
     dm12 = -P[A3] * s
     dh2 = -0.5 * (dm11 * dq1 * dq1 + 2 * dm12 * dq1 * dq2) + P[A4] * s
+    return dq1, dq2, dh2
+
+
+@_jit
+def _plant_rate(P, y, u, out):
+    z = y[4]
+    dq1, dq2, dh2 = _mechanics(P, y[1], y[2], y[3])
     out[0] = dq1
     out[1] = dq2
     out[2] = u - (P[SIG] * z + P[FV] * dq1)
@@ -148,19 +155,6 @@ def _substep(P, y, u, h, w):
     _apply(phf, 3, h, sig, b, t2)
     for i in range(5):
         y[i] = t1[i] + h * t2[i]
-
-
-@_jit
-def _mechanics(P, q2, p1, p2):
-    """(q̇1, q̇2, ∂H/∂q2) at (q2, p), as idapbc_jax._integrate._mechanics."""
-    s, c = math.sin(q2), math.cos(q2)
-    m11 = P[A1] + P[A2] * s * s
-    m12 = P[A3] * c
-    det = m11 * P[A2] - m12 * m12
-    dq1 = (P[A2] * p1 - m12 * p2) / det
-    dq2 = (-m12 * p1 + m11 * p2) / det
-    dh2 = -0.5 * (2 * P[A2] * s * c * dq1 * dq1 - 2 * P[A3] * s * dq1 * dq2) + P[A4] * s
-    return dq1, dq2, dh2
 
 
 @_jit

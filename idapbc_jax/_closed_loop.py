@@ -13,7 +13,7 @@ from ._dahl import dahl_force, dahl_rate
 from ._furuta_design import furuta_ida_pbc, passive_output
 from ._observer import observer_rate
 from ._params import Dahl, Experiment, Rig, System
-from ._plant import momenta, velocities, velocity_components
+from ._plant import hamiltonian_rates, momenta, velocities
 
 __all__ = [
     "friction_compensation",
@@ -52,11 +52,8 @@ def plant_rate(rig: Rig, friction: Dahl, y: Array, u: Array) -> Array:
     ∂H/∂q1 = 0 and ∂H/∂q2 = −½ q̇ᵀ(∂M/∂q2)q̇ + a4 sin q2 (∂M⁻¹/∂q2 = −M⁻¹(∂M/∂q2)M⁻¹),
     written out elementwise; a test checks it against ``jax.grad`` of :func:`hamiltonian`.
     """
-    q2, z = y[1], y[4]
-    dq1, dq2 = velocity_components(rig, q2, y[2], y[3])
-    s, c = jnp.sin(q2), jnp.cos(q2)
-    dm11, dm12 = 2.0 * rig.a2 * s * c, -rig.a3 * s
-    dh2 = -0.5 * (dm11 * dq1**2 + 2.0 * dm12 * dq1 * dq2) + rig.a4 * s
+    z = y[4]
+    dq1, dq2, dh2 = hamiltonian_rates(rig, y[1], y[2], y[3])
     f = dahl_force(friction, z, dq1)
     return jnp.stack([dq1, dq2, u - f, -dh2, dahl_rate(friction, z, dq1)])
 

@@ -45,7 +45,7 @@ from ._dahl import dahl_bristle_update, dahl_decay_rate
 from ._furuta_design import passive_output
 from ._observer import observer_step_exact
 from ._params import Dahl, Experiment, Rig, System
-from ._plant import velocities, velocity_components
+from ._plant import hamiltonian_rates, velocities, velocity_components
 
 __all__ = [
     "phi_functions",
@@ -280,14 +280,6 @@ def friction_coupling(system: System, n: int, observer_gain: Array | None = None
     return entries
 
 
-def _mechanics(rig: Rig, q2: Array, p1: Array, p2: Array) -> tuple[Array, Array, Array]:
-    """(q̇1, q̇2, ∂H/∂q2) at (q2, p): ∂H/∂q2 = −½ q̇ᵀ(∂M/∂q2)q̇ + a4 sin q2 (see ``plant_rate``)."""
-    dq1, dq2 = velocity_components(rig, q2, p1, p2)
-    s, c = jnp.sin(q2), jnp.cos(q2)
-    dm11, dm12 = 2.0 * rig.a2 * s * c, -rig.a3 * s
-    return dq1, dq2, -0.5 * (dm11 * dq1**2 + 2.0 * dm12 * dq1 * dq2) + rig.a4 * s
-
-
 def midpoint_plant_step(rig: Rig, friction: Dahl, y: Array, u: Array, h: float) -> Array:
     """One exponential-midpoint step h [s] of the plant y = (q1, q2, p1, p2, z) under the held torque u.
 
@@ -297,11 +289,11 @@ def midpoint_plant_step(rig: Rig, friction: Dahl, y: Array, u: Array, h: float) 
     stiff bristle still exact whatever λh. Two evaluations of the mechanics per step.
     """
     q1, q2, p1, p2, z = y[0], y[1], y[2], y[3], y[4]
-    dq1, dq2, dh2 = _mechanics(rig, q2, p1, p2)
+    dq1, dq2, dh2 = hamiltonian_rates(rig, q2, p1, p2)
     _, z_half = dahl_bristle_update(friction, z, dq1, 0.5 * h)
     p1m = p1 + 0.5 * h * (u - friction.sigma0 * z_half - friction.fv * dq1)
     p2m = p2 - 0.5 * h * dh2
-    dq1m, dq2m, dh2m = _mechanics(rig, q2 + 0.5 * h * dq2, p1m, p2m)
+    dq1m, dq2m, dh2m = hamiltonian_rates(rig, q2 + 0.5 * h * dq2, p1m, p2m)
     z_new, z_mean = dahl_bristle_update(friction, z, dq1m, h)
     p1_new = p1 + h * (u - friction.sigma0 * z_mean - friction.fv * dq1m)
     return jnp.stack([q1 + h * dq1m, q2 + h * dq2m, p1_new, p2 - h * dh2m, z_new])
@@ -314,7 +306,7 @@ def semi_implicit_plant_step(rig: Rig, friction: Dahl, y: Array, u: Array, h: fl
     and the angles from the new momenta (see the module docstring); first order in h.
     """
     q1, q2, p1, p2, z = y[0], y[1], y[2], y[3], y[4]
-    dq1, dq2, dh2 = _mechanics(rig, q2, p1, p2)
+    dq1, dq2, dh2 = hamiltonian_rates(rig, q2, p1, p2)
     z_new, z_mean = dahl_bristle_update(friction, z, dq1, h)
     p1_new = p1 + h * (u - friction.sigma0 * z_mean - friction.fv * dq1)
     p2_new = p2 - h * dh2

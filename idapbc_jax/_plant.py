@@ -20,6 +20,7 @@ __all__ = [
     "hamiltonian",
     "velocities",
     "velocity_components",
+    "hamiltonian_rates",
     "momenta",
 ]
 
@@ -70,6 +71,18 @@ def velocity_components(rig: Rig, q2: Array, p1: Array, p2: Array) -> tuple[Arra
     m12 = rig.a3 * c
     det = m11 * rig.a2 - m12**2
     return (rig.a2 * p1 - m12 * p2) / det, (-m12 * p1 + m11 * p2) / det
+
+
+def hamiltonian_rates(rig: Rig, q2: Array, p1: Array, p2: Array) -> tuple[Array, Array, Array]:
+    """(q̇1, q̇2, ∂H/∂q2) at (q2, p) as three scalars; ∂H/∂q1 = 0.
+
+    ∂H/∂q2 = −½ q̇ᵀ(∂M/∂q2)q̇ + a4 sin q2 (∂M⁻¹/∂q2 = −M⁻¹(∂M/∂q2)M⁻¹), written out elementwise
+    (see :func:`velocity_components`); the mechanics of the plant's rate and of the cheap steps.
+    """
+    dq1, dq2 = velocity_components(rig, q2, p1, p2)
+    s, c = jnp.sin(q2), jnp.cos(q2)
+    dm11, dm12 = 2.0 * rig.a2 * s * c, -rig.a3 * s
+    return dq1, dq2, -0.5 * (dm11 * dq1**2 + 2.0 * dm12 * dq1 * dq2) + rig.a4 * s
 
 
 def velocities(rig: Rig, q: Array, p: Array) -> Array:

@@ -465,6 +465,7 @@ def test_cli_doa_refined_grid(tmp_path, capsys):
         (["--grid", "q2=170deg:190deg:3", "--fixed", "q2=180deg"], "both varied and --fixed"),
         (["--duration", "0.5"], "must exceed --window"),
         (["--coordinator", "localhost:1234"], "go together"),
+        (["--grid", "q2=3:3.2:300", "dq2=-1:1:300", "--refine", "6"], "refinement levels make a lattice"),
     ],
 )
 def test_cli_doa_bad_input_is_one_line(tmp_path, capsys, argv, message):

@@ -17,7 +17,6 @@ import numpy as np
 
 from idapbc_jax import MODES, Experiment, admissible_q2_halfwidth
 from idapbc_jax.doa import (
-    MAX_REFINED_POINTS,
     START_NAMES,
     GridStarts,
     RandomStarts,
@@ -25,6 +24,7 @@ from idapbc_jax.doa import (
     Tolerance,
     domain_of_attraction,
     fraction_text,
+    refined_lattice,
     write_study,
 )
 
@@ -184,9 +184,8 @@ def _run(args: argparse.Namespace) -> int:
         starts = RandomStarts(ranges, fixed=fixed, n=args.samples, seed=args.seed)
         if args.refine:
             raise CliError("--refine refines a --grid, not random --samples")
-    size = starts.refined(args.refine).size if isinstance(starts, GridStarts) else starts.size
-    if size > MAX_REFINED_POINTS:
-        raise CliError(f"--refine {args.refine} makes a lattice of {size:,} points (at most {MAX_REFINED_POINTS:,})")
+    lattice = refined_lattice(starts, args.refine) if isinstance(starts, GridStarts) else None
+    size = starts.size if lattice is None else lattice.size
     check_memory(size * 16 * 8 * 3, "this sweep", "use fewer starts per run")
     default = SweepFidelity()
     fidelity = SweepFidelity(args.integrator or default.integrator, args.substeps or default.substeps)
@@ -218,8 +217,8 @@ def _run(args: argparse.Namespace) -> int:
             else f"{experiment.integrator} x {experiment.substeps} sub-steps"
         )
         + (
-            f", boundary refined {args.refine} times to {'x'.join(map(str, starts.refined(args.refine).shape))}"
-            if args.refine and isinstance(starts, GridStarts)
+            f", boundary refined {args.refine} times to {'x'.join(map(str, lattice.shape))}"
+            if args.refine and lattice is not None
             else ""
         )
     )

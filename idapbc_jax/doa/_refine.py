@@ -17,7 +17,6 @@ agreeing corners; its test checks it against the full grid.
 from __future__ import annotations
 
 import itertools
-import math
 import time
 from collections.abc import Callable
 
@@ -29,7 +28,7 @@ from ._certify import Certify, boundary_mask, uncertain_starts
 from ._starts import GridStarts
 from ._sweep import DoaResult, Tolerance, sweep
 
-__all__ = ["MAX_REFINED_POINTS", "refine_grid"]
+__all__ = ["MAX_REFINED_POINTS", "refined_lattice", "refine_grid"]
 
 _REFINE_CHUNK = 2048
 """The chunk of every sweep of a refinement (padded; the queue makes the padding cheap)."""
@@ -65,6 +64,17 @@ def _dilate(mask: np.ndarray, margin: int) -> np.ndarray:
     return out
 
 
+def refined_lattice(starts: GridStarts, levels: int) -> GridStarts:
+    """``starts.refined(levels)``, refused (a :class:`ParameterError`) beyond :data:`MAX_REFINED_POINTS`."""
+    fine = starts.refined(levels)
+    if fine.size > MAX_REFINED_POINTS:
+        raise ParameterError(
+            f"{levels} refinement levels make a lattice of {fine.size:,} points "
+            f"(more than {MAX_REFINED_POINTS:,}); use fewer levels or a coarser grid"
+        )
+    return fine
+
+
 def refine_grid(
     system: System,
     experiment: Experiment,
@@ -85,15 +95,8 @@ def refine_grid(
     ``uncertain``; info: {"levels", "shape", "evaluated", "full_grid", "cost_fraction",
     "evaluated_per_level", "flips"}). ``progress(line)`` gets a line per level.
     """
-    if not isinstance(levels, int) or levels < 0:
-        raise ParameterError(f"refinement levels must be a whole number >= 0, got {levels!r}")
-    fine = starts.refined(levels)
+    fine = refined_lattice(starts, levels)
     full_shape = fine.shape
-    if math.prod(full_shape) > MAX_REFINED_POINTS:
-        raise ParameterError(
-            f"{levels} refinement levels make a lattice of {math.prod(full_shape):,} points "
-            f"(more than {MAX_REFINED_POINTS:,}); use fewer levels or a coarser grid"
-        )
     points = fine.points(experiment)
     n = points.shape[0]
     shape = tuple(k for k in full_shape if k > 1) or (1,)  # the refined axes only (same flat order)

@@ -41,7 +41,7 @@ from idapbc_jax import (
 from idapbc_jax.io import json_ready, save_figure, write_json
 from idapbc_jax.plots import summary_page
 
-from ._certify import Certify, boundary_mask, uncertain_starts, wilson_interval
+from ._certify import Certify, boundary_mask, perturbations, uncertain_starts, wilson_interval
 from ._plots import plot_doa_line, plot_doa_scatter, plot_doa_slice
 from ._refine import refine_grid
 from ._starts import START_NAMES, GridStarts, RandomStarts
@@ -308,8 +308,6 @@ def domain_of_attraction(
 
 
 def _labels(experiment: Experiment, certify: Certify, mode: str) -> list[str]:
-    from ._certify import perturbations
-
     return [label for label, _, _ in perturbations(experiment, certify, mode)]
 
 
