@@ -1,15 +1,20 @@
 """Identification of the Dahl friction (and inertia, offset) from recorded trajectories.
 
-logs -> models -> multiple-shooting fit (optax L-BFGS through the simulator) -> uncertainty -> report
+logs -> noise -> start -> models -> multiple-shooting fit (optax L-BFGS through the simulator)
+-> output error -> uncertainty -> free run -> report
 """
 
 from ._excite import excitation_profile as excitation_profile
 from ._excite import excitation_warnings as excitation_warnings
+from ._fit import OBJECTIVES as OBJECTIVES
 from ._fit import FitResult as FitResult
 from ._fit import FitSettings as FitSettings
+from ._fit import FreeRun as FreeRun
 from ._fit import evaluate_free_run as evaluate_free_run
 from ._fit import fit as fit
 from ._fit import fit_quality as fit_quality
+from ._fit import free_run as free_run
+from ._fit import noise_of as noise_of
 from ._logs import Log as Log
 from ._logs import LogError as LogError
 from ._logs import load_log as load_log
@@ -20,8 +25,14 @@ from ._models import PARAMETERS as PARAMETERS
 from ._models import FurutaModel as FurutaModel
 from ._models import JointModel as JointModel
 from ._models import Model as Model
+from ._noise import NOISE_KINDS as NOISE_KINDS
+from ._noise import MeasurementNoise as MeasurementNoise
+from ._noise import measurement_noise as measurement_noise
 from ._report import plot_fit as plot_fit
+from ._report import plot_free_run as plot_free_run
 from ._report import result_dict as result_dict
 from ._report import write_report as write_report
+from ._start import SIGMA0_DECADES as SIGMA0_DECADES
+from ._start import Start as Start
 from ._start import initial_guess as initial_guess
 from ._start import position_resolution as position_resolution

@@ -8,12 +8,23 @@ positions and from 0.9 of the sliding value sign(v)·fc/σ0; z0 = (fc/σ0)·ζ w
 The global parameters are log-parametrised (σ0, fc, fv, J stay positive); the offset is free.
 
 The loss is the mean squared simulated-minus-measured position, each joint's residual in units of
-its reading resolution (the smallest step in the log: a weighted least squares), minimised with optax's L-BFGS (zoom line search). Stopping criterion: the relative loss
+the standard deviation of its reading error (:func:`measurement_noise`: the grid step/√12 of a
+quantised log, the white-noise level of a noisy one, or ``noise=``; a weighted least squares, so
+a loss near 1 is a fit down to the noise), minimised with optax's L-BFGS (zoom line search).
+Before it iterates, the fit compares σ0 over decades about its start (:data:`SIGMA0_DECADES`,
+batched with ``jax.vmap``) and keeps the best. Stopping criterion: the relative loss
 change stays below ``rtol`` (1e-10) for 5 iterations, the gradient's infinity norm falls below
 ``gtol`` (1e-12), or ``max_iter`` iterations are reached (the result says which). L-BFGS is then
 polished by at most ``gn_iter`` Levenberg–Marquardt steps on the residuals (the slow directions,
 such as σ0 against the per-window bristle states, converge there in a few steps), which stop when
-the sum of squares changes by less than ``rtol`` relatively.
+the sum of squares changes by less than ``rtol`` relatively. A fit that a cap stopped says so
+in its warnings, with the setting to raise.
+
+Output error (``objective="both"``, the default for the joint model, or ``"simulation"``): the
+multiple-shooting optimum is refined by Levenberg–Marquardt on the simulation of the whole log
+from one initial state (its velocity and bristle state free), which weighs the slow drift that
+short windows cannot see. The RMS error of each stage is reported. The Furuta plant is unstable
+upright in open loop, so its whole-log simulation diverges; its fits stay on windows.
 
 Uncertainty: Gauss–Newton at the optimum, with J the Jacobian of the residuals with respect to
 every free parameter (the per-window ones too, so the global standard errors account for them):
@@ -23,7 +34,9 @@ reported (within a window the residuals are correlated — model error, quantisa
 plain formula then claims far too much precision). Standard errors of positive parameters are value × std of
 their logarithm. A parameter is flagged as practically unidentifiable when its relative standard
 error exceeds ``max_rel_std`` (30 %), and σ0 also when the presliding displacement fc/σ0 is below
-twice the position resolution seen in the log (the encoder cannot see presliding).
+twice the resolution of the readings (:attr:`MeasurementNoise.resolution`: the encoder cannot see
+presliding). For a single simulated trajectory, contiguous blocks of ``window`` seconds are the
+clusters of the sandwich.
 """
 
 from __future__ import annotations
@@ -31,7 +44,7 @@ from __future__ import annotations
 import math
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import jax
@@ -43,13 +56,37 @@ from idapbc_jax import sample_count
 
 from ._logs import Log
 from ._models import PARAMETERS, POSITIVE, JointModel, Model
-from ._start import local_velocity, position_resolution
+from ._noise import MeasurementNoise, measurement_noise
+from ._start import SIGMA0_DECADES, SMOOTHING_S, local_velocity
 
-__all__ = ["FitSettings", "FitResult", "fit", "evaluate_free_run", "fit_quality"]
+__all__ = [
+    "FitSettings",
+    "FitResult",
+    "FreeRun",
+    "OBJECTIVES",
+    "fit",
+    "evaluate_free_run",
+    "free_run",
+    "fit_quality",
+    "noise_of",
+]
+
+OBJECTIVES = ("windows", "simulation", "both")
+"""What a fit minimises: multiple-shooting windows, the whole log's simulation, or the first then the second."""
 
 
 @dataclass(frozen=True)
 class FitSettings:
+    """How a fit runs.
+
+    **Fields:** ``window`` [s] of the multiple shooting; ``substeps`` of the integrator per
+    sample; ``max_iter`` L-BFGS iterations at most; ``rtol``, ``gtol`` its stopping criteria;
+    ``max_rel_std``, the relative standard error above which a parameter is flagged;
+    ``gn_iter``, Levenberg–Marquardt steps after L-BFGS at most; ``objective``, one of
+    :data:`OBJECTIVES`; ``oe_iter``, Levenberg–Marquardt steps of the output-error stage at most;
+    ``multistart``, compare σ0 over :data:`SIGMA0_DECADES` before iterating.
+    """
+
     window: float = 0.5
     substeps: int = 4
     max_iter: int = 60
@@ -57,11 +94,23 @@ class FitSettings:
     gtol: float = 1e-12
     max_rel_std: float = 0.3
     gn_iter: int = 10
+    objective: str = "both"
+    oe_iter: int = 30
+    multistart: bool = True
+
+    def __post_init__(self):
+        if self.objective not in OBJECTIVES:
+            raise ValueError(f"objective must be one of {', '.join(OBJECTIVES)}, got {self.objective!r}")
 
 
 @dataclass
 class FitResult:
-    """A fit's outcome: ``model`` carries every parameter at its fitted or fixed value."""
+    """A fit's outcome: ``model`` carries every parameter at its fitted or fixed value.
+
+    ``stages`` holds, per stage run ('windows', 'simulation'), its RMS error [log units], R²,
+    iterations and how it stopped; ``rms`` and ``r2`` are the last stage's. ``noise`` is the
+    reading error used for each joint, ``start`` the starting values and how σ0 was found.
+    """
 
     model: Model
     names: tuple[str, ...]
@@ -82,19 +131,47 @@ class FitResult:
     v_sim: np.ndarray | None = None
     friction: np.ndarray | None = None
     seconds: float = 0.0
+    noise: list[MeasurementNoise] = field(default_factory=list)
+    stages: dict[str, dict] = field(default_factory=dict)
+    start: dict = field(default_factory=dict)
+    objective: str = "windows"
+
+
+def noise_of(log: Log, noise: float | Sequence[float] | None = None) -> list[MeasurementNoise]:
+    """The reading error of each position column of ``log``: measured, or ``noise`` (one value
+    for every joint, or one per joint) when given."""
+    if noise is None:
+        given: list[float | None] = [None] * log.joints
+    elif isinstance(noise, int | float):
+        given = [float(noise)] * log.joints
+    else:
+        given = [float(v) for v in noise]
+        if len(given) != log.joints:
+            raise ValueError(f"{len(given)} noise levels for a log of {log.joints} position column(s)")
+    return [measurement_noise(log.q[:, j], g) for j, g in enumerate(given)]
 
 
 class _Problem:
-    """Everything the residual function needs, prepared once."""
+    """Everything the residual function needs, prepared once: windows of W samples (the whole
+    log as one window when ``samples`` says so), each from its own start state."""
 
-    def __init__(self, log: Log, model: Model, names, start: dict[str, float], settings: FitSettings):
+    def __init__(
+        self,
+        log: Log,
+        model: Model,
+        names,
+        start: dict[str, float],
+        settings: FitSettings,
+        noise: Sequence[MeasurementNoise] | None = None,
+        samples: int | None = None,
+    ):
         self.log, self.model, self.names, self.settings = log, model, tuple(names), settings
         self.nj = model.n_joints
         if log.joints != self.nj:
             raise ValueError(
                 f"{log.source}: the {model.name} model needs {self.nj} position column(s), the log has {log.joints}"
             )
-        W = max(2, sample_count(settings.window, log.dt))
+        W = samples if samples is not None else max(2, sample_count(settings.window, log.dt))
         nwin = (log.t.size - 1) // W
         if nwin < 1:
             raise ValueError(
@@ -106,21 +183,27 @@ class _Problem:
         self.q0 = jnp.asarray(log.q[starts])
         self.u = jnp.asarray(np.stack([log.u[s : s + W] for s in starts]))
         self.q_meas = jnp.asarray(np.stack([log.q[s + 1 : s + W + 1] for s in starts]))
-        # each joint's residual in units of its own reading resolution (weighted least squares)
-        res = np.array([position_resolution(log.q[:, j]) for j in range(self.nj)])
+        # each joint's residual in units of its reading error's std (weighted least squares)
+        self.noise = list(noise) if noise is not None else noise_of(log)
+        std = np.array([n.std for n in self.noise])
         span = np.ptp(log.q, axis=0)
-        self.q_scale = jnp.asarray(np.where(res > 0, res, np.maximum(span, 1e-12) * 1e-6))
-        self.v0_est = local_velocity(log.q, log.dt, starts)
+        self.q_scale = jnp.asarray(np.where(std > 0, std, np.maximum(span, 1e-12) * 1e-6))
+        half = max(4, int(round(SMOOTHING_S / log.dt)))
+        self.v0_est, a0_est = local_velocity(log.q, log.dt, starts, half=half, acceleration=True)
         self.v_scale = float(max(np.abs(self.v0_est).max(), 1e-6))
         self.start = dict(start)
         self.fixed = {k: v for k, v in start.items() if k not in self.names}
         self.scale = {k: (abs(start["fc"]) if k == "offset" else 1.0) for k in PARAMETERS}
+        if self.nj == 1:  # the bristle from the force balance at each start: σ0 z = u − J q̈ − fv q̇ − offset
+            f = log.u[starts] - start["inertia"] * a0_est[:, 0] - start["fv"] * self.v0_est[:, 0] - start["offset"]
+            self.zeta0 = np.clip(f / start["fc"], -0.99, 0.99)
+        else:  # sliding in the direction of the motion
+            self.zeta0 = 0.9 * np.sign(self.v0_est[:, 0])
 
     # θ = [global (n_g)] + [per window: v0/v_scale (nj), ζ (1)]
     def theta0(self) -> jnp.ndarray:
         g = [math.log(self.start[k]) if k in POSITIVE else self.start[k] / self.scale[k] for k in self.names]
-        zeta = 0.9 * np.sign(self.v0_est[:, 0])
-        w = np.column_stack([self.v0_est / self.v_scale, zeta]).ravel()
+        w = np.column_stack([self.v0_est / self.v_scale, self.zeta0]).ravel()
         return jnp.asarray(np.concatenate([np.asarray(g, dtype=float), w]))
 
     def params(self, theta) -> dict:
@@ -137,15 +220,20 @@ class _Problem:
     def model_at(self, theta) -> Model:
         return self.model.with_parameters(**self.params(theta))
 
-    def simulate(self, theta):
+    def states0(self, theta):
+        """Start states (nwin, n_state) of the windows."""
         p, v0, zeta = self.split(theta)
         z0 = p["fc"] / p["sigma0"] * zeta
         m = self.model.with_parameters(**p)
+        return jax.vmap(m.initial_state)(self.q0, v0, z0)
 
-        def one(q0, v, z, u):
-            return m.simulate_window(m.initial_state(q0, v, z), u, self.log.dt, self.settings.substeps)
+    def simulate(self, theta):
+        m = self.model_at(theta)
 
-        return jax.vmap(one)(self.q0, v0, z0, self.u)
+        def one(x0, u):
+            return m.simulate_window(x0, u, self.log.dt, self.settings.substeps)
+
+        return jax.vmap(one)(self.states0(theta), self.u)
 
     def residuals(self, theta):
         q_sim, _ = self.simulate(theta)
@@ -155,6 +243,18 @@ class _Problem:
         r = self.residuals(theta)
         return jnp.mean(r**2)
 
+    def clusters(self) -> np.ndarray:
+        """Cluster index of each residual for the sandwich: its window, or, for one window, its
+        block of ``settings.window`` seconds."""
+        if self.nwin > 1:
+            return np.repeat(np.arange(self.nwin), self.W * self.nj)
+        block = max(2, sample_count(self.settings.window, self.log.dt))
+        return np.repeat(np.arange(self.W) // block, self.nj)
+
+
+def _default_progress(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
 
 def fit(
     log: Log,
@@ -163,32 +263,175 @@ def fit(
     values: dict[str, float] | None = None,
     settings: FitSettings = FitSettings(),
     progress: Callable[[str], None] | None = None,
+    noise: float | Sequence[float] | None = None,
 ) -> FitResult:
     """Fit ``fit_names`` of ``model`` (default :class:`JointModel`) to the log (see the module docstring).
 
-    ``values`` holds the starting values of the fitted parameters and the fixed values of the
-    others; missing entries come from :meth:`Model.start_values` (for the joint, an IDIM-style
-    guess from the log; for the Furuta plant, the model's own values, the paper's by default).
+    **Arguments:** ``log``; ``model``; ``fit_names``, the parameters to free; ``values``, the
+    starting values of the fitted parameters and the fixed values of the others (missing entries
+    come from :meth:`Model.start_values`: for the joint, IDIM-LS and the presliding; for the
+    Furuta plant, the model's own values, the paper's by default); ``settings``; ``progress``,
+    called with each line of progress (default: stderr); ``noise``, the std of the reading error
+    (one value, or one per joint) instead of the measured one.
+
+    **Returns:** a :class:`FitResult`.
     """
     t_start = time.perf_counter()
-    if progress is None:
-
-        def progress(msg):
-            print(msg, file=sys.stderr, flush=True)
-
+    progress = _default_progress if progress is None else progress
     for k in fit_names:
         if k not in PARAMETERS:
             raise ValueError(f"unknown parameter {k!r} to fit; choose from {', '.join(PARAMETERS)}")
     if len(set(fit_names)) != len(fit_names) or not fit_names:
         raise ValueError("name each parameter to fit once, and at least one")
     model = JointModel() if model is None else model
-    start = {**model.start_values(log), **(values or {})}
+    noises = noise_of(log, noise)
+    start_info = model.start_info(log, noises[0])
+    start = {**start_info["values"], **(values or {})}
+    if "offset" not in fit_names and "offset" not in (values or {}):
+        start["offset"] = 0.0  # an input offset not asked for is none, not the start's estimate
+    start_info = {**start_info, "values": dict(start)}
     for k in POSITIVE:
         if not start[k] > 0:
             raise ValueError(f"{k} must be > 0, got {start[k]}")
-    prob = _Problem(log, model, fit_names, start, settings)
+    warnings: list[str] = []
+    for j, n in enumerate(noises):
+        if n.std <= 0:
+            warnings.append(
+                f"the readings of position column {j + 1} never change by a measurable amount; residuals are "
+                "weighted by 1e-6 of the span instead (give --noise)"
+            )
+    objective = settings.objective
+    if objective != "windows" and not model.open_loop_stable:
+        why = f"the {model.name} model is unstable in open loop, so a whole-log simulation diverges"
+        if objective == "simulation":  # asked for by name: it cannot be done as asked
+            warnings.append(f"{why}: fitted on multiple-shooting windows instead")
+        else:
+            progress(f"{why}: the output-error stage is left out")
+        objective = "windows"
+    history: list[float] = []
+    stages: dict[str, dict] = {}
+    names = tuple(fit_names)
+    windows_std: dict[str, float] = {}
+    if objective in ("windows", "both"):
+        prob = _Problem(log, model, names, start, settings, noises)
+        theta, stopped, converged = _windows_stage(prob, history, settings, progress)
+        if objective == "both":
+            windows_std = _summarise(prob, theta, history, stopped, t_start, []).std
+        stages["windows"] = {**_stage_quality(prob, theta), "stopped": stopped, "iterations": len(history)}
+        if not converged:
+            warnings.append(
+                f"the multiple-shooting stage stopped on its iteration cap ({stopped}) before converging; "
+                "raise --max-iter (FitSettings.max_iter, gn_iter)"
+            )
+        values_now = {**start, **{k: float(v) for k, v in prob.params(theta).items()}}
+    else:
+        values_now = start
+        stopped = ""
+    if objective in ("simulation", "both"):
+        prob = _Problem(log, model, names, values_now, settings, noises, samples=log.t.size - 1)
+        theta = prob.theta0()
+        if objective == "simulation" and settings.multistart and "sigma0" in names:
+            theta = _best_sigma0(prob, theta, progress)
+        n_before = len(history)
+        theta, steps, converged = _levenberg_marquardt(
+            prob, theta, history, settings.oe_iter, settings.rtol, progress, "output error"
+        )
+        oe_stop = "rtol" if converged else "oe_iter"
+        stopped = f"{stopped}+output-error({steps}, {oe_stop})" if stopped else f"output-error({steps}, {oe_stop})"
+        stages["simulation"] = {
+            **_stage_quality(prob, theta),
+            "stopped": oe_stop,
+            "iterations": len(history) - n_before,
+        }
+        if not converged:
+            warnings.append(
+                f"the output-error stage stopped after {steps} Levenberg-Marquardt steps before converging; "
+                "raise FitSettings.oe_iter"
+            )
+    final = float(jax.jit(prob.loss)(theta))
+    history.append(final)
+    progress(f"final loss {final:.6e} (squared reading-error stds)")
+    # the windows' standard errors account for every window's free state; those of the single
+    # simulation can come out smaller than its integration and block-correlation errors: the
+    # larger of the two is reported
+    res = _summarise(prob, theta, history, stopped, t_start, warnings, floor=windows_std)
+    res.noise, res.stages, res.start, res.objective = noises, stages, start_info, objective
+    return res
+
+
+def _stage_quality(prob: _Problem, theta) -> dict:
+    q_sim, _ = jax.jit(prob.simulate)(theta)
+    rms, r2 = fit_quality(np.asarray(q_sim), np.asarray(prob.q_meas))
+    return {"rms": rms, "r2": r2}
+
+
+def _profile_states(prob: _Problem, theta, steps: int = 4):
+    """θ with every window's start state (velocity, bristle) refined by ``steps`` damped
+    Gauss–Newton steps, the global parameters held. The windows are independent, so one
+    forward-mode product per state component gives every window's Jacobian at once."""
+    ng, nw, ns = len(prob.names), prob.nwin, prob.nj + 1
+    g = theta[:ng]
+
+    def res_w(w):
+        return prob.residuals(jnp.concatenate([g, w.ravel()])).reshape(nw, -1)
+
+    w = theta[ng:].reshape(nw, ns)
+    mu = jnp.full((nw,), 1e-3)
+    eye = jnp.eye(ns)
+    for _ in range(steps):
+        cols = [jax.jvp(res_w, (w,), (jnp.zeros_like(w).at[:, j].set(1.0),)) for j in range(ns)]
+        r = cols[0][0]
+        J = jnp.stack([c[1] for c in cols], axis=-1)  # (nw, M, ns)
+        A = jnp.einsum("bmi,bmj->bij", J, J)
+        gr = jnp.einsum("bmi,bm->bi", J, r)
+        damp = mu[:, None, None] * (A * eye[None, :, :] + 1e-30 * eye[None, :, :])
+        delta = -jnp.linalg.solve(A + damp, gr[:, :, None])[:, :, 0]
+        delta = jnp.where(jnp.isfinite(delta), delta, jnp.zeros_like(delta))
+        r_new = res_w(w + delta)
+        old, new = jnp.sum(r**2, axis=1), jnp.sum(r_new**2, axis=1)
+        better = jnp.isfinite(new) & (new < old)
+        w = jnp.where(better[:, None], w + delta, w)
+        mu = jnp.where(better, mu / 3, mu * 4)
+    return jnp.concatenate([g, w.ravel()])
+
+
+def _best_sigma0(prob: _Problem, theta, progress):
+    """θ with σ0 the best on a grid over :data:`SIGMA0_DECADES` about its value (four per decade).
+
+    Each candidate is scored by the loss on short windows (a tenth of the fit's, at most 64 of
+    them spread over the log) with their start states profiled out (:func:`_profile_states`):
+    short, so that a lightly damped presliding resonance at the wrong σ0 cannot drift out of
+    phase and make the landscape rugged; all candidates run as one vmapped call."""
+    i = prob.names.index("sigma0")
+    lo, hi = min(SIGMA0_DECADES), max(SIGMA0_DECADES)
+    cands = theta[i] + math.log(10.0) * jnp.linspace(lo, hi, int(round(4 * (hi - lo))) + 1)
+    values = {**prob.start, **{k: float(v) for k, v in prob.params(theta).items()}}
+    short = _Problem(prob.log, prob.model, prob.names, values, prob.settings, prob.noise, samples=max(8, prob.W // 10))
+    pick = np.unique(np.linspace(0, short.nwin - 1, min(short.nwin, 64)).round().astype(int))
+    short.nwin, short.starts = pick.size, short.starts[pick]
+    short.q0, short.u, short.q_meas = short.q0[pick], short.u[pick], short.q_meas[pick]
+    short.v0_est, short.zeta0 = short.v0_est[pick], short.zeta0[pick]
+    th_short = short.theta0()
+
+    def score(c):
+        return short.loss(_profile_states(short, th_short.at[i].set(c)))
+
+    losses = np.asarray(jax.jit(jax.vmap(score))(cands))
+    losses = np.where(np.isfinite(losses), losses, np.inf)
+    j = int(np.argmin(losses))
+    progress(
+        f"sigma0 start: best of {cands.size} from {math.exp(float(cands[0])):.3g} to {math.exp(float(cands[-1])):.3g}"
+        f" -> {math.exp(float(cands[j])):.4g} (loss on {pick.size} short windows {losses[j]:.4g})"
+    )
+    return theta.at[i].set(cands[j])
+
+
+def _windows_stage(prob: _Problem, history: list[float], settings: FitSettings, progress):
+    """L-BFGS then Levenberg–Marquardt on the windows; (θ, how it stopped, converged)."""
     theta = prob.theta0()
-    loss_fn = jax.jit(prob.loss)
+    if settings.multistart and "sigma0" in prob.names:
+        theta = _best_sigma0(prob, theta, progress)
+    theta = jax.jit(lambda th: _profile_states(prob, th))(theta)
     opt = optax.lbfgs()
     vag = optax.value_and_grad_from_state(prob.loss)
 
@@ -201,10 +444,10 @@ def fit(
 
     with jax.numpy_dtype_promotion("standard"):
         state = opt.init(theta)
-    history: list[float] = []
-    stopped = "max_iter"
+    stopped = "max_iter" if settings.max_iter > 0 else "no L-BFGS"
     calm = 0
     t_loop = time.perf_counter()
+    n0 = len(history)
     for it in range(settings.max_iter):
         if it == 1:  # the first step compiled; time the rest
             t_loop = time.perf_counter()
@@ -218,7 +461,7 @@ def fit(
             per = (time.perf_counter() - t_loop) / it if it else 0.0
             left = f", at most ~{per * (settings.max_iter - it - 1):.0f} s left" if it else ""
             progress(f"iter {it:4d}/{settings.max_iter}  loss {value:.6e}  |grad| {gmax:.2e}{left}")
-        if len(history) > 1 and abs(history[-2] - value) <= settings.rtol * max(abs(value), 1e-300):
+        if len(history) - n0 > 1 and abs(history[-2] - value) <= settings.rtol * max(abs(value), 1e-300):
             calm += 1
         else:
             calm = 0
@@ -228,28 +471,38 @@ def fit(
         if gmax < settings.gtol:
             stopped = "gtol"
             break
-    progress(f"L-BFGS stopped ({stopped}) after {len(history)} iterations, loss {history[-1]:.6e}")
-    theta, gn_steps = _levenberg_marquardt(prob, theta, history, settings, progress)
-    if gn_steps:
-        stopped = f"{stopped}+gauss-newton({gn_steps})"
-    final = float(loss_fn(theta))
-    history.append(final)
-    progress(f"final loss {final:.6e}")
-    return _summarise(prob, theta, history, stopped, t_start)
+    if len(history) > n0:
+        progress(f"L-BFGS stopped ({stopped}) after {len(history) - n0} iterations, loss {history[-1]:.6e}")
+    converged = stopped not in ("max_iter", "no L-BFGS")
+    if settings.gn_iter > 0:
+        theta, gn_steps, gn_converged = _levenberg_marquardt(
+            prob, theta, history, settings.gn_iter, settings.rtol, progress, "gauss-newton"
+        )
+        if gn_steps:
+            stopped = f"{stopped}+gauss-newton({gn_steps})"
+        converged = converged or gn_converged
+    return theta, stopped, converged
 
 
-def _levenberg_marquardt(prob: _Problem, theta, history, settings: FitSettings, progress):
-    """Polish with Levenberg–Marquardt steps on the residuals (the same Jacobian as the
-    uncertainty); stops when the sum of squares changes by less than rtol relatively."""
-    if settings.gn_iter <= 0:
-        return theta, 0
+def _levenberg_marquardt(prob: _Problem, theta, history, max_steps: int, rtol: float, progress, label: str):
+    """Levenberg–Marquardt steps on the residuals (the same Jacobian as the uncertainty).
+
+    Returns (θ, steps taken, converged): converged when the sum of squares changed by less than
+    ``rtol`` relatively, or by less than a tenth of one residual's variance s² = SSR/(N − p) (the
+    parameters then move by about a third of their standard error at most), or no step could lower it.
+    """
+    if max_steps <= 0:
+        return theta, 0, False
     res_fn = jax.jit(prob.residuals)
     jac_fn = jax.jit(jax.jacfwd(prob.residuals))
     r = np.asarray(res_fn(theta))
     ssr = float(r @ r)
+    if not math.isfinite(ssr):
+        raise FloatingPointError(f"{label}: the simulation from the start diverges (non-finite residuals)")
     mu = 1e-3
     steps = 0
-    for _ in range(settings.gn_iter):
+    converged = False
+    for _ in range(max_steps):
         J = np.asarray(jac_fn(theta))
         A = J.T @ J
         g = J.T @ r
@@ -268,18 +521,24 @@ def _levenberg_marquardt(prob: _Problem, theta, history, settings: FitSettings, 
                 break
             mu *= 4
         if not improved:
+            converged = True
             break
         steps += 1
         change = (ssr - sc) / ssr
+        s2 = sc / max(r.size - theta.size, 1)
+        small = ssr - sc < 0.1 * s2
         theta, r, ssr, mu = cand, rc, sc, max(mu / 3, 1e-12)
         history.append(ssr / r.size)
-        progress(f"gauss-newton {steps}: loss {ssr / r.size:.6e}")
-        if change < settings.rtol:
+        progress(f"{label} {steps}: loss {ssr / r.size:.6e}")
+        if change < rtol or small:
+            converged = True
             break
-    return theta, steps
+    return theta, steps, converged
 
 
-def _summarise(prob: _Problem, theta, history, stopped, t_start) -> FitResult:
+def _summarise(
+    prob: _Problem, theta, history, stopped, t_start, warnings: list[str], floor: dict[str, float] | None = None
+) -> FitResult:
     names = prob.names
     ng = len(names)
     r = np.asarray(prob.residuals(theta))
@@ -289,17 +548,16 @@ def _summarise(prob: _Problem, theta, history, stopped, t_start) -> FitResult:
     s2 = ssr / max(N - p, 1)
     JtJ = J.T @ J
     try:
-        cov = s2 * np.linalg.inv(JtJ)
-    except np.linalg.LinAlgError:
-        cov = s2 * np.linalg.pinv(JtJ)
-    # cluster-robust (sandwich) covariance, windows as clusters: the residuals of a window are
-    # correlated (model error, quantisation), which the plain Gauss-Newton s²(JᵀJ)⁻¹ ignores
-    nb = prob.nwin
-    scores = np.einsum("bkp,bk->bp", J.reshape(nb, -1, p), r.reshape(nb, -1))
-    try:
         a_inv = np.linalg.inv(JtJ)
     except np.linalg.LinAlgError:
         a_inv = np.linalg.pinv(JtJ)
+    cov = s2 * a_inv
+    # cluster-robust (sandwich) covariance, windows (or blocks) as clusters: the residuals of a
+    # window are correlated (model error, quantisation), which the plain s²(JᵀJ)⁻¹ ignores
+    ids = prob.clusters()
+    nb = int(ids.max()) + 1
+    scores = np.zeros((nb, p))
+    np.add.at(scores, ids, J * r[:, None])
     cov_s = a_inv @ (scores.T @ scores) @ a_inv * (nb / max(nb - 1, 1))
     var = np.maximum(np.clip(np.diag(cov[:ng, :ng]), 0, None), np.clip(np.diag(cov_s[:ng, :ng]), 0, None))
     sd_s = np.sqrt(np.clip(np.diag(cov_s[:ng, :ng]), 0, None))
@@ -314,10 +572,18 @@ def _summarise(prob: _Problem, theta, history, stopped, t_start) -> FitResult:
     std = {}
     for i, k in enumerate(names):
         std[k] = float(values[k] * sd[i]) if k in POSITIVE else float(sd[i] * prob.scale[k])
+        std[k] = max(std[k], (floor or {}).get(k, 0.0))
     denom = np.outer(sd, sd)
     corr = np.where(denom > 0, cov_g / np.where(denom > 0, denom, 1.0), 0.0)
-    warnings, ident = [], {}
+    ident = {}
     for k in names:
+        if not (math.isfinite(std[k]) and std[k] > 0):
+            warnings.append(
+                f"{k}: the standard error is {std[k]:.3g}; the residuals do not respond to it as a "
+                "well-posed fit would (ill-conditioned or degenerate), so its uncertainty is unknown"
+            )
+            ident[k] = False
+            continue
         rel = abs(std[k] / values[k]) if values[k] != 0 else math.inf
         ok = k == "offset" or rel <= prob.settings.max_rel_std
         if not ok:
@@ -326,19 +592,21 @@ def _summarise(prob: _Problem, theta, history, stopped, t_start) -> FitResult:
             )
         ident[k] = ok
     if "sigma0" in names:
-        res = position_resolution(prob.log.q[:, 0])
+        res = prob.noise[0].resolution
         disp = params["fc"] / params["sigma0"]
         if res > 0 and float(disp) < 2 * res:
             if ident.get("sigma0", True):
                 warnings.append(
                     f"sigma0 is not identifiable: the presliding displacement fc/sigma0 = {float(disp):.3g} is below "
-                    f"twice the position resolution {res:.3g} of the log (the encoder cannot see presliding)"
+                    f"twice the resolution {res:.3g} of the readings (they cannot show presliding)"
                 )
             ident["sigma0"] = False
     q_sim, xs = prob.simulate(theta)
     q_sim = np.asarray(q_sim)
     qm = np.asarray(prob.q_meas)
     rms, r2 = fit_quality(q_sim, qm)
+    if not r2 > 0:
+        warnings.append(f"R² is {r2:.3g}: the fitted model explains the positions worse than their mean")
     fitted = prob.model_at(theta)
     v_sim, _ = fitted.velocity_and_bristle(xs)
     t = np.stack([prob.log.t[s + 1 : s + prob.W + 1] for s in prob.starts])
@@ -388,3 +656,72 @@ def evaluate_free_run(result: FitResult, log: Log, settings: FitSettings = FitSe
         "windows": prob.nwin,
         "source": log.source,
     }
+
+
+@dataclass
+class FreeRun:
+    """The benchmark protocol's free run of a whole log (:func:`free_run`).
+
+    **Fields:** ``rmse`` [log units]; ``fit_percent`` = 100 (1 − ‖e‖/‖y − ȳ‖); ``r2``;
+    ``state_samples``, the samples the initial state was fitted on; ``t`` (N,), ``q_meas`` and
+    ``q_sim`` (N, n_joints); ``source``.
+    """
+
+    rmse: float
+    fit_percent: float
+    r2: float
+    state_samples: int
+    t: np.ndarray
+    q_meas: np.ndarray
+    q_sim: np.ndarray
+    source: str
+
+    def as_dict(self) -> dict:
+        return {
+            "rmse": self.rmse,
+            "fit_percent": self.fit_percent,
+            "r2": self.r2,
+            "state_samples": self.state_samples,
+            "samples": int(self.t.size),
+            "source": self.source,
+        }
+
+
+def free_run(
+    result: FitResult | Model,
+    log: Log,
+    settings: FitSettings = FitSettings(),
+    state_samples: int = 20,
+    noise: float | Sequence[float] | None = None,
+) -> FreeRun:
+    """The benchmark protocol on a log the fit never saw: the initial state (velocity, bristle)
+    is fitted on the first ``state_samples`` samples with every parameter fixed, then the whole
+    log is simulated open loop from it.
+
+    **Arguments:** ``result`` of :func:`fit` (or a model); ``log``; ``settings`` (substeps);
+    ``state_samples`` (the benchmark's 20); ``noise`` as in :func:`fit`.
+
+    **Returns:** a :class:`FreeRun`: RMSE, fit % and R² over all samples after the first.
+    """
+    model = result.model if isinstance(result, FitResult) else result
+    if not model.open_loop_stable:
+        raise ValueError(f"the {model.name} model is unstable in open loop: a free run of a whole log diverges")
+    if not 2 <= state_samples < log.t.size:
+        raise ValueError(f"state_samples must lie in [2, {log.t.size - 1}], got {state_samples}")
+    noises = noise_of(log, noise)
+    head = log._replace(t=log.t[: state_samples + 1], q=log.q[: state_samples + 1], u=log.u[: state_samples + 1])
+    values = {k: float(v) for k, v in model.parameters().items()}
+    short = _Problem(head, model, (), values, settings, noises, samples=state_samples)
+    theta, _, _ = _levenberg_marquardt(short, short.theta0(), [], 30, 1e-12, lambda m: None, "state")
+    whole = _Problem(log, model, (), values, settings, noises, samples=log.t.size - 1)
+    p, v0, zeta = short.split(theta)
+    theta_whole = jnp.concatenate([v0[0] / whole.v_scale, zeta[:1]])
+    q_sim, _ = jax.jit(whole.simulate)(theta_whole)
+    q_sim = np.asarray(q_sim)[0]
+    q_meas = np.asarray(whole.q_meas)[0]
+    e = q_sim - q_meas
+    rmse = float(np.sqrt(np.mean(e**2)))
+    dev = q_meas - q_meas.mean(axis=0)
+    fit_pct = float(100 * (1 - np.linalg.norm(e) / np.linalg.norm(dev)))
+    r2 = float(1 - np.sum(e**2) / np.sum(dev**2))
+    return FreeRun(rmse, fit_pct, r2, state_samples, log.t[1:], q_meas, q_sim, log.source)

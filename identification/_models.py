@@ -30,6 +30,7 @@ from idapbc_jax.integrate import etdrk4_step
 from idapbc_jax.twin import plant_sample_step
 
 from ._logs import Log
+from ._noise import MeasurementNoise
 from ._start import initial_guess
 
 __all__ = ["PARAMETERS", "POSITIVE", "Model", "JointModel", "FurutaModel", "MODELS"]
@@ -63,6 +64,8 @@ class Model:
 
     name: ClassVar[str]
     n_joints: ClassVar[int]
+    open_loop_stable: ClassVar[bool] = True
+    """Whether a simulation of a whole log, open loop, stays near it (False: fit on windows only)."""
     sigma0: Any = Dahl().sigma0
     fc: Any = Dahl().fc
     fv: Any = Dahl().fv
@@ -84,6 +87,10 @@ class Model:
     def start_values(self, log: Log) -> dict[str, float]:
         """Starting values of every parameter for a fit on ``log``: the model's own values."""
         return {k: float(v) for k, v in self.parameters().items()}
+
+    def start_info(self, log: Log, noise: MeasurementNoise | None = None) -> dict[str, Any]:
+        """{"values": :meth:`start_values`, "sigma0_from": how σ0 was found}."""
+        return {"values": self.start_values(log), "sigma0_from": "model"}
 
     def initial_state(self, q0: Array, v0: Array, z0: Array) -> Array:
         """Model state from positions q0, velocities v0 (each (n_joints,)) and the bristle z0."""
@@ -122,8 +129,17 @@ class JointModel(Model):
     n_joints: ClassVar[int] = 1
 
     def start_values(self, log: Log) -> dict[str, float]:
-        """An IDIM-style least-squares guess from the log (:func:`initial_guess`)."""
-        return initial_guess(log)
+        """IDIM-LS and the presliding from the log (:func:`initial_guess`)."""
+        return initial_guess(log).values
+
+    def start_info(self, log: Log, noise: MeasurementNoise | None = None) -> dict[str, Any]:
+        s = initial_guess(log, noise)
+        return {
+            "values": s.values,
+            "sigma0_from": s.sigma0_from,
+            "presliding_reversals": s.presliding_reversals,
+            "derivative_half_width": s.half_width,
+        }
 
     def _rate(self, x: Array, u: Array) -> Array:
         v, z = x[1], x[2]
@@ -155,6 +171,7 @@ class FurutaModel(Model):
 
     name: ClassVar[str] = "furuta"
     n_joints: ClassVar[int] = 2
+    open_loop_stable: ClassVar[bool] = False
     rig: Rig = field(default_factory=Rig)
 
     @property

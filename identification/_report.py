@@ -14,16 +14,16 @@ import numpy as np
 from idapbc_jax.io import save_figure, write_json
 from idapbc_jax.plots import new_figure, summary_page
 
-from ._fit import FitResult, FitSettings
+from ._fit import FitResult, FitSettings, FreeRun
 
 if TYPE_CHECKING:  # matplotlib is imported when a figure is drawn, not with the library
     from matplotlib.figure import Figure
 
 
-__all__ = ["result_dict", "plot_fit", "write_report", "FIGURES"]
+__all__ = ["result_dict", "plot_fit", "plot_free_run", "write_report", "FIGURES"]
 
 FIGURES = ("positions", "residuals", "friction_hysteresis", "loss_history")
-"""The figures of a fit, by file stem."""
+"""The figures of a fit, by file stem (and ``free_run`` when a validation log was freely simulated)."""
 
 
 def result_dict(res: FitResult, validation: dict | None, settings: FitSettings, source: str) -> dict:
@@ -42,6 +42,31 @@ def result_dict(res: FitResult, validation: dict | None, settings: FitSettings, 
         "iterations": len(res.history) - 1,
         "stopped": res.stopped,
         "warnings": res.warnings,
+        "objective": res.objective,
+        "stages": res.stages,
+        "noise": [n.as_dict() for n in res.noise],
+        "start": res.start,
+        "units": {
+            "position": "rad (rotary) or m (prismatic), as in the log",
+            "rms": "the log's position units",
+            "loss": "squared reading-error standard deviations",
+            "sigma0": "N m/rad or N/m",
+            "fc": "N m or N",
+            "fv": "N m s/rad or N s/m",
+            "inertia": "kg m^2 or kg",
+            "offset": "N m or N",
+        },
+        "settings": {
+            "window_s": settings.window,
+            "substeps": settings.substeps,
+            "max_iter": settings.max_iter,
+            "gn_iter": settings.gn_iter,
+            "oe_iter": settings.oe_iter,
+            "rtol": settings.rtol,
+            "gtol": settings.gtol,
+            "max_rel_std": settings.max_rel_std,
+            "multistart": settings.multistart,
+        },
         "window_s": settings.window,
         "seconds": res.seconds,
     }
@@ -52,6 +77,34 @@ def result_dict(res: FitResult, validation: dict | None, settings: FitSettings, 
 
 def _joint_label(j: int, nj: int) -> str:
     return f"q{j + 1} [rad]" if nj > 1 else "q [rad or m]"
+
+
+def plot_free_run(run: FreeRun, ax=None) -> Figure:
+    """The benchmark protocol's free run against the measurement (and its error); returns the figure."""
+    nj = run.q_meas.shape[-1]
+    if ax is None:
+        fig = new_figure(figsize=(10, 5), layout="tight")
+        axes = fig.subplots(2, 1, sharex=True)
+    else:
+        fig = ax.figure
+        axes = [ax, ax.twinx()]
+    for j in range(nj):
+        axes[0].plot(run.t, run.q_meas[:, j], lw=0.8, label="measured" if j == 0 else None)
+        axes[0].plot(run.t, run.q_sim[:, j], lw=0.8, ls="--", label="free run" if j == 0 else None)
+        axes[1].plot(run.t, run.q_sim[:, j] - run.q_meas[:, j], lw=0.6, color="C3")
+    axes[0].set_ylabel(_joint_label(0, nj))
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[0].set_title(
+        f"free run of {run.source}, state fitted on the first {run.state_samples} samples: "
+        f"RMSE {run.rmse:.4g}, fit {run.fit_percent:.2f} %, R² {run.r2:.5f}",
+        fontsize=9,
+    )
+    axes[1].set_ylabel("free run - measured")
+    for a in axes:
+        a.grid(alpha=0.3)
+    if ax is None:
+        axes[1].set_xlabel("t [s]")
+    return fig
 
 
 def _window_marks(ax, starts) -> None:
@@ -100,9 +153,9 @@ def plot_fit(res: FitResult) -> dict[str, Figure]:
     figs["friction_hysteresis"] = fig
     fig = new_figure(figsize=(6, 3.5), layout="tight")
     ax1 = fig.add_subplot()
-    ax1.semilogy(res.history, label="L-BFGS, then Levenberg-Marquardt")
+    ax1.semilogy(res.history, label="L-BFGS, Levenberg-Marquardt, then output error")
     ax1.set_xlabel("iteration")
-    ax1.set_ylabel("loss [resolution steps²]")
+    ax1.set_ylabel("loss [squared reading-error stds]")
     ax1.legend(fontsize=8)
     ax1.grid(alpha=0.3)
     figs["loss_history"] = fig
@@ -116,17 +169,24 @@ def write_report(
     source: str,
     validation: dict | None = None,
     metadata: dict | None = None,
+    run: FreeRun | None = None,
 ) -> list[Path]:
     """Write result.json (with ``metadata``: configuration, provenance) and the PNGs of
-    :func:`plot_fit` into ``out``; returns the paths."""
+    :func:`plot_fit` (and of :func:`plot_free_run` for ``run``) into ``out``; returns the paths."""
     out = Path(out)
     write_json(out / "result.json", {**result_dict(res, validation, settings, source), **(metadata or {})})
     figures = plot_fit(res)
+    if run is not None:
+        figures["free_run"] = plot_free_run(run)
     paths = [out / "result.json"] + [save_figure(f, out / f"{k}.png") for k, f in figures.items()]
     lines = [f"{k:>8} = {res.values[k]:.6g} ± {res.std[k]:.3g}" for k in res.names]
     lines.append(f"RMS error {res.rms:.4g}, R² {res.r2:.6f}, {len(res.history) - 1} iterations ({res.stopped})")
+    lines += [f"{k} stage: RMS error {q['rms']:.4g}, R² {q['r2']:.6f}" for k, q in res.stages.items()]
+    lines += [f"reading error {j + 1}: {n.kind}, std {n.std:.3g}" for j, n in enumerate(res.noise)]
     if validation is not None:
         lines.append(f"validation on {validation['source']}: RMS {validation['rms']:.4g}, R² {validation['r2']:.6f}")
+    if run is not None:
+        lines.append(f"free run: RMSE {run.rmse:.4g}, fit {run.fit_percent:.2f} %, R² {run.r2:.6f}")
     lines += [f"warning: {w}" for w in res.warnings]
     page = summary_page(f"idapbc identify: {res.model.name} model, {source}", lines, list(figures.values()))
     paths.append(save_figure(page, out / "summary.png"))

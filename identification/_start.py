@@ -1,58 +1,188 @@
-"""Starting values of a fit from the log alone: the reading resolution, local velocities and an
-IDIM-style linear least-squares guess of J, fv, fc and the offset."""
+"""Starting values of a fit from the log alone, built so that none can be absurd.
+
+1. **Filtered derivatives.** q̇ and q̈ from a least-squares quadratic through ±k samples
+   (a Savitzky–Golay filter), k set by the sample period (about ``SMOOTHING_S`` seconds) and
+   widened until the noise it passes into q̈ is small.
+2. **IDIM-LS** (the inverse dynamic model by linear least squares, the method of the EMPS
+   benchmark) on the samples that clearly move::
+
+       u = J q̈ + fv q̇ + fc sign(q̇) + offset
+
+3. **σ0 from the presliding.** After each reversal of the motion the Dahl force goes from the
+   force at the reversal F_r towards ∓fc over the displacement x from there:
+   F(x) = ∓fc ± (fc ± F_r)·exp(−σ0 |x|/fc). The force along the log, F = u − J q̈ − fv q̇ −
+   offset, is fitted with that curve on every reversal (one parameter: σ0, by a search over
+   decades) and the median kept. When the log shows no presliding (too few reversals, or a
+   half-transition fc·ln2/σ0 within the noise), σ0 is a physically bounded guess instead: the
+   presliding displacement fc/σ0 at the geometric mean of 3 reading resolutions and 1 % of the
+   motion's span (the decades the fit then compares reach both).
+
+The fit then tries a few σ0 values over decades around this start (:data:`SIGMA0_DECADES`) and
+keeps the best.
+"""
 
 from __future__ import annotations
+
+import math
+from typing import NamedTuple
 
 import numpy as np
 
 from ._logs import Log
+from ._noise import MeasurementNoise, measurement_noise
 
-__all__ = ["position_resolution", "local_velocity", "initial_guess"]
+__all__ = [
+    "position_resolution",
+    "smoothed_derivatives",
+    "local_velocity",
+    "initial_guess",
+    "Start",
+    "SIGMA0_DECADES",
+    "SMOOTHING_S",
+]
+
+SMOOTHING_S = 0.01
+"""Half-width [s] of the derivative filter before it is widened for noise."""
+SIGMA0_DECADES = (-2.0, -1.0, 0.0, 1.0, 2.0)
+"""Decades of σ0 about the start that the fit compares before it iterates."""
 
 
 def position_resolution(q: np.ndarray) -> float:
-    """Smallest non-zero step between consecutive readings (the encoder's resolution, if quantised)."""
-    d = np.abs(np.diff(q))
-    d = d[d > 1e-15]
-    return float(d.min()) if d.size else 0.0
+    """The smallest displacement the readings q (N,) show (:attr:`MeasurementNoise.resolution`)."""
+    return measurement_noise(q).resolution
 
 
-def local_velocity(q: np.ndarray, dt: float, idx: np.ndarray, half: int = 4) -> np.ndarray:
-    """Velocity at samples idx by a least-squares quadratic through ±half samples."""
+def _half_width(n: int, dt: float, noise_std: float, span_acc: float) -> int:
+    k = max(3, int(round(SMOOTHING_S / dt)))
+    # std of q̈ from a quadratic through m = 2k+1 points ≈ 2·√180·σ/(m^2.5 dt²); keep it under 2 % of q̈'s scale
+    while k < n // 8:
+        m = 2 * k + 1
+        if 2 * math.sqrt(180) * noise_std / (m**2.5 * dt**2) <= 0.02 * max(span_acc, 1e-300):
+            break
+        k = int(k * 1.5) + 1
+    return min(k, max(3, n // 8))
+
+
+def smoothed_derivatives(q: np.ndarray, dt: float, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(q, q̇, q̈) (N,) from a least-squares quadratic through ±k samples (NaN within k of the ends)."""
+    n = q.size
+    tt = np.arange(-k, k + 1) * dt
+    pinv = np.linalg.pinv(np.vander(tt, 3))  # rows: c2, c1, c0
+    out = np.full((3, n), np.nan)
+    if n > 2 * k:
+        win = np.lib.stride_tricks.sliding_window_view(q, 2 * k + 1)
+        c = win @ pinv.T
+        out[0, k : n - k] = c[:, 2]
+        out[1, k : n - k] = c[:, 1]
+        out[2, k : n - k] = 2 * c[:, 0]
+    return out[0], out[1], out[2]
+
+
+def local_velocity(q: np.ndarray, dt: float, idx: np.ndarray, half: int = 4, acceleration: bool = False):
+    """Velocity (len(idx), n_joints) at samples idx by a least-squares quadratic through ±half
+    samples (one-sided at the ends); with ``acceleration``, (velocity, acceleration)."""
     out = np.zeros((idx.size, q.shape[1]))
+    acc = np.zeros((idx.size, q.shape[1]))
     n = q.shape[0]
     for i, k in enumerate(idx):
         lo, hi = max(0, k - half), min(n, k + half + 1)
         tt = (np.arange(lo, hi) - k) * dt
         for j in range(q.shape[1]):
             c = np.polyfit(tt, q[lo:hi, j], 2)
-            out[i, j] = c[1]
-    return out
+            out[i, j], acc[i, j] = c[1], 2 * c[0]
+    return (out, acc) if acceleration else out
 
 
-def initial_guess(log: Log) -> dict[str, float]:
-    """IDIM-style linear least squares on smoothed velocity/acceleration of the first joint:
-    u = J q̈ + fv q̇ + fc sign(q̇) + offset; σ0 from fc and a presliding of ~10 resolution steps."""
+class Start(NamedTuple):
+    """Starting values, and how σ0 was found (``sigma0_from``: 'presliding' or 'bounded guess')."""
+
+    values: dict[str, float]
+    sigma0_from: str
+    presliding_reversals: int
+    half_width: int
+
+
+def _presliding_sigma0(x, F, fc, resolution) -> tuple[float | None, int]:
+    """Median σ0 over the reversals of x (N,) with the friction force F (N,), or None."""
+    v = np.gradient(x)
+    moving = np.abs(v) > 0
+    sgn = np.sign(v)
+    idx = np.nonzero(moving)[0]
+    if idx.size < 10:
+        return None, 0
+    s = sgn[idx]
+    rev = idx[1:][s[1:] != s[:-1]]
+    grid = fc / np.logspace(-8, 2, 201) if fc > 0 else None  # candidate presliding displacements fc/σ0
+    if grid is None:
+        return None, 0
+    estimates = []
+    bounds = np.append(rev, x.size)
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        seg = slice(a, b)
+        dx = np.abs(x[seg] - x[a])
+        if dx.size < 8 or dx.max() < 4 * resolution:
+            continue
+        d = float(np.sign(x[b - 1] - x[a]))  # direction of the new motion: F → d·fc
+        Fr = F[a]
+        if not (abs(Fr) < 1.5 * fc):
+            continue
+        # F(x) = d·fc − (d·fc − Fr)·exp(−|x|/δ), δ = fc/σ0; pick δ by least squares over decades
+        model = d * fc - (d * fc - Fr) * np.exp(-dx[None, :] / grid[:, None])
+        err = np.nanmean((model - F[seg][None, :]) ** 2, axis=1)
+        j = int(np.nanargmin(err))
+        if 0 < j < grid.size - 1:  # an interior optimum: the transition is resolved
+            estimates.append(grid[j])
+    if len(estimates) < 2:
+        return None, len(estimates)
+    delta = float(np.median(estimates))
+    if delta * math.log(2) < 2 * resolution:
+        return None, len(estimates)
+    return fc / delta, len(estimates)
+
+
+def initial_guess(log: Log, noise: MeasurementNoise | None = None) -> Start:
+    """IDIM-LS of J, fv, fc and the offset, and σ0 from the presliding (see the module docstring).
+
+    **Arguments:** ``log``; ``noise`` of its first position column (measured if None).
+
+    **Returns:** a :class:`Start`; every value is finite and J, fc, fv, σ0 are positive.
+    """
     q = log.q[:, 0]
-    k = 7
-    n = q.size
-    v = np.zeros(n)
-    a = np.zeros(n)
-    tt = (np.arange(-k, k + 1)) * log.dt
-    V = np.vander(tt, 3)
-    pinv = np.linalg.pinv(V)
-    for i in range(k, n - k):
-        c = pinv @ q[i - k : i + k + 1]
-        v[i], a[i] = c[1], 2 * c[0]
-    sel = np.arange(k, n - k)
-    moving = np.abs(v[sel]) > 1e-3 * np.abs(v).max()
-    sel = sel[moving]
-    A = np.column_stack([a[sel], v[sel], np.sign(v[sel]), np.ones(sel.size)])
-    coef, *_ = np.linalg.lstsq(A, log.u[sel], rcond=None)
-    J, fv, fc, off = coef
-    J = abs(J) if abs(J) > 0 else 1.0
-    fv = max(fv, 1e-3 * abs(fc) + 1e-12)
-    fc = max(abs(fc), 1e-3 * np.abs(log.u).max())
-    res = position_resolution(q)
-    disp = 10 * res if res > 0 else 1e-3 * max(np.ptp(q), 1e-9)
-    return {"inertia": float(J), "fv": float(fv), "fc": float(fc), "offset": float(off), "sigma0": float(fc / disp)}
+    dt = log.dt
+    noise = measurement_noise(q) if noise is None else noise
+    span = max(float(np.ptp(q)), 1e-300)
+    k0 = max(3, int(round(SMOOTHING_S / dt)))
+    _, _, a0 = smoothed_derivatives(q, dt, k0)
+    acc_scale = float(np.nanpercentile(np.abs(a0), 90)) if np.isfinite(a0).any() else 1.0
+    k = _half_width(q.size, dt, noise.std, acc_scale)
+    qs, v, a = smoothed_derivatives(q, dt, k)
+    ok = np.isfinite(v)
+    vmax = float(np.nanmax(np.abs(v))) if ok.any() else 0.0
+    # samples that clearly slide: well above the velocity noise and 2 % of the fastest motion
+    v_noise = math.sqrt(3.0 / (k * (k + 1) * (2 * k + 1))) * noise.std / dt
+    sel = np.nonzero(ok & (np.abs(np.nan_to_num(v)) > max(0.02 * vmax, 5 * v_noise)))[0]
+    u = log.u
+    u_scale = float(np.abs(u).max()) or 1.0
+    if sel.size >= 8:
+        A = np.column_stack([a[sel], v[sel], np.sign(v[sel]), np.ones(sel.size)])
+        coef, *_ = np.linalg.lstsq(A, u[sel], rcond=None)
+        J, fv, fc, off = (float(c) for c in coef)
+    else:
+        J, fv, fc, off = 0.0, 0.0, 0.0, 0.0
+    # physically bounded: positive, and not absurdly small against what the log shows
+    J_floor = 1e-3 * u_scale / max(float(np.nanpercentile(np.abs(a), 99)) if ok.any() else 1.0, 1e-300)
+    J = J if J > J_floor else J_floor
+    fc = abs(fc) if abs(fc) > 1e-3 * u_scale else 1e-3 * u_scale
+    fv_floor = 1e-3 * u_scale / max(vmax, 1e-300)
+    fv = fv if fv > fv_floor else fv_floor
+    off = off if math.isfinite(off) and abs(off) < u_scale else 0.0
+    F = u - J * np.nan_to_num(a) - fv * np.nan_to_num(v) - off
+    sigma0, nrev = _presliding_sigma0(np.where(ok, qs, q), F, fc, noise.resolution)
+    source = "presliding"
+    if sigma0 is None:
+        res = noise.resolution if noise.resolution > 0 else 1e-6 * span
+        lo, hi = 3 * res, max(0.01 * span, 3 * res)
+        sigma0 = fc / math.sqrt(lo * hi)
+        source = "bounded guess"
+    values = {"inertia": J, "fv": fv, "fc": fc, "offset": off, "sigma0": float(sigma0)}
+    return Start(values, source, nrev, k)

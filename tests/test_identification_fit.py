@@ -35,7 +35,7 @@ def test_recovers_dahl_parameters_from_the_twin(tmp_path):
         log,
         idn.FurutaModel(),
         ("sigma0", "fc", "fv"),
-        settings=FitSettings(window=0.5, substeps=5, max_iter=30),
+        settings=FitSettings(window=0.5, substeps=5, max_iter=30, gn_iter=40),
         progress=lambda m: None,
     )
     truth = {"sigma0": 2000.0, "fc": 0.6, "fv": 0.2}
@@ -76,6 +76,10 @@ def test_emps_benchmark_against_published_reference(shared_dir, tmp_path):
             "1.0",
             "--max-iter",
             "40",
+            "--gn-iter",
+            "10",
+            "--objective",
+            "windows",
             "--out",
             str(tmp_path),
         ]
@@ -180,7 +184,7 @@ def test_emps_fit_from_perturbed_starts_beats_its_start_and_validates_on_held_ou
         "offset": 0.0,
         "sigma0": 1e5,
     }
-    settings = FitSettings(window=1.0, substeps=1, max_iter=30)
+    settings = FitSettings(window=1.0, substeps=1, max_iter=30, objective="windows")
     start_loss = float(
         _Problem(log, idn.JointModel(), tuple(start), start, settings).loss(
             _Problem(log, idn.JointModel(), tuple(start), start, settings).theta0()

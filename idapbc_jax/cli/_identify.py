@@ -8,6 +8,7 @@ import numpy as np
 
 from identification import (
     MODELS,
+    OBJECTIVES,
     PARAMETERS,
     FitSettings,
     FurutaModel,
@@ -16,6 +17,7 @@ from identification import (
     excitation_profile,
     excitation_warnings,
     fit,
+    free_run,
     load_log,
     parse_columns,
     write_report,
@@ -47,7 +49,27 @@ def _identify_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--window", type=positive_float, default=0.5, help="multiple-shooting window [s] (default 0.5)")
     p.add_argument("--substeps", type=positive_int, default=None, help="integrator steps per sample")
     p.add_argument("--max-iter", type=positive_int, default=60, help="L-BFGS iterations at most (default 60)")
-    p.add_argument("--validate", type=_LOG, default=None, help="a second log to validate on")
+    p.add_argument(
+        "--gn-iter", type=positive_int, default=40, help="Levenberg-Marquardt steps after L-BFGS at most (default 40)"
+    )
+    p.add_argument(
+        "--objective",
+        choices=OBJECTIVES,
+        default="both",
+        help="multiple-shooting windows, the whole log's simulation (output error), or both in turn (default)",
+    )
+    p.add_argument(
+        "--noise",
+        type=positive_float,
+        default=None,
+        help="std of the reading error [rad or m] (default: measured from the log: grid step/sqrt(12) or white noise)",
+    )
+    p.add_argument(
+        "--validate",
+        type=_LOG,
+        default=None,
+        help="a second log: multiple-shooting windows and the benchmark's free run (state fitted on its first 20 samples)",
+    )
     p.add_argument(
         "--columns",
         type=_columns,
@@ -74,19 +96,37 @@ def _identify(args: argparse.Namespace) -> int:
     except LogError as e:
         raise CliError(str(e)) from None
     sub = args.substeps or max(1, int(round(log.dt / 2.5e-4)))
-    settings = FitSettings(window=args.window, substeps=sub, max_iter=args.max_iter, rtol=1e-8)
+    settings = FitSettings(
+        window=args.window,
+        substeps=sub,
+        max_iter=args.max_iter,
+        gn_iter=args.gn_iter,
+        rtol=1e-8,
+        objective=args.objective,
+    )
     progress(f"fitting {','.join(args.fit)} of the {model.name} model to {log.t.size} samples ...")
     try:
-        res = fit(log, model, args.fit, args.set, settings, progress=progress)
-        validation = evaluate_free_run(res, val_log, settings) if val_log is not None else None
+        res = fit(log, model, args.fit, args.set, settings, progress=progress, noise=args.noise)
+        validation = None
+        run = None
+        if val_log is not None:
+            validation = evaluate_free_run(res, val_log, settings)
+            if model.open_loop_stable:
+                run = free_run(res, val_log, settings, noise=args.noise)
+                validation["free_run"] = run.as_dict()
     except (ValueError, FloatingPointError) as e:
         raise CliError(str(e)) from None
-    paths = write_report(res, args.out, settings, log.source, validation, provenance(args, system, experiment))
+    paths = write_report(res, args.out, settings, log.source, validation, provenance(args, system, experiment), run)
+    for n, j in zip(res.noise, range(len(res.noise))):
+        print(f"reading error of column {j + 1}: {n.kind}, std {n.std:.3g}")
     for k in res.names:
         print(f"{k:>8} = {res.values[k]:.6g} ± {res.std[k]:.3g}")
-    print(f"RMS error {res.rms:.4g}, R² {res.r2:.6f}, {len(res.history) - 1} iterations ({res.stopped})")
+    for stage, q in res.stages.items():
+        print(f"{stage:>10} stage: RMS error {q['rms']:.4g}, R² {q['r2']:.6f} ({q['stopped']})")
     if validation and val_log is not None:
-        print(f"validation on {val_log.source}: RMS {validation['rms']:.4g}, R² {validation['r2']:.6f}")
+        print(f"validation on {val_log.source}: windows RMS {validation['rms']:.4g}, R² {validation['r2']:.6f}")
+        if run is not None:
+            print(f"free run of {val_log.source}: RMSE {run.rmse:.4g}, fit {run.fit_percent:.2f} %, R² {run.r2:.6f}")
     for w in res.warnings:
         warn(w)
     print(f"wrote {args.out}/" + ", ".join(p.name for p in paths))
