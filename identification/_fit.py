@@ -396,32 +396,31 @@ def _profile_states(prob: _Problem, theta, steps: int = 4):
 
 
 def _best_sigma0(prob: _Problem, theta, progress):
-    """θ with σ0 the best on a grid over :data:`SIGMA0_DECADES` about its value (four per decade).
-
-    Each candidate is scored by the loss on short windows (a tenth of the fit's, at most 64 of
-    them spread over the log) with their start states profiled out (:func:`_profile_states`):
-    short, so that a lightly damped presliding resonance at the wrong σ0 cannot drift out of
-    phase and make the landscape rugged; all candidates run as one vmapped call."""
+    """θ with σ0 the best on a grid over :data:`SIGMA0_DECADES` about its value (four per decade),
+    each candidate scored by the loss with the window start states profiled out
+    (:func:`_profile_states`); the candidates run as one vmapped call on at most 8 of the
+    windows, spread over the log."""
     i = prob.names.index("sigma0")
     lo, hi = min(SIGMA0_DECADES), max(SIGMA0_DECADES)
     cands = theta[i] + math.log(10.0) * jnp.linspace(lo, hi, int(round(4 * (hi - lo))) + 1)
-    values = {**prob.start, **{k: float(v) for k, v in prob.params(theta).items()}}
-    short = _Problem(prob.log, prob.model, prob.names, values, prob.settings, prob.noise, samples=max(8, prob.W // 10))
-    pick = np.unique(np.linspace(0, short.nwin - 1, min(short.nwin, 64)).round().astype(int))
-    short.nwin, short.starts = pick.size, short.starts[pick]
-    short.q0, short.u, short.q_meas = short.q0[pick], short.u[pick], short.q_meas[pick]
-    short.v0_est, short.zeta0 = short.v0_est[pick], short.zeta0[pick]
-    th_short = short.theta0()
+    ng, ns = len(prob.names), prob.nj + 1
+    pick = np.unique(np.linspace(0, prob.nwin - 1, min(prob.nwin, 8)).round().astype(int))
+    sub = _Problem.__new__(_Problem)
+    sub.__dict__.update(prob.__dict__)
+    sub.nwin, sub.starts = pick.size, prob.starts[pick]
+    sub.q0, sub.u, sub.q_meas = prob.q0[pick], prob.u[pick], prob.q_meas[pick]
+    w = theta[ng:].reshape(prob.nwin, ns)
 
     def score(c):
-        return short.loss(_profile_states(short, th_short.at[i].set(c)))
+        th = jnp.concatenate([theta[:ng].at[i].set(c), w[pick].ravel()])
+        return sub.loss(_profile_states(sub, th))
 
     losses = np.asarray(jax.jit(jax.vmap(score))(cands))
     losses = np.where(np.isfinite(losses), losses, np.inf)
     j = int(np.argmin(losses))
     progress(
         f"sigma0 start: best of {cands.size} from {math.exp(float(cands[0])):.3g} to {math.exp(float(cands[-1])):.3g}"
-        f" -> {math.exp(float(cands[j])):.4g} (loss on {pick.size} short windows {losses[j]:.4g})"
+        f" -> {math.exp(float(cands[j])):.4g} (profiled loss on {pick.size} windows {losses[j]:.4g})"
     )
     return theta.at[i].set(cands[j])
 

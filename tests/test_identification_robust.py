@@ -7,10 +7,10 @@ import math
 
 import numpy as np
 import pytest
+from independent_joint import Truth, draw_case, excitation, judge, read, simulate_open_loop
 
 import identification as idn
 from idapbc_jax.cli import main
-from independent_joint import Truth, draw_case, excitation, judge, read, simulate_open_loop
 
 ROTARY = Truth(inertia=0.0294, sigma0=2764.0, fc=0.745, fv=0.144, offset=0.0)  # the issue's rotary joint
 
@@ -70,7 +70,6 @@ def test_the_noisy_rotary_log_of_the_issue_is_fitted_to_the_noise():
     assert r.values["sigma0"] == pytest.approx(ROTARY.sigma0, rel=0.30)
     for k in r.names:
         assert r.identifiable[k] and r.std[k] > 0
-    for k in ("inertia", "fc", "fv"):  # σ0's interval does not cover the truth here: the closing note says so
         assert abs(r.values[k] - getattr(ROTARY, k)) <= 3 * r.std[k], (k, r.values[k], r.std[k])
     assert not r.warnings
 
