@@ -33,6 +33,7 @@ from ._report import plot_free_run as plot_free_run
 from ._report import result_dict as result_dict
 from ._report import write_report as write_report
 from ._start import SIGMA0_DECADES as SIGMA0_DECADES
+from ._start import SIGMA0_DECADES_PRESLIDING as SIGMA0_DECADES_PRESLIDING
 from ._start import Start as Start
 from ._start import initial_guess as initial_guess
 from ._start import position_resolution as position_resolution

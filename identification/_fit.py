@@ -11,8 +11,9 @@ The loss is the mean squared simulated-minus-measured position, each joint's res
 the standard deviation of its reading error (:func:`measurement_noise`: the grid step/√12 of a
 quantised log, the white-noise level of a noisy one, or ``noise=``; a weighted least squares, so
 a loss near 1 is a fit down to the noise), minimised with optax's L-BFGS (zoom line search).
-Before it iterates, the fit compares σ0 over decades about its start (:data:`SIGMA0_DECADES`,
-batched with ``jax.vmap``) and keeps the best. Stopping criterion: the relative loss
+Before it iterates, the fit compares σ0 about its start (over :data:`SIGMA0_DECADES` about a
+bounded guess, :data:`SIGMA0_DECADES_PRESLIDING` about a presliding estimate; batched with
+``jax.vmap``) and keeps the best. Stopping criterion: the relative loss
 change stays below ``rtol`` (1e-10) for 5 iterations, the gradient's infinity norm falls below
 ``gtol`` (1e-12), or ``max_iter`` iterations are reached (the result says which). L-BFGS is then
 polished by at most ``gn_iter`` Levenberg–Marquardt steps on the residuals (the slow directions,
@@ -57,7 +58,7 @@ from idapbc_jax import sample_count
 from ._logs import Log
 from ._models import PARAMETERS, POSITIVE, JointModel, Model
 from ._noise import MeasurementNoise, measurement_noise
-from ._start import SIGMA0_DECADES, SMOOTHING_S, local_velocity
+from ._start import SIGMA0_DECADES, SIGMA0_DECADES_PRESLIDING, SMOOTHING_S, local_velocity
 
 __all__ = [
     "FitSettings",
@@ -84,7 +85,7 @@ class FitSettings:
     ``max_rel_std``, the relative standard error above which a parameter is flagged;
     ``gn_iter``, Levenberg–Marquardt steps after L-BFGS at most; ``objective``, one of
     :data:`OBJECTIVES`; ``oe_iter``, Levenberg–Marquardt steps of the output-error stage at most;
-    ``multistart``, compare σ0 over :data:`SIGMA0_DECADES` before iterating.
+    ``multistart``, compare σ0 values about the start before iterating (unless ``values`` gives σ0).
     """
 
     window: float = 0.5
@@ -314,7 +315,10 @@ def fit(
     windows_std: dict[str, float] = {}
     if objective in ("windows", "both"):
         prob = _Problem(log, model, names, start, settings, noises)
-        theta, stopped, converged = _windows_stage(prob, history, settings, progress)
+        given = "sigma0" in (values or {})  # a start the user chose is kept
+        near = start_info.get("sigma0_from") == "presliding"
+        decades = () if given else SIGMA0_DECADES_PRESLIDING if near else SIGMA0_DECADES
+        theta, stopped, converged = _windows_stage(prob, history, settings, progress, decades)
         if objective == "both":
             windows_std = _summarise(prob, theta, history, stopped, t_start, []).std
         stages["windows"] = {**_stage_quality(prob, theta), "stopped": stopped, "iterations": len(history)}
@@ -330,8 +334,8 @@ def fit(
     if objective in ("simulation", "both"):
         prob = _Problem(log, model, names, values_now, settings, noises, samples=log.t.size - 1)
         theta = prob.theta0()
-        if objective == "simulation" and settings.multistart and "sigma0" in names:
-            theta = _best_sigma0(prob, theta, progress)
+        if objective == "simulation" and settings.multistart and "sigma0" in names and "sigma0" not in (values or {}):
+            theta = _best_sigma0(prob, theta, progress, SIGMA0_DECADES)
         n_before = len(history)
         theta, steps, converged = _levenberg_marquardt(
             prob, theta, history, settings.oe_iter, settings.rtol, progress, "output error"
@@ -395,14 +399,14 @@ def _profile_states(prob: _Problem, theta, steps: int = 4):
     return jnp.concatenate([g, w.ravel()])
 
 
-def _best_sigma0(prob: _Problem, theta, progress):
-    """θ with σ0 the best on a grid over :data:`SIGMA0_DECADES` about its value (four per decade),
+def _best_sigma0(prob: _Problem, theta, progress, decades=SIGMA0_DECADES):
+    """θ with σ0 the best on a grid over ``decades`` about its value (four per decade, at least 5),
     each candidate scored by the loss with the window start states profiled out
     (:func:`_profile_states`); the candidates run as one vmapped call on at most 8 of the
     windows, spread over the log."""
     i = prob.names.index("sigma0")
-    lo, hi = min(SIGMA0_DECADES), max(SIGMA0_DECADES)
-    cands = theta[i] + math.log(10.0) * jnp.linspace(lo, hi, int(round(4 * (hi - lo))) + 1)
+    lo, hi = min(decades), max(decades)
+    cands = theta[i] + math.log(10.0) * jnp.linspace(lo, hi, max(5, int(round(4 * (hi - lo))) + 1))
     ng, ns = len(prob.names), prob.nj + 1
     pick = np.unique(np.linspace(0, prob.nwin - 1, min(prob.nwin, 8)).round().astype(int))
     sub = _Problem.__new__(_Problem)
@@ -425,11 +429,11 @@ def _best_sigma0(prob: _Problem, theta, progress):
     return theta.at[i].set(cands[j])
 
 
-def _windows_stage(prob: _Problem, history: list[float], settings: FitSettings, progress):
+def _windows_stage(prob: _Problem, history: list[float], settings: FitSettings, progress, decades=SIGMA0_DECADES):
     """L-BFGS then Levenberg–Marquardt on the windows; (θ, how it stopped, converged)."""
     theta = prob.theta0()
-    if settings.multistart and "sigma0" in prob.names:
-        theta = _best_sigma0(prob, theta, progress)
+    if settings.multistart and "sigma0" in prob.names and decades:
+        theta = _best_sigma0(prob, theta, progress, decades)
     theta = jax.jit(lambda th: _profile_states(prob, th))(theta)
     opt = optax.lbfgs()
     vag = optax.value_and_grad_from_state(prob.loss)

@@ -137,7 +137,7 @@ class JointModel(Model):
         return {
             "values": s.values,
             "sigma0_from": s.sigma0_from,
-            "presliding_reversals": s.presliding_reversals,
+            "presliding_runs": s.presliding_runs,
             "derivative_half_width": s.half_width,
         }
 

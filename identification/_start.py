@@ -8,17 +8,16 @@
 
        u = J q̈ + fv q̇ + fc sign(q̇) + offset
 
-3. **σ0 from the presliding.** After each reversal of the motion the Dahl force goes from the
-   force at the reversal F_r towards ∓fc over the displacement x from there:
-   F(x) = ∓fc ± (fc ± F_r)·exp(−σ0 |x|/fc). The force along the log, F = u − J q̈ − fv q̇ −
-   offset, is fitted with that curve on every reversal (one parameter: σ0, by a search over
-   decades) and the median kept. When the log shows no presliding (too few reversals, or a
-   half-transition fc·ln2/σ0 within the noise), σ0 is a physically bounded guess instead: the
+3. **σ0 from the presliding.** The bristle force along the log, F = u − J q̈ − fv q̇ − offset,
+   behaves as a spring while |F| < fc/2 (the Dahl slope dz/dx = 1 ∓ σ0 z/fc stays within
+   [0.5, 1.5]): along each such run F ≈ σ0 x + d_run, and σ0 is the pooled within-run slope
+   (measured within 10 % on the study's logs, a little low). When the log shows no presliding
+   (no run of 2k samples that moves by 5 resolutions), σ0 is a physically bounded guess instead: the
    presliding displacement fc/σ0 at the geometric mean of 3 reading resolutions and 1 % of the
    motion's span (the decades the fit then compares reach both).
 
-The fit then tries a few σ0 values over decades around this start (:data:`SIGMA0_DECADES`) and
-keeps the best.
+The fit then compares σ0 values about this start and keeps the best: over
+:data:`SIGMA0_DECADES` for a guess, over :data:`SIGMA0_DECADES_PRESLIDING` for an estimate.
 """
 
 from __future__ import annotations
@@ -38,13 +37,16 @@ __all__ = [
     "initial_guess",
     "Start",
     "SIGMA0_DECADES",
+    "SIGMA0_DECADES_PRESLIDING",
     "SMOOTHING_S",
 ]
 
 SMOOTHING_S = 0.01
 """Half-width [s] of the derivative filter before it is widened for noise."""
-SIGMA0_DECADES = (-2.0, -1.0, 0.0, 1.0, 2.0)
-"""Decades of σ0 about the start that the fit compares before it iterates."""
+SIGMA0_DECADES = (-2.0, 2.0)
+"""Decades of σ0 about a bounded guess that the fit compares (four values per decade) before it iterates."""
+SIGMA0_DECADES_PRESLIDING = (-0.25, 0.25)
+"""The same about a presliding estimate."""
 
 
 def position_resolution(q: np.ndarray) -> float:
@@ -94,50 +96,36 @@ def local_velocity(q: np.ndarray, dt: float, idx: np.ndarray, half: int = 4, acc
 
 
 class Start(NamedTuple):
-    """Starting values, and how σ0 was found (``sigma0_from``: 'presliding' or 'bounded guess')."""
+    """Starting values, how σ0 was found (``sigma0_from``: 'presliding' or 'bounded guess'), the
+    presliding runs used and the derivative filter's half-width k [samples]."""
 
     values: dict[str, float]
     sigma0_from: str
-    presliding_reversals: int
+    presliding_runs: int
     half_width: int
 
 
-def _presliding_sigma0(x, F, fc, resolution) -> tuple[float | None, int]:
-    """Median σ0 over the reversals of x (N,) with the friction force F (N,), or None."""
-    v = np.gradient(x)
-    moving = np.abs(v) > 0
-    sgn = np.sign(v)
-    idx = np.nonzero(moving)[0]
-    if idx.size < 10:
-        return None, 0
-    s = sgn[idx]
-    rev = idx[1:][s[1:] != s[:-1]]
-    grid = fc / np.logspace(-8, 2, 201) if fc > 0 else None  # candidate presliding displacements fc/σ0
-    if grid is None:
-        return None, 0
-    estimates = []
-    bounds = np.append(rev, x.size)
-    for a, b in zip(bounds[:-1], bounds[1:]):
-        seg = slice(a, b)
-        dx = np.abs(x[seg] - x[a])
-        if dx.size < 8 or dx.max() < 4 * resolution:
+def _presliding_sigma0(x, F, fc, resolution, min_run) -> tuple[float | None, int]:
+    """σ0 from the presliding runs of x (N,) under the bristle force F (N,), or None.
+
+    While |F| stays below fc/2 the Dahl bristle barely saturates (dz/dx = 1 ∓ σ0 z/fc within
+    [0.5, 1.5]), so along each run of at least ``min_run`` such samples F ≈ σ0 x + d_run. σ0 is
+    the pooled within-run slope; a run counts if it moves by at least 5 reading resolutions.
+    """
+    inside = np.isfinite(F) & np.isfinite(x) & (np.abs(F) < 0.5 * fc)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], inside.astype(int), [0]])))
+    sxx = sxy = 0.0
+    runs = 0
+    for a, b in zip(edges[::2], edges[1::2]):
+        if b - a < min_run or np.ptp(x[a:b]) < 5 * resolution:
             continue
-        d = float(np.sign(x[b - 1] - x[a]))  # direction of the new motion: F → d·fc
-        Fr = F[a]
-        if not (abs(Fr) < 1.5 * fc):
-            continue
-        # F(x) = d·fc − (d·fc − Fr)·exp(−|x|/δ), δ = fc/σ0; pick δ by least squares over decades
-        model = d * fc - (d * fc - Fr) * np.exp(-dx[None, :] / grid[:, None])
-        err = np.nanmean((model - F[seg][None, :]) ** 2, axis=1)
-        j = int(np.nanargmin(err))
-        if 0 < j < grid.size - 1:  # an interior optimum: the transition is resolved
-            estimates.append(grid[j])
-    if len(estimates) < 2:
-        return None, len(estimates)
-    delta = float(np.median(estimates))
-    if delta * math.log(2) < 2 * resolution:
-        return None, len(estimates)
-    return fc / delta, len(estimates)
+        dx, dF = x[a:b] - x[a:b].mean(), F[a:b] - F[a:b].mean()
+        sxx += float(dx @ dx)
+        sxy += float(dx @ dF)
+        runs += 1
+    if runs == 0 or not (sxx > 0 and sxy > 0):
+        return None, runs
+    return sxy / sxx, runs
 
 
 def initial_guess(log: Log, noise: MeasurementNoise | None = None) -> Start:
@@ -177,7 +165,7 @@ def initial_guess(log: Log, noise: MeasurementNoise | None = None) -> Start:
     fv = fv if fv > fv_floor else fv_floor
     off = off if math.isfinite(off) and abs(off) < u_scale else 0.0
     F = u - J * np.nan_to_num(a) - fv * np.nan_to_num(v) - off
-    sigma0, nrev = _presliding_sigma0(np.where(ok, qs, q), F, fc, noise.resolution)
+    sigma0, nrev = _presliding_sigma0(np.where(ok, qs, q), F, fc, noise.resolution, max(20, 2 * k))
     source = "presliding"
     if sigma0 is None:
         res = noise.resolution if noise.resolution > 0 else 1e-6 * span

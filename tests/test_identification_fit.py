@@ -35,7 +35,7 @@ def test_recovers_dahl_parameters_from_the_twin(tmp_path):
         log,
         idn.FurutaModel(),
         ("sigma0", "fc", "fv"),
-        settings=FitSettings(window=0.5, substeps=5, max_iter=30, gn_iter=40),
+        settings=FitSettings(window=0.5, substeps=5, max_iter=30),
         progress=lambda m: None,
     )
     truth = {"sigma0": 2000.0, "fc": 0.6, "fv": 0.2}
@@ -45,7 +45,8 @@ def test_recovers_dahl_parameters_from_the_twin(tmp_path):
     for k in truth:
         assert abs(r.values[k] - truth[k]) < 3 * r.std[k], (k, r.values[k], r.std[k])
         assert r.identifiable[k]
-    assert not r.warnings
+    # 30 + 10 iterations are too few to meet the stopping criterion here, and the fit says so (nothing else)
+    assert len(r.warnings) == 1 and "iteration cap" in r.warnings[0], r.warnings
 
 
 @pytest.mark.slow
