@@ -85,7 +85,8 @@ class FitSettings:
     ``max_rel_std``, the relative standard error above which a parameter is flagged;
     ``gn_iter``, Levenberg–Marquardt steps after L-BFGS at most; ``objective``, one of
     :data:`OBJECTIVES`; ``oe_iter``, Levenberg–Marquardt steps of the output-error stage at most;
-    ``multistart``, compare σ0 values about the start before iterating (unless ``values`` gives σ0).
+    ``multistart``, compare σ0 values about a start estimated from the log before iterating (a
+    start from ``values`` or the model's own is kept).
     """
 
     window: float = 0.5
@@ -315,9 +316,10 @@ def fit(
     windows_std: dict[str, float] = {}
     if objective in ("windows", "both"):
         prob = _Problem(log, model, names, start, settings, noises)
-        given = "sigma0" in (values or {})  # a start the user chose is kept
+        # a start the user chose, or the model's own (the Furuta rig's, the paper's), is kept
+        kept = "sigma0" in (values or {}) or start_info.get("sigma0_from") == "model"
         near = start_info.get("sigma0_from") == "presliding"
-        decades = () if given else SIGMA0_DECADES_PRESLIDING if near else SIGMA0_DECADES
+        decades = () if kept else SIGMA0_DECADES_PRESLIDING if near else SIGMA0_DECADES
         theta, stopped, converged = _windows_stage(prob, history, settings, progress, decades)
         if objective == "both":
             windows_std = _summarise(prob, theta, history, stopped, t_start, []).std
