@@ -492,9 +492,11 @@ def _windows_stage(prob: _Problem, history: list[float], settings: FitSettings, 
 def _levenberg_marquardt(prob: _Problem, theta, history, max_steps: int, rtol: float, progress, label: str):
     """Levenberg–Marquardt steps on the residuals (the same Jacobian as the uncertainty).
 
-    Returns (θ, steps taken, converged): converged when the sum of squares changed by less than
-    ``rtol`` relatively, or by less than a tenth of one residual's variance s² = SSR/(N − p) (the
-    parameters then move by about a third of their standard error at most), or no step could lower it.
+    Returns (θ, steps taken, converged): converged when the decrease a full Gauss–Newton step
+    predicts, gᵀ(JᵀJ)⁻¹g, is below a tenth of one residual's variance s² = SSR/(N − p) (the
+    minimum then lies within about a third of a standard error in every direction, slow valleys
+    included), when the sum of squares changed by less than ``rtol`` relatively, or when no step
+    could lower it.
     """
     if max_steps <= 0:
         return theta, 0, False
@@ -511,6 +513,15 @@ def _levenberg_marquardt(prob: _Problem, theta, history, max_steps: int, rtol: f
         J = np.asarray(jac_fn(theta))
         A = J.T @ J
         g = J.T @ r
+        # the decrease a full Gauss-Newton step predicts: gᵀ(JᵀJ)⁻¹g; below a tenth of one
+        # residual's variance, the minimum is within a third of a standard error in every direction
+        try:
+            predicted = float(g @ np.linalg.lstsq(A, g, rcond=1e-14)[0])
+        except np.linalg.LinAlgError:
+            predicted = math.inf
+        if predicted < 0.1 * ssr / max(r.size - theta.size, 1):
+            converged = True
+            break
         improved = False
         for _ in range(12):
             try:
@@ -530,12 +541,10 @@ def _levenberg_marquardt(prob: _Problem, theta, history, max_steps: int, rtol: f
             break
         steps += 1
         change = (ssr - sc) / ssr
-        s2 = sc / max(r.size - theta.size, 1)
-        small = ssr - sc < 0.1 * s2
         theta, r, ssr, mu = cand, rc, sc, max(mu / 3, 1e-12)
         history.append(ssr / r.size)
         progress(f"{label} {steps}: loss {ssr / r.size:.6e}")
-        if change < rtol or small:
+        if change < rtol:
             converged = True
             break
     return theta, steps, converged
