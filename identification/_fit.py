@@ -352,7 +352,7 @@ def fit(
         if not converged:
             warnings.append(
                 f"the output-error stage stopped after {steps} Levenberg-Marquardt steps before converging; "
-                "raise FitSettings.oe_iter"
+                "raise --oe-iter (FitSettings.oe_iter)"
             )
     final = float(jax.jit(prob.loss)(theta))
     history.append(final)

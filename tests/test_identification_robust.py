@@ -148,12 +148,14 @@ def test_identify_cli_records_noise_objective_and_free_run(tmp_path, capsys):
         idn.save_log_csv(tmp_path / name, t, y[:, None], u)
     out = tmp_path / "o"
     argv = ["identify", str(tmp_path / "fit.csv"), "--fit", "fc,fv,inertia", "--max-iter", "5", "--gn-iter", "5"]
+    argv += ["--oe-iter", "7"]
     argv += ["--noise", "2e-5", "--objective", "both", "--validate", str(tmp_path / "val.csv"), "--out", str(out)]
     assert main(argv) == 0, capsys.readouterr().err
     r = json.loads((out / "result.json").read_text())
     assert r["noise"] == [{"kind": "given", "step": 0.0, "sigma": 2e-5, "std": 2e-5}]
     assert r["objective"] == "both" and set(r["stages"]) == {"windows", "simulation"}
-    assert r["settings"]["gn_iter"] == 5 and r["units"]["loss"].startswith("squared")
+    assert r["settings"]["gn_iter"] == 5 and r["settings"]["oe_iter"] == 7
+    assert r["stages"]["simulation"]["iterations"] <= 7 and r["units"]["loss"].startswith("squared")
     fr = r["validation"]["free_run"]
     assert fr["state_samples"] == 20 and fr["samples"] == 1499 and fr["fit_percent"] > 90
     assert r["start"]["sigma0_from"] in ("presliding", "bounded guess")

@@ -53,6 +53,12 @@ def _identify_args(p: argparse.ArgumentParser) -> None:
         "--gn-iter", type=positive_int, default=40, help="Levenberg-Marquardt steps after L-BFGS at most (default 40)"
     )
     p.add_argument(
+        "--oe-iter",
+        type=positive_int,
+        default=30,
+        help="Levenberg-Marquardt steps of the output-error stage at most (default 30)",
+    )
+    p.add_argument(
         "--objective",
         choices=OBJECTIVES,
         default="both",
@@ -101,6 +107,7 @@ def _identify(args: argparse.Namespace) -> int:
         substeps=sub,
         max_iter=args.max_iter,
         gn_iter=args.gn_iter,
+        oe_iter=args.oe_iter,
         rtol=1e-8,
         objective=args.objective,
     )
