@@ -245,6 +245,15 @@ class _Problem:
         r = self.residuals(theta)
         return jnp.mean(r**2)
 
+    def only(self, pick: np.ndarray) -> _Problem:
+        """The same problem on the windows ``pick`` (indices) alone."""
+        sub = _Problem.__new__(_Problem)
+        sub.__dict__.update(self.__dict__)
+        sub.nwin, sub.starts = pick.size, self.starts[pick]
+        sub.q0, sub.u, sub.q_meas = self.q0[pick], self.u[pick], self.q_meas[pick]
+        sub.v0_est, sub.zeta0 = self.v0_est[pick], self.zeta0[pick]
+        return sub
+
     def clusters(self) -> np.ndarray:
         """Cluster index of each residual for the sandwich: its window, or, for one window, its
         block of ``settings.window`` seconds."""
@@ -411,10 +420,7 @@ def _best_sigma0(prob: _Problem, theta, progress, decades=SIGMA0_DECADES):
     cands = theta[i] + math.log(10.0) * jnp.linspace(lo, hi, max(5, int(round(4 * (hi - lo))) + 1))
     ng, ns = len(prob.names), prob.nj + 1
     pick = np.unique(np.linspace(0, prob.nwin - 1, min(prob.nwin, 8)).round().astype(int))
-    sub = _Problem.__new__(_Problem)
-    sub.__dict__.update(prob.__dict__)
-    sub.nwin, sub.starts = pick.size, prob.starts[pick]
-    sub.q0, sub.u, sub.q_meas = prob.q0[pick], prob.u[pick], prob.q_meas[pick]
+    sub = prob.only(pick)
     w = theta[ng:].reshape(prob.nwin, ns)
 
     def score(c):
@@ -733,9 +739,6 @@ def free_run(
     q_sim, _ = jax.jit(whole.simulate)(theta_whole)
     q_sim = np.asarray(q_sim)[0]
     q_meas = np.asarray(whole.q_meas)[0]
-    e = q_sim - q_meas
-    rmse = float(np.sqrt(np.mean(e**2)))
-    dev = q_meas - q_meas.mean(axis=0)
-    fit_pct = float(100 * (1 - np.linalg.norm(e) / np.linalg.norm(dev)))
-    r2 = float(1 - np.sum(e**2) / np.sum(dev**2))
+    rmse, r2 = fit_quality(q_sim, q_meas)
+    fit_pct = float(100 * (1 - np.linalg.norm(q_sim - q_meas) / np.linalg.norm(q_meas - q_meas.mean(axis=0))))
     return FreeRun(rmse, fit_pct, r2, state_samples, log.t[1:], q_meas, q_sim, log.source)
