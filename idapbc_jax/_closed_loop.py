@@ -21,6 +21,8 @@ __all__ = [
     "plant_rate",
     "closed_loop_rate",
     "closed_loop_torque",
+    "controller_momenta",
+    "controller_passive_output",
     "initial_state",
 ]
 
@@ -33,12 +35,14 @@ def friction_compensation(friction: Dahl, dq1: Array, zhat: Array) -> Array:
 def control_torque(system: System, experiment: Experiment, q: Array, p: Array, zhat: Array) -> Array:
     """u = u_es + u_di (+ u_fric if compensating), saturated if asked [N m].
 
-    ``q``, ``p`` are what the controller believes (true values in continuous
-    time, measurements and estimates in the sampled twin); q̇1 = [M⁻¹p]_1.
+    ``q``, ``p`` are what the controller believes (in continuous time the true q and
+    :func:`controller_momenta`, in the sampled twin measurements and estimates);
+    q̇1 = [M̂⁻¹p]_1, with M̂ the inertia of ``system.controller_rig``.
     """
-    u = furuta_ida_pbc(system.rig, system.gains, experiment.qd1, q, p)
+    rig = system.controller_rig
+    u = furuta_ida_pbc(rig, system.gains, experiment.qd1, q, p)
     if experiment.compensation:
-        dq1 = velocities(system.rig, q, p)[0]
+        dq1 = velocities(rig, q, p)[0]
         u = u + friction_compensation(system.controller_friction, dq1, zhat)
     if experiment.saturate:
         u = jnp.clip(u, -experiment.torque_limit, experiment.torque_limit)
@@ -58,18 +62,34 @@ def plant_rate(rig: Rig, friction: Dahl, y: Array, u: Array) -> Array:
     return jnp.stack([dq1, dq2, u - f, -dh2, dahl_rate(friction, z, dq1)])
 
 
+def controller_momenta(system: System, q: Array, p: Array) -> Array:
+    """p̂ = M̂(q) M(q)⁻¹ p: the momenta the controller computes from the true q and q̇ with its
+    model rig M̂ (``system.controller_rig``); ``p`` itself when the model is the rig, shape (2,)."""
+    if system.model_rig is None:
+        return p
+    return momenta(system.model_rig, q, velocities(system.rig, q, p))
+
+
+def controller_passive_output(system: System, x: Array) -> Array:
+    """The passive output y = [M̂d⁻¹p̂]_1 the controller feeds its observer at state x, with
+    its model rig (``system.controller_rig``) and :func:`controller_momenta`."""
+    q = x[:2]
+    return passive_output(system.controller_rig, system.gains, q, controller_momenta(system, q, x[2:4]))
+
+
 def closed_loop_torque(system: System, experiment: Experiment, x: Array) -> Array:
     """The torque the continuous-time controller applies at state x [N m]."""
-    return control_torque(system, experiment, x[:2], x[2:4], x[5])
+    q = x[:2]
+    return control_torque(system, experiment, q, controller_momenta(system, q, x[2:4]), x[5])
 
 
 def closed_loop_rate(system: System, experiment: Experiment, x: Array) -> Array:
     """ẋ of the continuous-time closed loop (eqs. 5, 30, 31), shape (6,)."""
-    q, p, zhat = x[:2], x[2:4], x[5]
+    zhat = x[5]
     u = closed_loop_torque(system, experiment, x)
     dy = plant_rate(system.rig, system.friction, x[:5], u)
     dq1 = dy[0]
-    w = passive_output(system.rig, system.gains, q, p)
+    w = controller_passive_output(system, x)
     dzhat = observer_rate(system.controller_friction, zhat, dq1, w)
     return jnp.concatenate([dy, dzhat[None]])
 

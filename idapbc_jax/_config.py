@@ -1,8 +1,8 @@
 """A rig in a file: the TOML configuration of the closed loop, read and written at the edge.
 
 A configuration holds everything a run needs besides its own arguments: the rig of Table I, the
-plant's Dahl friction, the friction the controller believes (``[model_friction]``, optional),
-the gains, and the experiment (sample period, sub-steps, encoders, torque limit, noise, velocity
+plant's Dahl friction, the friction and the rig the controller believes (``[model_friction]``,
+``[model_rig]``, optional), the gains, and the experiment (sample period, sub-steps, encoders, torque limit, noise, velocity
 estimator, observer, compensation, saturation). Every value is in SI units, angles in rad; an
 encoder count of 0 means an ideal sensor. Missing tables and keys keep their defaults (the paper's
 values); an unknown table or key, a value of the wrong type or outside its range is an error that
@@ -45,6 +45,17 @@ CONFIG_UNITS: dict[str, dict[str, str]] = {
     },
     "friction": {"sigma0": "N m/rad, bristle stiffness", "fc": "N m, Coulomb level", "fv": "N m s/rad, viscous"},
     "model_friction": {"sigma0": "N m/rad", "fc": "N m", "fv": "N m s/rad"},
+    "model_rig": {
+        "l1": "m",
+        "m1": "kg",
+        "lc1": "m",
+        "I1": "kg m^2",
+        "l2": "m",
+        "m2": "kg",
+        "lc2": "m",
+        "I2": "kg m^2",
+        "g": "m/s^2",
+    },
     "gains": {"k1": "-", "k2": "-", "k3": "-", "kp": "-", "kv": "-"},
     "experiment": {
         "qd1": "rad, desired arm angle",
@@ -66,7 +77,8 @@ CONFIG_UNITS: dict[str, dict[str, str]] = {
 }
 """Tables and keys of a configuration, with each key's unit and meaning."""
 
-_CLASSES = {"rig": Rig, "friction": Dahl, "model_friction": Dahl, "gains": Gains}
+_CLASSES = {"rig": Rig, "friction": Dahl, "model_friction": Dahl, "model_rig": Rig, "gains": Gains}
+_OPTIONAL = ("model_friction", "model_rig")  # absent: the controller believes the plant's own
 
 
 def _plain(v: Any) -> Any:
@@ -81,8 +93,10 @@ def config_dict(system: System, experiment: Experiment) -> dict[str, dict[str, A
         "gains": system.gains.as_dict(),
         "experiment": {},
     }
-    if system.model_friction is not None:
-        out["model_friction"] = {f.name: float(getattr(system.model_friction, f.name)) for f in fields(Dahl)}
+    for name in _OPTIONAL:
+        model = getattr(system, name)
+        if model is not None:
+            out[name] = {f.name: float(getattr(model, f.name)) for f in fields(model)}
     for key in CONFIG_UNITS["experiment"]:
         v = getattr(experiment, key)
         if key.startswith("counts_"):
@@ -111,7 +125,7 @@ def system_from_config(doc: dict, source: str = "config") -> tuple[System, Exper
     built: dict[str, Any] = {}
     for name, cls in _CLASSES.items():
         t = _table(doc, name, source)
-        if name == "model_friction" and not t:
+        if name in _OPTIONAL and not t:
             built[name] = None
             continue
         try:
@@ -129,9 +143,7 @@ def system_from_config(doc: dict, source: str = "config") -> tuple[System, Exper
         experiment = Experiment(**exp)
     except (TypeError, ValueError) as e:
         raise ConfigError(f"{source}: [experiment] {e}") from None
-    system = System(
-        rig=built["rig"], friction=built["friction"], gains=built["gains"], model_friction=built["model_friction"]
-    )
+    system = System(**built)
     return system, experiment
 
 
@@ -179,6 +191,7 @@ def config_toml(system: System | None = None, experiment: Experiment | None = No
         "rig": "the Furuta pendulum (Table I)",
         "friction": "the plant's Dahl friction at the arm (eqs. 2-3)",
         "model_friction": "the friction the controller believes (compensation and observer); omit = [friction]",
+        "model_rig": "the rig the controller believes (its law, passive output, momenta); omit = [rig]",
         "gains": f"IDA-PBC gains {', '.join(GAIN_NAMES)}",
         "experiment": "the sampled-data twin of the rig (Section 3.1)",
     }

@@ -40,9 +40,8 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from ._closed_loop import closed_loop_rate, closed_loop_torque
+from ._closed_loop import closed_loop_rate, closed_loop_torque, controller_passive_output
 from ._dahl import dahl_bristle_update, dahl_decay_rate
-from ._furuta_design import passive_output
 from ._observer import observer_step_exact
 from ._params import Dahl, Experiment, Rig, System
 from ._plant import hamiltonian_rates, velocities, velocity_components
@@ -322,7 +321,7 @@ def _closed_loop_cheap(system: System, experiment: Experiment, x: Array, h: floa
     """The continuous-time loop over h with u, q̇1 and the passive output held (first order in u)."""
     u = closed_loop_torque(system, experiment, x)
     dq1 = velocities(system.rig, x[:2], x[2:4])[0]
-    w = passive_output(system.rig, system.gains, x[:2], x[2:4])
+    w = controller_passive_output(system, x)
     y = PLANT_STEPS[experiment.integrator](system.rig, system.friction, x[:5], u, h)
     zhat = observer_step_exact(system.controller_friction, x[5], dq1, w, h)
     return jnp.concatenate([y, zhat[None]])

@@ -207,18 +207,25 @@ class System(_Replace):
     """What the closed loop needs: the rig, the plant's friction, the gains.
 
     ``model_friction`` is the friction the controller *believes* (used by the
-    compensation term and the observer). ``None`` means the controller knows
-    the plant's friction exactly (the paper's assumption).
+    compensation term and the observer); ``model_rig`` the rig it believes (used by
+    the control law, the passive output and its conversion of velocities to
+    momenta, p̂ = M̂(q) q̇). ``None`` means the controller knows the plant exactly
+    (the paper's assumption). The plant always moves by ``rig`` and ``friction``.
     """
 
     rig: Rig = dataclasses.field(default_factory=Rig)
     friction: Dahl = dataclasses.field(default_factory=Dahl)
     gains: Gains = dataclasses.field(default_factory=Gains)
     model_friction: Dahl | None = None
+    model_rig: Rig | None = None
 
     @property
     def controller_friction(self) -> Dahl:
         return self.friction if self.model_friction is None else self.model_friction
+
+    @property
+    def controller_rig(self) -> Rig:
+        return self.rig if self.model_rig is None else self.model_rig
 
 
 @dataclass_transform(frozen_default=True)

@@ -139,7 +139,7 @@ def sampled_loop_step(system: System, experiment: Experiment, measure, unroll: b
     ``unroll=True``, see :func:`plant_sample_step`).
     """
     ts = experiment.sample_period
-    rig, gains = system.rig, system.gains
+    rig, gains, model = system.rig, system.gains, system.controller_rig
     alpha = jnp.exp(-experiment.velocity_cutoff * ts)
 
     def step(carry, k):
@@ -154,9 +154,9 @@ def sampled_loop_step(system: System, experiment: Experiment, measure, unroll: b
             v_est = jnp.where(k == 0, v_raw, alpha * v_filt + (1.0 - alpha) * v_raw)
         else:  # "exact"
             v_est = velocities(rig, q_true, p_true)
-        p_est = momenta(rig, q_m, v_est)
+        p_est = momenta(model, q_m, v_est)
         u = control_torque(system, experiment, q_m, p_est, zhat)
-        w = passive_output(rig, gains, q_m, p_est)
+        w = passive_output(model, gains, q_m, p_est)
         if experiment.observer == "exact":
             zhat_new = observer_step_exact(system.controller_friction, zhat, v_est[0], w, ts)
         else:

@@ -5,6 +5,8 @@ The composed functions a user needs are re-exported at the top level of :mod:`id
 """
 
 from ._closed_loop import closed_loop_rate as closed_loop_rate
+from ._closed_loop import controller_momenta as controller_momenta
+from ._closed_loop import controller_passive_output as controller_passive_output
 from ._closed_loop import friction_compensation as friction_compensation
 from ._closed_loop import plant_rate as plant_rate
 from ._dahl import dahl_bristle_step as dahl_bristle_step

@@ -150,6 +150,42 @@ def test_model_friction_mismatch_changes_compensation_only():
     np.testing.assert_allclose(np.asarray(c.u), np.asarray(d.u), rtol=0, atol=0)
 
 
+def test_model_rig_is_what_the_controller_computes_with_and_the_plant_ignores():
+    """A controller that believes m2 10 % and I1 20 % heavier: its torque is the law of its rig at
+    the momenta it computes, p̂ = M̂(q) q̇ with the true q̇; the plant moves by the true rig; the
+    observer takes the model's passive output. In the twin, the first sample (v̂ = 0) gets the model's
+    potential-shaping torque. A model equal to the rig changes nothing (in continuous time up to the
+    rounding of p̂ = M M⁻¹ p)."""
+    model = SYS.rig.replace(m2=SYS.rig.m2 * 1.1, I1=SYS.rig.I1 * 1.2)
+    wrong = SYS.replace(model_rig=model)
+    exp = Experiment(saturate=False)
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        q = jnp.array([rng.uniform(-1, 1), math.pi + rng.uniform(-0.3, 0.3)])
+        dq, (z, zhat) = jnp.asarray(rng.normal(size=2)), 1e-4 * rng.normal(size=2)
+        x = ij.initial_state(SYS.rig, q[0], q[1], dq[0], dq[1], z, zhat)
+        p_hat = dynamics.inertia_matrix(model, q) @ dq
+        fr = SYS.friction
+        expect = ij.furuta_ida_pbc(model, SYS.gains, exp.qd1, q, p_hat) + fr.fv * dq[0] + fr.sigma0 * zhat
+        got = ij.closed_loop_torque(wrong, exp, x)
+        assert float(got) == pytest.approx(float(expect), rel=1e-11, abs=1e-12)
+        assert abs(float(got - ij.closed_loop_torque(SYS, exp, x))) > 1e-3
+        rate = np.asarray(dynamics.closed_loop_rate(wrong, exp, x))
+        np.testing.assert_allclose(rate[:5], np.asarray(dynamics.plant_rate(SYS.rig, fr, x[:5], got)), rtol=1e-12)
+        w = ij.passive_output(model, SYS.gains, q, p_hat)
+        assert rate[5] == pytest.approx(float(dynamics.observer_rate(fr, zhat, dq[0], w)), rel=1e-11, abs=1e-12)
+    r = run(Experiment(), n=50, system=wrong)
+    q_m0 = r.q_meas[0]
+    assert float(r.u[0]) == pytest.approx(float(ij.furuta_ida_pbc(model, SYS.gains, -math.pi / 2, q_m0, jnp.zeros(2))))
+    assert abs(float(r.u[0] - run(Experiment(), n=50).u[0])) > 1e-3
+    same = SYS.replace(model_rig=SYS.rig)
+    np.testing.assert_array_equal(np.asarray(run(Experiment(), 50, system=same).x), np.asarray(run(Experiment(), 50).x))
+    for integ in ("etdrk4", "semi-implicit"):
+        e = Experiment(integrator=integ)
+        a, b = (np.asarray(ij.rollout(s, e, X0, 50, "continuous").x) for s in (same, SYS))
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-15)  # p̂ = M M⁻¹ p: rounding only
+
+
 def test_quantize_gradient_is_straight_through_and_dither_is_one_count():
     step = 2 * np.pi / 4096
     g = jax.vmap(jax.grad(lambda a: twin.quantize(a, 4096)))(jnp.linspace(-1.0, 1.0, 7))

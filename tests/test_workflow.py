@@ -17,7 +17,7 @@ from test_readme import blocks
 
 import idapbc_jax as ij
 from idapbc_jax.cli import main
-from idapbc_jax.io import config_toml, load_config
+from idapbc_jax.io import config_dict, config_toml, load_config
 
 TRUTH = {"sigma0": 1800.0, "fc": 0.55, "fv": 0.21}  # the README's twin log
 
@@ -100,6 +100,20 @@ def test_config_file_round_trip_and_flags_override(tmp_path, capsys):
     assert main([*argv, "--out", str(out)]) == 0
     assert len(np.loadtxt(out, delimiter=",", skiprows=1)) == 40
     assert config_toml().count("[") >= 4
+    # a [model_rig] the controller believes: read, and written back into the run's resolved config
+    path.write_text(text + "\n[model_rig]\nm2 = 0.35\n")
+    system, _ = load_config(path)
+    assert float(system.model_rig.m2) == 0.35 and float(system.rig.m2) == ij.Rig().m2
+    assert main(["simulate", "--config", str(path), "--x0", "0,3.0,0,0", "--duration", "0.1", "--out", str(out)]) == 0
+    meta = json.loads(out.with_suffix(".meta.json").read_text())
+    assert meta["config"]["model_rig"]["m2"] == 0.35 and "model_rig" not in config_dict(ij.System(), ij.Experiment())
+    # and it changes the run, against the same config without it
+    (tmp_path / "matched.toml").write_text(text)
+    matched = tmp_path / "m.csv"
+    argv = ["simulate", "--config", str(tmp_path / "matched.toml"), "--x0", "0,3.0,0,0", "--duration", "0.1"]
+    assert main([*argv, "--out", str(matched)]) == 0
+    a, b = (np.loadtxt(f, delimiter=",", skiprows=1) for f in (out, matched))
+    assert a.shape == b.shape and np.abs(a - b).max() > 1e-6
 
 
 @pytest.mark.parametrize(

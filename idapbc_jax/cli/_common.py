@@ -241,7 +241,7 @@ def build_system(args: argparse.Namespace) -> System:
     model = system.model_friction
     if args.model_friction is not None:
         model = _friction_file(args.model_friction, "--model-friction")
-    return System(rig=system.rig, friction=friction, gains=build_gains(args), model_friction=model)
+    return system.replace(friction=friction, gains=build_gains(args), model_friction=model)
 
 
 def build_experiment(args: argparse.Namespace, **overrides) -> Experiment:
