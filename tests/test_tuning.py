@@ -100,6 +100,47 @@ def test_robust_draws_include_the_corners():
     assert np.all(np.abs(np.asarray(d.sigma0) / 2764 - 1) <= 0.2 + 1e-12)
 
 
+def test_rig_draws_keep_every_inertia_constant_within_the_spread():
+    """The corners move a1..a4 by exactly ∓10 %; the random draws move each a_i by at most 10 % and
+    not all alike; the physical lengths and gravity stay."""
+    d = tn.rig_draws(RIG, 0.1, 40, seed=2)
+    nominal = np.array([RIG.a1, RIG.a2, RIG.a3, RIG.a4])
+    a = np.stack([np.asarray(getattr(d, k)) for k in ("a1", "a2", "a3", "a4")], axis=1) / nominal
+    np.testing.assert_allclose(a[:3], [[1.0] * 4, [0.9] * 4, [1.1] * 4], rtol=1e-12)
+    assert np.all(np.abs(a - 1) <= 0.1 + 1e-12) and np.ptp(a[3:, 0] / a[3:, 1]) > 0.05
+    for k in ("l1", "lc1", "l2", "lc2", "g"):
+        np.testing.assert_array_equal(np.asarray(getattr(d, k)), getattr(RIG, k))
+    with pytest.raises(ValueError, match="rig spread"):
+        tn.rig_draws(RIG, 1.0, 3)
+
+
+def test_costs_over_rig_draws_keep_the_starts_velocities_and_the_controllers_model():
+    """Draw 0 is the nominal plant: its costs equal the plain rollout's. Every draw's cost equals a
+    rollout of that plant by hand, from the same q, q̇ (momenta of the drawn rig), with the
+    controller's model rig left at the nominal."""
+    exp = ij.Experiment(substeps=5)
+    starts = starts_in_box(SYS, exp, 3, 6)
+    rigs = tn.rig_draws(RIG, 0.1, 4, seed=3)
+    frictions = tn.friction_draws(SYS.friction, (0.2, 0.2, 0.2), 4, seed=3)
+    per_draw, _ = tn.rollout_costs(SYS, exp, starts, 100, rigs=rigs, frictions=frictions)
+    plain, _ = tn.rollout_costs(SYS, exp, starts, 100)
+    np.testing.assert_allclose(np.asarray(per_draw)[0], np.asarray(plain), rtol=1e-10)
+    i = 3
+    rig_i = ij.Rig(
+        **{f: float(np.asarray(getattr(rigs, f))[i]) for f in ("l1", "m1", "lc1", "I1", "l2", "m2", "lc2", "I2", "g")}
+    )
+    fr_i = ij.Dahl(sigma0=float(frictions.sigma0[i]), fc=float(frictions.fc[i]), fv=float(frictions.fv[i]))
+    plant = ij.System(rig=rig_i, friction=fr_i, gains=SYS.gains, model_friction=SYS.friction, model_rig=RIG)
+    for b in range(3):
+        q, dq = starts[b, :2], ij.velocities(RIG, starts[b, :2], starts[b, 2:4])
+        x0 = ij.initial_state(rig_i, q[0], q[1], dq[0], dq[1], starts[b, 4], starts[b, 5])
+        by_hand, _ = tn.rollout_costs(plant, exp, x0[None], 100)
+        assert float(per_draw[i, b]) == pytest.approx(float(by_hand[0]), rel=1e-10)
+    assert np.abs(np.asarray(per_draw)[i] - np.asarray(plain)).max() > 1e-4  # the draw matters
+    with pytest.raises(ValueError, match="as many"):
+        tn.rollout_costs(SYS, exp, starts, 100, rigs=rigs, frictions=tn.friction_draws(SYS.friction, (0.2,) * 3, 3))
+
+
 def test_tune_cli_small(tmp_path, capsys):
     rc = main(["tune", "--steps", "1", "--ics", "2", "--test-ics", "2", "--horizon", "0.25", "--out", str(tmp_path)])
     out, err = capsys.readouterr()
@@ -133,29 +174,38 @@ def test_tune_cli_bad_input(argv, words, capsys, tmp_path, monkeypatch):
 
 
 @pytest.mark.slow
-def test_robust_tuning_lowers_held_out_cost_and_survives_friction_errors():
-    """From the paper's gains: >= 30 % lower cost on held-out starts in the sampled twin, and still
-    lower than the paper's gains on plant frictions it was not trained on: each parameter off on its
-    own, and all three off in directions of their own, none of them a training draw (which are the
-    nominal and all three scaled together by 0.8 and 1.2)."""
+def test_robust_tuning_lowers_held_out_cost_and_survives_friction_and_rig_errors():
+    """Trained on three plant draws (nominal; friction ×0.8 with every a_i ×0.9; friction ×1.2 with
+    every a_i ×1.1), from the paper's gains: >= 30 % lower cost on held-out starts in the sampled
+    twin, and still lower than the paper's gains on plants it was not trained on: each friction
+    parameter off on its own, all three off in directions of their own, and rig masses and inertias
+    off one or two at a time (the controller keeps the nominal rig). Over those rigs the tuned cost
+    moves by under 5 %."""
     exp = ij.Experiment()
     train = starts_in_box(SYS, exp, 8, 0)
     test = starts_in_box(SYS, exp, 16, 1)
-    settings = tn.TuneSettings(steps=8, learning_rate=0.05, horizon=5.0, robust_spread=(0.2, 0.2, 0.2))
+    settings = tn.TuneSettings(
+        steps=8, learning_rate=0.05, horizon=5.0, robust_spread=(0.2, 0.2, 0.2), robust_rig_spread=0.1
+    )
     res = tn.tune(SYS, exp.replace(substeps=5), train, settings, progress=lambda m: None)
     n = 2000
     for h in res.history:
         assert tn.satisfies(RIG, ij.Gains(**{k: h[k] for k in ij.GAIN_NAMES}), settings.constraints)
 
-    def held_out(g, scale):
+    def held_out(g, scale, rig_scale=None):
         fr = ij.Dahl(sigma0=2764.0 * scale[0], fc=0.745 * scale[1], fv=0.144 * scale[2])
-        s = ij.System(friction=fr, gains=g, model_friction=ij.Dahl())
+        rig = RIG.replace(**{k: getattr(RIG, k) * v for k, v in (rig_scale or {}).items()})
+        s = ij.System(rig=rig, friction=fr, gains=g, model_friction=ij.Dahl(), model_rig=RIG)
         return tn.cost_report(s, exp, test, n)["mean_cost"]
 
     base, tuned = held_out(res.initial, (1, 1, 1)), held_out(res.tuned, (1, 1, 1))
     assert tuned <= 0.7 * base, (base, tuned)
     for scale in ((0.7, 1, 1), (1, 1.15, 1), (1, 1, 0.75), (1.1, 0.85, 1.25)):
         assert held_out(res.tuned, scale) < held_out(res.initial, scale), scale
+    for rig_scale in ({"m2": 1.08}, {"m2": 0.92}, {"I1": 1.1, "m1": 0.9}, {"I2": 0.9, "m2": 1.05}):
+        off = held_out(res.tuned, (1, 1, 1), rig_scale)
+        assert off < held_out(res.initial, (1, 1, 1), rig_scale), rig_scale
+        assert abs(off / tuned - 1) < 0.05, (rig_scale, off, tuned)
 
 
 def test_worst_draw_aggregate_is_at_least_the_mean():
@@ -176,6 +226,7 @@ def test_worst_draw_aggregate_is_at_least_the_mean():
 def test_tune_cli_robust_worst_case_continuous_with_halfwidth(tmp_path, capsys):
     """The options no other test runs: --robust --aggregate max, --mode continuous, --halfwidth."""
     argv = ["tune", "--steps", "2", "--ics", "2", "--test-ics", "2", "--horizon", "1.0", "--robust", "--draws", "3"]
+    argv += ["--rig-spread", "0.1"]
     argv += ["--aggregate", "max", "--mode", "continuous", "--halfwidth", "25deg", "--out", str(tmp_path)]
     assert main(argv) == 0, capsys.readouterr().err
     r = json.loads((tmp_path / "result.json").read_text())
@@ -183,4 +234,14 @@ def test_tune_cli_robust_worst_case_continuous_with_halfwidth(tmp_path, capsys):
     assert r["settings"]["halfwidth"] == pytest.approx(math.radians(25))
     tuned = ij.Gains(**r["gains"]["tuned"])
     assert ij.admissible_q2_halfwidth(RIG, tuned) >= math.radians(25)  # Md > 0 on the asked half-width
-    assert set(r["cost"]["held_out_friction"]) == {"nominal", "-20%", "+20%"}
+    hp = r["cost"]["held_out_plants"]
+    assert hp["draws"] == len(hp["tuned"]["per_draw"]) == 8 and hp["rig_spread"] == 0.1
+    for label in ("initial", "tuned"):
+        assert hp[label]["worst"] == pytest.approx(max(hp[label]["per_draw"]))
+        assert hp[label]["worst_over_nominal"] == pytest.approx(hp[label]["worst"] / hp[label]["nominal"])
+    # the held-out plants are not the training draws (nominal, all -spread, all +spread) ...
+    fr = tn.friction_draws(ij.Dahl(), (0.2,) * 3, 11, seed=2)
+    assert not np.isin(np.asarray(fr.fc)[3:], [0.745, 0.745 * 0.8, 0.745 * 1.2]).any()
+    # ... and each is a plant other than the nominal: the initial gains' costs differ from draw to draw
+    assert np.ptp(hp["initial"]["per_draw"]) > 1e-6
+    assert "held-out cost over 8 plants not trained on" in capsys.readouterr().out

@@ -11,13 +11,14 @@ with s a smooth indicator of |u| at the torque limit (a logistic of width 1 % of
 the mean of (q1 − qd1)² + (q2 − π)² over the final ``final_fraction`` of the horizon, so a start that
 has not converged to within ``tol`` rad pays about w_fail, while a small residual (a degree or two) pays
 almost nothing: that term is for failures, the integral for accuracy. The batch cost is the mean of J over the
-starts (and, for robust tuning, over friction draws of the plant; the controller keeps its nominal
-friction model). Non-finite rollouts (a start that diverges) are reported, and the optimiser skips
+starts (and, for robust tuning, over draws of the plant: its friction and its rig's masses and
+inertias; the controller keeps its nominal friction model and rig). Non-finite rollouts (a start that diverges) are reported, and the optimiser skips
 any step whose gradient is not finite.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from typing import NamedTuple
 
 import jax
@@ -25,12 +26,13 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from idapbc_jax import Dahl, Experiment, System, rollout
+from idapbc_jax import Dahl, Experiment, Rig, System, momenta, rollout, velocities
 
 __all__ = [
     "CostWeights",
     "TRAINING_RANGES",
     "friction_draws",
+    "rig_draws",
     "rollout_costs",
     "batch_cost",
     "cost_report",
@@ -74,6 +76,46 @@ def friction_draws(nominal: Dahl, spread: tuple[float, float, float], n: int, se
     return Dahl(sigma0=jnp.asarray(f[:, 0]), fc=jnp.asarray(f[:, 1]), fv=jnp.asarray(f[:, 2]))
 
 
+RIG_DRAWN = ("m1", "I1", "m2", "I2")
+"""The rig parameters :func:`rig_draws` scales: the masses and inertias (lengths are measured with a
+ruler; masses and inertias come from scales, CAD or a fit). Every inertia constant a1..a4 of eq. (28)
+is a positive sum of terms each proportional to one of them, so each a_i stays within the spread."""
+
+
+def rig_draws(nominal: Rig, spread: float, n: int, seed: int = 0) -> Rig:
+    """n plant rigs around ``nominal`` (a Rig of (n,) leaves): m1, I1, m2, I2 scaled (``RIG_DRAWN``).
+
+    The first three are the nominal rig and all four scaled by (1 − spread) and by (1 + spread)
+    (every a_i off by −spread, +spread: the controller's whole model too light, too heavy); further
+    draws scale each of the four on its own, uniform in (1 ± spread).
+    """
+    if n < 1:
+        raise ValueError(f"the number of rig draws must be >= 1, got {n}")
+    if not 0 <= spread < 1:
+        raise ValueError(f"the rig spread must be in [0, 1), got {spread}")
+    rng = np.random.default_rng(seed)
+    k = len(RIG_DRAWN)
+    scale = np.concatenate(
+        [
+            np.ones((1, k)),
+            np.full((1, k), 1 - spread),
+            np.full((1, k), 1 + spread),
+            1 + spread * rng.uniform(-1, 1, (max(0, n - 3), k)),
+        ]
+    )[:n]
+    leaves = {f.name: np.full(n, float(getattr(nominal, f.name))) for f in dataclasses.fields(nominal)}
+    for j, name in enumerate(RIG_DRAWN):
+        leaves[name] = leaves[name] * scale[:, j]
+    return Rig(**{name: jnp.asarray(v) for name, v in leaves.items()})
+
+
+def _draw_count(frictions: Dahl | None, rigs: Rig | None) -> int:
+    sizes = {int(np.shape(d.fc if isinstance(d, Dahl) else d.m1)[0]) for d in (frictions, rigs) if d is not None}
+    if len(sizes) != 1:
+        raise ValueError(f"the friction and rig draws must be as many, got {sorted(sizes)}")
+    return sizes.pop()
+
+
 def _single_cost(system, experiment, x0, key, n, weights: CostWeights, mode: str, remat: bool):
     ts = experiment.sample_period
     ro = rollout(system, experiment, x0, n, mode, key=key, remat=remat)
@@ -102,31 +144,47 @@ def rollout_costs(
     frictions: Dahl | None = None,
     remat: bool = False,
     key: Array | None = None,
+    rigs: Rig | None = None,
 ):
-    """Per-start costs (and metrics), vmapped; with ``frictions`` (a Dahl of (K,) leaves) shape (K, B).
+    """Per-start costs (and metrics), vmapped; with plant draws shape (K, B).
 
-    ``key`` drives the measurement noise / dither of the twin (one sub-key per start, the same
-    for every friction draw and every call: common random numbers).
+    **Arguments:** ``frictions``: the plant's friction in K draws (a Dahl of (K,) leaves);
+    ``rigs``: the plant's rig in K draws (a Rig of (K,) leaves, :func:`rig_draws`), paired with the
+    friction draws where both are given. The controller keeps ``system``'s friction model and rig.
+    A start is a physical state: its velocities are kept, and its momenta are those of each drawn
+    rig. ``key`` drives the measurement noise / dither of the twin (one sub-key per start, the same
+    for every draw and every call: common random numbers).
     """
     keys = None if key is None else jax.random.split(key, starts.shape[0])
 
-    def over_starts(sys_):
+    def over_starts(sys_, xs):
         if keys is None:
-            return jax.vmap(lambda x0: _single_cost(sys_, experiment, x0, None, n_samples, weights, mode, remat))(
-                starts
-            )
-        return jax.vmap(lambda x0, k: _single_cost(sys_, experiment, x0, k, n_samples, weights, mode, remat))(
-            starts, keys
-        )
+            return jax.vmap(lambda x0: _single_cost(sys_, experiment, x0, None, n_samples, weights, mode, remat))(xs)
+        return jax.vmap(lambda x0, k: _single_cost(sys_, experiment, x0, k, n_samples, weights, mode, remat))(xs, keys)
 
+    if frictions is None and rigs is None:
+        return over_starts(system, starts)
+    k = _draw_count(frictions, rigs)
     if frictions is None:
-        return over_starts(system)
-    nominal = system.controller_friction
+        frictions = jax.tree_util.tree_map(lambda v: jnp.full(k, v), system.friction)
+    if rigs is None:
+        rigs = jax.tree_util.tree_map(lambda v: jnp.full(k, v), system.rig)
+    nominal = System(
+        rig=system.rig,
+        friction=system.friction,
+        gains=system.gains,
+        model_friction=system.controller_friction,
+        model_rig=system.controller_rig,
+    )
+    q, p = starts[:, :2], starts[:, 2:4]
+    dq = jax.vmap(lambda qq, pp: velocities(system.rig, qq, pp))(q, p)
 
-    def one(fr):
-        return over_starts(System(rig=system.rig, friction=fr, gains=system.gains, model_friction=nominal))
+    def one(fr, rg):
+        p_rig = jax.vmap(lambda qq, vv: momenta(rg, qq, vv))(q, dq)
+        xs = jnp.concatenate([q, p_rig, starts[:, 4:]], axis=1)
+        return over_starts(nominal.replace(rig=rg, friction=fr), xs)
 
-    return jax.vmap(one)(frictions)
+    return jax.vmap(one)(frictions, rigs)
 
 
 def batch_cost(
@@ -140,11 +198,12 @@ def batch_cost(
     remat=True,
     key=None,
     aggregate="mean",
+    rigs=None,
 ):
-    """The scalar that is minimised: the mean of J over the starts, and over the friction draws
-    either their mean (``aggregate="mean"``) or the worst draw's mean (``"max"``)."""
-    costs, _ = rollout_costs(system, experiment, starts, n_samples, weights, mode, frictions, remat, key)
-    if frictions is None or aggregate == "mean":
+    """The scalar that is minimised: the mean of J over the starts, and over the plant draws
+    (``frictions``, ``rigs``) either their mean (``aggregate="mean"``) or the worst draw's mean (``"max"``)."""
+    costs, _ = rollout_costs(system, experiment, starts, n_samples, weights, mode, frictions, remat, key, rigs)
+    if (frictions is None and rigs is None) or aggregate == "mean":
         return jnp.mean(costs)
     if aggregate == "max":
         return jnp.max(jnp.mean(costs, axis=1))
@@ -152,11 +211,12 @@ def batch_cost(
 
 
 def cost_report(
-    system, experiment, starts, n_samples, weights=CostWeights(), mode="sampled", frictions=None, key=None
+    system, experiment, starts, n_samples, weights=CostWeights(), mode="sampled", frictions=None, key=None, rigs=None
 ) -> dict:
-    """Plain numbers: mean cost over finite rollouts, the per-start costs, converged fraction, ..."""
+    """Plain numbers: mean cost over finite rollouts, the per-start costs, converged fraction, ...
+    (over the plant draws too, where ``frictions`` or ``rigs`` are given)."""
     costs, m = jax.jit(rollout_costs, static_argnums=(3, 4, 5, 7))(
-        system, experiment, starts, n_samples, weights, mode, frictions, False, key
+        system, experiment, starts, n_samples, weights, mode, frictions, False, key, rigs
     )
     c = np.asarray(costs).ravel()
     finite = np.isfinite(c)

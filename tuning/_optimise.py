@@ -12,11 +12,11 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from idapbc_jax import GAIN_NAMES, Dahl, Experiment, Gains, System, sample_count
+from idapbc_jax import GAIN_NAMES, Dahl, Experiment, Gains, Rig, System, sample_count
 from idapbc_jax.twin import check_mode
 
 from ._constraints import GainConstraints, GainMap, constraint_margins, satisfies
-from ._objective import CostWeights, batch_cost, friction_draws
+from ._objective import CostWeights, batch_cost, friction_draws, rig_draws
 
 __all__ = ["TuneSettings", "TuneResult", "tune"]
 
@@ -28,8 +28,11 @@ class TuneSettings:
     steps: optimiser iterations; learning_rate: Adam's step on θ (log-gains, logits);
     horizon: seconds per rollout; mode: "sampled" or "continuous"; fixed: gains kept as they are;
     constraints: δ / half-width and margin (see :mod:`tuning._constraints`); weights: cost terms;
-    robust_spread: relative spread (σ0, fc, fv) of plant friction draws, or None; robust_draws: how
-    many; robust_aggregate: "mean" over the draws or the worst draw ("max"); seed: of the friction draws and the dither; dither: train on the twin with the encoders'
+    robust_spread: relative spread (σ0, fc, fv) of plant friction draws, or None; robust_rig_spread:
+    relative spread of the plant rig's masses and inertias (each a_i within it, :func:`rig_draws`),
+    or None; robust_draws: how many plant draws (friction and rig paired); robust_aggregate: "mean"
+    over the draws or the worst draw ("max"); seed: of the plant draws and the dither; dither: train
+    on the twin with the encoders'
     rounding replaced by one count of uniform noise (the gradient of rounding is zero, so the
     cost of quantisation noise, which grows with kv, would be invisible; the result is always
     evaluated on the exact twin); max_backtracks: halvings of a step that would leave the
@@ -44,6 +47,7 @@ class TuneSettings:
     constraints: GainConstraints = GainConstraints()
     weights: CostWeights = CostWeights()
     robust_spread: tuple[float, float, float] | None = None
+    robust_rig_spread: float | None = None
     robust_draws: int = 3
     robust_aggregate: str = "mean"
     seed: int = 0
@@ -82,8 +86,11 @@ def tune(
     gmap = GainMap(system.rig, system.gains, settings.constraints, settings.fixed)
     n = sample_count(settings.horizon, experiment.sample_period)
     frictions: Dahl | None = None
+    rigs: Rig | None = None
     if settings.robust_spread is not None:
         frictions = friction_draws(system.friction, settings.robust_spread, settings.robust_draws, settings.seed)
+    if settings.robust_rig_spread is not None:
+        rigs = rig_draws(system.rig, settings.robust_rig_spread, settings.robust_draws, settings.seed)
 
     train_exp = experiment
     key = None
@@ -104,6 +111,7 @@ def tune(
             remat=True,
             key=key,
             aggregate=settings.robust_aggregate,
+            rigs=rigs,
         )
 
     value_and_grad = jax.jit(jax.value_and_grad(objective))

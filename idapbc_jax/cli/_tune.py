@@ -24,6 +24,7 @@ from tuning import (
     plot_cost_distribution,
     plot_cost_history,
     plot_responses,
+    rig_draws,
     tune,
     write_history_csv,
 )
@@ -76,14 +77,20 @@ def _args(p: argparse.ArgumentParser) -> None:
         default=None,
         help=BOX_HELP,
     )
-    p.add_argument("--robust", action="store_true", help="average the cost over plant friction draws")
-    p.add_argument("--spread", type=positive_float, default=0.2, help="relative friction spread of --robust")
-    p.add_argument("--draws", type=positive_int, default=3, help="friction draws of --robust (default 3)")
+    p.add_argument("--robust", action="store_true", help="average the cost over plant draws (friction, rig)")
+    p.add_argument("--spread", type=nonneg_float, default=0.2, help="relative friction spread of --robust")
+    p.add_argument(
+        "--rig-spread",
+        type=nonneg_float,
+        default=0.0,
+        help="relative spread of the plant rig's masses and inertias in --robust (each a1..a4 within it; default 0)",
+    )
+    p.add_argument("--draws", type=positive_int, default=3, help="plant draws of --robust (default 3)")
     p.add_argument(
         "--aggregate",
         choices=("mean", "max"),
         default="mean",
-        help="--robust: the mean over the friction draws, or the worst draw (default mean)",
+        help="--robust: the mean over the plant draws, or the worst draw (default mean)",
     )
     p.add_argument("--horizon", type=positive_float, default=5.0, help="rollout length [s] (default 5)")
     p.add_argument("--lr", type=positive_float, default=0.05, help="Adam learning rate (default 0.05)")
@@ -108,10 +115,41 @@ MIN_HORIZON = 2.0
 """[s] Below this a rollout from the box's edge has not settled with the Table I gains."""
 
 
+HELD_OUT_PLANTS = 8
+"""Plant draws on which ``--robust`` results are judged: inside the spreads, none a training draw."""
+
+
+def _held_out_plants(args, system, experiment, starts, n, weights, res) -> dict:
+    """The held-out cost of both gain sets over HELD_OUT_PLANTS plant draws that training never saw
+    (their own seed; the corners, which training uses, left out), beside their nominal-plant cost;
+    the controller keeps its model."""
+    k, seed = 3 + HELD_OUT_PLANTS, args.seed + 2
+    fr = friction_draws(system.friction, (args.spread,) * 3, k, seed)
+    rg = rig_draws(system.rig, args.rig_spread, k, seed)
+    fr, rg = (jax.tree_util.tree_map(lambda v: v[3:], d) for d in (fr, rg))
+    out: dict = {"draws": HELD_OUT_PLANTS, "seed": seed, "spread": args.spread, "rig_spread": args.rig_spread}
+    for label, g in (("initial", res.initial), ("tuned", res.tuned)):
+        s = system.replace(gains=g)
+        nominal = cost_report(s, experiment, starts, n, weights, args.mode)["mean_cost"]
+        r = cost_report(s, experiment, starts, n, weights, args.mode, frictions=fr, rigs=rg)
+        per_draw = np.asarray(r["costs"]).reshape(HELD_OUT_PLANTS, -1).mean(axis=1)
+        out[label] = {
+            "nominal": nominal,
+            "per_draw": per_draw.tolist(),
+            "mean": float(per_draw.mean()),
+            "worst": float(per_draw.max()),
+            "worst_over_nominal": float(per_draw.max() / nominal),
+        }
+    return out
+
+
 def _run(args: argparse.Namespace) -> int:
     out, fixed = args.out, args.fix
-    if args.spread >= 1:
-        raise CliError(f"--spread must be < 1, got {args.spread}")
+    for name, v in (("--spread", args.spread), ("--rig-spread", args.rig_spread)):
+        if v >= 1:
+            raise CliError(f"{name} must be < 1, got {v}")
+    if args.robust and args.spread == 0 and args.rig_spread == 0:
+        raise CliError("--robust needs a --spread or a --rig-spread above 0")
     system = build_system(args)
     experiment = build_experiment(args)
     if args.horizon < MIN_HORIZON:
@@ -133,6 +171,7 @@ def _run(args: argparse.Namespace) -> int:
         constraints=constraints,
         weights=weights,
         robust_spread=(args.spread,) * 3 if args.robust else None,
+        robust_rig_spread=args.rig_spread if args.robust and args.rig_spread > 0 else None,
         robust_draws=args.draws,
         robust_aggregate=args.aggregate,
         seed=args.seed,
@@ -167,21 +206,7 @@ def _run(args: argparse.Namespace) -> int:
     ho = report["cost"]["held_out"]
     report["cost"]["held_out"]["relative_reduction"] = 1.0 - ho["tuned"] / ho["initial"]
     if args.robust:
-        fr = friction_draws(system.friction, (args.spread,) * 3, 3)
-        report["cost"]["held_out_friction"] = {}
-        for i, lab in enumerate(("nominal", f"-{args.spread:.0%}", f"+{args.spread:.0%}")):
-            d = ij.Dahl(sigma0=float(fr.sigma0[i]), fc=float(fr.fc[i]), fv=float(fr.fv[i]))
-            report["cost"]["held_out_friction"][lab] = {
-                label: cost_report(
-                    ij.System(rig=system.rig, friction=d, gains=g, model_friction=system.friction),
-                    experiment,
-                    test,
-                    n,
-                    weights,
-                    args.mode,
-                )["mean_cost"]
-                for label, g in (("initial", res.initial), ("tuned", res.tuned))
-            }
+        report["cost"]["held_out_plants"] = _held_out_plants(args, system, experiment, test, n, weights, res)
     report["margins"] = {
         "initial": constraint_margins(system.rig, res.initial, constraints),
         "tuned": constraint_margins(system.rig, res.tuned, constraints),
@@ -196,6 +221,7 @@ def _run(args: argparse.Namespace) -> int:
         "box_relative_to_equilibrium": True,
         "robust": args.robust,
         "spread": args.spread,
+        "rig_spread": args.rig_spread,
         "aggregate": args.aggregate,
         "horizon_s": args.horizon,
         "mode": args.mode,
@@ -207,7 +233,10 @@ def _run(args: argparse.Namespace) -> int:
         "evaluation_substeps": experiment.substeps,
     }
     report["units"] = {"cost": "J-like (see tuning._objective)", "box": "rad, rad/s (deviations)"}
-    report.update(provenance(args, system, experiment, {"starts": args.seed, "held_out_starts": args.seed + 1}))
+    seeds = {"starts": args.seed, "held_out_starts": args.seed + 1}
+    if args.robust:
+        seeds.update(plant_draws=args.seed, held_out_plants=args.seed + 2)
+    report.update(provenance(args, system, experiment, seeds))
     write_json(out / "result.json", report)
     if (
         report["cost"]["held_out"]["initial_converged_fraction"] == 0
@@ -243,6 +272,13 @@ def _run(args: argparse.Namespace) -> int:
         f"held-out cost: initial {ho['initial']:.4g} -> tuned {ho['tuned']:.4g} "
         f"({100 * report['cost']['held_out']['relative_reduction']:.1f} % lower)"
     )
+    if args.robust:
+        hp = report["cost"]["held_out_plants"]
+        print(
+            f"held-out cost over {hp['draws']} plants not trained on: mean initial {hp['initial']['mean']:.4g} -> "
+            f"tuned {hp['tuned']['mean']:.4g}; worst / nominal initial {hp['initial']['worst_over_nominal']:.3f}, "
+            f"tuned {hp['tuned']['worst_over_nominal']:.3f}"
+        )
     print("tuned gains: " + ", ".join(f"{k} = {v:.4g}" for k, v in res.tuned.as_dict().items()))
     print(f"wrote {out}/result.json, history.csv, cost_history.png, responses.png, held_out_costs.png, summary.png")
     return 0
