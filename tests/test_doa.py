@@ -187,6 +187,66 @@ def test_lyapunov_level_against_the_closed_form():
     assert est2.level == pytest.approx(a4 / 0.6 * (1 - math.cos(theta2)), rel=1e-12)
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_lyapunov_level_over_random_admissible_gains(seed):
+    """k1 ≠ k2 over a decade (tests/test_design.py's draw): the strip's half-width agrees with an
+    eigenvalue scan of Md, c* with (a4/k1)(1 − cos θ*), every sampled state of L_V(c*) has Md ≻ 0 and
+    Hd_total < c*, and the state at rest just past the strip's end lies barely above c*."""
+    from test_design import random_admissible_gains
+
+    gains = random_admissible_gains(np.random.default_rng(200 + seed))
+    system = SYSTEM.replace(gains=gains)
+    est = lyapunov_estimate(system, EXP)
+    assert est.limited_by == "md_boundary"
+    th = np.linspace(0.0, np.pi / 2, 8001)
+    md = jax.vmap(lambda t: ij.desired_inertia(system.rig, gains, jnp.array([0.0, np.pi + t])))(jnp.asarray(th))
+    ok = np.linalg.eigvalsh(np.asarray(md)).min(axis=1) > 0
+    theta = th[np.argmin(ok)] if not ok.all() else np.pi / 2
+    lo, hi = est.md_interval
+    assert abs(hi - np.pi - theta) <= th[1] and abs(np.pi - lo - theta) <= th[1]
+    a4, k1 = system.rig.a4, gains.k1
+    assert est.level == pytest.approx(a4 / k1 * (1 - math.cos(hi - np.pi)), rel=1e-9)
+    box = {"q1": (EXP.qd1 - 3, EXP.qd1 + 3), "q2": (lo, hi), "dq1": (-6, 6), "dq2": (-8, 8), "z": (-3e-4, 3e-4)}
+    cand = RandomStarts(box, n=20000, seed=seed).points(EXP)
+    inside = starts_in_lyapunov_estimate(system, EXP, est, cand)
+    assert 20 < inside.sum() < len(cand)
+    x = jax.vmap(lambda v: ij.initial_state(system.rig, *v, 0.0))(jnp.asarray(cand[inside]))
+    md_in = jax.vmap(lambda v: ij.desired_inertia(system.rig, gains, v[:2]))(x)
+    assert np.all(np.linalg.eigvalsh(np.asarray(md_in)) > 0)
+    assert np.all(np.asarray(jax.vmap(lambda v: ij.hd_total(system, EXP, v))(x)) < est.level)
+    r4 = float(design.design_constants(system.rig, gains).r4)
+    q2 = hi + 1e-5
+    q1 = EXP.qd1 - system.rig.a3 / r4 * math.atan(system.rig.a2 * math.sin(q2) / r4)
+    hd = float(ij.hd_total(system, EXP, jnp.array([q1, q2, 0.0, 0.0, 0.0, 0.0])))
+    assert est.level < hd < est.level * (1 + 1e-3)
+
+
+def test_lyapunov_level_set_by_an_inner_pass(monkeypatch):
+    """Where m(q2) = min over q1 of Vd has a maximum inside the strip, that pass sets c*. No admissible
+    gain gives this Vd one (m = (a4/k1)(1 + cos q2) rises to the strip's end), so Vd gets a quartic
+    dip, −c (q2 − π)⁴, that puts the pass at |q2 − π| = s = θ*/2: then c* = m(s) in closed form and
+    I(c*) = (π − s, π + s)."""
+    from idapbc_jax import _lyapunov
+
+    theta = ij.admissible_q2_halfwidth(SYSTEM.rig, SYSTEM.gains)
+    a = SYSTEM.rig.a4 / SYSTEM.gains.k1
+    s = theta / 2
+    c = (a / s**2 - a / 6) / 4  # d/ds [a (1 - cos s) - c s^4] = 0 at s, to fourth order in cos
+    plain = _lyapunov.desired_potential
+
+    def dipped(rig, gains, qd1, q):
+        return plain(rig, gains, qd1, q) - c * (q[1] - jnp.pi) ** 4
+
+    monkeypatch.setattr(_lyapunov, "desired_potential", dipped)
+    est = lyapunov_estimate(SYSTEM, EXP)
+    m = lambda d: a * (1 - np.cos(d)) - c * d**4  # noqa: E731
+    grid = np.linspace(0, theta, 200001)
+    peak = grid[np.argmax(m(grid))]
+    assert est.limited_by == "pass"
+    assert est.level == pytest.approx(m(peak), rel=1e-8) and est.level > m(theta)
+    np.testing.assert_allclose(est.q2_interval, (np.pi - peak, np.pi + peak), atol=2e-3)
+
+
 def test_lyapunov_set_is_bounded_inside_md_and_maximal():
     est = lyapunov_estimate(SYSTEM, EXP)
     lo, hi = est.md_interval
@@ -297,16 +357,20 @@ def test_sweep_sharded_over_four_host_devices(tmp_path):
 
 
 def test_two_processes_give_the_result_of_one(tmp_path):
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    """The coordinator's port is held for the whole run: the test keeps a bound (not listening)
+    SO_REUSEPORT socket on it, which the coordinator's gRPC server (also SO_REUSEPORT) can share but
+    no other program can take between the choice of the port and the coordinator's start."""
     out = tmp_path / "dist.npz"
-    procs = [
-        _run_script({"out": str(out), "coordinator": f"127.0.0.1:{port}", "nproc": 2, "pid": pid}) for pid in (0, 1)
-    ]
-    for p in procs:
-        _, err = p.communicate(timeout=300)
-        assert p.returncode == 0, err[-2000:]
+    with socket.socket() as hold:
+        hold.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+        hold.bind(("127.0.0.1", 0))
+        port = hold.getsockname()[1]
+        procs = [
+            _run_script({"out": str(out), "coordinator": f"127.0.0.1:{port}", "nproc": 2, "pid": pid}) for pid in (0, 1)
+        ]
+        for p in procs:
+            _, err = p.communicate(timeout=300)
+            assert p.returncode == 0, err[-2000:]
     got = np.load(out)
     assert int(got["processes"]) == 2 and int(got["devices"]) == 2
     _check_same(got, _reference_small_sweep())
