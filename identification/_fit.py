@@ -366,12 +366,23 @@ def fit(
     final = float(jax.jit(prob.loss)(theta))
     history.append(final)
     progress(f"final loss {final:.6e} (squared reading-error stds)")
+    if final > MISFIT_LOSS:
+        warnings.append(
+            f"the residuals are {math.sqrt(final):.3g} times the reading error: the model does not explain this "
+            "log to its noise (not converged, a local minimum, or dynamics the model lacks), and the standard "
+            "errors, which assume it does, understate the uncertainty"
+        )
     # the windows' standard errors account for every window's free state; those of the single
     # simulation can come out smaller than its integration and block-correlation errors: the
     # larger of the two is reported
     res = _summarise(prob, theta, history, stopped, t_start, warnings, floor=windows_std)
     res.noise, res.stages, res.start, res.objective = noises, stages, start_info, objective
     return res
+
+
+MISFIT_LOSS = 10.0
+"""The final loss (mean squared residual in reading-error stds, 1 for a model that explains the log
+to its noise) above which a fit warns: residuals over √10 ≈ 3.2 times the reading error."""
 
 
 def _stage_quality(prob: _Problem, theta) -> dict:

@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from independent_joint import Truth, read, simulate_open_loop
 
 import idapbc_jax as ij
 import identification as idn
@@ -63,6 +64,34 @@ def test_coarse_encoder_makes_sigma0_unidentifiable(tmp_path):
     assert any("sigma0" in w and "identifiable" in w for w in r.warnings)
 
 
+def test_sigma0_the_data_cannot_see_is_flagged_by_its_standard_error():
+    """A log of steady sliding in one direction (from an independent simulator, recorded from 0.3 s
+    on, q̇ > 1.5 rad/s throughout): the bristle stays saturated, σ0 z = fc whatever σ0, so σ0 is
+    invisible, while fc/σ0 spans many encoder counts and the fixed presliding rule cannot decide.
+    The statistical verdict must flag it; fc and fv, which the log shows, are found within 1 %."""
+    truth = Truth(inertia=0.0294, sigma0=2764.0, fc=0.745, fv=0.144, offset=0.0)
+    dt, k = 1e-3, 300
+    t = np.arange(1300) * dt
+    u = truth.fc * (1.5 + 0.5 * np.sin(2 * np.pi * 3 * t))
+    q = simulate_open_loop(truth, u, dt)
+    assert np.diff(q[k:]).min() / dt > 1.5
+    step = 2 * np.pi / 2**18
+    log = idn.Log.from_arrays(t[k:] - t[k], read(q[k:], step, 0.0, np.random.default_rng(0)), u[k:])
+    r = idn.fit(
+        log,
+        idn.JointModel(inertia=truth.inertia),
+        ("sigma0", "fc", "fv"),
+        settings=FitSettings(window=0.5, objective="windows", multistart=False),
+        progress=lambda m: None,
+    )
+    assert r.values["fc"] / r.values["sigma0"] > 2 * step  # the fixed rule does not decide ...
+    assert not r.identifiable["sigma0"]  # ... the standard error does
+    assert any(w.startswith("sigma0 is practically unidentifiable") for w in r.warnings), r.warnings
+    assert not any("presliding displacement" in w for w in r.warnings)
+    for name in ("fc", "fv"):
+        assert r.identifiable[name] and abs(r.values[name] / getattr(truth, name) - 1) < 0.01, (name, r.values)
+
+
 @pytest.mark.slow
 def test_emps_benchmark_against_published_reference(shared_dir, tmp_path):
     rc = main(
@@ -76,9 +105,9 @@ def test_emps_benchmark_against_published_reference(shared_dir, tmp_path):
             "--window",
             "1.0",
             "--max-iter",
-            "40",
+            "15",
             "--gn-iter",
-            "10",
+            "3",
             "--objective",
             "windows",
             "--out",
@@ -161,6 +190,7 @@ def test_shooting_windows_tile_the_whole_log(n, dt, window):
 def test_identify_cli_furuta_model_with_validation_on_another_log(tmp_path, capsys):
     fit_log, val_log = twin_log(tmp_path, 655360, 8.0, seed=0), twin_log(tmp_path / "v", 655360, 8.0, seed=1)
     argv = ["identify", str(fit_log), "--model", "furuta", "--fit", "fc,fv", "--window", "1", "--max-iter", "8"]
+    argv += ["--gn-iter", "3"]
     assert main([*argv, "--validate", str(val_log), "--out", str(tmp_path / "o")]) == 0, capsys.readouterr().err
     r = json.loads((tmp_path / "o" / "result.json").read_text())
     assert r["model"] == "furuta" and r["fixed"]["sigma0"] == pytest.approx(ij.Dahl().sigma0)

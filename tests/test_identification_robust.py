@@ -89,6 +89,26 @@ def test_a_capped_fit_says_so_and_a_zero_std_is_flagged():
     assert any("iteration cap" in w and "--max-iter" in w for w in r.warnings)
 
 
+def test_a_model_that_cannot_explain_the_log_says_so():
+    """Readings with an interpolation error of the encoder that the model lacks (5e-5 rad·sin 8q):
+    the fit converges, but its residuals stay many reading errors above the noise, and it says the
+    standard errors understate. The same log without that error fits to its noise, with no warning
+    (test_the_noisy_rotary_log_of_the_issue_is_fitted_to_the_noise is that control)."""
+    rng = np.random.default_rng(4)
+    t, y, u = _sine_log(rng, ROTARY, 1e-3, 1.0, 2 * np.pi / 2**18, 0.0)
+    log = idn.Log.from_arrays(t, y + 5e-5 * np.sin(8 * y), u)
+    r = idn.fit(
+        log,
+        idn.JointModel(inertia=ROTARY.inertia),
+        ("fc", "fv"),
+        settings=idn.FitSettings(window=0.5, objective="windows", multistart=False),
+        progress=lambda m: None,
+    )
+    ratio = r.rms / r.noise[0].std
+    assert ratio > 3.2
+    assert any("times the reading error" in w and "understate" in w for w in r.warnings), (ratio, r.warnings)
+
+
 def test_output_error_stage_and_the_benchmark_free_run():
     """The simulation stage refines the windows' optimum on the whole log; the free run of a
     second log from a state fitted on its first 20 samples reproduces it to near the noise."""
