@@ -247,6 +247,52 @@ def test_lyapunov_level_set_by_an_inner_pass(monkeypatch):
     np.testing.assert_allclose(est.q2_interval, (np.pi - peak, np.pi + peak), atol=2e-3)
 
 
+@pytest.mark.parametrize("seed", [None, 7])
+def test_certified_reach_against_the_estimate_monte_carlo_and_finite_differences(seed):
+    """certified_reach (traceable, differentiable) against the host-side lyapunov_estimate: the same
+    c* and θ*; its (q2, q̇2) area against a Monte-Carlo count of starts_in_lyapunov_estimate; the
+    gradients of c* against central differences of lyapunov_estimate, those of the area against
+    central differences of itself. Table I and a random admissible gain set with k1 ≠ k2."""
+    from test_design import random_admissible_gains
+
+    from idapbc_jax.certificate import certified_reach
+
+    gains = SYSTEM.gains if seed is None else random_admissible_gains(np.random.default_rng(seed))
+    system = SYSTEM.replace(gains=gains)
+    est = lyapunov_estimate(system, EXP)
+    f = jax.jit(lambda g: certified_reach(system.replace(gains=g), EXP))
+    g0 = jax.tree_util.tree_map(jnp.asarray, gains)
+    r = f(g0)
+    assert float(r.level) == pytest.approx(est.level, rel=1e-9)
+    assert float(r.halfwidth) == pytest.approx(ij.admissible_q2_halfwidth(system.rig, gains), abs=1e-9)
+    # Monte Carlo over a box holding the slice: q̇1 = 0, z = ẑ = 0, q1 in the valley of Vd (φ = 0)
+    rng = np.random.default_rng(1)
+    lo, hi = est.q2_interval
+    r4 = float(design.design_constants(system.rig, gains).r4)
+    vmax = 8.0
+    q2 = rng.uniform(lo, hi, 40000)
+    dq2 = rng.uniform(-vmax, vmax, q2.size)
+    q1 = EXP.qd1 - system.rig.a3 / r4 * np.arctan(system.rig.a2 * np.sin(q2) / r4)
+    starts = np.stack([q1, q2, np.zeros_like(q2), dq2, np.zeros_like(q2)], axis=1)
+    inside = starts_in_lyapunov_estimate(system, EXP, est, starts)
+    assert not inside[np.abs(dq2) > 0.98 * vmax].any()  # the box holds the slice
+    mc = inside.mean() * (hi - lo) * 2 * vmax
+    se = math.sqrt(inside.mean() * (1 - inside.mean()) / q2.size) * (hi - lo) * 2 * vmax
+    assert abs(float(r.area) - mc) < 4 * se + 1e-3 * mc, (float(r.area), mc, se)
+    grad_level = jax.jit(jax.grad(lambda g: certified_reach(system.replace(gains=g), EXP).level))(g0)
+    grad_area = jax.jit(jax.grad(lambda g: certified_reach(system.replace(gains=g), EXP).area))(g0)
+    for k in ("k1", "k2", "k3"):
+        v = float(getattr(gains, k))
+        h = 1e-6 * v
+        levels = [lyapunov_estimate(system.replace(gains=gains.replace(**{k: v + e})), EXP).level for e in (h, -h)]
+        areas = [float(f(g0.replace(**{k: jnp.asarray(v + e)})).area) for e in (h, -h)]
+        assert float(getattr(grad_level, k)) == pytest.approx((levels[0] - levels[1]) / (2 * h), rel=1e-5), k
+        assert float(getattr(grad_area, k)) == pytest.approx((areas[0] - areas[1]) / (2 * h), rel=1e-5), k
+        assert abs(float(getattr(grad_level, k))) > 1e-3  # every one of them moves the certificate
+    for k in ("kp", "kv"):  # c* and the slice do not depend on them
+        assert abs(float(getattr(grad_level, k))) < 1e-12
+
+
 def test_lyapunov_set_is_bounded_inside_md_and_maximal():
     est = lyapunov_estimate(SYSTEM, EXP)
     lo, hi = est.md_interval
@@ -445,7 +491,11 @@ def test_cli_doa_writes_result_summary_and_plots(tmp_path, capsys):
     summary = json.loads((out / "summary.json").read_text())
     est = lyapunov_estimate(SYSTEM, EXP)
     assert summary["lyapunov_level"] == pytest.approx(est.level, rel=1e-12)
-    assert summary["fraction_converged"] == pytest.approx(res["converged"].mean())
+    # the verdicts are those of the library's sweep at the measured default fidelity, not echoes
+    ref = sweep(SYSTEM, SweepFidelity().apply(EXP), res["starts"], 2.5, Tolerance(angle=math.radians(5), window=0.5))
+    np.testing.assert_array_equal(res["converged"], ref.converged)
+    assert 0 < ref.converged.sum() < 6  # a mixed set: the comparison can fail either way
+    assert summary["fraction_converged"] == pytest.approx(ref.converged.mean())
     lo, hi = summary["fraction_converged_ci95"]
     assert lo <= summary["fraction_converged"] <= hi and hi - lo > 0.2  # six starts: a wide interval
     assert summary["settings"]["integrator"] == "midpoint" and summary["settings"]["substeps"] == 3

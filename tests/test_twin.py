@@ -178,6 +178,14 @@ def test_model_rig_is_what_the_controller_computes_with_and_the_plant_ignores():
     q_m0 = r.q_meas[0]
     assert float(r.u[0]) == pytest.approx(float(ij.furuta_ida_pbc(model, SYS.gains, -math.pi / 2, q_m0, jnp.zeros(2))))
     assert abs(float(r.u[0] - run(Experiment(), n=50).u[0])) > 1e-3
+    # every later sample: the law of the model at its momenta from the measured q and estimated q̇
+    for k in range(1, 50):
+        q_m, v = r.q_meas[k], r.dq_est[k]
+        p_hat = dynamics.inertia_matrix(model, q_m) @ v
+        zhat = r.x[k, 5]
+        expect = ij.furuta_ida_pbc(model, SYS.gains, -math.pi / 2, q_m, p_hat) + fr.fv * v[0] + fr.sigma0 * zhat
+        expect = jnp.clip(expect, -4.0, 4.0)
+        assert float(r.u[k]) == pytest.approx(float(expect), rel=1e-10, abs=1e-12), k
     same = SYS.replace(model_rig=SYS.rig)
     np.testing.assert_array_equal(np.asarray(run(Experiment(), 50, system=same).x), np.asarray(run(Experiment(), 50).x))
     for integ in ("etdrk4", "semi-implicit"):
