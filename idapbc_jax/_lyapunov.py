@@ -34,10 +34,13 @@ from jax import Array
 from jax.typing import ArrayLike
 
 from ._certificate import hd_total
-from ._furuta_design import admissible_q2_halfwidth, desired_potential
+from ._furuta_design import admissible_q2_halfwidth, desired_inertia, desired_inertia_determinant, desired_potential
 from ._params import Experiment, System
+from ._plant import inertia_matrix
 
 __all__ = [
+    "CertifiedReach",
+    "certified_reach",
     "LyapunovEstimate",
     "lyapunov_estimate",
     "in_lyapunov_estimate",
@@ -144,3 +147,83 @@ def starts_in_lyapunov_estimate(
         return in_lyapunov_estimate(system, experiment, estimate, x)
 
     return np.asarray(jax.jit(jax.vmap(one))(jnp.asarray(starts)))
+
+
+class CertifiedReach(NamedTuple):
+    """The size of L_V(c*) as differentiable functions of the parameters (:func:`certified_reach`).
+
+    halfwidth: θ* [rad], the half-width of the Md ≻ 0 strip; level: c* [J]; area: the area of the
+    slice of L_V(c*) at q̇1 = 0, z̃ = 0 (q1 in the potential's valley) in the (q2, q̇2) plane [rad²/s].
+    """
+
+    halfwidth: Array
+    level: Array
+    area: Array
+
+
+def _strip_halfwidth(system: System, n_scan: int = 2049, n_bisect: int = 60) -> Array:
+    """θ*, traceable: the first zero of Δd(π + θ) on (0, π/2] (d1 = k3 > 0), by a scan and bisection,
+    with its derivative by implicit differentiation, dθ*/dp = −(∂Δd/∂p)/(∂Δd/∂θ), through one
+    Newton step whose search is stopped (the value stays the bisection's). π/2 if Md ≻ 0 throughout."""
+    rig, gains = system.rig, system.gains
+
+    def det(theta, g):
+        return desired_inertia_determinant(rig, g, jnp.stack([0.0 * theta, jnp.pi + theta]))
+
+    frozen = jax.tree_util.tree_map(jax.lax.stop_gradient, gains)
+    grid = jnp.linspace(0.0, jnp.pi / 2, n_scan)
+    bad = jax.vmap(lambda t: det(t, frozen))(grid) <= 0
+    first = jnp.argmax(bad)
+    found = bad[first]
+    lo0, hi0 = grid[jnp.maximum(first - 1, 0)], grid[first]
+
+    def bisect(_, ab):
+        a, b = ab
+        mid = 0.5 * (a + b)
+        inside = det(mid, frozen) > 0
+        return jnp.where(inside, mid, a), jnp.where(inside, b, mid)
+
+    lo, hi = jax.lax.fori_loop(0, n_bisect, bisect, (lo0, hi0))
+    theta0 = jax.lax.stop_gradient(jnp.where(found, 0.5 * (lo + hi), jnp.pi / 2))
+    slope = jax.lax.stop_gradient(jax.grad(det)(theta0, frozen))
+    newton = theta0 - det(theta0, gains) / slope
+    # the Newton step's value is theta0 up to rounding; keep theta0's value, newton's derivative
+    return jnp.where(found, theta0 + (newton - jax.lax.stop_gradient(newton)), theta0)
+
+
+def certified_reach(system: System, experiment: Experiment, n_grid: int = 2001) -> CertifiedReach:
+    """θ*, c* and the (q2, q̇2) area of L_V(c*), differentiable in every leaf of ``system`` (jit-able).
+
+    c* = min over the two sides of the largest m(q2) = min over q1 of Vd between π and the strip's end
+    (the module docstring), on a grid that moves with θ*: the derivative of a maximum is the
+    derivative at its argument (envelope theorem), and θ*'s comes from :func:`_strip_halfwidth`.
+    At q̇1 = 0, p = q̇2 M(q2) e2, so the slice is |q̇2| < √(2 (c* − m(q2)) / (e2ᵀ M Md⁻¹ M e2)) over
+    I(c*), the q2 around π where m < c*; its area is integrated by the trapezoidal rule.
+    The value equals :func:`lyapunov_estimate`'s level to the grids' accuracy.
+    """
+    theta = _strip_halfwidth(system)
+    s = jnp.linspace(0.0, 1.0, n_grid)
+    q2 = jnp.concatenate([jnp.pi - theta * s[::-1], jnp.pi + theta * s[1:]])
+    m = min_potential_over_arm(system, experiment, q2)
+    left, right = m[:n_grid], m[n_grid - 1 :]
+    level = jnp.minimum(jnp.max(left), jnp.max(right))
+    # the connected component around π: from π outwards until m first reaches c*
+    below = m < level
+    keep_left = jnp.cumprod(below[:n_grid][::-1])[::-1]
+    keep_right = jnp.cumprod(below[n_grid - 1 :])
+    keep = jnp.concatenate([keep_left, keep_right[1:]]).astype(m.dtype)
+    rig, gains = system.rig, system.gains
+
+    def stiffness(q2s):
+        q = jnp.stack([0.0 * q2s, q2s])
+        col = inertia_matrix(rig, q)[:, 1]
+        return col @ jnp.linalg.solve(desired_inertia(rig, gains, q), col)
+
+    gap = (level - m) * keep
+    pos = gap > 0
+    # Md is singular at the strip's ends, where the slice has no width: evaluate k away from them,
+    # so that no infinite intermediate reaches the derivative through the unselected branch
+    k = jax.vmap(stiffness)(jnp.where(pos, q2, jnp.pi))
+    width = jnp.where(pos, 2.0 * jnp.sqrt(2.0 * jnp.where(pos, gap, 1.0) / k), 0.0)
+    area = jnp.sum(0.5 * (width[1:] + width[:-1]) * jnp.diff(q2))
+    return CertifiedReach(halfwidth=theta, level=level, area=area)

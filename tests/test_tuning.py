@@ -1,5 +1,6 @@
 """Gain tuning: constraints by construction, gradients, and the improvement it must show."""
 
+import csv
 import json
 import math
 
@@ -155,6 +156,28 @@ def test_tune_cli_small(tmp_path, capsys):
     for name in ("history.csv", "cost_history.png", "responses.png", "held_out_costs.png"):
         assert (tmp_path / name).stat().st_size > 100
     assert (tmp_path / "history.csv").read_text().splitlines()[0].startswith("iteration,cost,k1,k2,k3,kp,kv")
+
+
+def test_tune_cli_reach_weight_enlarges_the_certified_estimate(tmp_path, capsys):
+    """--reach-weight: the (q2, q̇2) area of L_V(c*) grows from the paper's gains, iteration by
+    iteration in history.csv; result.json's certified level is lyapunov_estimate's for each gain set."""
+    from idapbc_jax.certificate import lyapunov_estimate
+
+    argv = ["tune", "--steps", "3", "--ics", "2", "--test-ics", "2", "--horizon", "1.0", "--reach-weight", "2"]
+    assert main([*argv, "--out", str(tmp_path)]) == 0, capsys.readouterr().err
+    r = json.loads((tmp_path / "result.json").read_text())
+    c = r["certified"]
+    assert c["tuned"]["area"] > 1.02 * c["initial"]["area"]
+    for label in ("initial", "tuned"):
+        est = lyapunov_estimate(ij.System(gains=ij.Gains(**r["gains"][label])), ij.Experiment())
+        assert c[label]["level"] == pytest.approx(est.level, rel=1e-9)
+    with open(tmp_path / "history.csv") as f:
+        rows = list(csv.DictReader(f))
+    areas = [float(row["certified_area"]) for row in rows]
+    assert areas[0] == pytest.approx(c["initial"]["area"]) and areas[-1] > areas[0]
+    assert r["settings"]["reach_weight"] == 2.0 and "certified L_V(c*)" in capsys.readouterr().out
+    with pytest.raises(ValueError, match="reach_weight"):
+        tn.tune(SYS, ij.Experiment(), starts_in_box(SYS, ij.Experiment(), 1, 0), tn.TuneSettings(reach_weight=-1))
 
 
 @pytest.mark.parametrize(

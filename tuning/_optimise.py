@@ -13,6 +13,7 @@ import jax.numpy as jnp
 import optax
 
 from idapbc_jax import GAIN_NAMES, Dahl, Experiment, Gains, Rig, System, sample_count
+from idapbc_jax.certificate import certified_reach
 from idapbc_jax.twin import check_mode
 
 from ._constraints import GainConstraints, GainMap, constraint_margins, satisfies
@@ -35,7 +36,9 @@ class TuneSettings:
     on the twin with the encoders'
     rounding replaced by one count of uniform noise (the gradient of rounding is zero, so the
     cost of quantisation noise, which grows with kv, would be invisible; the result is always
-    evaluated on the exact twin); max_backtracks: halvings of a step that would leave the
+    evaluated on the exact twin); reach_weight: w of the certified-reach term −w·log(A/A0), A the
+    (q2, q̇2) area of the Lyapunov estimate L_V(c*) (:func:`idapbc_jax.certificate.certified_reach`)
+    and A0 its value at the initial gains (0: accuracy alone); max_backtracks: halvings of a step that would leave the
     admissible set (only needed when k3 is fixed).
     """
 
@@ -50,6 +53,7 @@ class TuneSettings:
     robust_rig_spread: float | None = None
     robust_draws: int = 3
     robust_aggregate: str = "mean"
+    reach_weight: float = 0.0
     seed: int = 0
     dither: bool = True
     max_backtracks: int = 30
@@ -98,9 +102,16 @@ def tune(
         train_exp = experiment.replace(quantization="dither")
         key = jax.random.PRNGKey(settings.seed)
 
+    if not settings.reach_weight >= 0:
+        raise ValueError(f"reach_weight must be >= 0, got {settings.reach_weight}")
+    area0 = float(certified_reach(system, experiment).area) if settings.reach_weight > 0 else 1.0
+
     def objective(theta):
         s = system.replace(gains=gmap.gains(theta))
-        return batch_cost(
+        reach = 0.0
+        if settings.reach_weight > 0:
+            reach = -settings.reach_weight * jnp.log(certified_reach(s, experiment).area / area0)
+        return reach + batch_cost(
             s,
             train_exp,
             starts,
@@ -113,6 +124,8 @@ def tune(
             aggregate=settings.robust_aggregate,
             rigs=rigs,
         )
+
+    area = jax.jit(lambda g: certified_reach(system.replace(gains=g), experiment).area)
 
     value_and_grad = jax.jit(jax.value_and_grad(objective))
     opt = optax.apply_if_finite(optax.adam(settings.learning_rate), max_consecutive_errors=1000)
@@ -127,6 +140,8 @@ def tune(
         cost = float(cost)
         gains = gmap.gains(theta)
         entry = {"iteration": it, "cost": cost, **gains.as_dict()}
+        if settings.reach_weight > 0:
+            entry["certified_area"] = float(area(gains))
         entry.update({f"margin_{k}": v for k, v in constraint_margins(system.rig, gains, settings.constraints).items()})
         if math.isfinite(cost) and cost < best:
             best, result.tuned, result.best_step = cost, gains, it

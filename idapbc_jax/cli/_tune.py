@@ -10,6 +10,7 @@ import numpy as np
 
 import idapbc_jax as ij
 from idapbc_jax import GAIN_NAMES, MODES, admissible_q2_halfwidth, sample_count
+from idapbc_jax.certificate import certified_reach
 from idapbc_jax.doa import START_NAMES, RandomStarts, initial_states
 from idapbc_jax.io import save_figure, write_json
 from idapbc_jax.plots import summary_page
@@ -91,6 +92,12 @@ def _args(p: argparse.ArgumentParser) -> None:
         choices=("mean", "max"),
         default="mean",
         help="--robust: the mean over the plant draws, or the worst draw (default mean)",
+    )
+    p.add_argument(
+        "--reach-weight",
+        type=nonneg_float,
+        default=0.0,
+        help="weight w of the certified-reach term -w log(A/A0), A the (q2, dq2) area of L_V(c*) (default 0)",
     )
     p.add_argument("--horizon", type=positive_float, default=5.0, help="rollout length [s] (default 5)")
     p.add_argument("--lr", type=positive_float, default=0.05, help="Adam learning rate (default 0.05)")
@@ -174,6 +181,7 @@ def _run(args: argparse.Namespace) -> int:
         robust_rig_spread=args.rig_spread if args.robust and args.rig_spread > 0 else None,
         robust_draws=args.draws,
         robust_aggregate=args.aggregate,
+        reach_weight=args.reach_weight,
         seed=args.seed,
     )
     q2_lo, q2_hi = box.get("q2", (0.0, 0.0))
@@ -207,6 +215,11 @@ def _run(args: argparse.Namespace) -> int:
     report["cost"]["held_out"]["relative_reduction"] = 1.0 - ho["tuned"] / ho["initial"]
     if args.robust:
         report["cost"]["held_out_plants"] = _held_out_plants(args, system, experiment, test, n, weights, res)
+    reach = jax.jit(lambda g: certified_reach(system.replace(gains=g), experiment))
+    report["certified"] = {
+        label: {k: float(v) for k, v in reach(g)._asdict().items()}
+        for label, g in (("initial", res.initial), ("tuned", res.tuned))
+    }
     report["margins"] = {
         "initial": constraint_margins(system.rig, res.initial, constraints),
         "tuned": constraint_margins(system.rig, res.tuned, constraints),
@@ -222,6 +235,7 @@ def _run(args: argparse.Namespace) -> int:
         "robust": args.robust,
         "spread": args.spread,
         "rig_spread": args.rig_spread,
+        "reach_weight": args.reach_weight,
         "aggregate": args.aggregate,
         "horizon_s": args.horizon,
         "mode": args.mode,
@@ -232,7 +246,11 @@ def _run(args: argparse.Namespace) -> int:
         "train_substeps": args.train_substeps,
         "evaluation_substeps": experiment.substeps,
     }
-    report["units"] = {"cost": "J-like (see tuning._objective)", "box": "rad, rad/s (deviations)"}
+    report["units"] = {
+        "cost": "J-like (see tuning._objective)",
+        "box": "rad, rad/s (deviations)",
+        "certified": "halfwidth rad, level J, area rad^2/s (the (q2, dq2) slice of L_V(c*) at dq1 = 0)",
+    }
     seeds = {"starts": args.seed, "held_out_starts": args.seed + 1}
     if args.robust:
         seeds.update(plant_draws=args.seed, held_out_plants=args.seed + 2)
@@ -279,6 +297,11 @@ def _run(args: argparse.Namespace) -> int:
             f"tuned {hp['tuned']['mean']:.4g}; worst / nominal initial {hp['initial']['worst_over_nominal']:.3f}, "
             f"tuned {hp['tuned']['worst_over_nominal']:.3f}"
         )
+    ci, ct = report["certified"]["initial"], report["certified"]["tuned"]
+    print(
+        f"certified L_V(c*): c* {ci['level']:.4g} -> {ct['level']:.4g} J, (q2, dq2) area {ci['area']:.4g} -> "
+        f"{ct['area']:.4g} rad^2/s ({100 * (ct['area'] / ci['area'] - 1):+.1f} %)"
+    )
     print("tuned gains: " + ", ".join(f"{k} = {v:.4g}" for k, v in res.tuned.as_dict().items()))
     print(f"wrote {out}/result.json, history.csv, cost_history.png, responses.png, held_out_costs.png, summary.png")
     return 0
