@@ -180,6 +180,39 @@ def test_tune_cli_reach_weight_enlarges_the_certified_estimate(tmp_path, capsys)
         tn.tune(SYS, ij.Experiment(), starts_in_box(SYS, ij.Experiment(), 1, 0), tn.TuneSettings(reach_weight=-1))
 
 
+@pytest.mark.slow
+def test_tune_cli_pareto_front_in_one_vmapped_run(tmp_path, capsys):
+    """--pareto accuracy,reach: three weightings tuned together. Each point is admissible, its
+    held-out accuracy is cost_report's (effort weight 0) and its reach certified_reach's for its
+    gains; more weight on reach gives more reach and less accuracy; the dominance verdict follows
+    from the values."""
+    from idapbc_jax.certificate import certified_reach
+
+    argv = ["tune", "--pareto", "accuracy,reach", "--points", "3", "--steps", "2", "--ics", "2", "--test-ics", "2"]
+    assert main([*argv, "--horizon", "1.0", "--out", str(tmp_path)]) == 0, capsys.readouterr().err
+    r = json.loads((tmp_path / "pareto.json").read_text())
+    front = r["pareto"]
+    assert len(front["points"]) == 3 and (tmp_path / "pareto.png").stat().st_size > 10_000
+    exp = ij.Experiment()
+    test = initial_states(SYS, RandomStarts(tn.TRAINING_RANGES, n=2, seed=1, relative=True).points(exp))
+    n = ij.sample_count(1.0, exp.sample_period)
+    for pt in front["points"]:
+        assert sum(pt["weights"].values()) == pytest.approx(1.0)
+        g = ij.Gains(**pt["gains"])
+        assert tn.satisfies(RIG, g, tn.GainConstraints())
+        acc = tn.cost_report(SYS.replace(gains=g), exp, test, n, tn.CostWeights(u=0.0))["mean_cost"]
+        assert pt["accuracy"] == pytest.approx(acc, rel=1e-9)
+        assert pt["reach"] == pytest.approx(float(certified_reach(SYS.replace(gains=g), exp).area), rel=1e-9)
+    first, last = front["points"][0], front["points"][-1]  # mostly accuracy, mostly reach
+    assert last["reach"] > first["reach"] and last["accuracy"] > first["accuracy"]
+    init = front["initial"]
+    beats = [
+        i for i, pt in enumerate(front["points"]) if pt["accuracy"] <= init["accuracy"] and pt["reach"] >= init["reach"]
+    ]
+    assert front["dominating_points"] == beats and front["initial_dominated"] == bool(beats)
+    assert "Table I gains dominated" in capsys.readouterr().out
+
+
 @pytest.mark.parametrize(
     "argv, words",
     [
@@ -187,6 +220,10 @@ def test_tune_cli_reach_weight_enlarges_the_certified_estimate(tmp_path, capsys)
         (["tune", "--box", "q1=1:0", "--out", "o"], "LO <= HI"),
         (["tune", "--box", "q1=0:1:3", "--out", "o"], "needs 2 values"),
         (["tune", "--steps", "0", "--out", "o"], "whole number"),
+        (["tune", "--pareto", "accuracy", "--out", "o"], "2 or 3 objectives"),
+        (["tune", "--pareto", "accuracy,speed", "--out", "o"], "unknown objective"),
+        (["tune", "--pareto", "accuracy,reach", "--robust", "--out", "o"], "does not combine with --robust"),
+        (["tune", "--robust", "--spread", "0", "--out", "o"], "needs a --spread or a --rig-spread"),
     ],
 )
 def test_tune_cli_bad_input(argv, words, capsys, tmp_path, monkeypatch):

@@ -19,7 +19,13 @@ from ._objective import rollout_costs as rollout_costs
 from ._optimise import TuneResult as TuneResult
 from ._optimise import TuneSettings as TuneSettings
 from ._optimise import tune as tune
+from ._pareto import PARETO_OBJECTIVES as PARETO_OBJECTIVES
+from ._pareto import ParetoFront as ParetoFront
+from ._pareto import ParetoSettings as ParetoSettings
+from ._pareto import pareto_tune as pareto_tune
+from ._pareto import pareto_weights as pareto_weights
 from ._report import plot_cost_distribution as plot_cost_distribution
 from ._report import plot_cost_history as plot_cost_history
+from ._report import plot_pareto_front as plot_pareto_front
 from ._report import plot_responses as plot_responses
 from ._report import write_history_csv as write_history_csv

@@ -131,7 +131,15 @@ def _single_cost(system, experiment, x0, key, n, weights: CostWeights, mode: str
     total = ise + weights.saturation * sat_time + weights.failure * fail
     hard_sat = ts * jnp.sum((jnp.abs(u) >= lim * (1 - 1e-9)).astype(u.dtype))
     converged = ebar < weights.tol**2
-    return total, {"ise": ise, "saturation_s": hard_sat, "converged": converged, "final_error": jnp.sqrt(ebar)}
+    effort = ts * jnp.sum(u**2)
+    metrics = {
+        "ise": ise,
+        "effort": effort,
+        "saturation_s": hard_sat,
+        "converged": converged,
+        "final_error": jnp.sqrt(ebar),
+    }
+    return total, metrics
 
 
 def rollout_costs(

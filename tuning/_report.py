@@ -21,7 +21,7 @@ if TYPE_CHECKING:  # matplotlib is imported when a figure is drawn, not with the
     from matplotlib.figure import Figure
 
 
-__all__ = ["write_history_csv", "plot_cost_history", "plot_responses", "plot_cost_distribution"]
+__all__ = ["write_history_csv", "plot_cost_history", "plot_responses", "plot_cost_distribution", "plot_pareto_front"]
 
 
 def write_history_csv(path: Path, history: list[dict]) -> None:
@@ -89,4 +89,43 @@ def plot_cost_distribution(initial: list[float], tuned: list[float], ax: Axes | 
     ax.set_ylabel("starts")
     ax.legend()
     ax.grid(alpha=0.3)
+    return fig
+
+
+_UNITS = {
+    "accuracy": "held-out tracking cost",
+    "reach": "certified reach: L_V(c*) area [rad²/s]",
+    "effort": "effort ∫u² dt [N² m² s]",
+}
+
+
+def plot_pareto_front(front, ax: Axes | None = None) -> Figure:
+    """The front of a :class:`tuning.ParetoFront`: its first two objectives against each other (the third,
+    if any, as colour), each point labelled by its index, and the initial (the paper's) gains marked."""
+    fig, ax = new_axes(ax, (6.5, 5))
+    names = front.objectives
+    v = np.asarray(front.values)
+    if len(names) == 3:
+        sc = ax.scatter(v[:, 0], v[:, 1], s=40, zorder=3, label="tuned points", c=v[:, 2], cmap="viridis")
+    else:
+        sc = ax.scatter(v[:, 0], v[:, 1], s=40, zorder=3, label="tuned points")
+    if len(names) == 3:
+        fig.colorbar(sc, ax=ax, label=_UNITS[names[2]])
+    order = np.argsort(v[:, 0])
+    ax.plot(v[order, 0], v[order, 1], color="0.6", lw=0.8, zorder=2)
+    for i, (a, b) in enumerate(v[:, :2]):
+        ax.annotate(str(i), (a, b), textcoords="offset points", xytext=(4, 4), fontsize=8)
+    ax.scatter(
+        [front.initial[names[0]]],
+        [front.initial[names[1]]],
+        marker="*",
+        s=180,
+        color="tab:red",
+        zorder=4,
+        label="initial gains (Table I)" + (", dominated" if front.dominated else ""),
+    )
+    ax.set_xlabel(_UNITS[names[0]])
+    ax.set_ylabel(_UNITS[names[1]])
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
     return fig

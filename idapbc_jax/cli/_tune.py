@@ -15,15 +15,19 @@ from idapbc_jax.doa import START_NAMES, RandomStarts, initial_states
 from idapbc_jax.io import save_figure, write_json
 from idapbc_jax.plots import summary_page
 from tuning import (
+    PARETO_OBJECTIVES,
     TRAINING_RANGES,
     CostWeights,
     GainConstraints,
+    ParetoSettings,
     TuneSettings,
     constraint_margins,
     cost_report,
     friction_draws,
+    pareto_tune,
     plot_cost_distribution,
     plot_cost_history,
+    plot_pareto_front,
     plot_responses,
     rig_draws,
     tune,
@@ -99,6 +103,14 @@ def _args(p: argparse.ArgumentParser) -> None:
         default=0.0,
         help="weight w of the certified-reach term -w log(A/A0), A the (q2, dq2) area of L_V(c*) (default 0)",
     )
+    p.add_argument(
+        "--pareto",
+        type=names_list(PARETO_OBJECTIVES, "objective"),
+        default=None,
+        metavar="OBJ,OBJ[,OBJ]",
+        help=f"tune a Pareto front of 2 or 3 of {', '.join(PARETO_OBJECTIVES)} instead (pareto.json, pareto.png)",
+    )
+    p.add_argument("--points", type=positive_int, default=8, help="weightings on the --pareto front (default 8)")
     p.add_argument("--horizon", type=positive_float, default=5.0, help="rollout length [s] (default 5)")
     p.add_argument("--lr", type=positive_float, default=0.05, help="Adam learning rate (default 0.05)")
     p.add_argument("--mode", choices=MODES, default="sampled")
@@ -150,6 +162,63 @@ def _held_out_plants(args, system, experiment, starts, n, weights, res) -> dict:
     return out
 
 
+def _run_pareto(args, system, experiment, train_exp, train, test, weights, constraints) -> int:
+    out = args.out
+    settings = ParetoSettings(
+        steps=args.steps,
+        learning_rate=args.lr,
+        horizon=args.horizon,
+        mode=args.mode,
+        constraints=constraints,
+        weights=weights,
+        seed=args.seed,
+    )
+    progress(f"tuning a front of {args.points} weightings of {', '.join(args.pareto)} on {args.ics} starts ...")
+    try:
+        front = pareto_tune(
+            system, train_exp, train, test, args.pareto, args.points, settings, progress=progress, evaluation=experiment
+        )
+    except ValueError as e:
+        raise CliError(str(e)) from None
+    report = {"pareto": front.as_dict()}
+    report["units"] = {
+        "accuracy": "held-out tracking cost without effort (J-like)",
+        "reach": "rad^2/s, the (q2, dq2) area of L_V(c*) at dq1 = 0",
+        "effort": "N^2 m^2 s, mean of the integral of u^2",
+    }
+    report["settings"] = {
+        "steps": args.steps,
+        "points": args.points,
+        "ics": args.ics,
+        "test_ics": args.test_ics,
+        "horizon_s": args.horizon,
+        "mode": args.mode,
+        "delta": args.delta,
+        "halfwidth": args.halfwidth,
+        "weights": weights._asdict(),
+        "train_substeps": args.train_substeps,
+        "evaluation_substeps": experiment.substeps,
+    }
+    report.update(provenance(args, system, experiment, {"starts": args.seed, "held_out_starts": args.seed + 1}))
+    write_json(out / "pareto.json", report)
+    fig = plot_pareto_front(front)
+    save_figure(fig, out / "pareto.png")
+    lines = [
+        f"{len(front.gains)} points of {', '.join(front.objectives)} in {front.seconds:.0f} s",
+        f"Table I gains dominated: {'yes, by points ' + ', '.join(map(str, front.dominating)) if front.dominated else 'no'}",
+    ]
+    save_figure(summary_page("idapbc tune --pareto", lines, [fig]), out / "summary.png")
+    head = " ".join(f"{o:>12}" for o in front.objectives)
+    print(f"point {head}   gains")
+    print(f"Table I {' '.join(f'{front.initial[o]:12.5g}' for o in front.objectives)}")
+    for i, (g, v) in enumerate(zip(front.gains, front.values)):
+        gains = ", ".join(f"{k}={x:.4g}" for k, x in g.as_dict().items())
+        print(f"{i:>5} {' '.join(f'{x:12.5g}' for x in v)}   {gains}")
+    print(lines[1] + f"; {front.seconds:.0f} s")
+    print(f"wrote {out}/pareto.json, pareto.png, summary.png")
+    return 0
+
+
 def _run(args: argparse.Namespace) -> int:
     out, fixed = args.out, args.fix
     for name, v in (("--spread", args.spread), ("--rig-spread", args.rig_spread)):
@@ -157,6 +226,18 @@ def _run(args: argparse.Namespace) -> int:
             raise CliError(f"{name} must be < 1, got {v}")
     if args.robust and args.spread == 0 and args.rig_spread == 0:
         raise CliError("--robust needs a --spread or a --rig-spread above 0")
+    if args.pareto is not None:
+        if not 2 <= len(args.pareto) <= 3:
+            raise CliError(f"--pareto trades 2 or 3 objectives, got {','.join(args.pareto)}")
+        if args.points < 2:
+            raise CliError(f"--points must be >= 2 for a front, got {args.points}")
+        for flag, on in (
+            ("--robust", args.robust),
+            ("--fix", bool(args.fix)),
+            ("--reach-weight", args.reach_weight > 0),
+        ):
+            if on:
+                raise CliError(f"--pareto does not combine with {flag} (the front weighs reach itself)")
     system = build_system(args)
     experiment = build_experiment(args)
     if args.horizon < MIN_HORIZON:
@@ -194,6 +275,8 @@ def _run(args: argparse.Namespace) -> int:
     test = initial_states(
         system, RandomStarts(box, n=args.test_ics, seed=args.seed + 1, relative=True).points(experiment)
     )
+    if args.pareto is not None:
+        return _run_pareto(args, system, experiment, train_exp, train, test, weights, constraints)
     progress(f"tuning on {args.ics} starts ({args.horizon:g} s each{', robust' if args.robust else ''}) ...")
     try:
         res = tune(system, train_exp, train, settings, progress=progress)

@@ -1,0 +1,248 @@
+"""Pareto fronts of the gains: several weightings of accuracy, certified reach and effort tuned at
+once, with ``jax.vmap`` over the weight vectors.
+
+For a weight vector w (one per point of the front) the scalarised cost of the gains is
+
+    J_w = w_accuracy · A/A_0  +  w_reach · (−log(R/R_0))  +  w_effort · E/E_0,
+
+A the batch tracking cost of :mod:`tuning._objective` without its effort term (integrated squared
+error, saturation, failure), E the mean control effort ∫u² dt [N² m² s], R the certified reach (the
+(q2, q̇2) area of L_V(c*), :func:`idapbc_jax.certificate.certified_reach`), each relative to its
+value at the initial gains so that the weights are comparable. All points step together: one
+``value_and_grad`` vmapped over (θ, w), one Adam over the stacked parameters (elementwise, so each
+point has its own moments), each point's step shortened on the host until it stays admissible. A
+point whose gradient is not finite skips that step. The front is then judged on held-out starts in
+the exact twin.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from idapbc_jax import Experiment, Gains, System, sample_count
+from idapbc_jax.certificate import certified_reach
+from idapbc_jax.twin import check_mode
+
+from ._constraints import GainConstraints, GainMap, satisfies
+from ._objective import CostWeights, rollout_costs
+
+__all__ = ["PARETO_OBJECTIVES", "ParetoSettings", "ParetoFront", "pareto_weights", "objective_values", "pareto_tune"]
+
+PARETO_OBJECTIVES = ("accuracy", "reach", "effort")
+"""What a front can trade: tracking cost (lower is better), certified reach (larger is better; minimised
+as −log(R/R_0)), control effort (lower is better)."""
+
+
+@dataclass(frozen=True)
+class ParetoSettings:
+    """Options of :func:`pareto_tune` (as :class:`tuning.TuneSettings`: steps, Adam's learning rate,
+    horizon [s], mode, constraints, the tracking cost's weights (its ``u`` weight is set to 0: effort is
+    an objective of its own), seed of the dither, dither, max_backtracks)."""
+
+    steps: int = 15
+    learning_rate: float = 0.05
+    horizon: float = 5.0
+    mode: str = "sampled"
+    constraints: GainConstraints = GainConstraints()
+    weights: CostWeights = CostWeights()
+    seed: int = 0
+    dither: bool = True
+    max_backtracks: int = 30
+
+
+@dataclass
+class ParetoFront:
+    """A front: ``weights`` (N, k) over ``objectives``, the tuned ``gains`` of each point, and the
+    held-out ``values`` (N, k) of each objective in its own units (accuracy: cost; reach: area
+    [rad²/s]; effort [N² m² s]); ``initial`` the same for the initial gains, ``dominated`` whether a
+    point beats them in every objective; ``history`` the scalarised training cost per step (N,)."""
+
+    objectives: tuple[str, ...]
+    weights: np.ndarray
+    gains: list[Gains]
+    values: np.ndarray
+    initial: dict[str, float]
+    initial_gains: Gains
+    dominated: bool
+    dominating: list[int]
+    seconds: float
+    history: list[list[float]] = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        return {
+            "objectives": list(self.objectives),
+            "better": {k: ("higher" if k == "reach" else "lower") for k in self.objectives},
+            "points": [
+                {
+                    "weights": dict(zip(self.objectives, map(float, w))),
+                    "gains": g.as_dict(),
+                    **dict(zip(self.objectives, map(float, v))),
+                }
+                for w, g, v in zip(self.weights, self.gains, self.values)
+            ],
+            "initial": {"gains": self.initial_gains.as_dict(), **self.initial},
+            "initial_dominated": self.dominated,
+            "dominating_points": self.dominating,
+            "seconds": self.seconds,
+            "history": self.history,
+        }
+
+
+def pareto_weights(objectives: Sequence[str], points: int, seed: int = 0) -> np.ndarray:
+    """(points, k) weight vectors on the simplex: for two objectives evenly from mostly the first to
+    mostly the second (0.05 .. 0.95); for three, a fixed low-discrepancy cover (the corners' mixes
+    first, then Dirichlet(1, 1, 1) draws of ``seed``)."""
+    k = len(objectives)
+    if points < 2:
+        raise ValueError(f"a front needs at least 2 points, got {points}")
+    if k == 2:
+        t = np.linspace(0.05, 0.95, points)
+        return np.stack([1 - t, t], axis=1)
+    base = np.array([[0.8, 0.1, 0.1], [0.1, 0.8, 0.1], [0.1, 0.1, 0.8], [1 / 3, 1 / 3, 1 / 3]])
+    extra = np.random.default_rng(seed).dirichlet(np.ones(3), size=max(0, points - len(base)))
+    return np.concatenate([base, extra])[:points]
+
+
+def objective_values(
+    system: System, experiment: Experiment, starts, n_samples: int, weights: CostWeights, mode: str, key=None
+) -> dict:
+    """The raw objectives of one gain set (traceable): accuracy (mean tracking cost without effort),
+    effort (mean ∫u² dt) and reach (the certified (q2, q̇2) area)."""
+    costs, m = rollout_costs(system, experiment, starts, n_samples, weights._replace(u=0.0), mode, None, True, key)
+    return {
+        "accuracy": jnp.mean(costs),
+        "effort": jnp.mean(m["effort"]),
+        "reach": certified_reach(system, experiment).area,
+    }
+
+
+def _check_objectives(objectives: Sequence[str]) -> tuple[str, ...]:
+    objectives = tuple(objectives)
+    unknown = [o for o in objectives if o not in PARETO_OBJECTIVES]
+    if unknown or len(set(objectives)) != len(objectives) or not 2 <= len(objectives) <= 3:
+        raise ValueError(
+            f"a front trades 2 or 3 distinct objectives of {', '.join(PARETO_OBJECTIVES)}, got {objectives}"
+        )
+    return objectives
+
+
+def pareto_tune(
+    system: System,
+    experiment: Experiment,
+    starts,
+    held_out,
+    objectives: Sequence[str] = ("accuracy", "reach"),
+    points: int = 8,
+    settings: ParetoSettings = ParetoSettings(),
+    weight_vectors: np.ndarray | None = None,
+    progress: Callable[[str], None] | None = None,
+    evaluation: Experiment | None = None,
+) -> ParetoFront:
+    """Tune one gain set per weight vector, all at once (see the module docstring).
+
+    **Arguments:** ``starts`` (B, 6) training states; ``held_out`` (B', 6) states the front is judged
+    on, in ``evaluation`` (default ``experiment``: train on a cheaper one, e.g. fewer sub-steps);
+    ``objectives``; ``points`` or explicit ``weight_vectors`` (N, k).
+    **Returns:** a :class:`ParetoFront`.
+    """
+    objectives = _check_objectives(objectives)
+    check_mode(settings.mode)
+    if progress is None:
+
+        def progress(msg):
+            print(msg, file=sys.stderr, flush=True)
+
+    t_start = time.perf_counter()
+    w = (
+        pareto_weights(objectives, points, settings.seed)
+        if weight_vectors is None
+        else np.asarray(weight_vectors, float)
+    )
+    if w.ndim != 2 or w.shape[1] != len(objectives) or np.any(w < 0):
+        raise ValueError(f"weight vectors must be (N, {len(objectives)}) and non-negative, got shape {w.shape}")
+    n = sample_count(settings.horizon, experiment.sample_period)
+    gmap = GainMap(system.rig, system.gains, settings.constraints, ())
+    train_exp, key = experiment, None
+    if settings.mode == "sampled" and settings.dither and (experiment.counts_arm or experiment.counts_pendulum):
+        train_exp, key = experiment.replace(quantization="dither"), jax.random.PRNGKey(settings.seed)
+    raw0 = jax.jit(lambda: objective_values(system, train_exp, starts, n, settings.weights, settings.mode, key))()
+    ref = {k: float(v) for k, v in raw0.items()}
+
+    def scalar(theta, wv):
+        raw = objective_values(
+            system.replace(gains=gmap.gains(theta)), train_exp, starts, n, settings.weights, settings.mode, key
+        )
+        terms = {
+            "accuracy": raw["accuracy"] / ref["accuracy"],
+            "effort": raw["effort"] / ref["effort"],
+            "reach": -jnp.log(raw["reach"] / ref["reach"]),
+        }
+        return sum(wv[i] * terms[o] for i, o in enumerate(objectives))
+
+    step = jax.jit(jax.vmap(jax.value_and_grad(scalar)))
+    theta = jnp.tile(jnp.asarray(gmap.initial_theta())[None], (w.shape[0], 1))
+    wj = jnp.asarray(w)
+    opt = optax.adam(settings.learning_rate)
+    with jax.numpy_dtype_promotion("standard"):
+        state = opt.init(theta)
+    best = np.full(w.shape[0], np.inf)
+    best_theta = np.asarray(theta).copy()
+    history: list[list[float]] = []
+    for it in range(settings.steps + 1):
+        t0 = time.perf_counter()
+        cost, grad = step(theta, wj)
+        cost, grad = np.asarray(cost), np.asarray(grad)
+        history.append(cost.tolist())
+        better = np.isfinite(cost) & (cost < best)
+        best[better], best_theta[better] = cost[better], np.asarray(theta)[better]
+        if it < settings.steps:
+            grad = np.where(np.isfinite(grad).all(axis=1, keepdims=True), grad, 0.0)
+            with jax.numpy_dtype_promotion("standard"):
+                updates, state = opt.update(jnp.asarray(grad), state, theta)
+            upd, th = np.asarray(updates), np.asarray(theta)
+            new = th + upd
+            for i in range(th.shape[0]):
+                for _ in range(settings.max_backtracks):
+                    if satisfies(system.rig, gmap.gains(new[i]), settings.constraints):
+                        break
+                    upd[i] *= 0.5
+                    new[i] = th[i] + upd[i]
+                else:
+                    new[i] = th[i]
+            theta = jnp.asarray(new)
+        progress(
+            f"pareto iter {it:3d}/{settings.steps}  costs {np.array2string(cost, precision=4)}  "
+            f"({time.perf_counter() - t0:.1f} s)"
+        )
+    gains = [Gains(**gmap.gains(jnp.asarray(b)).as_dict()) for b in best_theta]
+    ev = experiment if evaluation is None else evaluation
+    n_eval = sample_count(settings.horizon, ev.sample_period)
+    judge = jax.jit(
+        lambda g: objective_values(system.replace(gains=g), ev, held_out, n_eval, settings.weights, settings.mode)
+    )
+    initial = {k: float(v) for k, v in judge(system.gains).items()}
+    values = np.array([[float(judge(g)[o]) for o in objectives] for g in gains])
+    sign = np.array([-1.0 if o == "reach" else 1.0 for o in objectives])  # all as "lower is better"
+    init = sign * np.array([initial[o] for o in objectives])
+    vals = sign * values
+    dominating = [int(i) for i in np.nonzero(np.all(vals <= init, axis=1) & np.any(vals < init, axis=1))[0]]
+    return ParetoFront(
+        objectives=objectives,
+        weights=w,
+        gains=gains,
+        values=values,
+        initial={o: initial[o] for o in objectives},
+        initial_gains=system.gains,
+        dominated=bool(dominating),
+        dominating=dominating,
+        seconds=time.perf_counter() - t_start,
+        history=history,
+    )
