@@ -158,28 +158,6 @@ def test_tune_cli_small(tmp_path, capsys):
     assert (tmp_path / "history.csv").read_text().splitlines()[0].startswith("iteration,cost,k1,k2,k3,kp,kv")
 
 
-def test_tune_cli_reach_weight_enlarges_the_certified_estimate(tmp_path, capsys):
-    """--reach-weight: the (q2, q̇2) area of L_V(c*) grows from the paper's gains, iteration by
-    iteration in history.csv; result.json's certified level is lyapunov_estimate's for each gain set."""
-    from idapbc_jax.certificate import lyapunov_estimate
-
-    argv = ["tune", "--steps", "3", "--ics", "2", "--test-ics", "2", "--horizon", "1.0", "--reach-weight", "2"]
-    assert main([*argv, "--out", str(tmp_path)]) == 0, capsys.readouterr().err
-    r = json.loads((tmp_path / "result.json").read_text())
-    c = r["certified"]
-    assert c["tuned"]["area"] > 1.02 * c["initial"]["area"]
-    for label in ("initial", "tuned"):
-        est = lyapunov_estimate(ij.System(gains=ij.Gains(**r["gains"][label])), ij.Experiment())
-        assert c[label]["level"] == pytest.approx(est.level, rel=1e-9)
-    with open(tmp_path / "history.csv") as f:
-        rows = list(csv.DictReader(f))
-    areas = [float(row["certified_area"]) for row in rows]
-    assert areas[0] == pytest.approx(c["initial"]["area"]) and areas[-1] > areas[0]
-    assert r["settings"]["reach_weight"] == 2.0 and "certified L_V(c*)" in capsys.readouterr().out
-    with pytest.raises(ValueError, match="reach_weight"):
-        tn.tune(SYS, ij.Experiment(), starts_in_box(SYS, ij.Experiment(), 1, 0), tn.TuneSettings(reach_weight=-1))
-
-
 @pytest.mark.slow
 def test_tune_cli_pareto_front_in_one_vmapped_run(tmp_path, capsys):
     """--pareto accuracy,reach: three weightings tuned together. Each point is admissible, its
@@ -284,9 +262,14 @@ def test_worst_draw_aggregate_is_at_least_the_mean():
 
 @pytest.mark.slow
 def test_tune_cli_robust_worst_case_continuous_with_halfwidth(tmp_path, capsys):
-    """The options no other test runs: --robust --aggregate max, --mode continuous, --halfwidth."""
+    """The options no other test runs: --robust --aggregate max, --mode continuous, --halfwidth,
+    --rig-spread, --reach-weight. The reach term makes the certified (q2, q̇2) area of L_V(c*) grow
+    from the paper's gains, iteration by iteration in history.csv; result.json's certified level is
+    lyapunov_estimate's for each gain set."""
+    from idapbc_jax.certificate import lyapunov_estimate
+
     argv = ["tune", "--steps", "2", "--ics", "2", "--test-ics", "2", "--horizon", "1.0", "--robust", "--draws", "3"]
-    argv += ["--rig-spread", "0.1"]
+    argv += ["--rig-spread", "0.1", "--reach-weight", "2"]
     argv += ["--aggregate", "max", "--mode", "continuous", "--halfwidth", "25deg", "--out", str(tmp_path)]
     assert main(argv) == 0, capsys.readouterr().err
     r = json.loads((tmp_path / "result.json").read_text())
@@ -304,4 +287,27 @@ def test_tune_cli_robust_worst_case_continuous_with_halfwidth(tmp_path, capsys):
     assert not np.isin(np.asarray(fr.fc)[3:], [0.745, 0.745 * 0.8, 0.745 * 1.2]).any()
     # ... and each is a plant other than the nominal: the initial gains' costs differ from draw to draw
     assert np.ptp(hp["initial"]["per_draw"]) > 1e-6
-    assert "held-out cost over 8 plants not trained on" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "held-out cost over 8 plants not trained on" in out and "certified L_V(c*)" in out
+    c = r["certified"]
+    for label in ("initial", "tuned"):
+        est = lyapunov_estimate(ij.System(gains=ij.Gains(**r["gains"][label])), ij.Experiment())
+        assert c[label]["level"] == pytest.approx(est.level, rel=1e-9)
+    with open(tmp_path / "history.csv") as f:
+        areas = [float(row["certified_area"]) for row in csv.DictReader(f)]
+    assert areas[0] == pytest.approx(c["initial"]["area"]) and r["settings"]["reach_weight"] == 2.0
+
+
+def test_reach_weight_enlarges_the_certified_estimate():
+    """With the reach term dominant, the certified (q2, q̇2) area of L_V(c*) grows step by step from
+    the paper's gains; without it, the history does not carry it."""
+    from idapbc_jax.certificate import certified_reach
+
+    exp = ij.Experiment(substeps=2)
+    starts = starts_in_box(SYS, exp, 1, 0)
+    res = tn.tune(SYS, exp, starts, tn.TuneSettings(steps=3, horizon=0.5, reach_weight=5.0), progress=lambda m: None)
+    areas = [h["certified_area"] for h in res.history]
+    assert areas[0] == pytest.approx(float(certified_reach(SYS, exp).area))
+    assert np.all(np.diff(areas) > 0) and areas[-1] > 1.02 * areas[0], areas
+    with pytest.raises(ValueError, match="reach_weight"):
+        tn.tune(SYS, exp, starts, tn.TuneSettings(reach_weight=-1))

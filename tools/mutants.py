@@ -36,9 +36,9 @@ class Fault(NamedTuple):
 FAULTS = (
     Fault(
         "Coriolis term's sign",
-        "idapbc_jax/_closed_loop.py",
-        "dh2 = -0.5 * (dm11 * dq1**2 + 2.0 * dm12 * dq1 * dq2)",
-        "dh2 = -0.5 * (dm11 * dq1**2 - 2.0 * dm12 * dq1 * dq2)",
+        "idapbc_jax/_plant.py",
+        "-0.5 * (dm11 * dq1**2 + 2.0 * dm12 * dq1 * dq2)",
+        "-0.5 * (dm11 * dq1**2 - 2.0 * dm12 * dq1 * dq2)",
         ("tests/test_plant_reference.py",),
     ),
     Fault(
@@ -117,6 +117,34 @@ FAULTS = (
         "keep = lambda new, old: jnp.where(active, new, old)  # noqa: E731",
         "keep = lambda new, old: new  # noqa: E731",
         ("tests/test_doa.py::test_early_exit_gives_the_verdicts_of_the_whole_duration",),
+    ),
+    Fault(
+        "identifiability: the standard error's verdict forced to identifiable",
+        "identification/_fit.py",
+        'ok = k == "offset" or rel <= prob.settings.max_rel_std',
+        "ok = True",
+        ("tests/test_identification_fit.py::test_sigma0_the_data_cannot_see_is_flagged_by_its_standard_error",),
+    ),
+    Fault(
+        "identification: the misfit warning off",
+        "identification/_fit.py",
+        "MISFIT_LOSS = 10.0",
+        "MISFIT_LOSS = 1e300",
+        ("tests/test_identification_robust.py::test_a_model_that_cannot_explain_the_log_says_so",),
+    ),
+    Fault(
+        "twin: the controller converts velocities with the plant's rig, not its model",
+        "idapbc_jax/_twin.py",
+        "p_est = momenta(model, q_m, v_est)",
+        "p_est = momenta(rig, q_m, v_est)",
+        ("tests/test_twin.py::test_model_rig_is_what_the_controller_computes_with_and_the_plant_ignores",),
+    ),
+    Fault(
+        "Lyapunov level from the strip's ends only (an inner pass ignored)",
+        "idapbc_jax/_lyapunov.py",
+        "pass_left, pass_right = float(np.max(m_left)), float(np.max(m_right))",
+        "pass_left, pass_right = float(m_left[0]), float(m_right[-1])",
+        ("tests/test_doa.py::test_lyapunov_level_set_by_an_inner_pass",),
     ),
     Fault(
         "CLI angles in degrees read as radians twice",

@@ -1,0 +1,108 @@
+"""Tuning's trade-offs, measured: accuracy against certified reach, and robustness to rig errors.
+
+    python benchmarks/tuning_tradeoffs.py [--steps 8] [--json FILE]
+
+Both parts train on 8 starts of the default box (seed 0), 5 s horizons, 5 plant sub-steps, and
+judge on 16 held-out starts (seed 1) in the exact sampled twin (25 sub-steps), from Table I.
+
+1. **Reach**: for each reach weight w, the gains tuned with the term −w·log(A/A0) (A the (q2, q̇2)
+   area of L_V(c*)); prints θ*, c*, A and the held-out cost of Table I and of the tuned gains.
+2. **Rig errors**: gains tuned nominally and robustly (friction ±20 %, masses and inertias ±10 %,
+   three paired draws), each judged on plants whose masses and inertias are off in ways training
+   never saw (the controller keeps the nominal rig and friction).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import idapbc_jax as ij  # noqa: E402
+import tuning as tn  # noqa: E402
+from idapbc_jax.certificate import certified_reach  # noqa: E402
+from idapbc_jax.doa import RandomStarts, initial_states  # noqa: E402
+
+RIG_ERRORS = (
+    {},
+    {"m2": 1.08},
+    {"m2": 0.92},
+    {"I1": 1.1, "m1": 0.9},
+    {"I2": 0.9, "m2": 1.05},
+    {"I1": 0.9, "I2": 1.1, "m2": 0.95},
+    {"m1": 1.1, "I1": 1.1, "m2": 1.1, "I2": 1.1},
+    {"m1": 0.9, "I1": 0.9, "m2": 0.9, "I2": 0.9},
+)
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=8)
+    ap.add_argument("--weights", type=float, nargs="+", default=[0.0, 0.05, 0.2])
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args(argv)
+    system, exp = ij.System(), ij.Experiment()
+
+    def starts(n, seed):
+        return initial_states(system, RandomStarts(tn.TRAINING_RANGES, n=n, seed=seed, relative=True).points(exp))
+
+    train, test = starts(8, 0), starts(16, 1)
+    n = ij.sample_count(5.0, exp.sample_period)
+    train_exp = exp.replace(substeps=5)
+
+    def held_out(gains, rig_scale=None):
+        rig = system.rig.replace(**{k: getattr(system.rig, k) * v for k, v in (rig_scale or {}).items()})
+        s = ij.System(rig=rig, gains=gains, model_friction=ij.Dahl(), model_rig=system.rig)
+        return tn.cost_report(s, exp, test, n)["mean_cost"]
+
+    out: dict = {"reach": [], "rig_errors": {}}
+    base = held_out(system.gains)
+    for w in args.weights:
+        t0 = time.perf_counter()
+        settings = tn.TuneSettings(steps=args.steps, horizon=5.0, reach_weight=w)
+        res = tn.tune(system, train_exp, train, settings, progress=lambda m: None)
+        r0, r1 = certified_reach(system, exp), certified_reach(system.replace(gains=res.tuned), exp)
+        row = {
+            "reach_weight": w,
+            "seconds": time.perf_counter() - t0,
+            "tuned": res.tuned.as_dict(),
+            "halfwidth": [float(r0.halfwidth), float(r1.halfwidth)],
+            "level": [float(r0.level), float(r1.level)],
+            "area": [float(r0.area), float(r1.area)],
+            "held_out_cost": [base, held_out(res.tuned)],
+        }
+        out["reach"].append(row)
+        print(
+            f"w = {w:<5g} area {row['area'][0]:.3f} -> {row['area'][1]:.3f} rad^2/s "
+            f"({100 * (row['area'][1] / row['area'][0] - 1):+.1f} %), c* {row['level'][0]:.4f} -> {row['level'][1]:.4f} J, "
+            f"theta* {row['halfwidth'][0]:.4f} -> {row['halfwidth'][1]:.4f} rad, held-out cost {base:.4f} -> "
+            f"{row['held_out_cost'][1]:.4f} ({row['seconds']:.0f} s)",
+            flush=True,
+        )
+    gains = {"Table I": system.gains}
+    for label, settings in (
+        ("nominal", tn.TuneSettings(steps=args.steps, horizon=5.0)),
+        (
+            "robust",
+            tn.TuneSettings(steps=args.steps, horizon=5.0, robust_spread=(0.2, 0.2, 0.2), robust_rig_spread=0.1),
+        ),
+    ):
+        gains[label] = tn.tune(system, train_exp, train, settings, progress=lambda m: None).tuned
+    print(f"{'rig error':<44} " + " ".join(f"{k:>9}" for k in gains))
+    for rig_scale in RIG_ERRORS:
+        costs = {k: held_out(g, rig_scale) for k, g in gains.items()}
+        name = ", ".join(f"{k} x{v:g}" for k, v in rig_scale.items()) or "none"
+        out["rig_errors"][name] = costs
+        print(f"{name:<44} " + " ".join(f"{c:9.4f}" for c in costs.values()), flush=True)
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(out, fh, indent=2)
+    return out
+
+
+if __name__ == "__main__":
+    main()
