@@ -143,7 +143,8 @@ def test_costs_over_rig_draws_keep_the_starts_velocities_and_the_controllers_mod
 
 
 def test_tune_cli_small(tmp_path, capsys):
-    rc = main(["tune", "--steps", "1", "--ics", "2", "--test-ics", "2", "--horizon", "0.25", "--out", str(tmp_path)])
+    argv = ["tune", "--steps", "1", "--ics", "2", "--test-ics", "2", "--horizon", "0.25", "--velocity", "filtered"]
+    rc = main([*argv, "--tune-cutoff", "--out", str(tmp_path)])
     out, err = capsys.readouterr()
     assert rc == 0, err
     r = json.loads((tmp_path / "result.json").read_text())
@@ -153,9 +154,39 @@ def test_tune_cli_small(tmp_path, capsys):
     assert all(v > 0 for v in r["margins"]["tuned"].values() if isinstance(v, float))
     # trained on the dithered 5-sub-step twin, evaluated on the exact one: this can fail
     assert r["cost"]["train"]["tuned"] <= r["cost"]["train"]["initial"] * 1.001
+    # the tuned gains are judged with their own velocity filter corner
+    vc = r["velocity_cutoff"]
+    assert vc["initial"] == ij.Experiment().velocity_cutoff and vc["tuned"] != vc["initial"]
+    assert r["config"]["experiment"]["velocity_estimator"] == "filtered"
     for name in ("history.csv", "cost_history.png", "responses.png", "held_out_costs.png"):
         assert (tmp_path / name).stat().st_size > 100
     assert (tmp_path / "history.csv").read_text().splitlines()[0].startswith("iteration,cost,k1,k2,k3,kp,kv")
+
+
+def test_velocity_filter_corner_is_tuned_inside_its_range_by_its_gradient():
+    """The batch cost's derivative in the filtered estimator's corner matches central differences
+    (the dither keeps it alive through the encoders); tune_cutoff moves the corner, stays inside
+    (1 rad/s, 0.9 π/Ts), and reports the tuned iterate's corner."""
+    exp = ij.Experiment(substeps=2, velocity_estimator="filtered", velocity_cutoff=150.0, quantization="dither")
+    starts = starts_in_box(SYS, exp, 2, 3)
+    key = jax.random.PRNGKey(0)
+
+    def cost(c):
+        return tn.batch_cost(SYS, exp.replace(velocity_cutoff=c), starts, 200, remat=False, key=key)
+
+    c0, h = 150.0, 1e-3
+    grad = float(jax.jit(jax.grad(cost))(jnp.asarray(c0)))
+    fd = (float(jax.jit(cost)(jnp.asarray(c0 + h))) - float(jax.jit(cost)(jnp.asarray(c0 - h)))) / (2 * h)
+    assert grad == pytest.approx(fd, rel=1e-4, abs=1e-10) and abs(grad) > 0
+    settings = tn.TuneSettings(steps=3, horizon=0.5, tune_cutoff=True, learning_rate=0.5)
+    res = tn.tune(SYS, exp.replace(quantization="round"), starts, settings, progress=lambda m: None)
+    cuts = [h["velocity_cutoff"] for h in res.history]
+    hi = tn.CUTOFF_RANGE[1] * math.pi / exp.sample_period
+    assert cuts[0] == pytest.approx(150.0) and len(set(np.round(cuts, 9))) > 1
+    assert all(tn.CUTOFF_RANGE[0] < c < hi for c in cuts)
+    assert res.initial_velocity_cutoff == 150.0 and res.velocity_cutoff == pytest.approx(cuts[res.best_step])
+    with pytest.raises(ValueError, match="filtered"):
+        tn.tune(SYS, ij.Experiment(), starts, tn.TuneSettings(tune_cutoff=True))
 
 
 @pytest.mark.slow
@@ -202,6 +233,8 @@ def test_tune_cli_pareto_front_in_one_vmapped_run(tmp_path, capsys):
         (["tune", "--pareto", "accuracy,speed", "--out", "o"], "unknown objective"),
         (["tune", "--pareto", "accuracy,reach", "--robust", "--out", "o"], "does not combine with --robust"),
         (["tune", "--robust", "--spread", "0", "--out", "o"], "needs a --spread or a --rig-spread"),
+        (["tune", "--aggregate", "cvar", "--cvar-alpha", "2", "--out", "o"], "--cvar-alpha must be in (0, 1]"),
+        (["tune", "--tune-cutoff", "--out", "o"], "--tune-cutoff needs --velocity filtered"),
     ],
 )
 def test_tune_cli_bad_input(argv, words, capsys, tmp_path, monkeypatch):
@@ -256,8 +289,16 @@ def test_worst_draw_aggregate_is_at_least_the_mean():
     means = np.mean(np.asarray(per_draw), axis=1)
     assert worst == pytest.approx(float(means.max()), rel=1e-12) and mean == pytest.approx(float(means.mean()))
     assert means.min() < mean < worst
+    # CVaR: the mean of the worst ceil(alpha K) draws; alpha = 1 is the mean, a small alpha the worst
+    cvar = float(tn.batch_cost(SYS, exp, starts, 100, frictions=draws, aggregate="cvar", cvar_alpha=0.5))
+    assert cvar == pytest.approx(float(np.sort(means)[-2:].mean()), rel=1e-12) and mean < cvar < worst
+    for alpha, expect in ((1.0, means.mean()), (0.1, means.max())):
+        got = float(tn.batch_cost(SYS, exp, starts, 100, frictions=draws, aggregate="cvar", cvar_alpha=alpha))
+        assert got == pytest.approx(float(expect), rel=1e-12)
     with pytest.raises(ValueError, match="aggregate"):
         tn.batch_cost(SYS, exp, starts, 100, frictions=draws, aggregate="median")
+    with pytest.raises(ValueError, match="cvar_alpha"):
+        tn.batch_cost(SYS, exp, starts, 100, frictions=draws, aggregate="cvar", cvar_alpha=0.0)
 
 
 @pytest.mark.slow

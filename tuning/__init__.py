@@ -8,6 +8,7 @@ from ._constraints import GainMap as GainMap
 from ._constraints import constraint_margins as constraint_margins
 from ._constraints import k3_bound as k3_bound
 from ._constraints import satisfies as satisfies
+from ._objective import AGGREGATES as AGGREGATES
 from ._objective import RIG_DRAWN as RIG_DRAWN
 from ._objective import TRAINING_RANGES as TRAINING_RANGES
 from ._objective import CostWeights as CostWeights
@@ -16,6 +17,7 @@ from ._objective import cost_report as cost_report
 from ._objective import friction_draws as friction_draws
 from ._objective import rig_draws as rig_draws
 from ._objective import rollout_costs as rollout_costs
+from ._optimise import CUTOFF_RANGE as CUTOFF_RANGE
 from ._optimise import TuneResult as TuneResult
 from ._optimise import TuneSettings as TuneSettings
 from ._optimise import tune as tune

@@ -19,6 +19,7 @@ any step whose gradient is not finite.
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import NamedTuple
 
 import jax
@@ -31,6 +32,7 @@ from idapbc_jax import Dahl, Experiment, Rig, System, momenta, rollout, velociti
 __all__ = [
     "CostWeights",
     "TRAINING_RANGES",
+    "AGGREGATES",
     "friction_draws",
     "rig_draws",
     "rollout_costs",
@@ -207,15 +209,27 @@ def batch_cost(
     key=None,
     aggregate="mean",
     rigs=None,
+    cvar_alpha=0.5,
 ):
     """The scalar that is minimised: the mean of J over the starts, and over the plant draws
-    (``frictions``, ``rigs``) either their mean (``aggregate="mean"``) or the worst draw's mean (``"max"``)."""
+    (``frictions``, ``rigs``) their mean (``aggregate="mean"``), the worst draw's mean (``"max"``),
+    or the conditional value at risk (``"cvar"``): the mean of the worst ⌈cvar_alpha·K⌉ draws' means."""
+    if aggregate not in AGGREGATES:
+        raise ValueError(f"aggregate must be one of {', '.join(map(repr, AGGREGATES))}, got {aggregate!r}")
+    if not 0 < cvar_alpha <= 1:
+        raise ValueError(f"cvar_alpha must be in (0, 1], got {cvar_alpha}")
     costs, _ = rollout_costs(system, experiment, starts, n_samples, weights, mode, frictions, remat, key, rigs)
     if (frictions is None and rigs is None) or aggregate == "mean":
         return jnp.mean(costs)
+    per_draw = jnp.mean(costs, axis=1)
     if aggregate == "max":
-        return jnp.max(jnp.mean(costs, axis=1))
-    raise ValueError(f"aggregate must be 'mean' or 'max', got {aggregate!r}")
+        return jnp.max(per_draw)
+    worst = max(1, math.ceil(cvar_alpha * per_draw.shape[0]))
+    return jnp.mean(jnp.sort(per_draw)[-worst:])
+
+
+AGGREGATES = ("mean", "max", "cvar")
+"""How :func:`batch_cost` combines the plant draws: their mean, the worst, or a CVaR."""
 
 
 def cost_report(

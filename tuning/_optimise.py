@@ -19,7 +19,7 @@ from idapbc_jax.twin import check_mode
 from ._constraints import GainConstraints, GainMap, constraint_margins, satisfies
 from ._objective import CostWeights, batch_cost, friction_draws, rig_draws
 
-__all__ = ["TuneSettings", "TuneResult", "tune"]
+__all__ = ["CUTOFF_RANGE", "TuneSettings", "TuneResult", "tune"]
 
 
 @dataclass(frozen=True)
@@ -32,13 +32,15 @@ class TuneSettings:
     robust_spread: relative spread (σ0, fc, fv) of plant friction draws, or None; robust_rig_spread:
     relative spread of the plant rig's masses and inertias (each a_i within it, :func:`rig_draws`),
     or None; robust_draws: how many plant draws (friction and rig paired); robust_aggregate: "mean"
-    over the draws or the worst draw ("max"); seed: of the plant draws and the dither; dither: train
+    over the draws, the worst draw ("max") or the mean of the worst ⌈robust_cvar_alpha·K⌉ ("cvar"); seed: of the plant draws and the dither; dither: train
     on the twin with the encoders'
     rounding replaced by one count of uniform noise (the gradient of rounding is zero, so the
     cost of quantisation noise, which grows with kv, would be invisible; the result is always
     evaluated on the exact twin); reach_weight: w of the certified-reach term −w·log(A/A0), A the
     (q2, q̇2) area of the Lyapunov estimate L_V(c*) (:func:`idapbc_jax.certificate.certified_reach`)
-    and A0 its value at the initial gains (0: accuracy alone); max_backtracks: halvings of a step that would leave the
+    and A0 its value at the initial gains (0: accuracy alone); tune_cutoff: also tune the corner of
+    the ``"filtered"`` velocity estimator, within (CUTOFF_RANGE[0], CUTOFF_RANGE[1]·π/Ts), by a
+    logistic of a free parameter; max_backtracks: halvings of a step that would leave the
     admissible set (only needed when k3 is fixed).
     """
 
@@ -53,18 +55,44 @@ class TuneSettings:
     robust_rig_spread: float | None = None
     robust_draws: int = 3
     robust_aggregate: str = "mean"
+    robust_cvar_alpha: float = 0.5
     reach_weight: float = 0.0
+    tune_cutoff: bool = False
     seed: int = 0
     dither: bool = True
     max_backtracks: int = 30
 
 
+CUTOFF_RANGE = (1.0, 0.9)
+"""The tunable velocity-filter corner: from 1 rad/s to 0.9 of the Nyquist frequency π/Ts [rad/s]."""
+
+
 @dataclass
 class TuneResult:
+    """``initial``/``tuned`` gains (and, with ``tune_cutoff``, the velocity filter's corner [rad/s]),
+    the history of every iteration and the step of the tuned iterate."""
+
     initial: Gains
     tuned: Gains
     history: list[dict] = field(default_factory=list)
     best_step: int = 0
+    initial_velocity_cutoff: float | None = None
+    velocity_cutoff: float | None = None
+
+
+class _CutoffMap:
+    """c = lo + (hi − lo)·σ(φ): the velocity filter's corner from a free parameter, inside (lo, hi)."""
+
+    def __init__(self, experiment: Experiment):
+        self.lo, self.hi = CUTOFF_RANGE[0], CUTOFF_RANGE[1] * math.pi / experiment.sample_period
+        c0 = float(experiment.velocity_cutoff)
+        if not self.lo < c0 < self.hi:
+            raise ValueError(f"velocity_cutoff {c0:g} rad/s must lie in ({self.lo:g}, {self.hi:g}) to be tuned")
+        r = (c0 - self.lo) / (self.hi - self.lo)
+        self.phi0 = math.log(r / (1 - r))
+
+    def cutoff(self, phi):
+        return self.lo + (self.hi - self.lo) * jax.nn.sigmoid(phi)
 
 
 def tune(
@@ -102,18 +130,30 @@ def tune(
         train_exp = experiment.replace(quantization="dither")
         key = jax.random.PRNGKey(settings.seed)
 
+    cmap = None
+    if settings.tune_cutoff:
+        if settings.mode != "sampled" or experiment.velocity_estimator != "filtered":
+            raise ValueError("tune_cutoff needs the sampled twin with the 'filtered' velocity estimator")
+        cmap = _CutoffMap(experiment)
+
+    def split(theta):
+        if cmap is None:
+            return gmap.gains(theta), train_exp
+        return gmap.gains(theta[:-1]), train_exp.replace(velocity_cutoff=cmap.cutoff(theta[-1]))
+
     if not settings.reach_weight >= 0:
         raise ValueError(f"reach_weight must be >= 0, got {settings.reach_weight}")
     area0 = float(certified_reach(system, experiment).area) if settings.reach_weight > 0 else 1.0
 
     def objective(theta):
-        s = system.replace(gains=gmap.gains(theta))
+        g, e = split(theta)
+        s = system.replace(gains=g)
         reach = 0.0
         if settings.reach_weight > 0:
             reach = -settings.reach_weight * jnp.log(certified_reach(s, experiment).area / area0)
         return reach + batch_cost(
             s,
-            train_exp,
+            e,
             starts,
             n,
             settings.weights,
@@ -123,6 +163,7 @@ def tune(
             key=key,
             aggregate=settings.robust_aggregate,
             rigs=rigs,
+            cvar_alpha=settings.robust_cvar_alpha,
         )
 
     area = jax.jit(lambda g: certified_reach(system.replace(gains=g), experiment).area)
@@ -130,27 +171,34 @@ def tune(
     value_and_grad = jax.jit(jax.value_and_grad(objective))
     opt = optax.apply_if_finite(optax.adam(settings.learning_rate), max_consecutive_errors=1000)
     theta = jnp.asarray(gmap.initial_theta())
+    if cmap is not None:
+        theta = jnp.append(theta, cmap.phi0)
     with jax.numpy_dtype_promotion("standard"):  # optax mixes int32 counters and floats
         state = opt.init(theta)
-    result = TuneResult(initial=system.gains, tuned=system.gains)
+    c0 = None if cmap is None else float(experiment.velocity_cutoff)
+    result = TuneResult(initial=system.gains, tuned=system.gains, initial_velocity_cutoff=c0, velocity_cutoff=c0)
     best = math.inf
     for it in range(settings.steps + 1):
         t0 = time.perf_counter()
         cost, grad = value_and_grad(theta)
         cost = float(cost)
-        gains = gmap.gains(theta)
+        gains, e = split(theta)
         entry = {"iteration": it, "cost": cost, **gains.as_dict()}
+        if cmap is not None:
+            entry["velocity_cutoff"] = float(e.velocity_cutoff)
         if settings.reach_weight > 0:
             entry["certified_area"] = float(area(gains))
         entry.update({f"margin_{k}": v for k, v in constraint_margins(system.rig, gains, settings.constraints).items()})
         if math.isfinite(cost) and cost < best:
             best, result.tuned, result.best_step = cost, gains, it
+            if cmap is not None:
+                result.velocity_cutoff = entry["velocity_cutoff"]
         if it < settings.steps:
             with jax.numpy_dtype_promotion("standard"):
                 updates, state = opt.update(grad, state, theta)
             new = theta + updates
             for _ in range(settings.max_backtracks):
-                if satisfies(system.rig, gmap.gains(new), settings.constraints):
+                if satisfies(system.rig, split(new)[0], settings.constraints):
                     break
                 updates = 0.5 * updates
                 new = theta + updates

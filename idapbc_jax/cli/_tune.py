@@ -15,6 +15,7 @@ from idapbc_jax.doa import START_NAMES, RandomStarts, initial_states
 from idapbc_jax.io import save_figure, write_json
 from idapbc_jax.plots import summary_page
 from tuning import (
+    AGGREGATES,
     PARETO_OBJECTIVES,
     TRAINING_RANGES,
     CostWeights,
@@ -93,9 +94,15 @@ def _args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--draws", type=positive_int, default=3, help="plant draws of --robust (default 3)")
     p.add_argument(
         "--aggregate",
-        choices=("mean", "max"),
+        choices=AGGREGATES,
         default="mean",
-        help="--robust: the mean over the plant draws, or the worst draw (default mean)",
+        help="--robust: the mean over the plant draws, the worst draw, or the CVaR of --cvar-alpha (default mean)",
+    )
+    p.add_argument(
+        "--cvar-alpha",
+        type=positive_float,
+        default=0.5,
+        help="--aggregate cvar: the mean of the worst ceil(alpha K) of the K draws (default 0.5)",
     )
     p.add_argument(
         "--reach-weight",
@@ -111,6 +118,11 @@ def _args(p: argparse.ArgumentParser) -> None:
         help=f"tune a Pareto front of 2 or 3 of {', '.join(PARETO_OBJECTIVES)} instead (pareto.json, pareto.png)",
     )
     p.add_argument("--points", type=positive_int, default=8, help="weightings on the --pareto front (default 8)")
+    p.add_argument(
+        "--tune-cutoff",
+        action="store_true",
+        help="also tune the velocity filter's corner (needs --velocity filtered; 1 rad/s to 0.9 of Nyquist)",
+    )
     p.add_argument("--horizon", type=positive_float, default=5.0, help="rollout length [s] (default 5)")
     p.add_argument("--lr", type=positive_float, default=0.05, help="Adam learning rate (default 0.05)")
     p.add_argument("--mode", choices=MODES, default="sampled")
@@ -138,7 +150,7 @@ HELD_OUT_PLANTS = 8
 """Plant draws on which ``--robust`` results are judged: inside the spreads, none a training draw."""
 
 
-def _held_out_plants(args, system, experiment, starts, n, weights, res) -> dict:
+def _held_out_plants(args, system, exps, starts, n, weights, res) -> dict:
     """The held-out cost of both gain sets over HELD_OUT_PLANTS plant draws that training never saw
     (their own seed; the corners, which training uses, left out), beside their nominal-plant cost;
     the controller keeps its model."""
@@ -149,8 +161,8 @@ def _held_out_plants(args, system, experiment, starts, n, weights, res) -> dict:
     out: dict = {"draws": HELD_OUT_PLANTS, "seed": seed, "spread": args.spread, "rig_spread": args.rig_spread}
     for label, g in (("initial", res.initial), ("tuned", res.tuned)):
         s = system.replace(gains=g)
-        nominal = cost_report(s, experiment, starts, n, weights, args.mode)["mean_cost"]
-        r = cost_report(s, experiment, starts, n, weights, args.mode, frictions=fr, rigs=rg)
+        nominal = cost_report(s, exps[label], starts, n, weights, args.mode)["mean_cost"]
+        r = cost_report(s, exps[label], starts, n, weights, args.mode, frictions=fr, rigs=rg)
         per_draw = np.asarray(r["costs"]).reshape(HELD_OUT_PLANTS, -1).mean(axis=1)
         out[label] = {
             "nominal": nominal,
@@ -224,6 +236,10 @@ def _run(args: argparse.Namespace) -> int:
     for name, v in (("--spread", args.spread), ("--rig-spread", args.rig_spread)):
         if v >= 1:
             raise CliError(f"{name} must be < 1, got {v}")
+    if args.tune_cutoff and (args.velocity != "filtered" or args.mode != "sampled"):
+        raise CliError("--tune-cutoff needs --velocity filtered and the sampled twin (--mode sampled)")
+    if args.cvar_alpha > 1:
+        raise CliError(f"--cvar-alpha must be in (0, 1], got {args.cvar_alpha}")
     if args.robust and args.spread == 0 and args.rig_spread == 0:
         raise CliError("--robust needs a --spread or a --rig-spread above 0")
     if args.pareto is not None:
@@ -262,7 +278,9 @@ def _run(args: argparse.Namespace) -> int:
         robust_rig_spread=args.rig_spread if args.robust and args.rig_spread > 0 else None,
         robust_draws=args.draws,
         robust_aggregate=args.aggregate,
+        robust_cvar_alpha=args.cvar_alpha,
         reach_weight=args.reach_weight,
+        tune_cutoff=args.tune_cutoff,
         seed=args.seed,
     )
     q2_lo, q2_hi = box.get("q2", (0.0, 0.0))
@@ -283,13 +301,16 @@ def _run(args: argparse.Namespace) -> int:
     except ValueError as e:
         raise CliError(str(e)) from None
     n = sample_count(args.horizon, experiment.sample_period)
+    exps = {"initial": experiment, "tuned": experiment}
+    if res.velocity_cutoff is not None:
+        exps["tuned"] = experiment.replace(velocity_cutoff=res.velocity_cutoff)
     progress("evaluating on the training and held-out starts in the sampled-data twin ...")
     report: dict = {"gains": {"initial": res.initial.as_dict(), "tuned": res.tuned.as_dict()}, "cost": {}}
     per_start = {}
     for split, starts in (("train", train), ("held_out", test)):
         report["cost"][split] = {}
         for label, g in (("initial", res.initial), ("tuned", res.tuned)):
-            r = cost_report(system.replace(gains=g), experiment, starts, n, weights, args.mode)
+            r = cost_report(system.replace(gains=g), exps[label], starts, n, weights, args.mode)
             report["cost"][split][label] = r["mean_cost"]
             report["cost"][split][f"{label}_converged_fraction"] = r["converged_fraction"]
             if split == "held_out":
@@ -297,7 +318,9 @@ def _run(args: argparse.Namespace) -> int:
     ho = report["cost"]["held_out"]
     report["cost"]["held_out"]["relative_reduction"] = 1.0 - ho["tuned"] / ho["initial"]
     if args.robust:
-        report["cost"]["held_out_plants"] = _held_out_plants(args, system, experiment, test, n, weights, res)
+        report["cost"]["held_out_plants"] = _held_out_plants(args, system, exps, test, n, weights, res)
+    if res.velocity_cutoff is not None:
+        report["velocity_cutoff"] = {"initial": res.initial_velocity_cutoff, "tuned": res.velocity_cutoff}
     reach = jax.jit(lambda g: certified_reach(system.replace(gains=g), experiment))
     report["certified"] = {
         label: {k: float(v) for k, v in reach(g)._asdict().items()}
@@ -319,7 +342,9 @@ def _run(args: argparse.Namespace) -> int:
         "spread": args.spread,
         "rig_spread": args.rig_spread,
         "reach_weight": args.reach_weight,
+        "tune_cutoff": args.tune_cutoff,
         "aggregate": args.aggregate,
+        "cvar_alpha": args.cvar_alpha,
         "horizon_s": args.horizon,
         "mode": args.mode,
         "fixed": list(fixed),
@@ -356,7 +381,8 @@ def _run(args: argparse.Namespace) -> int:
     runs = {}
     for label, g in (("initial gains", res.initial), ("tuned gains", res.tuned)):
         s = system.replace(gains=g)
-        runs[label] = np.asarray(jax.jit(jax.vmap(lambda x, s=s: ij.rollout(s, experiment, x, n).x))(show))
+        e = exps[label.split()[0]]
+        runs[label] = np.asarray(jax.jit(jax.vmap(lambda x, s=s, e=e: ij.rollout(s, e, x, n).x))(show))
     figures["responses"] = plot_responses(np.arange(n) * experiment.sample_period, runs, float(experiment.qd1))
     for name, fig in figures.items():
         save_figure(fig, out / f"{name}.png")
