@@ -142,7 +142,9 @@ train, test = starts(ICS, 0), starts(TEST, 1)""",
         """settings = tn.TuneSettings(steps=STEPS, learning_rate=0.05, horizon=HORIZON, robust_spread=(0.2, 0.2, 0.2))
 res = tn.tune(system, exp.replace(substeps=5), train, settings, progress=lambda m: None)
 print("tuned:", {k: round(v, 4) for k, v in res.tuned.as_dict().items()})
-print("margins:", {k: round(v, 4) for k, v in tn.constraint_margins(system.rig, res.tuned, settings.constraints).items()})""",
+margins = tn.constraint_margins(system.rig, res.tuned, settings.constraints)
+print("margins:", {k: round(v, 4) for k, v in margins.items()})
+assert all(v > 0 for v in margins.values())  # the tuned gains are admissible""",
     ),
     (
         "code",
@@ -150,9 +152,10 @@ print("margins:", {k: round(v, 4) for k, v in tn.constraint_margins(system.rig, 
 def held_out(g, scale=1.0):
     fr = ij.Dahl(sigma0=2764 * scale, fc=0.745 * scale, fv=0.144 * scale)
     return tn.cost_report(ij.System(friction=fr, gains=g, model_friction=ij.Dahl()), exp, test, n)["mean_cost"]
-for scale in (1.0, 0.8, 1.2):
+for scale in (1.0, 0.9, 1.1):  # not the training draws (x0.8, x1.2)
     a, b = held_out(res.initial, scale), held_out(res.tuned, scale)
-    print(f"plant friction x{scale}: held-out cost Table I {a:.4f} -> tuned {b:.4f} ({100 * (1 - b / a):.0f} % lower)")""",
+    print(f"plant friction x{scale}: held-out cost Table I {a:.4f} -> tuned {b:.4f} ({100 * (1 - b / a):.0f} % lower)")
+    assert b < a  # the headline: lower on starts and frictions it was not tuned on""",
     ),
     (
         "code",
@@ -160,6 +163,38 @@ for scale in (1.0, 0.8, 1.2):
 runs = {label: np.asarray(jax.vmap(lambda x0, g=g: ij.rollout(system.replace(gains=g), exp, x0, n).x)(test[:4]))
         for label, g in (("Table I gains", res.initial), ("tuned gains", res.tuned))}
 display(tn.plot_responses(np.arange(n) * exp.sample_period, runs, float(exp.qd1)))""",
+    ),
+    (
+        "md",
+        """## Accuracy against certified reach: a Pareto front
+
+`tuning.pareto_tune` tunes several weightings of the tracking cost and the certified reach (the (q2, q̇2)
+area of the Lyapunov estimate L_V(c*), differentiable in the gains) at once: one `jax.vmap` of the gradient
+over the weight vectors. Each point is then judged on the held-out starts; the paper's gains are marked.""",
+    ),
+    (
+        "code",
+        """from idapbc_jax.doa import GridStarts, domain_of_attraction
+POINTS, PSTEPS = (3, 2) if FAST else (8, 15)
+front = tn.pareto_tune(system, exp.replace(substeps=5), train, test, ("accuracy", "reach"), POINTS,
+                       tn.ParetoSettings(steps=PSTEPS, horizon=HORIZON), progress=lambda m: None, evaluation=exp)
+print(f"{POINTS} points in {front.seconds:.0f} s; Table I: accuracy {front.initial['accuracy']:.4f}, reach {front.initial['reach']:.3f}")
+for i, (w, v) in enumerate(zip(front.weights, front.values)):
+    print(f"point {i}: weights {np.round(w, 2)}  accuracy {v[0]:.4f}  reach {v[1]:.3f} rad^2/s")
+assert front.dominated  # the headline: tuned points beat the paper's gains in both objectives
+display(tn.plot_pareto_front(front))""",
+    ),
+    ("md", "## The domain of attraction of two points of the front (sampled twin, q2 × q̇2 at rest)"),
+    (
+        "code",
+        """grid = GridStarts({"q2": (math.radians(150), math.radians(210), 7 if FAST else 31), "dq2": (-4.0, 4.0, 5 if FAST else 25)})
+picks = {"most accurate": 0, "most reach": len(front.gains) - 1}
+studies = {name: domain_of_attraction(system.replace(gains=front.gains[i]), exp, grid, duration=3.0 if FAST else 8.0)
+           for name, i in picks.items()}
+for name, st in studies.items():
+    print(f"{name:14s}: {st.summary['fraction_converged']:.1%} of the grid converged, "
+          f"c* = {st.summary['lyapunov_level']:.4f} J")
+    display(st.figures()["doa_q2_dq2"])""",
     ),
 ]
 
@@ -190,7 +225,7 @@ import idapbc_jax as ij
 import identification as idn
 
 FAST = bool(os.environ.get("IDAPBC_NOTEBOOK_FAST"))
-DURATION, ITERS, GN = (2.0, 2, 0) if FAST else (16.0, 30, 10)
+DURATION, ITERS, GN = (4.0, 10, 5) if FAST else (16.0, 60, 40)  # the full log: the CLI's caps
 truth = ij.Dahl(sigma0=2000.0, fc=0.6, fv=0.2)
 exp = ij.Experiment(substeps=10, noise_arm=0.5 * 2 * np.pi / 655360, noise_pendulum=2e-4)
 t, u = idn.excitation_profile(DURATION, exp.sample_period, truth.fc)
@@ -206,7 +241,13 @@ log = idn.load_log(path, joints=2)""",
               settings=idn.FitSettings(window=0.5, substeps=5, max_iter=ITERS, gn_iter=GN), progress=lambda m: None)
 for k in res.names:
     print(f"{k:>7}: {res.values[k]:.5g} ± {res.std[k]:.2g}   (truth {getattr(truth, k):.5g})")
-print("warnings:", res.warnings)""",
+print("warnings:", res.warnings)
+# the headline: fc and fv within 1 % (3 % on the suite's 4 s log) and within 3 standard errors of the
+# truth; sigma0 within 10 % on the full log, while the short log's few reversals cannot show it, which the fit says
+for k, tol in (("fc", 0.03 if FAST else 0.01), ("fv", 0.03 if FAST else 0.01)) + ((("sigma0", 0.10),) if not FAST else ()):
+    err = abs(res.values[k] - getattr(truth, k))
+    assert err < tol * getattr(truth, k) and err < 3 * res.std[k], k
+assert not FAST or any("sigma0" in w for w in res.warnings)""",
     ),
     (
         "code",
@@ -218,15 +259,20 @@ display(figs["positions"], figs["friction_hysteresis"])""",
         "code",
         """SHARED = os.environ.get("IDAPBC_SHARED", os.path.join("..", "..", "shared"))  # beside the checkout
 emps = idn.load_log(os.path.join(SHARED, "data", "emps", "DATA_EMPS.mat"))
+ref = {"inertia": 95.1089, "fc": 20.3935, "fv": 203.5034, "offset": -3.1648}  # the benchmark's published values
 if FAST:  # the EMPS fit itself is covered by the test suite; here only its linear starting estimate
-    print("initial (inverse-model least squares):", idn.initial_guess(emps))
+    start = idn.initial_guess(emps)
+    print("initial (inverse-model least squares):", start)
+    assert all(abs(start.values[k] / v - 1) < 0.03 for k, v in ref.items())
 else:
     r = idn.fit(emps, idn.JointModel(), ("inertia", "fc", "fv", "offset", "sigma0"),
                 settings=idn.FitSettings(window=1.0, substeps=1, max_iter=5 if FAST else 40, gn_iter=GN), progress=lambda m: None)
-    ref = {"inertia": 95.1089, "fc": 20.3935, "fv": 203.5034, "offset": -3.1648}
     for k in r.names:
         print(f"{k:>8}: {r.values[k]:.5g} ± {r.std[k]:.2g}" + (f"   (reference {ref[k]})" if k in ref else ""))
-    print("warnings:", r.warnings)""",
+    print("warnings:", r.warnings)
+    # the fit lands within 5 % of the reference's J, fc and fv, and its offset within 0.5 N
+    assert all(abs(r.values[k] / ref[k] - 1) < 0.05 for k in ("inertia", "fc", "fv"))
+    assert abs(r.values["offset"] - ref["offset"]) < 0.5""",
     ),
 ]
 
