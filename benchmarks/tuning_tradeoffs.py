@@ -10,6 +10,10 @@ judge on 16 held-out starts (seed 1) in the exact sampled twin (25 sub-steps), f
 2. **Rig errors**: gains tuned nominally and robustly (friction ±20 %, masses and inertias ±10 %,
    three paired draws), each judged on plants whose masses and inertias are off in ways training
    never saw (the controller keeps the nominal rig and friction).
+3. **Sampled reach** (``--front pareto.json``, from ``idapbc tune --pareto accuracy,reach``): the
+   converged fraction of Table I and of every point of the front on a held-out wide box of 4096 random
+   starts (seed 7; q1 − qd1 ±1 rad, q2 − π ±0.6 rad, q̇1 ±2 rad/s, q̇2 ±4 rad/s; 8 s in the sampled
+   twin at the sweep's measured default fidelity, the default tolerance), with its Wilson interval.
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ jax.config.update("jax_enable_x64", True)
 import idapbc_jax as ij  # noqa: E402
 import tuning as tn  # noqa: E402
 from idapbc_jax.certificate import certified_reach  # noqa: E402
-from idapbc_jax.doa import RandomStarts, initial_states  # noqa: E402
+from idapbc_jax.doa import RandomStarts, SweepFidelity, Tolerance, initial_states, sweep, wilson_interval  # noqa: E402
 
 RIG_ERRORS = (
     {},
@@ -44,8 +48,11 @@ def main(argv=None) -> dict:
     ap.add_argument("--steps", type=int, default=8)
     ap.add_argument("--weights", type=float, nargs="+", default=[0.0, 0.05, 0.2])
     ap.add_argument("--json", default=None)
+    ap.add_argument("--front", default=None, help="pareto.json of idapbc tune --pareto: judge its sampled reach only")
     args = ap.parse_args(argv)
     system, exp = ij.System(), ij.Experiment()
+    if args.front:
+        return sampled_reach(system, exp, args.front, args.json)
 
     def starts(n, seed):
         return initial_states(system, RandomStarts(tn.TRAINING_RANGES, n=n, seed=seed, relative=True).points(exp))
@@ -100,6 +107,34 @@ def main(argv=None) -> dict:
         print(f"{name:<44} " + " ".join(f"{c:9.4f}" for c in costs.values()), flush=True)
     if args.json:
         with open(args.json, "w") as fh:
+            json.dump(out, fh, indent=2)
+    return out
+
+
+WIDE_BOX = {"q1": (-1.0, 1.0), "q2": (-0.6, 0.6), "dq1": (-2.0, 2.0), "dq2": (-4.0, 4.0)}
+
+
+def sampled_reach(system, exp, front_file, json_out=None) -> dict:
+    with open(front_file) as fh:
+        front = json.load(fh)["pareto"]
+    starts = RandomStarts(WIDE_BOX, n=4096, seed=7, relative=True).points(exp)
+    fast = SweepFidelity().apply(exp)
+    sets = {"Table I": system.gains} | {f"point {i}": ij.Gains(**p["gains"]) for i, p in enumerate(front["points"])}
+    out = {}
+    base = None
+    for name, g in sets.items():
+        r = sweep(system.replace(gains=g), fast, starts, 8.0, Tolerance())
+        k = int(r.converged.sum())
+        frac = k / r.converged.size
+        base = frac if base is None else base
+        lo, hi = wilson_interval(k, r.converged.size)
+        out[name] = {"converged_fraction": frac, "ci95": [lo, hi], "relative_to_table_i": frac / base - 1}
+        print(
+            f"{name:<9} {100 * frac:5.1f} % ({100 * lo:.1f}-{100 * hi:.1f}) {100 * (frac / base - 1):+6.1f} %",
+            flush=True,
+        )
+    if json_out:
+        with open(json_out, "w") as fh:
             json.dump(out, fh, indent=2)
     return out
 

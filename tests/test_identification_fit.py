@@ -92,39 +92,44 @@ def test_sigma0_the_data_cannot_see_is_flagged_by_its_standard_error():
         assert r.identifiable[name] and abs(r.values[name] / getattr(truth, name) - 1) < 0.01, (name, r.values)
 
 
+EMPS_REF = {"inertia": 95.1089, "fc": 20.3935, "fv": 203.5034, "offset": -3.1648}  # IDIM-LS, SOURCE.md
+
+
 @pytest.mark.slow
-def test_emps_benchmark_against_published_reference(shared_dir, tmp_path):
-    rc = main(
-        [
-            "identify",
-            str(shared_dir / "data" / "emps" / "DATA_EMPS.mat"),
-            "--model",
-            "joint",
-            "--fit",
-            "inertia,fc,fv,offset,sigma0",
-            "--window",
-            "1.0",
-            "--max-iter",
-            "15",
-            "--gn-iter",
-            "3",
-            "--objective",
-            "windows",
-            "--out",
-            str(tmp_path),
-        ]
-    )
-    assert rc == 0
+def test_emps_from_perturbed_starts_through_the_cli_against_the_published_reference(shared_dir, tmp_path):
+    """The EMPS benchmark through the command line, started 30 % away from the published reference
+    (not from the IDIM-LS guess, which already lies within 1 %), so the fit must move: its loss falls
+    more than 20-fold, it lands within 10 % of the reference, and it predicts the held-out
+    DATA_EMPS_PULSES run (R² > 0.99)."""
+    emps = shared_dir / "data" / "emps"
+    start = {"inertia": EMPS_REF["inertia"] * 1.3, "fc": EMPS_REF["fc"] * 0.7, "fv": EMPS_REF["fv"] * 1.3}
+    start.update(offset=0.0, sigma0=1e5)
+    argv = ["identify", str(emps / "DATA_EMPS.mat"), "--model", "joint", "--fit", "inertia,fc,fv,offset,sigma0"]
+    argv += ["--set", ",".join(f"{k}={v!r}" for k, v in start.items()), "--window", "1.0", "--substeps", "1"]
+    argv += [
+        "--max-iter",
+        "30",
+        "--gn-iter",
+        "3",
+        "--objective",
+        "windows",
+        "--validate",
+        str(emps / "DATA_EMPS_PULSES.mat"),
+    ]
+    assert main([*argv, "--out", str(tmp_path)]) == 0
     r = json.loads((tmp_path / "result.json").read_text())
     p = {k: v["value"] for k, v in r["params"].items()}
-    # the benchmark's published IDIM-LS reference (SOURCE.md)
-    assert abs(p["inertia"] / 95.1089 - 1) < 0.10
-    assert abs(p["fc"] / 20.3935 - 1) < 0.10
-    assert abs(p["fv"] / 203.5034 - 1) < 0.10
-    assert abs(p["offset"] - (-3.1648)) < 1.0
-    assert r["r2"] > 0.999
+    log = idn.load_log(emps / "DATA_EMPS.mat")
+    settings = FitSettings(window=1.0, substeps=1, objective="windows")
+    prob = _Problem(log, idn.JointModel(), tuple(start), start, settings)
+    start_loss = float(prob.loss(prob.theta0()))
+    assert r["loss"] < 0.05 * start_loss, (r["loss"], start_loss)  # measured: about 80 times lower
+    for k in ("inertia", "fc", "fv"):
+        assert abs(p[k] / EMPS_REF[k] - 1) < 0.10, (k, p[k])
+    assert abs(p["offset"] - EMPS_REF["offset"]) < 1.0
+    assert r["r2"] > 0.999 and r["validation"]["r2"] > 0.99, r["validation"]
     assert len(r["correlation"]["matrix"]) == 5
-    for name in ("positions.png", "residuals.png", "friction_hysteresis.png", "loss_history.png"):
+    for name in ("positions.png", "residuals.png", "friction_hysteresis.png", "loss_history.png", "free_run.png"):
         assert (tmp_path / name).stat().st_size > 1000
 
 
@@ -199,33 +204,3 @@ def test_identify_cli_furuta_model_with_validation_on_another_log(tmp_path, caps
     )
     v = r["validation"]
     assert v["source"] == str(val_log) and v["r2"] > 0.999 and v["rms"] < 1e-2  # sigma0 is the paper's, not the truth
-
-
-@pytest.mark.slow
-def test_emps_fit_from_perturbed_starts_beats_its_start_and_validates_on_held_out_data(shared_dir):
-    """Started 30 % away from the benchmark's reference (not from the IDIM-LS guess, which already
-    lies within 1 %), the fit must move: its loss falls more than 20-fold, it lands within 10 %
-    of the reference, and it predicts the held-out DATA_EMPS_PULSES run."""
-    log = idn.load_log(shared_dir / "data" / "emps" / "DATA_EMPS.mat")
-    ref = {"inertia": 95.1089, "fc": 20.3935, "fv": 203.5034, "offset": -3.1648}
-    start = {
-        "inertia": ref["inertia"] * 1.3,
-        "fc": ref["fc"] * 0.7,
-        "fv": ref["fv"] * 1.3,
-        "offset": 0.0,
-        "sigma0": 1e5,
-    }
-    settings = FitSettings(window=1.0, substeps=1, max_iter=30, objective="windows")
-    start_loss = float(
-        _Problem(log, idn.JointModel(), tuple(start), start, settings).loss(
-            _Problem(log, idn.JointModel(), tuple(start), start, settings).theta0()
-        )
-    )
-    r = idn.fit(log, idn.JointModel(), tuple(start), start, settings, progress=lambda m: None)
-    assert r.loss < 0.05 * start_loss, (r.loss, start_loss)  # measured: 78 times lower
-    for k in ("inertia", "fc", "fv"):
-        assert abs(r.values[k] / ref[k] - 1) < 0.10, (k, r.values[k])
-    assert abs(r.values["offset"] - ref["offset"]) < 1.0
-    held_out = idn.load_log(shared_dir / "data" / "emps" / "DATA_EMPS_PULSES.mat")
-    v = idn.evaluate_free_run(r, held_out, settings)
-    assert v["r2"] > 0.99, v
