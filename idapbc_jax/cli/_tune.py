@@ -381,8 +381,8 @@ def _run(args: argparse.Namespace) -> int:
     runs = {}
     for label, g in (("initial gains", res.initial), ("tuned gains", res.tuned)):
         s = system.replace(gains=g)
-        e = exps[label.split()[0]]
-        runs[label] = np.asarray(jax.jit(jax.vmap(lambda x, s=s, e=e: ij.rollout(s, e, x, n).x))(show))
+        ex = exps[label.split()[0]]
+        runs[label] = np.asarray(jax.jit(jax.vmap(lambda x, s=s, ex=ex: ij.rollout(s, ex, x, n).x))(show))
     figures["responses"] = plot_responses(np.arange(n) * experiment.sample_period, runs, float(experiment.qd1))
     for name, fig in figures.items():
         save_figure(fig, out / f"{name}.png")
