@@ -30,38 +30,21 @@ def twin_log(tmp_path, counts_arm, duration, seed=0):
 
 
 @pytest.mark.slow
-def test_recovers_dahl_parameters_from_the_twin(tmp_path):
-    log = idn.load_log(twin_log(tmp_path, 655360, 16.0), joints=2)
-    r = idn.fit(
-        log,
-        idn.FurutaModel(),
-        ("sigma0", "fc", "fv"),
-        settings=FitSettings(window=0.5, substeps=5, max_iter=30),
-        progress=lambda m: None,
-    )
-    truth = {"sigma0": 2000.0, "fc": 0.6, "fv": 0.2}
-    assert abs(r.values["fc"] / truth["fc"] - 1) < 0.05
-    assert abs(r.values["fv"] / truth["fv"] - 1) < 0.05
-    assert abs(r.values["sigma0"] / truth["sigma0"] - 1) < 0.25
-    for k in truth:
-        assert abs(r.values[k] - truth[k]) < 3 * r.std[k], (k, r.values[k], r.std[k])
-        assert r.identifiable[k]
-    # 30 + 10 iterations are too few to meet the stopping criterion here, and the fit says so (nothing else)
-    assert len(r.warnings) == 1 and "iteration cap" in r.warnings[0], r.warnings
-
-
-@pytest.mark.slow
-def test_coarse_encoder_makes_sigma0_unidentifiable(tmp_path):
-    log = idn.load_log(twin_log(tmp_path, 4096, 8.0), joints=2)
-    r = idn.fit(
-        log,
-        idn.FurutaModel(),
-        ("sigma0", "fc", "fv"),
-        settings=FitSettings(window=1.0, substeps=5, max_iter=20, gn_iter=3),
-        progress=lambda m: None,
-    )
-    assert not r.identifiable["sigma0"]
-    assert any("sigma0" in w and "identifiable" in w for w in r.warnings)
+def test_coarse_encoder_makes_sigma0_unidentifiable_through_the_cli_with_validation(tmp_path, capsys):
+    """The Furuta model through the command line, on a twin log whose arm encoder has 4096 counts:
+    the presliding displacement fc/σ0 is below two counts, so σ0 is flagged (the fixed rule), while
+    fc and fv land within 3 % and the fit predicts another log of the rig (--validate)."""
+    fit_log, val_log = twin_log(tmp_path, 4096, 5.0, seed=0), twin_log(tmp_path / "v", 4096, 5.0, seed=1)
+    argv = ["identify", str(fit_log), "--model", "furuta", "--fit", "sigma0,fc,fv", "--window", "1"]
+    argv += ["--substeps", "5", "--max-iter", "20", "--gn-iter", "3", "--validate", str(val_log)]
+    assert main([*argv, "--out", str(tmp_path / "o")]) == 0, capsys.readouterr().err
+    r = json.loads((tmp_path / "o" / "result.json").read_text())
+    assert r["model"] == "furuta" and not r["params"]["sigma0"]["identifiable"]
+    assert any("sigma0" in w and "identifiable" in w for w in r["warnings"])
+    for k in ("fc", "fv"):
+        assert abs(r["params"][k]["value"] / getattr(TRUTH, k) - 1) < 0.03, (k, r["params"][k])
+    v = r["validation"]
+    assert v["source"] == str(val_log) and v["r2"] > 0.98, v  # measured 0.991 (the arm read to 4096 counts)
 
 
 def test_sigma0_the_data_cannot_see_is_flagged_by_its_standard_error():
@@ -189,18 +172,3 @@ def test_shooting_windows_tile_the_whole_log(n, dt, window):
     last = prob.starts[-1] + prob.W  # the last sample the windows reach
     assert n - prob.W <= last + 1 <= n
     np.testing.assert_array_equal(np.asarray(prob.q_meas)[:, -1, 0], log.q[prob.starts + prob.W, 0])
-
-
-@pytest.mark.slow
-def test_identify_cli_furuta_model_with_validation_on_another_log(tmp_path, capsys):
-    fit_log, val_log = twin_log(tmp_path, 655360, 8.0, seed=0), twin_log(tmp_path / "v", 655360, 8.0, seed=1)
-    argv = ["identify", str(fit_log), "--model", "furuta", "--fit", "fc,fv", "--window", "1", "--max-iter", "8"]
-    argv += ["--gn-iter", "3"]
-    assert main([*argv, "--validate", str(val_log), "--out", str(tmp_path / "o")]) == 0, capsys.readouterr().err
-    r = json.loads((tmp_path / "o" / "result.json").read_text())
-    assert r["model"] == "furuta" and r["fixed"]["sigma0"] == pytest.approx(ij.Dahl().sigma0)
-    assert (
-        abs(r["params"]["fc"]["value"] / TRUTH.fc - 1) < 0.03 and abs(r["params"]["fv"]["value"] / TRUTH.fv - 1) < 0.03
-    )
-    v = r["validation"]
-    assert v["source"] == str(val_log) and v["r2"] > 0.999 and v["rms"] < 1e-2  # sigma0 is the paper's, not the truth

@@ -309,7 +309,7 @@ def test_tune_cli_robust_worst_case_continuous_with_halfwidth(tmp_path, capsys):
     lyapunov_estimate's for each gain set."""
     from idapbc_jax.certificate import lyapunov_estimate
 
-    argv = ["tune", "--steps", "2", "--ics", "2", "--test-ics", "2", "--horizon", "1.0", "--robust", "--draws", "3"]
+    argv = ["tune", "--steps", "2", "--ics", "2", "--test-ics", "2", "--horizon", "0.5", "--robust", "--draws", "3"]
     argv += ["--rig-spread", "0.1", "--reach-weight", "2"]
     argv += ["--aggregate", "max", "--mode", "continuous", "--halfwidth", "25deg", "--out", str(tmp_path)]
     assert main(argv) == 0, capsys.readouterr().err

@@ -38,9 +38,14 @@ def test_the_readme_workflow_chains_and_every_step_reruns_from_its_file(tmp_path
 
     fit = json.loads((tmp_path / "fit" / "result.json").read_text())
     fitted = {k: v["value"] for k, v in fit["params"].items()}
-    for k, truth in TRUTH.items():
+    for k, truth in TRUTH.items():  # recovered from the twin's log (the friction is not the paper's)
         assert abs(fitted[k] / truth - 1) < (0.05 if k == "sigma0" else 0.01), (k, fitted[k])
         assert abs(fitted[k] - truth) < 4 * fit["params"][k]["std"] + 0.002 * truth, k
+        assert fit["params"][k]["identifiable"], k
+    # 30 + 10 iterations are too few for the stopping criterion here, and the fit says so: it stopped
+    # on its cap, and its residuals are still above the reading error (nothing else)
+    assert len(fit["warnings"]) == 2, fit["warnings"]
+    assert "iteration cap" in fit["warnings"][0] and "times the reading error" in fit["warnings"][1]
     assert (
         fit["provenance"]["inputs_sha256"]["twin_log.csv"]
         == hashlib.sha256((tmp_path / "twin_log.csv").read_bytes()).hexdigest()
