@@ -95,6 +95,25 @@ class _CutoffMap:
         return self.lo + (self.hi - self.lo) * jax.nn.sigmoid(phi)
 
 
+def training_twin(experiment: Experiment, mode: str, dither: bool, seed: int):
+    """(experiment, key) to train on: in the sampled twin with encoders and ``dither``, their rounding
+    replaced by one count of uniform noise driven by PRNGKey(seed); else the experiment itself, no key."""
+    if mode == "sampled" and dither and (experiment.counts_arm or experiment.counts_pendulum):
+        return experiment.replace(quantization="dither"), jax.random.PRNGKey(seed)
+    return experiment, None
+
+
+def admissible_step(theta, updates, admissible: Callable[..., bool], max_backtracks: int):
+    """theta + updates, the step halved until ``admissible`` holds (at most ``max_backtracks`` times);
+    theta itself if no shortened step is admissible."""
+    for _ in range(max_backtracks):
+        new = theta + updates
+        if admissible(new):
+            return new
+        updates = 0.5 * updates
+    return theta
+
+
 def tune(
     system: System,
     experiment: Experiment,
@@ -124,11 +143,7 @@ def tune(
     if settings.robust_rig_spread is not None:
         rigs = rig_draws(system.rig, settings.robust_rig_spread, settings.robust_draws, settings.seed)
 
-    train_exp = experiment
-    key = None
-    if settings.mode == "sampled" and settings.dither and (experiment.counts_arm or experiment.counts_pendulum):
-        train_exp = experiment.replace(quantization="dither")
-        key = jax.random.PRNGKey(settings.seed)
+    train_exp, key = training_twin(experiment, settings.mode, settings.dither, settings.seed)
 
     cmap = None
     if settings.tune_cutoff:
@@ -196,15 +211,12 @@ def tune(
         if it < settings.steps:
             with jax.numpy_dtype_promotion("standard"):
                 updates, state = opt.update(grad, state, theta)
-            new = theta + updates
-            for _ in range(settings.max_backtracks):
-                if satisfies(system.rig, split(new)[0], settings.constraints):
-                    break
-                updates = 0.5 * updates
-                new = theta + updates
-            else:
-                new = theta  # no admissible shortened step: stay
-            theta = new
+            theta = admissible_step(
+                theta,
+                updates,
+                lambda th: satisfies(system.rig, split(th)[0], settings.constraints),
+                settings.max_backtracks,
+            )
         entry["seconds"] = time.perf_counter() - t0
         result.history.append(entry)
         # the first iteration compiles: the time left is estimated from the later ones

@@ -33,6 +33,7 @@ from idapbc_jax.twin import check_mode
 
 from ._constraints import GainConstraints, GainMap, satisfies
 from ._objective import CostWeights, rollout_costs
+from ._optimise import admissible_step, training_twin
 
 __all__ = ["PARETO_OBJECTIVES", "ParetoSettings", "ParetoFront", "pareto_weights", "objective_values", "pareto_tune"]
 
@@ -170,9 +171,7 @@ def pareto_tune(
         raise ValueError(f"weight vectors must be (N, {len(objectives)}) and non-negative, got shape {w.shape}")
     n = sample_count(settings.horizon, experiment.sample_period)
     gmap = GainMap(system.rig, system.gains, settings.constraints, ())
-    train_exp, key = experiment, None
-    if settings.mode == "sampled" and settings.dither and (experiment.counts_arm or experiment.counts_pendulum):
-        train_exp, key = experiment.replace(quantization="dither"), jax.random.PRNGKey(settings.seed)
+    train_exp, key = training_twin(experiment, settings.mode, settings.dither, settings.seed)
     raw0 = jax.jit(lambda: objective_values(system, train_exp, starts, n, settings.weights, settings.mode, key))()
     ref = {k: float(v) for k, v in raw0.items()}
 
@@ -208,16 +207,10 @@ def pareto_tune(
             with jax.numpy_dtype_promotion("standard"):
                 updates, state = opt.update(jnp.asarray(grad), state, theta)
             upd, th = np.asarray(updates), np.asarray(theta)
-            new = th + upd
-            for i in range(th.shape[0]):
-                for _ in range(settings.max_backtracks):
-                    if satisfies(system.rig, gmap.gains(new[i]), settings.constraints):
-                        break
-                    upd[i] *= 0.5
-                    new[i] = th[i] + upd[i]
-                else:
-                    new[i] = th[i]
-            theta = jnp.asarray(new)
+            ok = lambda t: satisfies(system.rig, gmap.gains(t), settings.constraints)  # noqa: E731
+            theta = jnp.asarray(
+                np.stack([admissible_step(th[i], upd[i], ok, settings.max_backtracks) for i in range(th.shape[0])])
+            )
         progress(
             f"pareto iter {it:3d}/{settings.steps}  costs {np.array2string(cost, precision=4)}  "
             f"({time.perf_counter() - t0:.1f} s)"

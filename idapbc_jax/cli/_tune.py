@@ -174,9 +174,9 @@ def _held_out_plants(args, system, exps, starts, n, weights, res) -> dict:
     return out
 
 
-def _run_pareto(args, system, experiment, train_exp, train, test, weights, constraints) -> int:
-    out = args.out
-    settings = ParetoSettings(
+def _optimiser_options(args, weights, constraints) -> dict:
+    """The options TuneSettings and ParetoSettings share, from the command line."""
+    return dict(
         steps=args.steps,
         learning_rate=args.lr,
         horizon=args.horizon,
@@ -185,6 +185,11 @@ def _run_pareto(args, system, experiment, train_exp, train, test, weights, const
         weights=weights,
         seed=args.seed,
     )
+
+
+def _run_pareto(args, system, experiment, train_exp, train, test, weights, constraints) -> int:
+    out = args.out
+    settings = ParetoSettings(**_optimiser_options(args, weights, constraints))
     progress(f"tuning a front of {args.points} weightings of {', '.join(args.pareto)} on {args.ics} starts ...")
     try:
         front = pareto_tune(
@@ -267,13 +272,8 @@ def _run(args: argparse.Namespace) -> int:
     weights = CostWeights(q1=args.w_q1, q2=args.w_q2, u=args.w_u, saturation=args.w_saturation, failure=args.w_failure)
     constraints = GainConstraints(delta=args.delta, halfwidth=args.halfwidth)
     settings = TuneSettings(
-        steps=args.steps,
-        learning_rate=args.lr,
-        horizon=args.horizon,
-        mode=args.mode,
+        **_optimiser_options(args, weights, constraints),
         fixed=fixed,
-        constraints=constraints,
-        weights=weights,
         robust_spread=(args.spread,) * 3 if args.robust else None,
         robust_rig_spread=args.rig_spread if args.robust and args.rig_spread > 0 else None,
         robust_draws=args.draws,
@@ -281,7 +281,6 @@ def _run(args: argparse.Namespace) -> int:
         robust_cvar_alpha=args.cvar_alpha,
         reach_weight=args.reach_weight,
         tune_cutoff=args.tune_cutoff,
-        seed=args.seed,
     )
     q2_lo, q2_hi = box.get("q2", (0.0, 0.0))
     if max(abs(q2_lo), abs(q2_hi)) >= half:
