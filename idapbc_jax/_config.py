@@ -72,6 +72,7 @@ CONFIG_UNITS: dict[str, dict[str, str]] = {
         "observer": "exact | euler, discretisation of the observer",
         "noise_arm": "rad, std of the arm's position noise",
         "noise_pendulum": "rad, std of the pendulum's position noise",
+        "sample_jitter": "fraction of Ts, amplitude of the uniform sample-period jitter",
         "quantization": "round | dither",
     },
 }

@@ -255,7 +255,11 @@ class Experiment(_Replace):
     ``torque_limit`` [N m] (4, the DM1004-C motor); ``velocity_cutoff`` [rad/s]
     corner of the first-order filter of the ``"filtered"`` estimator;
     ``noise_arm`` / ``noise_pendulum`` [rad] standard deviation of additive
-    Gaussian position noise (used only when a PRNG key is given).
+    Gaussian position noise (used only when a PRNG key is given); ``sample_jitter`` the
+    amplitude of the sample-period jitter as a fraction of Ts: each hold of the torque lasts
+    Ts·(1 + sample_jitter·ε_k), ε_k uniform in [−1, 1] and independent per sample, while the
+    controller still computes with the nominal Ts (its differences, its observer); like the noise,
+    used only when a PRNG key is given (see :func:`idapbc_jax.twin.sample_periods`).
 
     Static: ``sample_period`` Ts [s] (2.5 ms); ``substeps`` plant integrator
     steps per sample (25: a 0.1 ms step, as in continuous time); ``integrator`` the plant
@@ -283,6 +287,7 @@ class Experiment(_Replace):
     velocity_cutoff: Any = 200.0
     noise_arm: Any = 0.0
     noise_pendulum: Any = 0.0
+    sample_jitter: Any = 0.0
     sample_period: float = 2.5e-3
     substeps: int = 25
     integrator: str = "etdrk4"
@@ -300,6 +305,10 @@ class Experiment(_Replace):
         _check(self, "velocity_cutoff", positive=True)
         _check(self, "noise_arm", nonneg=True)
         _check(self, "noise_pendulum", nonneg=True)
+        _check(self, "sample_jitter", nonneg=True)
+        jitter = _concrete(self.sample_jitter)
+        if jitter is not None and not jitter < 1:
+            raise ParameterError(f"Experiment.sample_jitter must be < 1 (a fraction of Ts), got {jitter}")
         name = "Experiment"
         ts = self.sample_period
         if not isinstance(ts, (int, float)) or not math.isfinite(ts) or ts <= 0:

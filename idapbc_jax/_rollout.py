@@ -23,7 +23,7 @@ from jax import Array
 from ._closed_loop import closed_loop_torque
 from ._integrate import closed_loop_step
 from ._params import Experiment, ParameterError, System
-from ._twin import encoder_model, sampled_loop_carry, sampled_loop_step
+from ._twin import encoder_model, sample_periods, sampled_loop_carry, sampled_loop_step
 
 __all__ = ["MODES", "check_mode", "sample_count", "LoopStepper", "closed_loop_stepper", "Trajectory", "rollout"]
 
@@ -67,13 +67,16 @@ def closed_loop_stepper(
     mode: str = "sampled",
     measure: Callable[[Array, Array], Array] | None = None,
     unroll: bool = False,
+    periods: Array | None = None,
 ) -> LoopStepper:
     """The closed loop of ``mode`` (see the module docstring) as a :class:`LoopStepper`.
 
     **Arguments:**
     - ``measure(q, k)``: the encoder readings at sample k (sampled mode; default the noise-free
       encoders of the experiment, :func:`encoder_model`);
-    - ``unroll``: write the ETDRK4 stages out (faster forward sweeps, slower to differentiate).
+    - ``unroll``: write the ETDRK4 stages out (faster forward sweeps, slower to differentiate);
+    - ``periods``: the holds' true lengths (N,) [s] under sample-period jitter (sampled mode,
+      :func:`sample_periods`); None: every hold lasts Ts.
     """
     check_mode(mode)
     if mode == "sampled":
@@ -82,7 +85,7 @@ def closed_loop_stepper(
             def measure(q, k):  # noise-free encoders in the dtype of the state
                 return encoder_model(experiment, None, 1, q.dtype)(q, 0)
 
-        body = sampled_loop_step(system, experiment, measure, unroll=unroll)
+        body = sampled_loop_step(system, experiment, measure, unroll=unroll, periods=periods)
 
         def step(c, k):
             c, (_, u, _, _) = body(c, k)
@@ -135,16 +138,18 @@ def rollout(
 ) -> Trajectory:
     """Run the closed loop of ``mode`` for ``n_samples`` sample periods from x0 (6,).
 
-    ``key`` turns on the experiment's measurement noise (sampled mode only); ``remat``
+    ``key`` turns on the experiment's measurement noise and sample-period jitter (sampled mode
+    only; ``t`` stays the nominal k·Ts); ``remat``
     checkpoints each sample for reverse-mode gradients over long horizons. Pure and jit-able with
     ``n_samples`` and ``mode`` static; batch over starts with :func:`jax.vmap`.
     """
-    measure = None
+    measure = periods = None
     if key is not None:
         if mode != "sampled":
             raise ParameterError("measurement noise (a PRNG key) applies to the sampled mode only")
         measure = encoder_model(experiment, key, n_samples, x0.dtype)
-    loop = closed_loop_stepper(system, experiment, mode, measure)
+        periods = sample_periods(experiment, key, n_samples, x0.dtype)
+    loop = closed_loop_stepper(system, experiment, mode, measure, periods=periods)
 
     def body(c, k):
         x = loop.state(c)

@@ -34,6 +34,7 @@ __all__ = [
     "SampledRollout",
     "quantize",
     "encoder_model",
+    "sample_periods",
     "sampled_loop_carry",
     "sampled_loop_step",
     "rollout_sampled",
@@ -73,12 +74,15 @@ def quantize(angle: Array, counts: int | None) -> Array:
     return angle + jax.lax.stop_gradient(jnp.round(angle / step) * step - angle)
 
 
-def plant_sample_step(system: System, experiment: Experiment, y: Array, u: Array, unroll: bool = False) -> Array:
+def plant_sample_step(
+    system: System, experiment: Experiment, y: Array, u: Array, unroll: bool = False, period: Array | None = None
+) -> Array:
     """Plant state after one sample with the torque u held (``substeps`` steps of ``experiment.integrator``).
 
-    ``unroll``: write the ETDRK4 stages out (faster forward, see :func:`etdrk4_step`).
+    ``unroll``: write the ETDRK4 stages out (faster forward, see :func:`etdrk4_step`); ``period``:
+    the hold's true length [s] where it is not Ts (sample-period jitter, :func:`sample_periods`).
     """
-    h = experiment.sample_period / experiment.substeps
+    h = (experiment.sample_period if period is None else period) / experiment.substeps
     coupling = friction_coupling(system, 5)
 
     def sub(yy, _):
@@ -125,16 +129,30 @@ def encoder_model(experiment: Experiment, key: Array | None, n: int, dtype):
     return measure
 
 
+def sample_periods(experiment: Experiment, key: Array | None, n: int, dtype) -> Array | None:
+    """The true lengths (n,) [s] of the n holds, Ts·(1 + sample_jitter·ε_k) with ε_k uniform in
+    [−1, 1] (from ``fold_in(key, 1)``, so the noise of :func:`encoder_model` is the same with or
+    without jitter); None (every hold Ts) without a key or where ``sample_jitter`` is a plain 0."""
+    jitter = experiment.sample_jitter
+    if key is None or (isinstance(jitter, int | float) and jitter == 0):
+        return None
+    eps = jax.random.uniform(jax.random.fold_in(key, 1), (n,), dtype=dtype, minval=-1.0, maxval=1.0)
+    return experiment.sample_period * (1.0 + jnp.asarray(jitter, dtype=dtype) * eps)
+
+
 def sampled_loop_carry(x0: Array) -> tuple[Array, Array, Array, Array]:
     """The twin's scan carry at t = 0 from x0 = (q1, q2, p1, p2, z, ẑ): (plant y, previous reading, velocity filter, ẑ)."""
     return (x0[:5], x0[:2], jnp.zeros(2, dtype=x0.dtype), x0[5])
 
 
-def sampled_loop_step(system: System, experiment: Experiment, measure, unroll: bool = False):
+def sampled_loop_step(
+    system: System, experiment: Experiment, measure, unroll: bool = False, periods: Array | None = None
+):
     """One sample of the twin as a ``lax.scan`` body: (carry, k) -> (carry, (x_k, u_k, q_meas_k, dq_est_k)).
 
     Reads the encoders (``measure(q, k)``, see :func:`encoder_model`), estimates the velocities,
-    computes the saturated torque and the observer update, and advances the plant by one sample.
+    computes the saturated torque and the observer update, and advances the plant by one sample
+    (of length ``periods[k]`` where given, :func:`sample_periods`; the controller computes with Ts).
     Shared by :func:`rollout_sampled` and the domain-of-attraction sweep (which passes
     ``unroll=True``, see :func:`plant_sample_step`).
     """
@@ -161,7 +179,7 @@ def sampled_loop_step(system: System, experiment: Experiment, measure, unroll: b
             zhat_new = observer_step_exact(system.controller_friction, zhat, v_est[0], w, ts)
         else:
             zhat_new = observer_step_euler(system.controller_friction, zhat, v_est[0], w, ts)
-        y_new = plant_sample_step(system, experiment, y, u, unroll)
+        y_new = plant_sample_step(system, experiment, y, u, unroll, None if periods is None else periods[k])
         out = (jnp.concatenate([y, zhat[None]]), u, q_m, v_est)
         return (y_new, q_m, v_est, zhat_new), out
 
@@ -179,15 +197,16 @@ def rollout_sampled(
     """Run the sampled-data twin for ``n_samples`` samples from x0 (shape (6,)).
 
     ``x0[5]`` is the observer's initial ẑ. ``key`` (a PRNG key) turns on the
-    measurement noise of ``experiment.noise_arm``/``noise_pendulum``; without
-    it the measurements are noise-free (still quantised). Pure and jit-able
+    measurement noise of ``experiment.noise_arm``/``noise_pendulum`` and the
+    sample-period jitter of ``experiment.sample_jitter`` (``t`` stays the nominal
+    k·Ts); without it the measurements are noise-free (still quantised). Pure and jit-able
     with ``n_samples`` static; batch over starts with :func:`jax.vmap`.
     ``remat=True`` checkpoints each sample (``jax.checkpoint``): reverse-mode
     gradients then store one carry per sample instead of every sub-step's
     intermediates, so memory stays bounded for long horizons.
     """
     measure = encoder_model(experiment, key, n_samples, x0.dtype)
-    step = sampled_loop_step(system, experiment, measure)
+    step = sampled_loop_step(system, experiment, measure, periods=sample_periods(experiment, key, n_samples, x0.dtype))
     if remat:
         step = jax.checkpoint(step)
     (y_f, _, _, zhat_f), (xs, us, qms, vs) = jax.lax.scan(step, sampled_loop_carry(x0), jnp.arange(n_samples))
@@ -206,11 +225,13 @@ def rollout_open_loop(
     """
     n = torque.shape[0]
     measure = encoder_model(experiment, key, n, y0.dtype)
+    periods = sample_periods(experiment, key, n, y0.dtype)
     if experiment.saturate:
         torque = jnp.clip(torque, -experiment.torque_limit, experiment.torque_limit)
 
     def step(y, k):
-        return plant_sample_step(system, experiment, y, torque[k]), (y, measure(y[:2], k))
+        period = None if periods is None else periods[k]
+        return plant_sample_step(system, experiment, y, torque[k], period=period), (y, measure(y[:2], k))
 
     _, (ys, qms) = jax.lax.scan(step, y0, jnp.arange(n))
     return ys, qms

@@ -10,5 +10,6 @@ from ._twin import encoder_model as encoder_model
 from ._twin import plant_sample_step as plant_sample_step
 from ._twin import quantize as quantize
 from ._twin import rollout_sampled as rollout_sampled
+from ._twin import sample_periods as sample_periods
 from ._twin import sampled_loop_carry as sampled_loop_carry
 from ._twin import sampled_loop_step as sampled_loop_step

@@ -101,6 +101,9 @@ def test_simulate_options_change_what_they_should(tmp_path, capsys):
     noisy = [sim("--noise-pendulum", "1e-3", "--seed", s) for s in ("1", "1", "2")]
     np.testing.assert_array_equal(noisy[0]["u"], noisy[1]["u"])
     assert not np.allclose(noisy[0]["u"], noisy[2]["u"]) and not np.allclose(noisy[0]["u"], base["u"])
+    jit = [sim("--jitter", "0.2", "--seed", s) for s in ("1", "2")]
+    assert not np.allclose(jit[0]["q2"], base["q2"]) and not np.allclose(jit[0]["q2"], jit[1]["q2"])
+    assert np.abs(jit[0]["q2"] - base["q2"]).max() < 0.05
     filt = sim("--velocity", "filtered")
     assert not np.allclose(filt["u"], base["u"]) and np.abs(filt["q2"] - base["q2"]).max() < 0.05
     # continuous time with saturation: a start that needs more than the motor has

@@ -580,6 +580,8 @@ def test_cli_doa_refined_grid(tmp_path, capsys):
         (["--duration", "0.5"], "must exceed --window"),
         (["--coordinator", "localhost:1234"], "go together"),
         (["--grid", "q2=3:3.2:300", "dq2=-1:1:300", "--refine", "6"], "refinement levels make a lattice"),
+        (["--grid", "q2=3:3.2:3", "--noise-arm", "1e-4"], "sweeps are noise-free"),
+        (["--grid", "q2=3:3.2:3", "--jitter", "0.1"], "sample at the nominal period"),
     ],
 )
 def test_cli_doa_bad_input_is_one_line(tmp_path, capsys, argv, message):

@@ -56,7 +56,7 @@ def test_leaves_and_static_fields():
     assert len(leaves) == 9 + 3 + 5
     exp = Experiment()
     exp_leaves = jax.tree_util.tree_leaves(exp)
-    assert len(exp_leaves) == 5  # qd1, torque_limit, velocity_cutoff, noise_arm, noise_pendulum
+    assert len(exp_leaves) == 6  # qd1, torque_limit, velocity_cutoff, noise_arm, noise_pendulum, sample_jitter
     # structural choices are static: different substeps -> different treedef
     assert jax.tree_util.tree_structure(exp) != jax.tree_util.tree_structure(exp.replace(substeps=3))
 

@@ -142,6 +142,35 @@ def test_costs_over_rig_draws_keep_the_starts_velocities_and_the_controllers_mod
         tn.rollout_costs(SYS, exp, starts, 100, rigs=rigs, frictions=tn.friction_draws(SYS.friction, (0.2,) * 3, 3))
 
 
+def test_sensor_draws_span_the_levels_and_each_draw_is_that_experiment():
+    """Draws 0 and 1 keep the experiment's own noise and jitter, draw 2 has the highest, the rest lie
+    between. With ideal encoders (no rounding to amplify XLA's reordering) a zero-level draw costs
+    what the nominal twin costs, and every draw what a rollout of that experiment by hand costs, on
+    the same key; the noisiest, most jittered draw costs more than the clean one."""
+    exp = ij.Experiment(substeps=5, counts_arm=None, counts_pendulum=None, noise_pendulum=1e-4)
+    d = tn.sensor_draws(exp, (4e-4, 8e-4), 0.25, 12, seed=5)
+    lv = np.stack([np.asarray(v) for v in d], axis=1)
+    np.testing.assert_allclose(lv[:3], [[0, 1e-4, 0], [0, 1e-4, 0], [4e-4, 8e-4, 0.25]], rtol=1e-12)
+    assert np.all(lv[3:] >= [0, 1e-4, 0]) and np.all(lv[3:] <= [4e-4, 8e-4, 0.25])
+    assert np.all(np.ptp(lv[3:], axis=0) > 0)
+    for noise, jitter, words in (((1e-3, 5e-5), 0.1, "pendulum noise"), (1e-3, 1.0, "jitter")):
+        with pytest.raises(ValueError, match=words):
+            tn.sensor_draws(exp, noise, jitter, 3)
+    starts = starts_in_box(SYS, exp, 3, 7)
+    key, w = jax.random.PRNGKey(8), tn.CostWeights(failure=0.0)  # 1 s: the accuracy and effort terms
+    per_draw, _ = tn.rollout_costs(SYS, exp, starts, 400, w, key=key, sensors=d)
+    plain, _ = tn.rollout_costs(SYS, exp, starts, 400, w, key=key)
+    np.testing.assert_allclose(np.asarray(per_draw)[0], np.asarray(plain), rtol=1e-8)
+    for i in (2, 5):
+        by_hand, _ = tn.rollout_costs(SYS, d._make(v[i] for v in d).apply(exp), starts, 400, w, key=key)
+        np.testing.assert_allclose(np.asarray(per_draw)[i], np.asarray(by_hand), rtol=1e-8)
+    assert float(np.mean(per_draw[2])) > 1.05 * float(np.mean(plain))
+    with pytest.raises(ValueError, match="PRNG key"):
+        tn.rollout_costs(SYS, exp, starts, 10, sensors=d)
+    with pytest.raises(ValueError, match="as many"):
+        tn.rollout_costs(SYS, exp, starts, 10, key=key, sensors=d, rigs=tn.rig_draws(RIG, 0.1, 3))
+
+
 def test_tune_cli_small(tmp_path, capsys):
     argv = ["tune", "--steps", "1", "--ics", "2", "--test-ics", "2", "--horizon", "0.25", "--velocity", "filtered"]
     rc = main([*argv, "--tune-cutoff", "--out", str(tmp_path)])
@@ -232,7 +261,13 @@ def test_tune_cli_pareto_front_in_one_vmapped_run(tmp_path, capsys):
         (["tune", "--pareto", "accuracy", "--out", "o"], "2 or 3 objectives"),
         (["tune", "--pareto", "accuracy,speed", "--out", "o"], "unknown objective"),
         (["tune", "--pareto", "accuracy,reach", "--robust", "--out", "o"], "does not combine with --robust"),
-        (["tune", "--robust", "--spread", "0", "--out", "o"], "needs a --spread or a --rig-spread"),
+        (["tune", "--robust", "--spread", "0", "--out", "o"], "needs a --spread, a --rig-spread"),
+        (["tune", "--draw-noise", "1e-3", "--out", "o"], "add --robust"),
+        (["tune", "--robust", "--draw-jitter", "1.5", "--out", "o"], "fraction in [0, 1)"),
+        (
+            ["tune", "--robust", "--draw-noise", "1e-3", "--noise-arm", "2e-3", "--out", "o"],
+            "below the experiment's own",
+        ),
         (["tune", "--aggregate", "cvar", "--cvar-alpha", "2", "--out", "o"], "--cvar-alpha must be in (0, 1]"),
         (["tune", "--tune-cutoff", "--out", "o"], "--tune-cutoff needs --velocity filtered"),
     ],
@@ -337,6 +372,34 @@ def test_tune_cli_robust_worst_case_continuous_with_halfwidth(tmp_path, capsys):
     with open(tmp_path / "history.csv") as f:
         areas = [float(row["certified_area"]) for row in csv.DictReader(f)]
     assert areas[0] == pytest.approx(c["initial"]["area"]) and r["settings"]["reach_weight"] == 2.0
+
+
+def test_tune_cli_robust_over_sensor_noise_and_jitter(tmp_path, capsys):
+    """--robust --draw-noise --draw-jitter (the friction and rig nominal): training runs over the
+    drawn sensors, and the 8 held-out draws are new levels with a noise of their own; each held-out
+    cost is that of a rollout of its experiment by hand (ideal encoders, so no rounding amplifies
+    the order of XLA's sums), and every draw moves the cost of the Table I gains."""
+    argv = ["tune", "--steps", "1", "--ics", "2", "--test-ics", "3", "--horizon", "1", "--robust", "--spread", "0"]
+    argv += ["--draw-noise", "3e-4,6e-4", "--draw-jitter", "0.2", "--counts-arm", "0", "--counts-pendulum", "0"]
+    argv += ["--w-failure", "0"]  # 1 s: the accuracy and effort terms, which the noise raises
+    assert main([*argv, "--out", str(tmp_path)]) == 0, capsys.readouterr().err
+    r = json.loads((tmp_path / "result.json").read_text())
+    assert r["settings"]["draw_noise"] == [3e-4, 6e-4] and r["settings"]["draw_jitter"] == 0.2
+    hp = r["cost"]["held_out_plants"]
+    lv = np.array([hp["sensors"][k] for k in ("noise_arm", "noise_pendulum", "sample_jitter")]).T
+    assert lv.shape == (8, 3) and np.all(lv >= 0) and np.all(lv <= [3e-4, 6e-4, 0.2])
+    assert not np.isclose(lv, [3e-4, 6e-4, 0.2]).all(axis=1).any()  # not the training's heavy corner
+    assert hp["noise_seed"] == r["provenance"]["seeds"]["held_out_noise"] == 3
+    exp = ij.Experiment(counts_arm=None, counts_pendulum=None)
+    test = initial_states(SYS, RandomStarts(tn.TRAINING_RANGES, n=3, seed=1, relative=True).points(exp))
+    for i in (0, 5):
+        e = exp.replace(noise_arm=lv[i, 0], noise_pendulum=lv[i, 1], sample_jitter=lv[i, 2])
+        w = tn.CostWeights(failure=0.0)
+        by_hand = tn.cost_report(SYS, e, test, 400, w, key=jax.random.PRNGKey(3))["mean_cost"]
+        assert hp["initial"]["per_draw"][i] == pytest.approx(by_hand, rel=1e-8)
+    # every draw moves the cost (either way: a little noise dithers the friction, and lowers it here)
+    assert np.abs(np.array(hp["initial"]["per_draw"]) / hp["initial"]["nominal"] - 1).min() > 1e-3
+    assert "held-out cost over 8 plants not trained on" in capsys.readouterr().out
 
 
 def test_reach_weight_enlarges_the_certified_estimate():

@@ -232,3 +232,35 @@ def test_float32_with_x64_off_is_the_users_default_and_stays_close(tmp_path):
     cli = np.loadtxt(out, delimiter=",", skiprows=1)
     ref = ij.simulate(SYS, Experiment(), [0.0, 3.0416, 0, 0], 2.0)
     assert np.abs(cli[:, 2] - ref["q2"]).max() < 1e-2 and np.abs(cli[:, 2] - ref["q2"]).max() > 0
+
+
+def test_sample_jitter_holds_for_the_drawn_periods_while_the_controller_uses_ts():
+    """With ``sample_jitter`` and a key each hold lasts its own Ts·(1 + j·ε_k): Radau over that
+    length from the recorded state and torque reproduces the next state; the velocity estimate is
+    still the difference over the nominal Ts; the encoder noise is that of the jitter-free run; no
+    key, or a jitter of 0, is the nominal twin."""
+    j, n = 0.3, 24
+    exp = Experiment(sample_jitter=j, noise_pendulum=1e-3)
+    key = jax.random.PRNGKey(4)
+    periods = np.asarray(twin.sample_periods(exp, key, n, jnp.float64))
+    ts = exp.sample_period
+    assert periods.shape == (n,) and np.all(np.abs(periods / ts - 1) <= j) and np.ptp(periods) > 0.2 * ts
+    assert twin.sample_periods(exp, None, n, jnp.float64) is None
+    r = run(exp, n=n, key=key)
+    rig, fr = SYS.rig, SYS.friction
+
+    def augmented(v):
+        return jnp.concatenate([dynamics.plant_rate(rig, fr, v[:5], v[5]), jnp.zeros(1)])
+
+    xs, us = np.asarray(r.x), np.asarray(r.u)
+    for k in range(n - 1):
+        ref = radau(augmented, np.append(xs[k, :5], us[k]), np.array([0.0, periods[k]]))[-1, :5]
+        np.testing.assert_allclose(xs[k + 1, :4], ref[:4], atol=1e-9)
+    qm, v = np.asarray(r.q_meas), np.asarray(r.dq_est)
+    np.testing.assert_allclose(v[1:], (qm[1:] - qm[:-1]) / ts, rtol=1e-12, atol=1e-9)
+    steady = run(exp.replace(sample_jitter=0.0), n=n, key=key)
+    np.testing.assert_array_equal(np.asarray(steady.q_meas[0]), qm[0])  # same noise draws
+    assert np.abs(np.asarray(steady.x) - xs).max() > 1e-6
+    np.testing.assert_array_equal(np.asarray(run(exp, n=n).x), np.asarray(run(Experiment(), n=n).x))
+    with pytest.raises(ij.ParameterError, match="sample_jitter"):
+        Experiment(sample_jitter=1.0)

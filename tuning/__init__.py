@@ -12,11 +12,13 @@ from ._objective import AGGREGATES as AGGREGATES
 from ._objective import RIG_DRAWN as RIG_DRAWN
 from ._objective import TRAINING_RANGES as TRAINING_RANGES
 from ._objective import CostWeights as CostWeights
+from ._objective import SensorDraws as SensorDraws
 from ._objective import batch_cost as batch_cost
 from ._objective import cost_report as cost_report
 from ._objective import friction_draws as friction_draws
 from ._objective import rig_draws as rig_draws
 from ._objective import rollout_costs as rollout_costs
+from ._objective import sensor_draws as sensor_draws
 from ._optimise import CUTOFF_RANGE as CUTOFF_RANGE
 from ._optimise import TuneResult as TuneResult
 from ._optimise import TuneSettings as TuneSettings

@@ -12,7 +12,8 @@ the mean of (q1 − qd1)² + (q2 − π)² over the final ``final_fraction`` of 
 has not converged to within ``tol`` rad pays about w_fail, while a small residual (a degree or two) pays
 almost nothing: that term is for failures, the integral for accuracy. The batch cost is the mean of J over the
 starts (and, for robust tuning, over draws of the plant: its friction and its rig's masses and
-inertias; the controller keeps its nominal friction model and rig). Non-finite rollouts (a start that diverges) are reported, and the optimiser skips
+inertias, and of the sensors: the encoders' position noise and the sample-period jitter; the
+controller keeps its nominal friction model and rig, and computes with the nominal Ts). Non-finite rollouts (a start that diverges) are reported, and the optimiser skips
 any step whose gradient is not finite.
 """
 
@@ -35,6 +36,8 @@ __all__ = [
     "AGGREGATES",
     "friction_draws",
     "rig_draws",
+    "SensorDraws",
+    "sensor_draws",
     "rollout_costs",
     "batch_cost",
     "cost_report",
@@ -111,10 +114,60 @@ def rig_draws(nominal: Rig, spread: float, n: int, seed: int = 0) -> Rig:
     return Rig(**{name: jnp.asarray(v) for name, v in leaves.items()})
 
 
-def _draw_count(frictions: Dahl | None, rigs: Rig | None) -> int:
-    sizes = {int(np.shape(d.fc if isinstance(d, Dahl) else d.m1)[0]) for d in (frictions, rigs) if d is not None}
+class SensorDraws(NamedTuple):
+    """K draws of the sensors: the encoders' position-noise std ``noise_arm``, ``noise_pendulum``
+    (K,) [rad] and the sample-period jitter ``sample_jitter`` (K,) [fraction of Ts]
+    (see :class:`idapbc_jax.Experiment`)."""
+
+    noise_arm: Array
+    noise_pendulum: Array
+    sample_jitter: Array
+
+    def apply(self, experiment: Experiment) -> Experiment:
+        """``experiment`` with this draw's levels (inside a vmap over the draws)."""
+        return experiment.replace(
+            noise_arm=self.noise_arm, noise_pendulum=self.noise_pendulum, sample_jitter=self.sample_jitter
+        )
+
+
+def sensor_draws(
+    experiment: Experiment, noise: tuple[float, float] | float, jitter: float, n: int, seed: int = 0
+) -> SensorDraws:
+    """n sensor draws from the experiment's own levels up to ``noise`` (std of the arm's and the
+    pendulum's position noise [rad]; one number for both) and ``jitter`` (fraction of Ts).
+
+    Paired with :func:`friction_draws` and :func:`rig_draws`: the first two are the experiment's own
+    levels (the nominal plant and the light corner), the third the highest of each (the heavy
+    corner); further draws are uniform between the two, each level on its own.
+    """
+    if n < 1:
+        raise ValueError(f"the number of sensor draws must be >= 1, got {n}")
+    hi = np.broadcast_to(np.asarray(noise, dtype=float), (2,))
+    lo = np.array([float(experiment.noise_arm), float(experiment.noise_pendulum), float(experiment.sample_jitter)])
+    hi = np.array([hi[0], hi[1], float(jitter)])
+    for name, a, b in zip(("arm noise", "pendulum noise", "jitter"), lo, hi):
+        if not (math.isfinite(b) and b >= a):
+            raise ValueError(f"the drawn {name} must be at least the experiment's own {a:g}, got {b:g}")
+    if not hi[2] < 1:
+        raise ValueError(f"the drawn jitter must be < 1 (a fraction of Ts), got {hi[2]:g}")
+    rng = np.random.default_rng(seed)
+    u = np.concatenate([np.zeros((2, 3)), np.ones((1, 3)), rng.uniform(0, 1, (max(0, n - 3), 3))])[:n]
+    levels = lo + (hi - lo) * u
+    return SensorDraws(*(jnp.asarray(levels[:, j]) for j in range(3)))
+
+
+def _draw_count(frictions: Dahl | None, rigs: Rig | None, sensors: SensorDraws | None = None) -> int:
+    sizes = {
+        int(np.shape(leaf)[0])
+        for leaf in (
+            None if frictions is None else frictions.fc,
+            None if rigs is None else rigs.m1,
+            None if sensors is None else sensors.noise_arm,
+        )
+        if leaf is not None
+    }
     if len(sizes) != 1:
-        raise ValueError(f"the friction and rig draws must be as many, got {sorted(sizes)}")
+        raise ValueError(f"the friction, rig and sensor draws must be as many, got {sorted(sizes)}")
     return sizes.pop()
 
 
@@ -155,26 +208,30 @@ def rollout_costs(
     remat: bool = False,
     key: Array | None = None,
     rigs: Rig | None = None,
+    sensors: SensorDraws | None = None,
 ):
     """Per-start costs (and metrics), vmapped; with plant draws shape (K, B).
 
     **Arguments:** ``frictions``: the plant's friction in K draws (a Dahl of (K,) leaves);
-    ``rigs``: the plant's rig in K draws (a Rig of (K,) leaves, :func:`rig_draws`), paired with the
-    friction draws where both are given. The controller keeps ``system``'s friction model and rig.
-    A start is a physical state: its velocities are kept, and its momenta are those of each drawn
-    rig. ``key`` drives the measurement noise / dither of the twin (one sub-key per start, the same
-    for every draw and every call: common random numbers).
+    ``rigs``: the plant's rig in K draws (a Rig of (K,) leaves, :func:`rig_draws`); ``sensors``:
+    the encoders' noise and the sample-period jitter in K draws (:func:`sensor_draws`; needs
+    ``key``); all paired where several are given. The controller keeps ``system``'s friction model
+    and rig. A start is a physical state: its velocities are kept, and its momenta are those of
+    each drawn rig. ``key`` drives the measurement noise, jitter and dither of the twin (one
+    sub-key per start, the same for every draw and every call: common random numbers).
     """
+    if sensors is not None and key is None:
+        raise ValueError("sensor draws (noise, jitter) need a PRNG key")
     keys = None if key is None else jax.random.split(key, starts.shape[0])
 
-    def over_starts(sys_, xs):
+    def over_starts(sys_, exp_, xs):
         if keys is None:
-            return jax.vmap(lambda x0: _single_cost(sys_, experiment, x0, None, n_samples, weights, mode, remat))(xs)
-        return jax.vmap(lambda x0, k: _single_cost(sys_, experiment, x0, k, n_samples, weights, mode, remat))(xs, keys)
+            return jax.vmap(lambda x0: _single_cost(sys_, exp_, x0, None, n_samples, weights, mode, remat))(xs)
+        return jax.vmap(lambda x0, k: _single_cost(sys_, exp_, x0, k, n_samples, weights, mode, remat))(xs, keys)
 
-    if frictions is None and rigs is None:
-        return over_starts(system, starts)
-    k = _draw_count(frictions, rigs)
+    if frictions is None and rigs is None and sensors is None:
+        return over_starts(system, experiment, starts)
+    k = _draw_count(frictions, rigs, sensors)
     if frictions is None:
         frictions = jax.tree_util.tree_map(lambda v: jnp.full(k, v), system.friction)
     if rigs is None:
@@ -189,12 +246,13 @@ def rollout_costs(
     q, p = starts[:, :2], starts[:, 2:4]
     dq = jax.vmap(lambda qq, pp: velocities(system.rig, qq, pp))(q, p)
 
-    def one(fr, rg):
+    def one(fr, rg, sd):
         p_rig = jax.vmap(lambda qq, vv: momenta(rg, qq, vv))(q, dq)
         xs = jnp.concatenate([q, p_rig, starts[:, 4:]], axis=1)
-        return over_starts(nominal.replace(rig=rg, friction=fr), xs)
+        exp_ = experiment if sd is None else sd.apply(experiment)
+        return over_starts(nominal.replace(rig=rg, friction=fr), exp_, xs)
 
-    return jax.vmap(one)(frictions, rigs)
+    return jax.vmap(one)(frictions, rigs, sensors)
 
 
 def batch_cost(
@@ -210,16 +268,17 @@ def batch_cost(
     aggregate="mean",
     rigs=None,
     cvar_alpha=0.5,
+    sensors=None,
 ):
     """The scalar that is minimised: the mean of J over the starts, and over the plant draws
-    (``frictions``, ``rigs``) their mean (``aggregate="mean"``), the worst draw's mean (``"max"``),
+    (``frictions``, ``rigs``, ``sensors``) their mean (``aggregate="mean"``), the worst draw's mean (``"max"``),
     or the conditional value at risk (``"cvar"``): the mean of the worst ⌈cvar_alpha·K⌉ draws' means."""
     if aggregate not in AGGREGATES:
         raise ValueError(f"aggregate must be one of {', '.join(map(repr, AGGREGATES))}, got {aggregate!r}")
     if not 0 < cvar_alpha <= 1:
         raise ValueError(f"cvar_alpha must be in (0, 1], got {cvar_alpha}")
-    costs, _ = rollout_costs(system, experiment, starts, n_samples, weights, mode, frictions, remat, key, rigs)
-    if (frictions is None and rigs is None) or aggregate == "mean":
+    costs, _ = rollout_costs(system, experiment, starts, n_samples, weights, mode, frictions, remat, key, rigs, sensors)
+    if (frictions is None and rigs is None and sensors is None) or aggregate == "mean":
         return jnp.mean(costs)
     per_draw = jnp.mean(costs, axis=1)
     if aggregate == "max":
@@ -233,12 +292,21 @@ AGGREGATES = ("mean", "max", "cvar")
 
 
 def cost_report(
-    system, experiment, starts, n_samples, weights=CostWeights(), mode="sampled", frictions=None, key=None, rigs=None
+    system,
+    experiment,
+    starts,
+    n_samples,
+    weights=CostWeights(),
+    mode="sampled",
+    frictions=None,
+    key=None,
+    rigs=None,
+    sensors=None,
 ) -> dict:
     """Plain numbers: mean cost over finite rollouts, the per-start costs, converged fraction, ...
-    (over the plant draws too, where ``frictions`` or ``rigs`` are given)."""
+    (over the plant draws too, where ``frictions``, ``rigs`` or ``sensors`` are given)."""
     costs, m = jax.jit(rollout_costs, static_argnums=(3, 4, 5, 7))(
-        system, experiment, starts, n_samples, weights, mode, frictions, False, key, rigs
+        system, experiment, starts, n_samples, weights, mode, frictions, False, key, rigs, sensors
     )
     c = np.asarray(costs).ravel()
     finite = np.isfinite(c)

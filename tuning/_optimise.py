@@ -17,7 +17,7 @@ from idapbc_jax.certificate import certified_reach
 from idapbc_jax.twin import check_mode
 
 from ._constraints import GainConstraints, GainMap, constraint_margins, satisfies
-from ._objective import CostWeights, batch_cost, friction_draws, rig_draws
+from ._objective import CostWeights, SensorDraws, batch_cost, friction_draws, rig_draws, sensor_draws
 
 __all__ = ["CUTOFF_RANGE", "TuneSettings", "TuneResult", "tune"]
 
@@ -31,7 +31,10 @@ class TuneSettings:
     constraints: δ / half-width and margin (see :mod:`tuning._constraints`); weights: cost terms;
     robust_spread: relative spread (σ0, fc, fv) of plant friction draws, or None; robust_rig_spread:
     relative spread of the plant rig's masses and inertias (each a_i within it, :func:`rig_draws`),
-    or None; robust_draws: how many plant draws (friction and rig paired); robust_aggregate: "mean"
+    or None; robust_noise: the highest position-noise std of the drawn encoders [rad] (arm,
+    pendulum; one number for both), or None; robust_jitter: the highest drawn sample-period
+    jitter [fraction of Ts], or None (sensor draws, :func:`sensor_draws`: from the experiment's own
+    levels up to these); robust_draws: how many plant draws (friction, rig and sensors paired); robust_aggregate: "mean"
     over the draws, the worst draw ("max") or the mean of the worst ⌈robust_cvar_alpha·K⌉ ("cvar"); seed: of the plant draws and the dither; dither: train
     on the twin with the encoders'
     rounding replaced by one count of uniform noise (the gradient of rounding is zero, so the
@@ -53,6 +56,8 @@ class TuneSettings:
     weights: CostWeights = CostWeights()
     robust_spread: tuple[float, float, float] | None = None
     robust_rig_spread: float | None = None
+    robust_noise: tuple[float, float] | float | None = None
+    robust_jitter: float | None = None
     robust_draws: int = 3
     robust_aggregate: str = "mean"
     robust_cvar_alpha: float = 0.5
@@ -144,6 +149,15 @@ def tune(
         rigs = rig_draws(system.rig, settings.robust_rig_spread, settings.robust_draws, settings.seed)
 
     train_exp, key = training_twin(experiment, settings.mode, settings.dither, settings.seed)
+    sensors: SensorDraws | None = None
+    if settings.robust_noise is not None or settings.robust_jitter is not None:
+        if settings.mode != "sampled":
+            raise ValueError("sensor draws (noise, jitter) need the sampled twin (mode='sampled')")
+        own = (float(experiment.noise_arm), float(experiment.noise_pendulum))
+        noise = own if settings.robust_noise is None else settings.robust_noise
+        jitter = float(experiment.sample_jitter) if settings.robust_jitter is None else settings.robust_jitter
+        sensors = sensor_draws(experiment, noise, jitter, settings.robust_draws, settings.seed)
+        key = jax.random.PRNGKey(settings.seed) if key is None else key
 
     cmap = None
     if settings.tune_cutoff:
@@ -179,6 +193,7 @@ def tune(
             aggregate=settings.robust_aggregate,
             rigs=rigs,
             cvar_alpha=settings.robust_cvar_alpha,
+            sensors=sensors,
         )
 
     area = jax.jit(lambda g: certified_reach(system.replace(gains=g), experiment).area)

@@ -23,7 +23,7 @@ from idapbc_jax import GAIN_NAMES, Dahl, Experiment, Gains, System, admissibilit
 from idapbc_jax.integrate import INTEGRATORS
 from idapbc_jax.io import ConfigError, config_dict, load_config
 
-from ._types import angle, input_file, nonneg_float, nonneg_int, positive_float, positive_int, warn
+from ._types import angle, fraction, input_file, nonneg_float, nonneg_int, positive_float, positive_int, warn
 
 __all__ = [
     "Command",
@@ -156,7 +156,13 @@ def add_experiment_options(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--noise-pendulum", type=nonneg_float, default=None, help="pendulum position noise std [rad] (default 0)"
     )
-    g.add_argument("--seed", type=int, default=0, help="PRNG seed of the measurement noise and random draws")
+    g.add_argument(
+        "--jitter",
+        type=fraction,
+        default=None,
+        help="sample-period jitter: each hold lasts Ts (1 + J e), e uniform in [-1, 1] (a fraction < 1; default 0)",
+    )
+    g.add_argument("--seed", type=int, default=0, help="PRNG seed of the measurement noise, jitter and random draws")
 
 
 def configured(args: argparse.Namespace) -> tuple[System, Experiment]:
@@ -256,6 +262,7 @@ def build_experiment(args: argparse.Namespace, **overrides) -> Experiment:
         ("torque_limit", "torque_limit"),
         ("noise_arm", "noise_arm"),
         ("noise_pendulum", "noise_pendulum"),
+        ("jitter", "sample_jitter"),
     ):
         if getattr(args, opt, None) is not None:
             kw[field] = getattr(args, opt)
@@ -272,8 +279,8 @@ def build_experiment(args: argparse.Namespace, **overrides) -> Experiment:
 
 
 def noise_key(args: argparse.Namespace, experiment: Experiment):
-    """A PRNG key of ``--seed`` when the experiment has measurement noise, else None."""
-    if float(experiment.noise_arm) > 0 or float(experiment.noise_pendulum) > 0:
+    """A PRNG key of ``--seed`` when the experiment has measurement noise or sample-period jitter, else None."""
+    if float(experiment.noise_arm) > 0 or float(experiment.noise_pendulum) > 0 or float(experiment.sample_jitter) > 0:
         import jax
 
         return jax.random.PRNGKey(args.seed)

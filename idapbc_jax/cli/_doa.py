@@ -204,6 +204,8 @@ def _run(args: argparse.Namespace) -> int:
         raise CliError(
             "doa sweeps are noise-free: set the position noise to 0 (--noise-arm/--noise-pendulum, --config)"
         )
+    if float(experiment.sample_jitter) > 0:
+        raise CliError("doa sweeps sample at the nominal period: set the jitter to 0 (--jitter, --config)")
     _start_jax(args)  # before anything computes with JAX: it sets the number of CPU devices
     system = build_system(args)
     if args.angle_tol <= 0:

@@ -31,6 +31,7 @@ from tuning import (
     plot_pareto_front,
     plot_responses,
     rig_draws,
+    sensor_draws,
     tune,
     write_history_csv,
 )
@@ -43,6 +44,7 @@ from ._common import (
     add_system_options,
     build_experiment,
     build_system,
+    noise_key,
     progress,
     provenance,
     unique_names,
@@ -51,6 +53,8 @@ from ._common import (
 from ._types import (
     angle,
     component_value,
+    float_list,
+    fraction,
     named_range,
     names_list,
     nonneg_float,
@@ -90,6 +94,19 @@ def _args(p: argparse.ArgumentParser) -> None:
         type=nonneg_float,
         default=0.0,
         help="relative spread of the plant rig's masses and inertias in --robust (each a1..a4 within it; default 0)",
+    )
+    p.add_argument(
+        "--draw-noise",
+        type=float_list(None, "ARM[,PENDULUM]"),
+        default=None,
+        metavar="ARM[,PENDULUM]",
+        help="--robust: draw the encoders' position-noise std up to these [rad] (one value for both; default: none)",
+    )
+    p.add_argument(
+        "--draw-jitter",
+        type=fraction,
+        default=None,
+        help="--robust: draw the sample-period jitter up to this fraction of Ts (default: none)",
     )
     p.add_argument("--draws", type=positive_int, default=3, help="plant draws of --robust (default 3)")
     p.add_argument(
@@ -150,19 +167,36 @@ HELD_OUT_PLANTS = 8
 """Plant draws on which ``--robust`` results are judged: inside the spreads, none a training draw."""
 
 
-def _held_out_plants(args, system, exps, starts, n, weights, res) -> dict:
+def _sensor_levels(args, experiment) -> tuple[tuple[float, float], float] | None:
+    """The highest drawn (arm, pendulum) noise [rad] and jitter [fraction of Ts] of --draw-noise and
+    --draw-jitter (the experiment's own where one is not given), or None without either."""
+    if args.draw_noise is None and args.draw_jitter is None:
+        return None
+    own = (float(experiment.noise_arm), float(experiment.noise_pendulum))
+    noise = own if args.draw_noise is None else (args.draw_noise[0], args.draw_noise[-1])
+    jitter = float(experiment.sample_jitter) if args.draw_jitter is None else args.draw_jitter
+    return noise, jitter
+
+
+def _held_out_plants(args, system, exps, starts, n, weights, res, key) -> dict:
     """The held-out cost of both gain sets over HELD_OUT_PLANTS plant draws that training never saw
-    (their own seed; the corners, which training uses, left out), beside their nominal-plant cost;
-    the controller keeps its model."""
+    (their own seed and, with sensor draws, their own noise; the corners, which training uses, left
+    out), beside their nominal-plant cost; the controller keeps its model."""
     k, seed = 3 + HELD_OUT_PLANTS, args.seed + 2
     fr = friction_draws(system.friction, (args.spread,) * 3, k, seed)
     rg = rig_draws(system.rig, args.rig_spread, k, seed)
-    fr, rg = (jax.tree_util.tree_map(lambda v: v[3:], d) for d in (fr, rg))
+    levels = _sensor_levels(args, exps["initial"])
+    sd = None if levels is None else sensor_draws(exps["initial"], *levels, k, seed)
+    fr, rg, sd = (jax.tree_util.tree_map(lambda v: v[3:], d) for d in (fr, rg, sd))
     out: dict = {"draws": HELD_OUT_PLANTS, "seed": seed, "spread": args.spread, "rig_spread": args.rig_spread}
+    if sd is not None:
+        key = jax.random.PRNGKey(args.seed + 3)  # noise, jitter and dither not those of training
+        out["noise_seed"] = args.seed + 3
+        out["sensors"] = {name: np.asarray(v).tolist() for name, v in sd._asdict().items()}
     for label, g in (("initial", res.initial), ("tuned", res.tuned)):
         s = system.replace(gains=g)
-        nominal = cost_report(s, exps[label], starts, n, weights, args.mode)["mean_cost"]
-        r = cost_report(s, exps[label], starts, n, weights, args.mode, frictions=fr, rigs=rg)
+        nominal = cost_report(s, exps[label], starts, n, weights, args.mode, key=key)["mean_cost"]
+        r = cost_report(s, exps[label], starts, n, weights, args.mode, frictions=fr, rigs=rg, key=key, sensors=sd)
         per_draw = np.asarray(r["costs"]).reshape(HELD_OUT_PLANTS, -1).mean(axis=1)
         out[label] = {
             "nominal": nominal,
@@ -245,8 +279,15 @@ def _run(args: argparse.Namespace) -> int:
         raise CliError("--tune-cutoff needs --velocity filtered and the sampled twin (--mode sampled)")
     if args.cvar_alpha > 1:
         raise CliError(f"--cvar-alpha must be in (0, 1], got {args.cvar_alpha}")
-    if args.robust and args.spread == 0 and args.rig_spread == 0:
-        raise CliError("--robust needs a --spread or a --rig-spread above 0")
+    sensors_on = args.draw_noise is not None or args.draw_jitter is not None
+    if args.robust and args.spread == 0 and args.rig_spread == 0 and not sensors_on:
+        raise CliError("--robust needs a --spread, a --rig-spread, a --draw-noise or a --draw-jitter above 0")
+    if sensors_on and not args.robust:
+        raise CliError("--draw-noise and --draw-jitter are draws of --robust: add --robust")
+    if sensors_on and args.mode != "sampled":
+        raise CliError("--draw-noise and --draw-jitter need the sampled twin (--mode sampled)")
+    if args.draw_noise is not None and (len(args.draw_noise) > 2 or min(args.draw_noise) < 0):
+        raise CliError(f"--draw-noise takes ARM[,PENDULUM], two non-negative numbers at most, got {args.draw_noise}")
     if args.pareto is not None:
         if not 2 <= len(args.pareto) <= 3:
             raise CliError(f"--pareto trades 2 or 3 objectives, got {','.join(args.pareto)}")
@@ -261,6 +302,14 @@ def _run(args: argparse.Namespace) -> int:
                 raise CliError(f"--pareto does not combine with {flag} (the front weighs reach itself)")
     system = build_system(args)
     experiment = build_experiment(args)
+    levels = _sensor_levels(args, experiment)
+    if levels is not None:
+        own = (float(experiment.noise_arm), float(experiment.noise_pendulum), float(experiment.sample_jitter))
+        for what, got, mine in zip(
+            ("--draw-noise (arm)", "--draw-noise (pendulum)", "--draw-jitter"), (*levels[0], levels[1]), own
+        ):
+            if got < mine:
+                raise CliError(f"{what} {got:g} is below the experiment's own {mine:g}: the draws run from it upwards")
     if args.horizon < MIN_HORIZON:
         warn(
             f"--horizon {args.horizon:g} s is shorter than the closed loop's settling (about {MIN_HORIZON:g} s or more "
@@ -274,8 +323,10 @@ def _run(args: argparse.Namespace) -> int:
     settings = TuneSettings(
         **_optimiser_options(args, weights, constraints),
         fixed=fixed,
-        robust_spread=(args.spread,) * 3 if args.robust else None,
+        robust_spread=(args.spread,) * 3 if args.robust and args.spread > 0 else None,
         robust_rig_spread=args.rig_spread if args.robust and args.rig_spread > 0 else None,
+        robust_noise=None if levels is None else levels[0],
+        robust_jitter=None if levels is None else levels[1],
         robust_draws=args.draws,
         robust_aggregate=args.aggregate,
         robust_cvar_alpha=args.cvar_alpha,
@@ -303,13 +354,14 @@ def _run(args: argparse.Namespace) -> int:
     exps = {"initial": experiment, "tuned": experiment}
     if res.velocity_cutoff is not None:
         exps["tuned"] = experiment.replace(velocity_cutoff=res.velocity_cutoff)
+    key = noise_key(args, experiment)  # the experiment's own noise and jitter, where it has them
     progress("evaluating on the training and held-out starts in the sampled-data twin ...")
     report: dict = {"gains": {"initial": res.initial.as_dict(), "tuned": res.tuned.as_dict()}, "cost": {}}
     per_start = {}
     for split, starts in (("train", train), ("held_out", test)):
         report["cost"][split] = {}
         for label, g in (("initial", res.initial), ("tuned", res.tuned)):
-            r = cost_report(system.replace(gains=g), exps[label], starts, n, weights, args.mode)
+            r = cost_report(system.replace(gains=g), exps[label], starts, n, weights, args.mode, key=key)
             report["cost"][split][label] = r["mean_cost"]
             report["cost"][split][f"{label}_converged_fraction"] = r["converged_fraction"]
             if split == "held_out":
@@ -317,7 +369,7 @@ def _run(args: argparse.Namespace) -> int:
     ho = report["cost"]["held_out"]
     report["cost"]["held_out"]["relative_reduction"] = 1.0 - ho["tuned"] / ho["initial"]
     if args.robust:
-        report["cost"]["held_out_plants"] = _held_out_plants(args, system, exps, test, n, weights, res)
+        report["cost"]["held_out_plants"] = _held_out_plants(args, system, exps, test, n, weights, res, key)
     if res.velocity_cutoff is not None:
         report["velocity_cutoff"] = {"initial": res.initial_velocity_cutoff, "tuned": res.velocity_cutoff}
     reach = jax.jit(lambda g: certified_reach(system.replace(gains=g), experiment))
@@ -340,6 +392,8 @@ def _run(args: argparse.Namespace) -> int:
         "robust": args.robust,
         "spread": args.spread,
         "rig_spread": args.rig_spread,
+        "draw_noise": None if levels is None else list(levels[0]),
+        "draw_jitter": None if levels is None else levels[1],
         "reach_weight": args.reach_weight,
         "tune_cutoff": args.tune_cutoff,
         "aggregate": args.aggregate,
@@ -356,11 +410,15 @@ def _run(args: argparse.Namespace) -> int:
     report["units"] = {
         "cost": "J-like (see tuning._objective)",
         "box": "rad, rad/s (deviations)",
+        "draw_noise": "rad, the highest drawn position-noise std (arm, pendulum)",
+        "draw_jitter": "fraction of Ts, the highest drawn sample-period jitter",
         "certified": "halfwidth rad, level J, area rad^2/s (the (q2, dq2) slice of L_V(c*) at dq1 = 0)",
     }
     seeds = {"starts": args.seed, "held_out_starts": args.seed + 1}
     if args.robust:
         seeds.update(plant_draws=args.seed, held_out_plants=args.seed + 2)
+        if levels is not None:
+            seeds.update(training_noise=args.seed, held_out_noise=args.seed + 3)
     report.update(provenance(args, system, experiment, seeds))
     write_json(out / "result.json", report)
     if (
@@ -381,7 +439,7 @@ def _run(args: argparse.Namespace) -> int:
     for label, g in (("initial gains", res.initial), ("tuned gains", res.tuned)):
         s = system.replace(gains=g)
         ex = exps[label.split()[0]]
-        runs[label] = np.asarray(jax.jit(jax.vmap(lambda x, s=s, ex=ex: ij.rollout(s, ex, x, n).x))(show))
+        runs[label] = np.asarray(jax.jit(jax.vmap(lambda x, s=s, ex=ex: ij.rollout(s, ex, x, n, key=key).x))(show))
     figures["responses"] = plot_responses(np.arange(n) * experiment.sample_period, runs, float(experiment.qd1))
     for name, fig in figures.items():
         save_figure(fig, out / f"{name}.png")

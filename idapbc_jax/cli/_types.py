@@ -22,6 +22,7 @@ __all__ = [
     "finite_float",
     "positive_float",
     "nonneg_float",
+    "fraction",
     "positive_int",
     "nonneg_int",
     "float_list",
@@ -69,6 +70,14 @@ def nonneg_float(text: str) -> float:
     v = finite_float(text)
     if v < 0:
         raise Bad(f"expected a non-negative number, got {text!r}")
+    return v
+
+
+def fraction(text: str) -> float:
+    """A finite number in [0, 1)."""
+    v = nonneg_float(text)
+    if v >= 1:
+        raise Bad(f"expected a fraction in [0, 1), got {text!r}")
     return v
 
 
