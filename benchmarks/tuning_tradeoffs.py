@@ -10,7 +10,11 @@ judge on 16 held-out starts (seed 1) in the exact sampled twin (25 sub-steps), f
 2. **Rig errors**: gains tuned nominally and robustly (friction ±20 %, masses and inertias ±10 %,
    three paired draws), each judged on plants whose masses and inertias are off in ways training
    never saw (the controller keeps the nominal rig and friction).
-3. **Sampled reach** (``--front pareto.json``, from ``idapbc tune --pareto accuracy,reach``): the
+3. **Sensors** (``--sensors``): gains tuned nominally and robustly over sensor draws (the encoders'
+   position noise up to 5e-5 rad on the arm and 5e-4 rad on the pendulum, the sample-period jitter
+   up to 20 % of Ts; three draws paired: none, none, the highest), each with Table I judged on 8
+   held-out sensor draws (seed 2, their noise of key 3) on the default encoders.
+4. **Sampled reach** (``--front pareto.json``, from ``idapbc tune --pareto accuracy,reach``): the
    converged fraction of Table I and of every point of the front on a held-out wide box of 4096 random
    starts (seed 7; q1 − qd1 ±1 rad, q2 − π ±0.6 rad, q̇1 ±2 rad/s, q̇2 ±4 rad/s; 8 s in the sampled
    twin at the sweep's measured default fidelity, the default tolerance), with its Wilson interval.
@@ -23,6 +27,7 @@ import json
 import time
 
 import jax
+import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
@@ -49,10 +54,13 @@ def main(argv=None) -> dict:
     ap.add_argument("--weights", type=float, nargs="+", default=[0.0, 0.05, 0.2])
     ap.add_argument("--json", default=None)
     ap.add_argument("--front", default=None, help="pareto.json of idapbc tune --pareto: judge its sampled reach only")
+    ap.add_argument("--sensors", action="store_true", help="robustness to sensor noise and jitter only")
     args = ap.parse_args(argv)
     system, exp = ij.System(), ij.Experiment()
     if args.front:
         return sampled_reach(system, exp, args.front, args.json)
+    if args.sensors:
+        return sensor_robustness(system, exp, args.steps, args.json)
 
     def starts(n, seed):
         return initial_states(system, RandomStarts(tn.TRAINING_RANGES, n=n, seed=seed, relative=True).points(exp))
@@ -107,6 +115,44 @@ def main(argv=None) -> dict:
         print(f"{name:<44} " + " ".join(f"{c:9.4f}" for c in costs.values()), flush=True)
     if args.json:
         with open(args.json, "w") as fh:
+            json.dump(out, fh, indent=2)
+    return out
+
+
+SENSOR_LEVELS = ((5e-5, 5e-4), 0.2)
+"""The highest drawn (arm, pendulum) position-noise std [rad] and jitter [fraction of Ts]."""
+
+
+def sensor_robustness(system, exp, steps, json_out=None) -> dict:
+    train = initial_states(system, RandomStarts(tn.TRAINING_RANGES, n=8, seed=0, relative=True).points(exp))
+    test = initial_states(system, RandomStarts(tn.TRAINING_RANGES, n=16, seed=1, relative=True).points(exp))
+    n = ij.sample_count(5.0, exp.sample_period)
+    held = jax.tree_util.tree_map(lambda v: v[3:], tn.sensor_draws(exp, *SENSOR_LEVELS, 11, seed=2))
+    key = jax.random.PRNGKey(3)
+    sets = {"Table I": system.gains}
+    for name, kw in (
+        ("tuned nominally", {}),
+        ("tuned over sensor draws", {"robust_noise": SENSOR_LEVELS[0], "robust_jitter": SENSOR_LEVELS[1]}),
+    ):
+        t0 = time.perf_counter()
+        res = tn.tune(
+            system, exp.replace(substeps=5), train, tn.TuneSettings(steps=steps, **kw), progress=lambda m: None
+        )
+        sets[name] = res.tuned
+        print(f"{name}: {time.perf_counter() - t0:.0f} s", flush=True)
+    out: dict = {"levels": SENSOR_LEVELS, "held_out": {k: np.asarray(v).tolist() for k, v in held._asdict().items()}}
+    for name, g in sets.items():
+        s = system.replace(gains=g)
+        nominal = tn.cost_report(s, exp, test, n, key=key)["mean_cost"]
+        per = np.asarray(tn.cost_report(s, exp, test, n, key=key, sensors=held)["costs"]).reshape(8, -1).mean(axis=1)
+        out[name] = {"gains": g.as_dict(), "nominal": nominal, "per_draw": per.tolist()}
+        print(
+            f"{name:<24} nominal {nominal:.4f}  held-out draws mean {per.mean():.4f} worst {per.max():.4f} "
+            f"({100 * (per.max() / nominal - 1):+.1f} %)",
+            flush=True,
+        )
+    if json_out:
+        with open(json_out, "w") as fh:
             json.dump(out, fh, indent=2)
     return out
 

@@ -171,6 +171,41 @@ def test_sensor_draws_span_the_levels_and_each_draw_is_that_experiment():
         tn.rollout_costs(SYS, exp, starts, 10, key=key, sensors=d, rigs=tn.rig_draws(RIG, 0.1, 3))
 
 
+def test_sampled_reach_is_a_smooth_converged_fraction_with_exact_gradients():
+    """Each start's term is 1/(1 + d²^(1/ln 10)) of its final-window distance d² in tolerances (by
+    hand from the rollout); its gradient in the gains matches central differences on starts that
+    stay up (ideal encoders: no rounding in the loop); a start that fell keeps its small value and
+    passes no gradient."""
+    exp = ij.Experiment(substeps=5, counts_arm=None, counts_pendulum=None)
+    box = {"q1": (-0.5, 0.5), "q2": (-0.3, 0.3), "dq1": (-1.0, 1.0), "dq2": (-1.0, 1.0)}
+    starts = initial_states(SYS, RandomStarts(box, n=3, seed=2, relative=True).points(exp))
+    fallen = ij.initial_state(RIG, 0.0, math.pi + 1.2)[None]
+    starts = jnp.concatenate([starts, fallen])
+    n, tol = 600, tn.ReachTolerance()
+
+    @jax.jit
+    def mean(g):  # of the starts that stay up (the fallen one passes no gradient, below)
+        return tn.sampled_reach(SYS.replace(gains=g), exp, starts[:3], n)[0]
+
+    total, per = tn.sampled_reach(SYS, exp, starts, n)
+    for b in range(4):
+        x = np.asarray(ij.rollout(SYS, exp, starts[b], n).x)[-400:]
+        dq = np.stack([np.asarray(ij.velocities(RIG, xx[:2], xx[2:4])) for xx in x])
+        e2 = np.angle(np.exp(1j * (x[:, 1] - np.pi)))
+        d2 = np.mean(((x[:, 0] + np.pi / 2) ** 2 + e2**2) / tol.angle**2 + (dq**2).sum(axis=1) / tol.velocity**2)
+        assert float(per[b]) == pytest.approx(1 / (1 + d2 ** (1 / math.log(10))), rel=1e-9), b
+    assert float(per[3]) < 0.05 and float(total) == pytest.approx(float(np.mean(per)))
+    grad = jax.grad(mean)(SYS.gains)
+    for k in ij.GAIN_NAMES:
+        v = float(getattr(SYS.gains, k))
+        h = 1e-7 * v  # small: the Dahl model's kink at q̇1 = 0 spoils wider differences (measured)
+        up, down = (SYS.gains.replace(**{k: jnp.asarray(v + d)}) for d in (h, -h))
+        fd = (float(mean(up)) - float(mean(down))) / (2 * h)
+        assert float(getattr(grad, k)) == pytest.approx(fd, rel=3e-3, abs=1e-6), k  # measured within 0.2 %
+    one = jax.grad(lambda g: tn.sampled_reach(SYS.replace(gains=g), exp, fallen, n)[0])(SYS.gains)
+    assert all(float(getattr(one, k)) == 0.0 for k in ij.GAIN_NAMES)
+
+
 def test_tune_cli_small(tmp_path, capsys):
     argv = ["tune", "--steps", "1", "--ics", "2", "--test-ics", "2", "--horizon", "0.25", "--velocity", "filtered"]
     rc = main([*argv, "--tune-cutoff", "--out", str(tmp_path)])
@@ -263,6 +298,8 @@ def test_tune_cli_pareto_front_in_one_vmapped_run(tmp_path, capsys):
         (["tune", "--pareto", "accuracy,reach", "--robust", "--out", "o"], "does not combine with --robust"),
         (["tune", "--robust", "--spread", "0", "--out", "o"], "needs a --spread, a --rig-spread"),
         (["tune", "--draw-noise", "1e-3", "--out", "o"], "add --robust"),
+        (["tune", "--sampled-reach-weight", "1", "--mode", "continuous", "--out", "o"], "needs the sampled twin"),
+        (["tune", "--pareto", "accuracy,reach", "--sampled-reach-weight", "1", "--out", "o"], "does not combine"),
         (["tune", "--robust", "--draw-jitter", "1.5", "--out", "o"], "fraction in [0, 1)"),
         (
             ["tune", "--robust", "--draw-noise", "1e-3", "--noise-arm", "2e-3", "--out", "o"],
@@ -400,6 +437,36 @@ def test_tune_cli_robust_over_sensor_noise_and_jitter(tmp_path, capsys):
     # every draw moves the cost (either way: a little noise dithers the friction, and lowers it here)
     assert np.abs(np.array(hp["initial"]["per_draw"]) / hp["initial"]["nominal"] - 1).min() > 1e-3
     assert "held-out cost over 8 plants not trained on" in capsys.readouterr().out
+
+
+def test_tune_cli_sampled_reach_term_and_its_held_out_sweep(tmp_path, capsys):
+    """--sampled-reach-weight: history.csv carries the smooth reach S of every iterate, the first
+    the library's sampled_reach at the initial gains on the training twin (5 sub-steps, dithered
+    encoders of key seed folded with 2, reach starts of seed + 4); result.json's held-out converged
+    fractions are the DoA sweep's on the reach box's starts of seed + 5."""
+    from idapbc_jax.doa import SweepFidelity, sweep
+
+    argv = ["tune", "--steps", "1", "--ics", "2", "--test-ics", "2", "--horizon", "1", "--w-failure", "0"]
+    argv += ["--sampled-reach-weight", "5", "--reach-ics", "4", "--reach-horizon", "1.5", "--reach-test-ics", "16"]
+    assert main([*argv, "--out", str(tmp_path)]) == 0, capsys.readouterr().err
+    r = json.loads((tmp_path / "result.json").read_text())
+    with open(tmp_path / "history.csv") as f:
+        smooth = [float(row["sampled_reach"]) for row in csv.DictReader(f)]
+    exp = ij.Experiment()
+    reach = initial_states(SYS, RandomStarts(tn.REACH_RANGES, n=4, seed=4, relative=True).points(exp))
+    train = exp.replace(substeps=5, quantization="dither")
+    s0, _ = tn.sampled_reach(SYS, train, reach, 600, key=jax.random.fold_in(jax.random.PRNGKey(0), 2))
+    assert len(smooth) == 2 and smooth[0] == pytest.approx(float(s0), rel=1e-9) and 0 < smooth[0] < 1
+    sr = r["sampled_reach"]
+    held = RandomStarts(tn.REACH_RANGES, n=16, seed=5, relative=True).points(exp)
+    for label in ("initial", "tuned"):
+        v = sweep(SYS.replace(gains=ij.Gains(**r["gains"][label])), SweepFidelity().apply(exp), held, 8.0)
+        assert sr[label]["converged_fraction"] == pytest.approx(float(np.mean(v.converged)))
+        lo, hi = sr[label]["ci95"]
+        assert lo <= sr[label]["converged_fraction"] <= hi
+    assert r["provenance"]["seeds"]["reach_starts"] == 4 and r["provenance"]["seeds"]["held_out_reach_starts"] == 5
+    assert r["settings"]["reach_box"] == {k: list(v) for k, v in tn.REACH_RANGES.items()}
+    assert "held-out starts of the reach box" in capsys.readouterr().out
 
 
 def test_reach_weight_enlarges_the_certified_estimate():

@@ -39,6 +39,9 @@ __all__ = [
     "SensorDraws",
     "sensor_draws",
     "rollout_costs",
+    "REACH_RANGES",
+    "ReachTolerance",
+    "sampled_reach",
     "batch_cost",
     "cost_report",
 ]
@@ -285,6 +288,76 @@ def batch_cost(
         return jnp.max(per_draw)
     worst = max(1, math.ceil(cvar_alpha * per_draw.shape[0]))
     return jnp.mean(jnp.sort(per_draw)[-worst:])
+
+
+REACH_RANGES = {"q1": (-1.0, 1.0), "q2": (-0.6, 0.6), "dq1": (-2.0, 2.0), "dq2": (-4.0, 4.0)}
+"""The default wide box of the sampled-reach term (deviations from the equilibrium, as
+:data:`TRAINING_RANGES`): about half of its starts converge with the paper's gains."""
+
+
+class ReachTolerance(NamedTuple):
+    """What the sampled-reach surrogate calls converged (the defaults of the DoA sweep's
+    :class:`idapbc_jax.doa.Tolerance`): ``angle`` [rad], ``velocity`` [rad/s] over the final
+    ``window`` [s]; ``fail_angle`` [rad]: a start whose pendulum passes it (below the horizontal)
+    has failed, and its term is held constant (see :func:`sampled_reach`); ``width``: the
+    surrogate's softness in decades of the distance."""
+
+    angle: float = math.radians(3.0)
+    velocity: float = 0.5
+    window: float = 1.0
+    fail_angle: float = math.pi / 2
+    width: float = 1.0
+
+
+def _reach_single(system, experiment, x0, key, n, tol: ReachTolerance, mode: str, remat: bool):
+    ro = rollout(system, experiment, x0, n, mode, key=key, remat=remat)
+    k = max(1, min(n, int(round(tol.window / experiment.sample_period))))
+    x = ro.x[-k:]
+    dq = jax.vmap(lambda xx: velocities(system.rig, xx[:2], xx[2:4]))(x)
+    e2 = x[:, 1] - jnp.pi
+    e2 = jnp.arctan2(jnp.sin(e2), jnp.cos(e2))  # a pendulum that went round counts, as in the sweep
+    d2 = jnp.mean(
+        ((x[:, 0] - experiment.qd1) / tol.angle) ** 2
+        + (e2 / tol.angle) ** 2
+        + (dq[:, 0] / tol.velocity) ** 2
+        + (dq[:, 1] / tol.velocity) ** 2
+    )
+    s = jax.nn.sigmoid(-jnp.log(d2) / (tol.width * math.log(10.0)))
+    fell = jax.lax.stop_gradient(jnp.any(jnp.cos(ro.x[:, 1] - jnp.pi) < math.cos(tol.fail_angle)))
+    return jnp.where(fell, jax.lax.stop_gradient(s), s)
+
+
+def sampled_reach(
+    system: System,
+    experiment: Experiment,
+    starts: Array,
+    n_samples: int,
+    tolerance: ReachTolerance = ReachTolerance(),
+    mode: str = "sampled",
+    key: Array | None = None,
+    remat: bool = False,
+) -> tuple[Array, Array]:
+    """A smooth converged fraction of ``starts`` (B, 6): (its mean S, the per-start values (B,)).
+
+    For each start, d² is the mean over the final ``window`` of the squared distance to the
+    equilibrium in tolerances, ((q1 − qd1)/a)² + (wrap(q2 − π)/a)² + (q̇1/v)² + (q̇2/v)², and
+
+        s = σ(−log₁₀(d²)/width) = 1 / (1 + (d²)^(1/(width·ln 10)))
+
+    is 1/2 on the tolerance, → 1 well inside it, → 0 far outside: a logistic of the log distance,
+    whose gradient reaches starts a few decades from the boundary. A start whose pendulum fell past
+    ``fail_angle`` keeps its value but passes no gradient: after a fall the trajectory is chaotic
+    and its sensitivity to the gains (10⁴ and more) says nothing about catching it. The real
+    (non-smooth) fraction is the DoA sweep's (:func:`idapbc_jax.doa.sweep`).
+    """
+    keys = None if key is None else jax.random.split(key, starts.shape[0])
+    if keys is None:
+        s = jax.vmap(lambda x0: _reach_single(system, experiment, x0, None, n_samples, tolerance, mode, remat))(starts)
+    else:
+        s = jax.vmap(lambda x0, k: _reach_single(system, experiment, x0, k, n_samples, tolerance, mode, remat))(
+            starts, keys
+        )
+    return jnp.mean(s), s
 
 
 AGGREGATES = ("mean", "max", "cvar")

@@ -17,7 +17,16 @@ from idapbc_jax.certificate import certified_reach
 from idapbc_jax.twin import check_mode
 
 from ._constraints import GainConstraints, GainMap, constraint_margins, satisfies
-from ._objective import CostWeights, SensorDraws, batch_cost, friction_draws, rig_draws, sensor_draws
+from ._objective import (
+    CostWeights,
+    ReachTolerance,
+    SensorDraws,
+    batch_cost,
+    friction_draws,
+    rig_draws,
+    sampled_reach,
+    sensor_draws,
+)
 
 __all__ = ["CUTOFF_RANGE", "TuneSettings", "TuneResult", "tune"]
 
@@ -41,7 +50,10 @@ class TuneSettings:
     cost of quantisation noise, which grows with kv, would be invisible; the result is always
     evaluated on the exact twin); reach_weight: w of the certified-reach term −w·log(A/A0), A the
     (q2, q̇2) area of the Lyapunov estimate L_V(c*) (:func:`idapbc_jax.certificate.certified_reach`)
-    and A0 its value at the initial gains (0: accuracy alone); tune_cutoff: also tune the corner of
+    and A0 its value at the initial gains (0: accuracy alone); sampled_reach_weight: w of the
+    sampled-reach term −w·log(S/S0), S the smooth converged fraction of the wide-box ``reach_starts``
+    of :func:`tune` over ``sampled_reach_horizon`` [s] (:func:`sampled_reach`, its tolerance
+    ``reach_tolerance``) and S0 its value at the initial gains (0: off); tune_cutoff: also tune the corner of
     the ``"filtered"`` velocity estimator, within (CUTOFF_RANGE[0], CUTOFF_RANGE[1]·π/Ts), by a
     logistic of a free parameter; max_backtracks: halvings of a step that would leave the
     admissible set (only needed when k3 is fixed).
@@ -62,6 +74,9 @@ class TuneSettings:
     robust_aggregate: str = "mean"
     robust_cvar_alpha: float = 0.5
     reach_weight: float = 0.0
+    sampled_reach_weight: float = 0.0
+    sampled_reach_horizon: float = 4.0
+    reach_tolerance: ReachTolerance = ReachTolerance()
     tune_cutoff: bool = False
     seed: int = 0
     dither: bool = True
@@ -125,11 +140,17 @@ def tune(
     starts,
     settings: TuneSettings = TuneSettings(),
     progress: Callable[[str], None] | None = None,
+    reach_starts=None,
 ) -> TuneResult:
     """Minimise the batch cost over the free gains; every iterate is admissible.
 
+    **Arguments:** ``starts`` (B, 6) the training starts of the tracking cost; ``reach_starts``
+    (R, 6) those of the sampled-reach term (a wide box, e.g. :data:`REACH_RANGES`; needed when
+    ``settings.sampled_reach_weight`` > 0).
+
     Returns the initial gains, the gains of the iterate with the lowest training cost, and the
-    history (cost, gains, constraint margins, seconds per iteration).
+    history (cost, gains, constraint margins, the smooth sampled reach where it is a term, seconds
+    per iteration).
     """
     check_mode(settings.mode)
     if not settings.steps >= 1:
@@ -173,6 +194,25 @@ def tune(
     if not settings.reach_weight >= 0:
         raise ValueError(f"reach_weight must be >= 0, got {settings.reach_weight}")
     area0 = float(certified_reach(system, experiment).area) if settings.reach_weight > 0 else 1.0
+    if not settings.sampled_reach_weight >= 0:
+        raise ValueError(f"sampled_reach_weight must be >= 0, got {settings.sampled_reach_weight}")
+    smooth_reach = None
+    if settings.sampled_reach_weight > 0:
+        if reach_starts is None:
+            raise ValueError("sampled_reach_weight > 0 needs the wide-box reach_starts")
+        if settings.mode != "sampled":
+            raise ValueError("the sampled-reach term needs the sampled twin (mode='sampled')")
+        n_reach = sample_count(settings.sampled_reach_horizon, experiment.sample_period)
+        reach_key = None if key is None else jax.random.fold_in(key, 2)
+
+        def smooth_reach(s, e):
+            return sampled_reach(s, e, reach_starts, n_reach, settings.reach_tolerance, key=reach_key, remat=True)[0]
+
+        reach_s0 = float(jax.jit(smooth_reach)(system, train_exp))
+        if not reach_s0 > 0:
+            raise ValueError(
+                "no reach start comes near the equilibrium with the initial gains: the reach box is too wide"
+            )
 
     def objective(theta):
         g, e = split(theta)
@@ -180,6 +220,10 @@ def tune(
         reach = 0.0
         if settings.reach_weight > 0:
             reach = -settings.reach_weight * jnp.log(certified_reach(s, experiment).area / area0)
+        smooth = jnp.nan
+        if smooth_reach is not None:
+            smooth = smooth_reach(s, e)
+            reach = reach - settings.sampled_reach_weight * jnp.log(smooth / reach_s0)
         return reach + batch_cost(
             s,
             e,
@@ -194,11 +238,11 @@ def tune(
             rigs=rigs,
             cvar_alpha=settings.robust_cvar_alpha,
             sensors=sensors,
-        )
+        ), smooth
 
     area = jax.jit(lambda g: certified_reach(system.replace(gains=g), experiment).area)
 
-    value_and_grad = jax.jit(jax.value_and_grad(objective))
+    value_and_grad = jax.jit(jax.value_and_grad(objective, has_aux=True))
     opt = optax.apply_if_finite(optax.adam(settings.learning_rate), max_consecutive_errors=1000)
     theta = jnp.asarray(gmap.initial_theta())
     if cmap is not None:
@@ -210,7 +254,7 @@ def tune(
     best = math.inf
     for it in range(settings.steps + 1):
         t0 = time.perf_counter()
-        cost, grad = value_and_grad(theta)
+        (cost, smooth), grad = value_and_grad(theta)
         cost = float(cost)
         gains, e = split(theta)
         entry = {"iteration": it, "cost": cost, **gains.as_dict()}
@@ -218,6 +262,8 @@ def tune(
             entry["velocity_cutoff"] = float(e.velocity_cutoff)
         if settings.reach_weight > 0:
             entry["certified_area"] = float(area(gains))
+        if smooth_reach is not None:
+            entry["sampled_reach"] = float(smooth)
         entry.update({f"margin_{k}": v for k, v in constraint_margins(system.rig, gains, settings.constraints).items()})
         if math.isfinite(cost) and cost < best:
             best, result.tuned, result.best_step = cost, gains, it

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 
 import jax
@@ -11,12 +12,13 @@ import numpy as np
 import idapbc_jax as ij
 from idapbc_jax import GAIN_NAMES, MODES, admissible_q2_halfwidth, sample_count
 from idapbc_jax.certificate import certified_reach
-from idapbc_jax.doa import START_NAMES, RandomStarts, initial_states
+from idapbc_jax.doa import START_NAMES, RandomStarts, SweepFidelity, Tolerance, initial_states, sweep, wilson_interval
 from idapbc_jax.io import save_figure, write_json
 from idapbc_jax.plots import summary_page
 from tuning import (
     AGGREGATES,
     PARETO_OBJECTIVES,
+    REACH_RANGES,
     TRAINING_RANGES,
     CostWeights,
     GainConstraints,
@@ -128,6 +130,30 @@ def _args(p: argparse.ArgumentParser) -> None:
         help="weight w of the certified-reach term -w log(A/A0), A the (q2, dq2) area of L_V(c*) (default 0)",
     )
     p.add_argument(
+        "--sampled-reach-weight",
+        type=nonneg_float,
+        default=0.0,
+        help="weight w of the sampled-reach term -w log(S/S0), S a smooth converged fraction of --reach-box (default 0)",
+    )
+    p.add_argument(
+        "--reach-box",
+        nargs="+",
+        type=named_range(START_NAMES, "start component", points=False, value=_deviation),
+        metavar="NAME=LO:HI",
+        default=None,
+        help="wide box of the reach starts, as --box (default q1=-1:1 q2=-0.6:0.6 dq1=-2:2 dq2=-4:4)",
+    )
+    p.add_argument("--reach-ics", type=positive_int, default=32, help="training starts of the reach term (default 32)")
+    p.add_argument(
+        "--reach-horizon", type=positive_float, default=4.0, help="rollout length of the reach term [s] (default 4)"
+    )
+    p.add_argument(
+        "--reach-test-ics",
+        type=positive_int,
+        default=512,
+        help="held-out reach starts, judged by the DoA sweep for 8 s when a reach term is on (default 512)",
+    )
+    p.add_argument(
         "--pareto",
         type=names_list(PARETO_OBJECTIVES, "objective"),
         default=None,
@@ -205,6 +231,38 @@ def _held_out_plants(args, system, exps, starts, n, weights, res, key) -> dict:
             "worst": float(per_draw.max()),
             "worst_over_nominal": float(per_draw.max() / nominal),
         }
+    return out
+
+
+REACH_DURATION = 8.0
+"""[s] How long the DoA sweep runs each held-out reach start (no start of the wide box that has not
+converged by then does later, with the default tolerance: BENCHMARKS.md)."""
+
+
+def _held_out_reach(args, system, experiment, box, res) -> dict:
+    """The real converged fraction of both gain sets on ``--reach-test-ics`` held-out starts of the
+    reach box (seed + 5), by the DoA sweep at its measured default fidelity, with Wilson intervals."""
+    starts = RandomStarts(box, n=args.reach_test_ics, seed=args.seed + 5, relative=True).points(experiment)
+    fidelity = SweepFidelity()
+    fast = fidelity.apply(experiment.replace(noise_arm=0.0, noise_pendulum=0.0, sample_jitter=0.0))
+    out: dict = {
+        "starts": args.reach_test_ics,
+        "seed": args.seed + 5,
+        "box": {k: list(v) for k, v in box.items()},
+        "duration_s": REACH_DURATION,
+        "fidelity": {"integrator": fidelity.integrator, "substeps": fidelity.substeps},
+        "tolerance": dataclasses.asdict(Tolerance()),
+    }
+    for label, g in (("initial", res.initial), ("tuned", res.tuned)):
+        ex = (
+            fast
+            if res.velocity_cutoff is None or label == "initial"
+            else fast.replace(velocity_cutoff=res.velocity_cutoff)
+        )
+        r = sweep(system.replace(gains=g), ex, starts, REACH_DURATION, Tolerance())
+        k = int(np.sum(r.converged))
+        out[label] = {"converged_fraction": k / starts.shape[0], "ci95": list(wilson_interval(k, starts.shape[0]))}
+    out["relative_change"] = out["tuned"]["converged_fraction"] / max(out["initial"]["converged_fraction"], 1e-300) - 1
     return out
 
 
@@ -297,6 +355,7 @@ def _run(args: argparse.Namespace) -> int:
             ("--robust", args.robust),
             ("--fix", bool(args.fix)),
             ("--reach-weight", args.reach_weight > 0),
+            ("--sampled-reach-weight", args.sampled_reach_weight > 0),
         ):
             if on:
                 raise CliError(f"--pareto does not combine with {flag} (the front weighs reach itself)")
@@ -331,8 +390,13 @@ def _run(args: argparse.Namespace) -> int:
         robust_aggregate=args.aggregate,
         robust_cvar_alpha=args.cvar_alpha,
         reach_weight=args.reach_weight,
+        sampled_reach_weight=args.sampled_reach_weight,
+        sampled_reach_horizon=args.reach_horizon,
         tune_cutoff=args.tune_cutoff,
     )
+    if args.sampled_reach_weight > 0 and args.mode != "sampled":
+        raise CliError("--sampled-reach-weight needs the sampled twin (--mode sampled)")
+    reach_box = dict(REACH_RANGES) if args.reach_box is None else unique_names(args.reach_box, "--reach-box")
     q2_lo, q2_hi = box.get("q2", (0.0, 0.0))
     if max(abs(q2_lo), abs(q2_hi)) >= half:
         warn(
@@ -345,9 +409,13 @@ def _run(args: argparse.Namespace) -> int:
     )
     if args.pareto is not None:
         return _run_pareto(args, system, experiment, train_exp, train, test, weights, constraints)
+    reach_starts = None
+    if args.sampled_reach_weight > 0:
+        points = RandomStarts(reach_box, n=args.reach_ics, seed=args.seed + 4, relative=True).points(experiment)
+        reach_starts = initial_states(system, points)
     progress(f"tuning on {args.ics} starts ({args.horizon:g} s each{', robust' if args.robust else ''}) ...")
     try:
-        res = tune(system, train_exp, train, settings, progress=progress)
+        res = tune(system, train_exp, train, settings, progress=progress, reach_starts=reach_starts)
     except ValueError as e:
         raise CliError(str(e)) from None
     n = sample_count(args.horizon, experiment.sample_period)
@@ -372,6 +440,9 @@ def _run(args: argparse.Namespace) -> int:
         report["cost"]["held_out_plants"] = _held_out_plants(args, system, exps, test, n, weights, res, key)
     if res.velocity_cutoff is not None:
         report["velocity_cutoff"] = {"initial": res.initial_velocity_cutoff, "tuned": res.velocity_cutoff}
+    if args.reach_weight > 0 or args.sampled_reach_weight > 0:
+        progress(f"judging the reach on {args.reach_test_ics} held-out starts of the reach box (DoA sweep) ...")
+        report["sampled_reach"] = _held_out_reach(args, system, experiment, reach_box, res)
     reach = jax.jit(lambda g: certified_reach(system.replace(gains=g), experiment))
     report["certified"] = {
         label: {k: float(v) for k, v in reach(g)._asdict().items()}
@@ -395,6 +466,10 @@ def _run(args: argparse.Namespace) -> int:
         "draw_noise": None if levels is None else list(levels[0]),
         "draw_jitter": None if levels is None else levels[1],
         "reach_weight": args.reach_weight,
+        "sampled_reach_weight": args.sampled_reach_weight,
+        "reach_box": {k: list(v) for k, v in reach_box.items()},
+        "reach_ics": args.reach_ics,
+        "reach_horizon_s": args.reach_horizon,
         "tune_cutoff": args.tune_cutoff,
         "aggregate": args.aggregate,
         "cvar_alpha": args.cvar_alpha,
@@ -415,6 +490,10 @@ def _run(args: argparse.Namespace) -> int:
         "certified": "halfwidth rad, level J, area rad^2/s (the (q2, dq2) slice of L_V(c*) at dq1 = 0)",
     }
     seeds = {"starts": args.seed, "held_out_starts": args.seed + 1}
+    if args.sampled_reach_weight > 0:
+        seeds["reach_starts"] = args.seed + 4
+    if "sampled_reach" in report:
+        seeds["held_out_reach_starts"] = args.seed + 5
     if args.robust:
         seeds.update(plant_draws=args.seed, held_out_plants=args.seed + 2)
         if levels is not None:
@@ -462,6 +541,13 @@ def _run(args: argparse.Namespace) -> int:
             f"held-out cost over {hp['draws']} plants not trained on: mean initial {hp['initial']['mean']:.4g} -> "
             f"tuned {hp['tuned']['mean']:.4g}; worst / nominal initial {hp['initial']['worst_over_nominal']:.3f}, "
             f"tuned {hp['tuned']['worst_over_nominal']:.3f}"
+        )
+    if "sampled_reach" in report:
+        sr = report["sampled_reach"]
+        print(
+            f"converged on {sr['starts']} held-out starts of the reach box (DoA sweep, {REACH_DURATION:g} s): "
+            f"{100 * sr['initial']['converged_fraction']:.1f} % -> {100 * sr['tuned']['converged_fraction']:.1f} % "
+            f"({100 * sr['relative_change']:+.1f} %)"
         )
     ci, ct = report["certified"]["initial"], report["certified"]["tuned"]
     print(
