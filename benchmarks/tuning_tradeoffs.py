@@ -14,7 +14,11 @@ judge on 16 held-out starts (seed 1) in the exact sampled twin (25 sub-steps), f
    position noise up to 5e-5 rad on the arm and 5e-4 rad on the pendulum, the sample-period jitter
    up to 20 % of Ts; three draws paired: none, none, the highest), each with Table I judged on 8
    held-out sensor draws (seed 2, their noise of key 3) on the default encoders.
-4. **Sampled reach** (``--front pareto.json``, from ``idapbc tune --pareto accuracy,reach``): the
+4. **The sampled-reach term** (``--sampled-reach``): gains tuned with −w·log(S/S0), S the smooth
+   converged fraction of 128 wide-box starts (seed 4, 4 s), 15 Adam steps, against accuracy-only
+   tuning; each judged by the DoA sweep on the held-out wide box of part 5, by its certified area
+   and by its held-out tracking cost.
+5. **Sampled reach** (``--front pareto.json``, from ``idapbc tune --pareto accuracy,reach``): the
    converged fraction of Table I and of every point of the front on a held-out wide box of 4096 random
    starts (seed 7; q1 − qd1 ±1 rad, q2 − π ±0.6 rad, q̇1 ±2 rad/s, q̇2 ±4 rad/s; 8 s in the sampled
    twin at the sweep's measured default fidelity, the default tolerance), with its Wilson interval.
@@ -55,12 +59,15 @@ def main(argv=None) -> dict:
     ap.add_argument("--json", default=None)
     ap.add_argument("--front", default=None, help="pareto.json of idapbc tune --pareto: judge its sampled reach only")
     ap.add_argument("--sensors", action="store_true", help="robustness to sensor noise and jitter only")
+    ap.add_argument("--sampled-reach", type=float, nargs="*", default=None, help="weights of the sampled-reach term")
     args = ap.parse_args(argv)
     system, exp = ij.System(), ij.Experiment()
     if args.front:
         return sampled_reach(system, exp, args.front, args.json)
     if args.sensors:
         return sensor_robustness(system, exp, args.steps, args.json)
+    if args.sampled_reach is not None:
+        return sampled_reach_term(system, exp, args.sampled_reach or [5.0], args.json)
 
     def starts(n, seed):
         return initial_states(system, RandomStarts(tn.TRAINING_RANGES, n=n, seed=seed, relative=True).points(exp))
@@ -157,23 +164,62 @@ def sensor_robustness(system, exp, steps, json_out=None) -> dict:
     return out
 
 
-WIDE_BOX = {"q1": (-1.0, 1.0), "q2": (-0.6, 0.6), "dq1": (-2.0, 2.0), "dq2": (-4.0, 4.0)}
+WIDE_BOX = tn.REACH_RANGES
+
+
+def _wide_box_fraction(system, exp, gains) -> tuple[float, tuple[float, float]]:
+    starts = RandomStarts(WIDE_BOX, n=4096, seed=7, relative=True).points(exp)
+    r = sweep(system.replace(gains=gains), SweepFidelity().apply(exp), starts, 8.0, Tolerance())
+    k = int(r.converged.sum())
+    return k / r.converged.size, wilson_interval(k, r.converged.size)
+
+
+def sampled_reach_term(system, exp, weights, json_out=None, steps=15) -> dict:
+    train = initial_states(system, RandomStarts(tn.TRAINING_RANGES, n=8, seed=0, relative=True).points(exp))
+    test = initial_states(system, RandomStarts(tn.TRAINING_RANGES, n=16, seed=1, relative=True).points(exp))
+    reach = initial_states(system, RandomStarts(WIDE_BOX, n=128, seed=4, relative=True).points(exp))
+    n = ij.sample_count(5.0, exp.sample_period)
+    sets = {"Table I": (system.gains, 0.0)}
+    for w in (0.0, *weights):
+        t0 = time.perf_counter()
+        settings = tn.TuneSettings(steps=steps, sampled_reach_weight=w)
+        res = tn.tune(system, exp.replace(substeps=5), train, settings, progress=lambda m: None, reach_starts=reach)
+        sets[f"w = {w:g}"] = (res.tuned, time.perf_counter() - t0)
+    out = {}
+    base = None
+    for name, (g, seconds) in sets.items():
+        frac, ci = _wide_box_fraction(system, exp, g)
+        base = frac if base is None else base
+        area = float(certified_reach(system.replace(gains=g), exp).area)
+        cost = tn.cost_report(system.replace(gains=g), exp, test, n)["mean_cost"]
+        out[name] = {
+            "gains": g.as_dict(),
+            "converged": frac,
+            "ci95": ci,
+            "area": area,
+            "cost": cost,
+            "seconds": seconds,
+        }
+        print(
+            f"{name:<8} converged {100 * frac:5.1f} % ({100 * ci[0]:.1f}-{100 * ci[1]:.1f}, {100 * (frac / base - 1):+.1f} %)"
+            f"  area {area:.3f}  held-out cost {cost:.4f}  {seconds:.0f} s  {g}",
+            flush=True,
+        )
+    if json_out:
+        with open(json_out, "w") as fh:
+            json.dump(out, fh, indent=2)
+    return out
 
 
 def sampled_reach(system, exp, front_file, json_out=None) -> dict:
     with open(front_file) as fh:
         front = json.load(fh)["pareto"]
-    starts = RandomStarts(WIDE_BOX, n=4096, seed=7, relative=True).points(exp)
-    fast = SweepFidelity().apply(exp)
     sets = {"Table I": system.gains} | {f"point {i}": ij.Gains(**p["gains"]) for i, p in enumerate(front["points"])}
     out = {}
     base = None
     for name, g in sets.items():
-        r = sweep(system.replace(gains=g), fast, starts, 8.0, Tolerance())
-        k = int(r.converged.sum())
-        frac = k / r.converged.size
+        frac, (lo, hi) = _wide_box_fraction(system, exp, g)
         base = frac if base is None else base
-        lo, hi = wilson_interval(k, r.converged.size)
         out[name] = {"converged_fraction": frac, "ci95": [lo, hi], "relative_to_table_i": frac / base - 1}
         print(
             f"{name:<9} {100 * frac:5.1f} % ({100 * lo:.1f}-{100 * hi:.1f}) {100 * (frac / base - 1):+6.1f} %",

@@ -469,6 +469,37 @@ def test_tune_cli_sampled_reach_term_and_its_held_out_sweep(tmp_path, capsys):
     assert "held-out starts of the reach box" in capsys.readouterr().out
 
 
+@pytest.mark.slow
+def test_sampled_reach_term_enlarges_the_held_out_domain_of_attraction():
+    """Tuned with the sampled-reach term on 128 wide-box starts, the gains converge from more of 512
+    held-out starts of that box (DoA sweep, 8 s) than the paper's: the Wilson intervals do not
+    overlap, and of the starts where the two verdicts differ the tuned gains win most (a sign test
+    at 1e-3); the tracking cost on held-out starts of the small box stays below the paper's."""
+    from idapbc_jax.doa import SweepFidelity, sweep, wilson_interval
+
+    exp = ij.Experiment()
+    train = starts_in_box(SYS, exp, 8, 0)
+    reach = initial_states(SYS, RandomStarts(tn.REACH_RANGES, n=128, seed=4, relative=True).points(exp))
+    settings = tn.TuneSettings(steps=10, sampled_reach_weight=5.0)
+    res = tn.tune(SYS, exp.replace(substeps=5), train, settings, progress=lambda m: None, reach_starts=reach)
+    assert all(0 < h["sampled_reach"] < 1 for h in res.history)
+    held = RandomStarts(tn.REACH_RANGES, n=512, seed=9, relative=True).points(exp)
+    ci, conv = {}, {}
+    for label, g in (("initial", res.initial), ("tuned", res.tuned)):
+        conv[label] = np.asarray(sweep(SYS.replace(gains=g), SweepFidelity().apply(exp), held, 8.0).converged)
+        ci[label] = wilson_interval(int(conv[label].sum()), 512)
+    assert ci["tuned"][0] > ci["initial"][1], ci
+    wins, losses = int(np.sum(conv["tuned"] & ~conv["initial"])), int(np.sum(conv["initial"] & ~conv["tuned"]))
+    p = sum(math.comb(wins + losses, j) for j in range(wins, wins + losses + 1)) / 2 ** (wins + losses)
+    assert p < 1e-3, (wins, losses, p)
+    test = starts_in_box(SYS, exp, 16, 1)
+    costs = {
+        k: tn.cost_report(SYS.replace(gains=g), exp, test, 2000)["mean_cost"]
+        for k, g in (("i", res.initial), ("t", res.tuned))
+    }
+    assert costs["t"] < costs["i"], costs
+
+
 def test_reach_weight_enlarges_the_certified_estimate():
     """With the reach term dominant, the certified (q2, q̇2) area of L_V(c*) grows step by step from
     the paper's gains; without it, the history does not carry it."""
