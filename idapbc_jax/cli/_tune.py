@@ -143,7 +143,9 @@ def _args(p: argparse.ArgumentParser) -> None:
         default=None,
         help="wide box of the reach starts, as --box (default q1=-1:1 q2=-0.6:0.6 dq1=-2:2 dq2=-4:4)",
     )
-    p.add_argument("--reach-ics", type=positive_int, default=128, help="training starts of the reach term (default 128)")
+    p.add_argument(
+        "--reach-ics", type=positive_int, default=128, help="training starts of the reach term (default 128)"
+    )
     p.add_argument(
         "--reach-horizon", type=positive_float, default=4.0, help="rollout length of the reach term [s] (default 4)"
     )
