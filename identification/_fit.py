@@ -245,6 +245,24 @@ class _Problem:
         r = self.residuals(theta)
         return jnp.mean(r**2)
 
+    def jacobian(self, theta):
+        """∂r/∂θ (M, P), dense, from ng + nj + 1 forward-mode products instead of P.
+
+        A window's residuals depend on the global parameters and on its own start state alone, so
+        one tangent that moves component j of every window's state at once gives, in each window's
+        rows, that window's column j; the block-diagonal part is then laid out densely.
+        """
+        ng, nw, ns = len(self.names), self.nwin, self.nj + 1
+        if nw == 1:
+            return jax.jacfwd(self.residuals)(theta)
+        eye = jnp.eye(theta.size, dtype=theta.dtype)
+        local = jnp.stack([jnp.zeros_like(theta).at[ng + j :: ns].set(1.0) for j in range(ns)])
+        tangents = jnp.concatenate([eye[:ng], local])
+        cols = jax.vmap(lambda t: jax.jvp(self.residuals, (theta,), (t,))[1])(tangents)  # (ng + ns, M)
+        blocks = cols[ng:].reshape(ns, nw, -1)  # (ns, nw, rows per window)
+        diag = jnp.einsum("jbm,bc->bmcj", blocks, jnp.eye(nw, dtype=theta.dtype))
+        return jnp.concatenate([cols[:ng].T, diag.reshape(-1, nw * ns)], axis=1)
+
     def only(self, pick: np.ndarray) -> _Problem:
         """The same problem on the windows ``pick`` (indices) alone."""
         sub = _Problem.__new__(_Problem)
@@ -518,7 +536,7 @@ def _levenberg_marquardt(prob: _Problem, theta, history, max_steps: int, rtol: f
     if max_steps <= 0:
         return theta, 0, False
     res_fn = jax.jit(prob.residuals)
-    jac_fn = jax.jit(jax.jacfwd(prob.residuals))
+    jac_fn = jax.jit(prob.jacobian)
     r = np.asarray(res_fn(theta))
     ssr = float(r @ r)
     if not math.isfinite(ssr):
@@ -573,7 +591,7 @@ def _summarise(
     names = prob.names
     ng = len(names)
     r = np.asarray(prob.residuals(theta))
-    J = np.asarray(jax.jacfwd(prob.residuals)(theta))
+    J = np.asarray(jax.jit(prob.jacobian)(theta))
     N, p = J.shape
     ssr = float(r @ r)
     s2 = ssr / max(N - p, 1)
