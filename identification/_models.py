@@ -155,7 +155,9 @@ class JointModel(Model):
 
         def sub(xx, _):
             decay = ((2, dahl_decay_rate(self.friction, xx[1])),)
-            return etdrk4_step(lambda v: self._rate(v, u), xx, decay, h, coupling), None
+            # the stages written out: 3.5x faster forward, 4x faster Jacobians, 1.8x faster
+            # gradients than the stages' scan on the EMPS windows (measured, BENCHMARKS.md)
+            return etdrk4_step(lambda v: self._rate(v, u), xx, decay, h, coupling, unroll=True), None
 
         x_new, _ = jax.lax.scan(sub, x, None, length=substeps)
         return x_new
@@ -183,7 +185,7 @@ class FurutaModel(Model):
 
     def sample_step(self, x: Array, u: Array, dt: float, substeps: int) -> Array:
         experiment = Experiment(sample_period=dt, substeps=substeps)
-        return plant_sample_step(self.system, experiment, x, u - self.offset)
+        return plant_sample_step(self.system, experiment, x, u - self.offset, unroll=True)
 
     def velocity_and_bristle(self, x: Array) -> tuple[Array, Array]:
         rig = self.system.rig
