@@ -292,7 +292,10 @@ def batch_cost(
 
 REACH_RANGES = {"q1": (-1.0, 1.0), "q2": (-0.6, 0.6), "dq1": (-2.0, 2.0), "dq2": (-4.0, 4.0)}
 """The default wide box of the sampled-reach term (deviations from the equilibrium, as
-:data:`TRAINING_RANGES`): about half of its starts converge with the paper's gains."""
+:data:`TRAINING_RANGES`): about half of its starts converge with the paper's gains. Its q2 range
+reaches past the interval where Md ≻ 0 (|q2 − π| < 0.467 rad for Table I) on purpose: the law is
+still a formula there, and which of those starts the loop recovers is what a domain-of-attraction
+sweep measures."""
 
 
 class ReachTolerance(NamedTuple):
