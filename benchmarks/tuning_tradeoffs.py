@@ -69,10 +69,7 @@ def main(argv=None) -> dict:
     if args.sampled_reach is not None:
         return sampled_reach_term(system, exp, args.sampled_reach or [5.0], args.json)
 
-    def starts(n, seed):
-        return initial_states(system, RandomStarts(tn.TRAINING_RANGES, n=n, seed=seed, relative=True).points(exp))
-
-    train, test = starts(8, 0), starts(16, 1)
+    train, test = _starts(system, exp, tn.TRAINING_RANGES, 8, 0), _starts(system, exp, tn.TRAINING_RANGES, 16, 1)
     n = ij.sample_count(5.0, exp.sample_period)
     train_exp = exp.replace(substeps=5)
 
@@ -120,10 +117,19 @@ def main(argv=None) -> dict:
         name = ", ".join(f"{k} x{v:g}" for k, v in rig_scale.items()) or "none"
         out["rig_errors"][name] = costs
         print(f"{name:<44} " + " ".join(f"{c:9.4f}" for c in costs.values()), flush=True)
-    if args.json:
-        with open(args.json, "w") as fh:
+    return _written(out, args.json)
+
+
+def _written(out: dict, json_out: str | None) -> dict:
+    """``out``, written to ``json_out`` first where one is given."""
+    if json_out:
+        with open(json_out, "w") as fh:
             json.dump(out, fh, indent=2)
     return out
+
+
+def _starts(system, exp, box, n, seed):
+    return initial_states(system, RandomStarts(box, n=n, seed=seed, relative=True).points(exp))
 
 
 SENSOR_LEVELS = ((5e-5, 5e-4), 0.2)
@@ -131,8 +137,7 @@ SENSOR_LEVELS = ((5e-5, 5e-4), 0.2)
 
 
 def sensor_robustness(system, exp, steps, json_out=None) -> dict:
-    train = initial_states(system, RandomStarts(tn.TRAINING_RANGES, n=8, seed=0, relative=True).points(exp))
-    test = initial_states(system, RandomStarts(tn.TRAINING_RANGES, n=16, seed=1, relative=True).points(exp))
+    train, test = _starts(system, exp, tn.TRAINING_RANGES, 8, 0), _starts(system, exp, tn.TRAINING_RANGES, 16, 1)
     n = ij.sample_count(5.0, exp.sample_period)
     held = jax.tree_util.tree_map(lambda v: v[3:], tn.sensor_draws(exp, *SENSOR_LEVELS, 11, seed=2))
     key = jax.random.PRNGKey(3)
@@ -158,10 +163,7 @@ def sensor_robustness(system, exp, steps, json_out=None) -> dict:
             f"({100 * (per.max() / nominal - 1):+.1f} %)",
             flush=True,
         )
-    if json_out:
-        with open(json_out, "w") as fh:
-            json.dump(out, fh, indent=2)
-    return out
+    return _written(out, json_out)
 
 
 WIDE_BOX = tn.REACH_RANGES
@@ -175,9 +177,8 @@ def _wide_box_fraction(system, exp, gains) -> tuple[float, tuple[float, float]]:
 
 
 def sampled_reach_term(system, exp, weights, json_out=None, steps=15) -> dict:
-    train = initial_states(system, RandomStarts(tn.TRAINING_RANGES, n=8, seed=0, relative=True).points(exp))
-    test = initial_states(system, RandomStarts(tn.TRAINING_RANGES, n=16, seed=1, relative=True).points(exp))
-    reach = initial_states(system, RandomStarts(WIDE_BOX, n=128, seed=4, relative=True).points(exp))
+    train, test = _starts(system, exp, tn.TRAINING_RANGES, 8, 0), _starts(system, exp, tn.TRAINING_RANGES, 16, 1)
+    reach = _starts(system, exp, WIDE_BOX, 128, 4)
     n = ij.sample_count(5.0, exp.sample_period)
     sets = {"Table I": (system.gains, 0.0)}
     for w in (0.0, *weights):
@@ -205,10 +206,7 @@ def sampled_reach_term(system, exp, weights, json_out=None, steps=15) -> dict:
             f"  area {area:.3f}  held-out cost {cost:.4f}  {seconds:.0f} s  {g}",
             flush=True,
         )
-    if json_out:
-        with open(json_out, "w") as fh:
-            json.dump(out, fh, indent=2)
-    return out
+    return _written(out, json_out)
 
 
 def sampled_reach(system, exp, front_file, json_out=None) -> dict:
@@ -225,10 +223,7 @@ def sampled_reach(system, exp, front_file, json_out=None) -> dict:
             f"{name:<9} {100 * frac:5.1f} % ({100 * lo:.1f}-{100 * hi:.1f}) {100 * (frac / base - 1):+6.1f} %",
             flush=True,
         )
-    if json_out:
-        with open(json_out, "w") as fh:
-            json.dump(out, fh, indent=2)
-    return out
+    return _written(out, json_out)
 
 
 if __name__ == "__main__":
