@@ -53,7 +53,8 @@ class TuneSettings:
     and A0 its value at the initial gains (0: accuracy alone); sampled_reach_weight: w of the
     sampled-reach term −w·log(S/S0), S the smooth converged fraction of the wide-box ``reach_starts``
     of :func:`tune` over ``sampled_reach_horizon`` [s] (:func:`sampled_reach`, its tolerance
-    ``reach_tolerance``) and S0 its value at the initial gains (0: off); tune_cutoff: also tune the corner of
+    ``reach_tolerance``) and S0 its value at the initial gains (0: off; on the nominal plant,
+    not over the robust draws); tune_cutoff: also tune the corner of
     the ``"filtered"`` velocity estimator, within (CUTOFF_RANGE[0], CUTOFF_RANGE[1]·π/Ts), by a
     logistic of a free parameter; max_backtracks: halvings of a step that would leave the
     admissible set (only needed when k3 is fixed).
