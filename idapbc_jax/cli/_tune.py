@@ -264,7 +264,8 @@ def _held_out_reach(args, system, experiment, box, res) -> dict:
         r = sweep(system.replace(gains=g), ex, starts, REACH_DURATION, Tolerance())
         k = int(np.sum(r.converged))
         out[label] = {"converged_fraction": k / starts.shape[0], "ci95": list(wilson_interval(k, starts.shape[0]))}
-    out["relative_change"] = out["tuned"]["converged_fraction"] / max(out["initial"]["converged_fraction"], 1e-300) - 1
+    f0 = out["initial"]["converged_fraction"]
+    out["relative_change"] = out["tuned"]["converged_fraction"] / f0 - 1 if f0 > 0 else None  # none from nothing
     return out
 
 
@@ -546,10 +547,15 @@ def _run(args: argparse.Namespace) -> int:
         )
     if "sampled_reach" in report:
         sr = report["sampled_reach"]
+        if sr["initial"]["converged_fraction"] == 0 and sr["tuned"]["converged_fraction"] == 0:
+            warn(
+                f"no held-out start of the reach box converged within {REACH_DURATION:g} s with either gain set: "
+                "the box is too wide to compare reach (--reach-box)"
+            )
         print(
             f"converged on {sr['starts']} held-out starts of the reach box (DoA sweep, {REACH_DURATION:g} s): "
-            f"{100 * sr['initial']['converged_fraction']:.1f} % -> {100 * sr['tuned']['converged_fraction']:.1f} % "
-            f"({100 * sr['relative_change']:+.1f} %)"
+            f"{100 * sr['initial']['converged_fraction']:.1f} % -> {100 * sr['tuned']['converged_fraction']:.1f} %"
+            + ("" if sr["relative_change"] is None else f" ({100 * sr['relative_change']:+.1f} %)")
         )
     ci, ct = report["certified"]["initial"], report["certified"]["tuned"]
     print(
