@@ -422,6 +422,7 @@ def test_tune_cli_robust_over_sensor_noise_and_jitter(tmp_path, capsys):
     assert main([*argv, "--out", str(tmp_path)]) == 0, capsys.readouterr().err
     r = json.loads((tmp_path / "result.json").read_text())
     assert r["settings"]["draw_noise"] == [3e-4, 6e-4] and r["settings"]["draw_jitter"] == 0.2
+    assert any("--horizon 1 s is shorter" in w for w in r["warnings"])  # in the file as on stderr
     hp = r["cost"]["held_out_plants"]
     lv = np.array([hp["sensors"][k] for k in ("noise_arm", "noise_pendulum", "sample_jitter")]).T
     assert lv.shape == (8, 3) and np.all(lv >= 0) and np.all(lv <= [3e-4, 6e-4, 0.2])

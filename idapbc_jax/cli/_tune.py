@@ -50,8 +50,8 @@ from ._common import (
     progress,
     provenance,
     unique_names,
-    warn,
 )
+from ._common import warn as _warn
 from ._types import (
     angle,
     component_value,
@@ -282,7 +282,7 @@ def _optimiser_options(args, weights, constraints) -> dict:
     )
 
 
-def _run_pareto(args, system, experiment, train_exp, train, test, weights, constraints) -> int:
+def _run_pareto(args, system, experiment, train_exp, train, test, weights, constraints, warned) -> int:
     out = args.out
     settings = ParetoSettings(**_optimiser_options(args, weights, constraints))
     progress(f"tuning a front of {args.points} weightings of {', '.join(args.pareto)} on {args.ics} starts ...")
@@ -312,6 +312,7 @@ def _run_pareto(args, system, experiment, train_exp, train, test, weights, const
         "evaluation_substeps": experiment.substeps,
     }
     report.update(provenance(args, system, experiment, {"starts": args.seed, "held_out_starts": args.seed + 1}))
+    report["warnings"] = warned
     write_json(out / "pareto.json", report)
     fig = plot_pareto_front(front)
     save_figure(fig, out / "pareto.png")
@@ -364,6 +365,12 @@ def _run(args: argparse.Namespace) -> int:
                 raise CliError(f"--pareto does not combine with {flag} (the front weighs reach itself)")
     system = build_system(args)
     experiment = build_experiment(args)
+    warned: list[str] = []  # each warning goes to stderr and into result.json
+
+    def warn(msg: str) -> None:
+        warned.append(msg)
+        _warn(msg)
+
     levels = _sensor_levels(args, experiment)
     if levels is not None:
         own = (float(experiment.noise_arm), float(experiment.noise_pendulum), float(experiment.sample_jitter))
@@ -411,7 +418,7 @@ def _run(args: argparse.Namespace) -> int:
         system, RandomStarts(box, n=args.test_ics, seed=args.seed + 1, relative=True).points(experiment)
     )
     if args.pareto is not None:
-        return _run_pareto(args, system, experiment, train_exp, train, test, weights, constraints)
+        return _run_pareto(args, system, experiment, train_exp, train, test, weights, constraints, warned)
     reach_starts = None
     if args.sampled_reach_weight > 0:
         points = RandomStarts(reach_box, n=args.reach_ics, seed=args.seed + 4, relative=True).points(experiment)
@@ -502,7 +509,6 @@ def _run(args: argparse.Namespace) -> int:
         if levels is not None:
             seeds.update(training_noise=args.seed, held_out_noise=args.seed + 3)
     report.update(provenance(args, system, experiment, seeds))
-    write_json(out / "result.json", report)
     if (
         report["cost"]["held_out"]["initial_converged_fraction"] == 0
         and report["cost"]["held_out"]["tuned_converged_fraction"] == 0
@@ -511,6 +517,14 @@ def _run(args: argparse.Namespace) -> int:
             f"no held-out start converged within --horizon {args.horizon:g} s, with either gain set: "
             "the horizon is too short or the box too wide, and the costs say little"
         )
+    sr = report.get("sampled_reach")
+    if sr is not None and sr["initial"]["converged_fraction"] == 0 and sr["tuned"]["converged_fraction"] == 0:
+        warn(
+            f"no held-out start of the reach box converged within {REACH_DURATION:g} s with either gain set: "
+            "the box is too wide to compare reach (--reach-box)"
+        )
+    report["warnings"] = warned
+    write_json(out / "result.json", report)
     write_history_csv(out / "history.csv", res.history)
     figures = {
         "cost_history": plot_cost_history(res.history),
@@ -545,13 +559,7 @@ def _run(args: argparse.Namespace) -> int:
             f"tuned {hp['tuned']['mean']:.4g}; worst / nominal initial {hp['initial']['worst_over_nominal']:.3f}, "
             f"tuned {hp['tuned']['worst_over_nominal']:.3f}"
         )
-    if "sampled_reach" in report:
-        sr = report["sampled_reach"]
-        if sr["initial"]["converged_fraction"] == 0 and sr["tuned"]["converged_fraction"] == 0:
-            warn(
-                f"no held-out start of the reach box converged within {REACH_DURATION:g} s with either gain set: "
-                "the box is too wide to compare reach (--reach-box)"
-            )
+    if sr is not None:
         print(
             f"converged on {sr['starts']} held-out starts of the reach box (DoA sweep, {REACH_DURATION:g} s): "
             f"{100 * sr['initial']['converged_fraction']:.1f} % -> {100 * sr['tuned']['converged_fraction']:.1f} %"
