@@ -134,10 +134,15 @@ class SensorDraws(NamedTuple):
 
 
 def sensor_draws(
-    experiment: Experiment, noise: tuple[float, float] | float, jitter: float, n: int, seed: int = 0
+    experiment: Experiment,
+    noise: tuple[float, float] | float | None,
+    jitter: float | None,
+    n: int,
+    seed: int = 0,
 ) -> SensorDraws:
     """n sensor draws from the experiment's own levels up to ``noise`` (std of the arm's and the
-    pendulum's position noise [rad]; one number for both) and ``jitter`` (fraction of Ts).
+    pendulum's position noise [rad]; one number for both) and ``jitter`` (fraction of Ts); None
+    keeps that level at the experiment's own.
 
     Paired with :func:`friction_draws` and :func:`rig_draws`: the first two are the experiment's own
     levels (the nominal plant and the light corner), the third the highest of each (the heavy
@@ -145,9 +150,9 @@ def sensor_draws(
     """
     if n < 1:
         raise ValueError(f"the number of sensor draws must be >= 1, got {n}")
-    hi = np.broadcast_to(np.asarray(noise, dtype=float), (2,))
     lo = np.array([float(experiment.noise_arm), float(experiment.noise_pendulum), float(experiment.sample_jitter)])
-    hi = np.array([hi[0], hi[1], float(jitter)])
+    top = lo[:2] if noise is None else np.broadcast_to(np.asarray(noise, dtype=float), (2,))
+    hi = np.array([top[0], top[1], lo[2] if jitter is None else float(jitter)])
     for name, a, b in zip(("arm noise", "pendulum noise", "jitter"), lo, hi):
         if not (math.isfinite(b) and b >= a):
             raise ValueError(f"the drawn {name} must be at least the experiment's own {a:g}, got {b:g}")
@@ -160,18 +165,17 @@ def sensor_draws(
 
 
 def _draw_count(frictions: Dahl | None, rigs: Rig | None, sensors: SensorDraws | None = None) -> int:
-    sizes = {
-        int(np.shape(leaf)[0])
-        for leaf in (
-            None if frictions is None else frictions.fc,
-            None if rigs is None else rigs.m1,
-            None if sensors is None else sensors.noise_arm,
-        )
-        if leaf is not None
-    }
+    sizes = {int(np.shape(leaf)[0]) for leaf in jax.tree_util.tree_leaves((frictions, rigs, sensors))}
     if len(sizes) != 1:
         raise ValueError(f"the friction, rig and sensor draws must be as many, got {sorted(sizes)}")
     return sizes.pop()
+
+
+def _over_starts(one, starts: Array, key: Array | None) -> Array:
+    """``one(x0, k)`` vmapped over the starts (B, 6), k one sub-key of ``key`` per start (None without)."""
+    if key is None:
+        return jax.vmap(lambda x0: one(x0, None))(starts)
+    return jax.vmap(one)(starts, jax.random.split(key, starts.shape[0]))
 
 
 def _single_cost(system, experiment, x0, key, n, weights: CostWeights, mode: str, remat: bool):
@@ -225,12 +229,9 @@ def rollout_costs(
     """
     if sensors is not None and key is None:
         raise ValueError("sensor draws (noise, jitter) need a PRNG key")
-    keys = None if key is None else jax.random.split(key, starts.shape[0])
 
     def over_starts(sys_, exp_, xs):
-        if keys is None:
-            return jax.vmap(lambda x0: _single_cost(sys_, exp_, x0, None, n_samples, weights, mode, remat))(xs)
-        return jax.vmap(lambda x0, k: _single_cost(sys_, exp_, x0, k, n_samples, weights, mode, remat))(xs, keys)
+        return _over_starts(lambda x0, k: _single_cost(sys_, exp_, x0, k, n_samples, weights, mode, remat), xs, key)
 
     if frictions is None and rigs is None and sensors is None:
         return over_starts(system, experiment, starts)
@@ -353,13 +354,9 @@ def sampled_reach(
     and its sensitivity to the gains (10⁴ and more) says nothing about catching it. The real
     (non-smooth) fraction is the DoA sweep's (:func:`idapbc_jax.doa.sweep`).
     """
-    keys = None if key is None else jax.random.split(key, starts.shape[0])
-    if keys is None:
-        s = jax.vmap(lambda x0: _reach_single(system, experiment, x0, None, n_samples, tolerance, mode, remat))(starts)
-    else:
-        s = jax.vmap(lambda x0, k: _reach_single(system, experiment, x0, k, n_samples, tolerance, mode, remat))(
-            starts, keys
-        )
+    s = _over_starts(
+        lambda x0, k: _reach_single(system, experiment, x0, k, n_samples, tolerance, mode, remat), starts, key
+    )
     return jnp.mean(s), s
 
 

@@ -175,10 +175,9 @@ def tune(
     if settings.robust_noise is not None or settings.robust_jitter is not None:
         if settings.mode != "sampled":
             raise ValueError("sensor draws (noise, jitter) need the sampled twin (mode='sampled')")
-        own = (float(experiment.noise_arm), float(experiment.noise_pendulum))
-        noise = own if settings.robust_noise is None else settings.robust_noise
-        jitter = float(experiment.sample_jitter) if settings.robust_jitter is None else settings.robust_jitter
-        sensors = sensor_draws(experiment, noise, jitter, settings.robust_draws, settings.seed)
+        sensors = sensor_draws(
+            experiment, settings.robust_noise, settings.robust_jitter, settings.robust_draws, settings.seed
+        )
         key = jax.random.PRNGKey(settings.seed) if key is None else key
 
     cmap = None

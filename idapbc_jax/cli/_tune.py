@@ -75,6 +75,7 @@ BOX_HELP = (
 
 
 _deviation = component_value(math.pi)  # a bare deviation beyond pi rad looks like degrees
+_box_entry = named_range(START_NAMES, "start component", points=False, value=_deviation)  # --box, --reach-box
 
 
 def _args(p: argparse.ArgumentParser) -> None:
@@ -84,7 +85,7 @@ def _args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--box",
         nargs="+",
-        type=named_range(START_NAMES, "start component", points=False, value=_deviation),
+        type=_box_entry,
         metavar="NAME=LO:HI",
         default=None,
         help=BOX_HELP,
@@ -138,7 +139,7 @@ def _args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--reach-box",
         nargs="+",
-        type=named_range(START_NAMES, "start component", points=False, value=_deviation),
+        type=_box_entry,
         metavar="NAME=LO:HI",
         default=None,
         help="wide box of the reach starts, as --box (default q1=-1:1 q2=-0.6:0.6 dq1=-2:2 dq2=-4:4)",
@@ -206,14 +207,15 @@ def _sensor_levels(args, experiment) -> tuple[tuple[float, float], float] | None
     return noise, jitter
 
 
-def _held_out_plants(args, system, exps, starts, n, weights, res, key) -> dict:
+def _held_out_plants(
+    args, system, exps, starts, n, weights, res, key, levels: tuple[tuple[float, float], float] | None
+) -> dict:
     """The held-out cost of both gain sets over HELD_OUT_PLANTS plant draws that training never saw
     (their own seed and, with sensor draws, their own noise; the corners, which training uses, left
     out), beside their nominal-plant cost; the controller keeps its model."""
     k, seed = 3 + HELD_OUT_PLANTS, args.seed + 2
     fr = friction_draws(system.friction, (args.spread,) * 3, k, seed)
     rg = rig_draws(system.rig, args.rig_spread, k, seed)
-    levels = _sensor_levels(args, exps["initial"])
     sd = None if levels is None else sensor_draws(exps["initial"], *levels, k, seed)
     fr, rg, sd = (jax.tree_util.tree_map(lambda v: v[3:], d) for d in (fr, rg, sd))
     out: dict = {"draws": HELD_OUT_PLANTS, "seed": seed, "spread": args.spread, "rig_spread": args.rig_spread}
@@ -241,12 +243,12 @@ REACH_DURATION = 8.0
 converged by then does later, with the default tolerance: BENCHMARKS.md)."""
 
 
-def _held_out_reach(args, system, experiment, box, res) -> dict:
-    """The real converged fraction of both gain sets on ``--reach-test-ics`` held-out starts of the
-    reach box (seed + 5), by the DoA sweep at its measured default fidelity, with Wilson intervals."""
-    starts = RandomStarts(box, n=args.reach_test_ics, seed=args.seed + 5, relative=True).points(experiment)
+def _held_out_reach(args, system, exps, box, res) -> dict:
+    """The real converged fraction of both gain sets (``exps``: the experiment of each, its velocity
+    filter tuned or not) on ``--reach-test-ics`` held-out starts of the reach box (seed + 5), by the
+    noise-free DoA sweep at its measured default fidelity, with Wilson intervals."""
+    starts = RandomStarts(box, n=args.reach_test_ics, seed=args.seed + 5, relative=True).points(exps["initial"])
     fidelity = SweepFidelity()
-    fast = fidelity.apply(experiment.replace(noise_arm=0.0, noise_pendulum=0.0, sample_jitter=0.0))
     out: dict = {
         "starts": args.reach_test_ics,
         "seed": args.seed + 5,
@@ -256,11 +258,7 @@ def _held_out_reach(args, system, experiment, box, res) -> dict:
         "tolerance": dataclasses.asdict(Tolerance()),
     }
     for label, g in (("initial", res.initial), ("tuned", res.tuned)):
-        ex = (
-            fast
-            if res.velocity_cutoff is None or label == "initial"
-            else fast.replace(velocity_cutoff=res.velocity_cutoff)
-        )
+        ex = fidelity.apply(exps[label].replace(noise_arm=0.0, noise_pendulum=0.0, sample_jitter=0.0))
         r = sweep(system.replace(gains=g), ex, starts, REACH_DURATION, Tolerance())
         k = int(np.sum(r.converged))
         out[label] = {"converged_fraction": k / starts.shape[0], "ci95": list(wilson_interval(k, starts.shape[0]))}
@@ -447,12 +445,12 @@ def _run(args: argparse.Namespace) -> int:
     ho = report["cost"]["held_out"]
     report["cost"]["held_out"]["relative_reduction"] = 1.0 - ho["tuned"] / ho["initial"]
     if args.robust:
-        report["cost"]["held_out_plants"] = _held_out_plants(args, system, exps, test, n, weights, res, key)
+        report["cost"]["held_out_plants"] = _held_out_plants(args, system, exps, test, n, weights, res, key, levels)
     if res.velocity_cutoff is not None:
         report["velocity_cutoff"] = {"initial": res.initial_velocity_cutoff, "tuned": res.velocity_cutoff}
     if args.reach_weight > 0 or args.sampled_reach_weight > 0:
         progress(f"judging the reach on {args.reach_test_ics} held-out starts of the reach box (DoA sweep) ...")
-        report["sampled_reach"] = _held_out_reach(args, system, experiment, reach_box, res)
+        report["sampled_reach"] = _held_out_reach(args, system, exps, reach_box, res)
     reach = jax.jit(lambda g: certified_reach(system.replace(gains=g), experiment))
     report["certified"] = {
         label: {k: float(v) for k, v in reach(g)._asdict().items()}
