@@ -32,18 +32,23 @@ def friction_compensation(friction: Dahl, dq1: Array, zhat: Array) -> Array:
     return friction.fv * dq1 + friction.sigma0 * zhat
 
 
-def control_torque(system: System, experiment: Experiment, q: Array, p: Array, zhat: Array) -> Array:
+def control_torque(
+    system: System, experiment: Experiment, q: Array, p: Array, zhat: Array, compensate: Array | None = None
+) -> Array:
     """u = u_es + u_di (+ u_fric if compensating), saturated if asked [N m].
 
     ``q``, ``p`` are what the controller believes (in continuous time the true q and
     :func:`controller_momenta`, in the sampled twin measurements and estimates);
-    q̇1 = [M̂⁻¹p]_1, with M̂ the inertia of ``system.controller_rig``.
+    q̇1 = [M̂⁻¹p]_1, with M̂ the inertia of ``system.controller_rig``. ``compensate``, where
+    given, multiplies u_fric (a traced 0/1 switch: a log whose compensation was switched on
+    part-way; ``experiment.compensation`` False still leaves u_fric out).
     """
     rig = system.controller_rig
     u = furuta_ida_pbc(rig, system.gains, experiment.qd1, q, p)
     if experiment.compensation:
         dq1 = velocities(rig, q, p)[0]
-        u = u + friction_compensation(system.controller_friction, dq1, zhat)
+        u_fric = friction_compensation(system.controller_friction, dq1, zhat)
+        u = u + (u_fric if compensate is None else compensate * u_fric)
     if experiment.saturate:
         u = jnp.clip(u, -experiment.torque_limit, experiment.torque_limit)
     return u

@@ -36,6 +36,10 @@ __all__ = [
     "encoder_model",
     "sample_periods",
     "sampled_loop_carry",
+    "ControllerState",
+    "controller_update",
+    "ControllerReplay",
+    "replay_controller",
     "sampled_loop_step",
     "rollout_sampled",
     "plant_sample_step",
@@ -145,43 +149,117 @@ def sampled_loop_carry(x0: Array) -> tuple[Array, Array, Array, Array]:
     return (x0[:5], x0[:2], jnp.zeros(2, dtype=x0.dtype), x0[5])
 
 
+class ControllerState(NamedTuple):
+    """What the sampled controller carries from one sample to the next: the previous readings
+    ``q_prev`` (2,) [rad], the filtered velocity estimate ``v_filt`` (2,) [rad/s] and the observer
+    state ``zhat`` [rad] (the ẑ it uses at the coming sample)."""
+
+    q_prev: Array
+    v_filt: Array
+    zhat: Array
+
+
+def controller_update(
+    system: System,
+    experiment: Experiment,
+    state: ControllerState,
+    q_m: Array,
+    k: Array,
+    v_true: Array | None = None,
+    compensate: Array | None = None,
+) -> tuple[Array, ControllerState, Array]:
+    """One sample of the controller on the readings q_m (2,) at sample k: (u_k [N m], the state
+    for sample k + 1, the velocity estimate (2,) [rad/s]).
+
+    The velocity estimate (backward difference, its first-order filter, or with
+    ``velocity_estimator="exact"`` the true ``v_true``), p̂ = M̂(q_m) v̂, the saturated torque of
+    :func:`control_torque` (``compensate`` as there) and the observer's update over Ts with the
+    passive output. At k = 0 there is no previous reading: the difference starts from zero.
+    """
+    ts = experiment.sample_period
+    gains, model = system.gains, system.controller_rig
+    q_prev = jnp.where(k == 0, q_m, state.q_prev)
+    v_raw = (q_m - q_prev) / ts
+    if experiment.velocity_estimator == "backward":
+        v_est = v_raw
+    elif experiment.velocity_estimator == "filtered":
+        alpha = jnp.exp(-experiment.velocity_cutoff * ts)
+        v_est = jnp.where(k == 0, v_raw, alpha * state.v_filt + (1.0 - alpha) * v_raw)
+    else:  # "exact"
+        if v_true is None:
+            raise ValueError("velocity_estimator='exact' needs the true velocities (v_true)")
+        v_est = v_true
+    p_est = momenta(model, q_m, v_est)
+    zhat = state.zhat
+    u = control_torque(system, experiment, q_m, p_est, zhat, compensate)
+    w = passive_output(model, gains, q_m, p_est)
+    if experiment.observer == "exact":
+        zhat_new = observer_step_exact(system.controller_friction, zhat, v_est[0], w, ts)
+    else:
+        zhat_new = observer_step_euler(system.controller_friction, zhat, v_est[0], w, ts)
+    return u, ControllerState(q_m, v_est, zhat_new), v_est
+
+
+class ControllerReplay(NamedTuple):
+    """The controller of :func:`replay_controller` run on recorded readings, one row per sample.
+
+    ``u`` (N,) its torque [N m]; ``v_est`` (N, 2) its velocity estimates [rad/s]; ``state``, a
+    :class:`ControllerState` of (N, ...) arrays, the state it held *before* the update at each
+    sample (what a simulation started at sample k needs).
+    """
+
+    u: Array
+    v_est: Array
+    state: ControllerState
+
+
+def replay_controller(
+    system: System, experiment: Experiment, q_meas: Array, zhat0=0.0, compensate: Array | None = None
+) -> ControllerReplay:
+    """The sampled controller run on recorded encoder readings q_meas (N, 2) [rad].
+
+    The controller is a function of its readings alone, so on a log of the rig in closed loop it
+    gives the torque the rig applied (a check of the controller's settings) and its internal state
+    at every sample. ``zhat0`` is the observer's ẑ at sample 0; ``compensate`` (N,) a per-sample
+    multiplier of u_fric (:func:`control_torque`). ``velocity_estimator="exact"`` cannot be
+    replayed (the true velocities are not in a log).
+    """
+    if experiment.velocity_estimator == "exact":
+        raise ValueError("the 'exact' velocity estimator cannot be replayed from readings")
+    n = q_meas.shape[0]
+    comp = jnp.ones(n, dtype=q_meas.dtype) if compensate is None else jnp.asarray(compensate, dtype=q_meas.dtype)
+    state0 = ControllerState(q_meas[0], jnp.zeros(2, dtype=q_meas.dtype), jnp.asarray(zhat0, dtype=q_meas.dtype))
+
+    def step(state, inp):
+        q_m, k, c = inp
+        u, new, v = controller_update(system, experiment, state, q_m, k, compensate=c)
+        return new, (u, v, state)
+
+    _, (u, v, states) = jax.lax.scan(step, state0, (q_meas, jnp.arange(n), comp))
+    return ControllerReplay(u=u, v_est=v, state=states)
+
+
 def sampled_loop_step(
     system: System, experiment: Experiment, measure, unroll: bool = False, periods: Array | None = None
 ):
     """One sample of the twin as a ``lax.scan`` body: (carry, k) -> (carry, (x_k, u_k, q_meas_k, dq_est_k)).
 
-    Reads the encoders (``measure(q, k)``, see :func:`encoder_model`), estimates the velocities,
-    computes the saturated torque and the observer update, and advances the plant by one sample
-    (of length ``periods[k]`` where given, :func:`sample_periods`; the controller computes with Ts).
-    Shared by :func:`rollout_sampled` and the domain-of-attraction sweep (which passes
-    ``unroll=True``, see :func:`plant_sample_step`).
+    Reads the encoders (``measure(q, k)``, see :func:`encoder_model`), runs the controller
+    (:func:`controller_update`: the velocities, the saturated torque, the observer update), and
+    advances the plant by one sample (of length ``periods[k]`` where given, :func:`sample_periods`;
+    the controller computes with Ts). Shared by :func:`rollout_sampled` and the
+    domain-of-attraction sweep (which passes ``unroll=True``, see :func:`plant_sample_step`).
     """
-    ts = experiment.sample_period
-    rig, gains, model = system.rig, system.gains, system.controller_rig
-    alpha = jnp.exp(-experiment.velocity_cutoff * ts)
+    rig = system.rig
 
     def step(carry, k):
         y, q_prev, v_filt, zhat = carry
-        q_true, p_true = y[:2], y[2:4]
-        q_m = measure(q_true, k)
-        q_prev = jnp.where(k == 0, q_m, q_prev)
-        v_raw = (q_m - q_prev) / ts
-        if experiment.velocity_estimator == "backward":
-            v_est = v_raw
-        elif experiment.velocity_estimator == "filtered":
-            v_est = jnp.where(k == 0, v_raw, alpha * v_filt + (1.0 - alpha) * v_raw)
-        else:  # "exact"
-            v_est = velocities(rig, q_true, p_true)
-        p_est = momenta(model, q_m, v_est)
-        u = control_torque(system, experiment, q_m, p_est, zhat)
-        w = passive_output(model, gains, q_m, p_est)
-        if experiment.observer == "exact":
-            zhat_new = observer_step_exact(system.controller_friction, zhat, v_est[0], w, ts)
-        else:
-            zhat_new = observer_step_euler(system.controller_friction, zhat, v_est[0], w, ts)
+        q_m = measure(y[:2], k)
+        v_true = velocities(rig, y[:2], y[2:4]) if experiment.velocity_estimator == "exact" else None
+        u, new, v_est = controller_update(system, experiment, ControllerState(q_prev, v_filt, zhat), q_m, k, v_true)
         y_new = plant_sample_step(system, experiment, y, u, unroll, None if periods is None else periods[k])
         out = (jnp.concatenate([y, zhat[None]]), u, q_m, v_est)
-        return (y_new, q_m, v_est, zhat_new), out
+        return (y_new, new.q_prev, new.v_filt, new.zhat), out
 
     return step
 

@@ -5,10 +5,14 @@ as a scan body, the plant over one held sample, and the loop stepper shared by e
 from ._rollout import LoopStepper as LoopStepper
 from ._rollout import check_mode as check_mode
 from ._rollout import closed_loop_stepper as closed_loop_stepper
+from ._twin import ControllerReplay as ControllerReplay
+from ._twin import ControllerState as ControllerState
 from ._twin import SampledRollout as SampledRollout
+from ._twin import controller_update as controller_update
 from ._twin import encoder_model as encoder_model
 from ._twin import plant_sample_step as plant_sample_step
 from ._twin import quantize as quantize
+from ._twin import replay_controller as replay_controller
 from ._twin import rollout_sampled as rollout_sampled
 from ._twin import sample_periods as sample_periods
 from ._twin import sampled_loop_carry as sampled_loop_carry

@@ -264,3 +264,28 @@ def test_sample_jitter_holds_for_the_drawn_periods_while_the_controller_uses_ts(
     np.testing.assert_array_equal(np.asarray(run(exp, n=n).x), np.asarray(run(Experiment(), n=n).x))
     with pytest.raises(ij.ParameterError, match="sample_jitter"):
         Experiment(sample_jitter=1.0)
+
+
+@pytest.mark.parametrize("estimator", ["backward", "filtered"])
+def test_controller_replayed_on_the_readings_gives_the_twin_torque(estimator):
+    """The controller is a function of its readings: run on a noisy twin rollout's readings it
+    gives the rollout's torque and ẑ at every sample, and its state before each update is what the
+    rollout held (the previous reading, the estimate of the sample before)."""
+    exp = Experiment(velocity_estimator=estimator, noise_arm=1e-5, noise_pendulum=3e-4)
+    x0 = X0.at[5].set(0.01)
+    r = run(exp, n=300, x0=x0, key=jax.random.PRNGKey(3))
+    rep = jax.jit(twin.replay_controller)(SYS, exp, r.q_meas, 0.01)
+    np.testing.assert_allclose(np.asarray(rep.u), np.asarray(r.u), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(rep.v_est), np.asarray(r.dq_est), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(rep.state.zhat), np.asarray(r.x[:, 5]), rtol=0, atol=1e-14)
+    np.testing.assert_array_equal(np.asarray(rep.state.q_prev[1:]), np.asarray(r.q_meas[:-1]))
+    np.testing.assert_allclose(np.asarray(rep.state.v_filt[1:]), np.asarray(r.dq_est[:-1]), atol=1e-9)
+    # a switch held at 1 is the compensation on, at 0 the compensation off
+    on = jax.jit(twin.replay_controller)(SYS, exp, r.q_meas, 0.01, jnp.ones(300))
+    np.testing.assert_array_equal(np.asarray(on.u), np.asarray(rep.u))
+    off_exp = exp.replace(compensation=False)
+    off = run(off_exp, n=300, x0=x0, key=jax.random.PRNGKey(3))
+    rep_off = jax.jit(twin.replay_controller)(SYS, exp, off.q_meas, 0.01, jnp.zeros(300))
+    np.testing.assert_allclose(np.asarray(rep_off.u), np.asarray(off.u), rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="exact"):
+        twin.replay_controller(SYS, exp.replace(velocity_estimator="exact"), r.q_meas)
