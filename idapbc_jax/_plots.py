@@ -140,7 +140,12 @@ def plot_reproduction(result: dict, qd1: float) -> dict[str, Figure]:
 
 
 def summary_page(title: str, lines: list[str], figures: list[Figure], columns: int = 2) -> Figure:
-    """One page: ``title``, the key numbers (``lines`` of text) and ``figures`` drawn as images."""
+    """One page: ``title``, the key numbers (``lines`` of text, wrapped to the page's width) and
+    ``figures`` drawn as images."""
+    import textwrap
+
+    width = int(85 * columns)  # monospace at 9 pt across 6.5 in per column, with a margin
+    lines = [part for line in lines for part in (textwrap.wrap(line, width, subsequent_indent="    ") or [""])]
     rows = 1 + -(-len(figures) // columns)
     page = new_figure(figsize=(6.5 * columns, 1.2 + 4.2 * (rows - 1) + 0.22 * len(lines)), layout="constrained")
     grid = page.add_gridspec(rows, columns, height_ratios=[0.3 + 0.17 * len(lines)] + [4] * (rows - 1))

@@ -1,9 +1,14 @@
 """Identification of the Dahl friction (and inertia, offset) from recorded trajectories.
 
-logs -> noise -> start -> models -> multiple-shooting fit (optax L-BFGS through the simulator)
--> output error -> uncertainty -> free run -> report
+logs -> noise -> start -> models (Dahl, LuGre; symmetric or asymmetric Coulomb) -> multiple-shooting
+fit (optax L-BFGS through the simulator) -> output error -> uncertainty -> free run -> model
+comparison (AIC/BIC) -> report
 """
 
+from ._compare import ModelComparison as ModelComparison
+from ._compare import compare_models as compare_models
+from ._compare import information_criteria as information_criteria
+from ._compare import plot_comparison as plot_comparison
 from ._excite import excitation_profile as excitation_profile
 from ._excite import excitation_warnings as excitation_warnings
 from ._fit import OBJECTIVES as OBJECTIVES
@@ -20,11 +25,18 @@ from ._logs import LogError as LogError
 from ._logs import load_log as load_log
 from ._logs import parse_columns as parse_columns
 from ._logs import save_log_csv as save_log_csv
+from ._models import ALL_PARAMETERS as ALL_PARAMETERS
+from ._models import ASYMMETRIC_PARAMETERS as ASYMMETRIC_PARAMETERS
+from ._models import FRICTION_MODELS as FRICTION_MODELS
+from ._models import LUGRE_PARAMETERS as LUGRE_PARAMETERS
 from ._models import MODELS as MODELS
 from ._models import PARAMETERS as PARAMETERS
+from ._models import UNITS as UNITS
 from ._models import FurutaModel as FurutaModel
 from ._models import JointModel as JointModel
+from ._models import LuGreJointModel as LuGreJointModel
 from ._models import Model as Model
+from ._models import joint_model as joint_model
 from ._noise import NOISE_KINDS as NOISE_KINDS
 from ._noise import MeasurementNoise as MeasurementNoise
 from ._noise import measurement_noise as measurement_noise

@@ -56,7 +56,7 @@ import optax
 from idapbc_jax import sample_count
 
 from ._logs import Log
-from ._models import PARAMETERS, POSITIVE, JointModel, Model
+from ._models import ALL_PARAMETERS, POSITIVE, JointModel, Model
 from ._noise import MeasurementNoise, measurement_noise
 from ._start import SIGMA0_DECADES, SIGMA0_DECADES_PRESLIDING, SMOOTHING_S, local_velocity
 
@@ -195,7 +195,7 @@ class _Problem:
         self.v_scale = float(max(np.abs(self.v0_est).max(), 1e-6))
         self.start = dict(start)
         self.fixed = {k: v for k, v in start.items() if k not in self.names}
-        self.scale = {k: (abs(start["fc"]) if k == "offset" else 1.0) for k in PARAMETERS}
+        self.scale = {k: (abs(start["fc"]) if k == "offset" else 1.0) for k in ALL_PARAMETERS}
         if self.nj == 1:  # the bristle from the force balance at each start: σ0 z = u − J q̈ − fv q̇ − offset
             f = log.u[starts] - start["inertia"] * a0_est[:, 0] - start["fv"] * self.v0_est[:, 0] - start["offset"]
             self.zeta0 = np.clip(f / start["fc"], -0.99, 0.99)
@@ -307,12 +307,19 @@ def fit(
     """
     t_start = time.perf_counter()
     progress = _default_progress if progress is None else progress
+    model = JointModel() if model is None else model
+    names_ok = model.parameter_names
     for k in fit_names:
-        if k not in PARAMETERS:
-            raise ValueError(f"unknown parameter {k!r} to fit; choose from {', '.join(PARAMETERS)}")
+        if k not in names_ok:
+            raise ValueError(
+                f"unknown parameter {k!r} to fit for the {model.name} model with {_friction_label(model)} friction; "
+                f"choose from {', '.join(names_ok)}"
+            )
     if len(set(fit_names)) != len(fit_names) or not fit_names:
         raise ValueError("name each parameter to fit once, and at least one")
-    model = JointModel() if model is None else model
+    for k in values or {}:
+        if k not in names_ok:
+            raise ValueError(f"{k!r} is not a parameter of the {_friction_label(model)} {model.name} model")
     noises = noise_of(log, noise)
     start_info = model.start_info(log, noises[0])
     start = {**start_info["values"], **(values or {})}
@@ -320,7 +327,7 @@ def fit(
         start["offset"] = 0.0  # an input offset not asked for is none, not the start's estimate
     start_info = {**start_info, "values": dict(start)}
     for k in POSITIVE:
-        if not start[k] > 0:
+        if k in start and not start[k] > 0:
             raise ValueError(f"{k} must be > 0, got {start[k]}")
     warnings: list[str] = []
     for j, n in enumerate(noises):
@@ -396,6 +403,12 @@ def fit(
     res = _summarise(prob, theta, history, stopped, t_start, warnings, floor=windows_std)
     res.noise, res.stages, res.start, res.objective = noises, stages, start_info, objective
     return res
+
+
+def _friction_label(model: Model) -> str:
+    return ("asymmetric " if model.asymmetric_coulomb else "") + model.friction_model.replace("lugre", "LuGre").replace(
+        "dahl", "Dahl"
+    )
 
 
 MISFIT_LOSS = 10.0
@@ -636,9 +649,12 @@ def _summarise(
         rel = abs(std[k] / values[k]) if values[k] != 0 else math.inf
         ok = k == "offset" or rel <= prob.settings.max_rel_std
         if not ok:
-            warnings.append(
-                f"{k} is practically unidentifiable from this log: relative standard error {100 * rel:.0f} %"
+            how = (
+                f"relative standard error {100 * rel:.0f} %"
+                if rel < 1e3
+                else f"standard error {rel:.2g} times its value"
             )
+            warnings.append(f"{k} is practically unidentifiable from this log: {how}")
         ident[k] = ok
     if "sigma0" in names:
         res = prob.noise[0].resolution

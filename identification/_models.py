@@ -6,17 +6,31 @@
         J q̈ = u − f − offset,   f = σ0 z + fv q̇,   ż = q̇ − (σ0/fc)|q̇| z     (eqs. 2-3)
 
     state (q, q̇, z);
-(b) :class:`FurutaModel`, the full Furuta plant of the core (eq. 5), driven by u − offset, with J
+(b) :class:`LuGreJointModel`, the same joint with LuGre friction (Canudas de Wit, Olsson, Åström
+    and Lischinsky, IEEE TAC 40(3), 1995): a Stribeck curve g(q̇) = fc + (fs − fc) exp(−(q̇/vs)²)
+    in place of the Coulomb level, and a bristle damping σ1::
+
+        ż = q̇ − (σ0/g(q̇))|q̇| z,   f = σ0 z + σ1 ż + fv q̇
+
+    (the paper's σ2 is ``fv`` here, so that the Dahl and LuGre results share their names);
+    with σ1 = 0 and fs = fc it is the Dahl model;
+(c) :class:`FurutaModel`, the full Furuta plant of the core (eq. 5), driven by u − offset, with J
     the arm's own inertia I1 of Table I; state (q1, q2, p1, p2, z).
 
 The friction is the core's :class:`idapbc_jax.Dahl` with its :func:`~idapbc_jax.dahl_force` and
-:func:`~idapbc_jax.dahl_rate`. Both models are integrated sample by sample with the input held
+:func:`~idapbc_jax.dahl_rate` (LuGre: the Dahl equations with the level g(q̇) for fc, plus σ1 ż).
+``asymmetric=True`` (both joint models) gives the Coulomb level its own value for negative
+velocities, ``fc_neg`` (fc+ = ``fc``, fc− = ``fc_neg``): the bristle then saturates at fc/σ0 one
+way and fc_neg/σ0 the other. In sliding alone, fc, fc_neg and a constant ``offset`` are
+confounded (two levels, three unknowns): fit the offset beside them only from a log with
+presliding, and read its standard error. Both models are integrated sample by sample with the input held
 (ZOH) by the core's exponential integrator (the Dahl decay and its coupling into the momentum
 integrated exactly).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, fields, replace
 from typing import Any, ClassVar
 
@@ -33,24 +47,60 @@ from ._logs import Log
 from ._noise import MeasurementNoise
 from ._start import initial_guess
 
-__all__ = ["PARAMETERS", "POSITIVE", "Model", "JointModel", "FurutaModel", "MODELS"]
+__all__ = [
+    "PARAMETERS",
+    "LUGRE_PARAMETERS",
+    "ASYMMETRIC_PARAMETERS",
+    "ALL_PARAMETERS",
+    "POSITIVE",
+    "UNITS",
+    "Model",
+    "JointModel",
+    "LuGreJointModel",
+    "FurutaModel",
+    "MODELS",
+    "FRICTION_MODELS",
+    "joint_model",
+]
 
 PARAMETERS = ("sigma0", "fc", "fv", "inertia", "offset")
-"""The parameters a fit can free: σ0, fc, fv, the inertia J and the input offset."""
-POSITIVE = ("sigma0", "fc", "fv", "inertia")
+"""The parameters a fit of the Dahl models can free: σ0, fc, fv, the inertia J and the input offset."""
+LUGRE_PARAMETERS = ("sigma1", "fs", "vs")
+"""What LuGre adds: the bristle damping σ1, the static level fs and the Stribeck velocity vs."""
+ASYMMETRIC_PARAMETERS = ("fc_neg",)
+"""What an asymmetric Coulomb level adds: fc− (``fc`` is then fc+)."""
+ALL_PARAMETERS = PARAMETERS + LUGRE_PARAMETERS + ASYMMETRIC_PARAMETERS
+"""Every parameter name any model has (the command line's ``--fit`` and ``--set``)."""
+POSITIVE = ("sigma0", "fc", "fv", "inertia", "sigma1", "fs", "vs", "fc_neg")
 """The parameters that must stay positive (fitted as logarithms)."""
+UNITS = {
+    "sigma0": "N m/rad or N/m",
+    "fc": "N m or N",
+    "fv": "N m s/rad or N s/m",
+    "inertia": "kg m^2 or kg",
+    "offset": "N m or N",
+    "sigma1": "N m s/rad or N s/m",
+    "fs": "N m or N",
+    "vs": "rad/s or m/s",
+    "fc_neg": "N m or N",
+}
+"""The unit of each parameter, rotary or prismatic."""
 
 
 def _pytree(cls):
-    """Register a frozen dataclass as a pytree whose children are its fields."""
-    names = tuple(f.name for f in fields(cls))
+    """Register a frozen dataclass as a pytree whose children are its fields; fields with
+    ``metadata={"static": True}`` are structure (the pytree's auxiliary data), not leaves."""
+    names = tuple(f.name for f in fields(cls) if not f.metadata.get("static"))
+    static = tuple(f.name for f in fields(cls) if f.metadata.get("static"))
 
     def flatten(m):
-        return tuple(getattr(m, k) for k in names), None
+        return tuple(getattr(m, k) for k in names), tuple(getattr(m, k) for k in static)
 
-    def unflatten(_, children):
+    def unflatten(aux, children):
         obj = object.__new__(cls)
         for k, v in zip(names, children):
+            object.__setattr__(obj, k, v)
+        for k, v in zip(static, aux):
             object.__setattr__(obj, k, v)
         return obj
 
@@ -64,6 +114,8 @@ class Model:
 
     name: ClassVar[str]
     n_joints: ClassVar[int]
+    friction_model: ClassVar[str] = "dahl"
+    """The friction model's name: 'dahl' or 'lugre'."""
     open_loop_stable: ClassVar[bool] = True
     """Whether a simulation of a whole log, open loop, stays near it (False: fit on windows only)."""
     sigma0: Any = Dahl().sigma0
@@ -76,9 +128,19 @@ class Model:
     def friction(self) -> Dahl:
         return Dahl(sigma0=self.sigma0, fc=self.fc, fv=self.fv)
 
+    @property
+    def asymmetric_coulomb(self) -> bool:
+        """Whether the Coulomb level has its own value ``fc_neg`` for negative velocities."""
+        return False
+
+    @property
+    def parameter_names(self) -> tuple[str, ...]:
+        """The names of this model's parameters (:data:`PARAMETERS`, and the LuGre and asymmetric ones it has)."""
+        return PARAMETERS
+
     def parameters(self) -> dict[str, Any]:
-        """{name: value} of :data:`PARAMETERS`."""
-        return {k: getattr(self, k) for k in PARAMETERS}
+        """{name: value} of :attr:`parameter_names`."""
+        return {k: getattr(self, k) for k in self.parameter_names}
 
     def with_parameters(self, **values) -> Model:
         """A copy with some parameters replaced (traced values allowed)."""
@@ -123,38 +185,71 @@ class Model:
 @_pytree
 @dataclass(frozen=True)
 class JointModel(Model):
-    """One actuated joint with Dahl friction; state (q, q̇, z)."""
+    """One actuated joint with Dahl friction; state (q, q̇, z).
+
+    ``asymmetric`` (static): the Coulomb level is ``fc`` for q̇ ≥ 0 and ``fc_neg`` for q̇ < 0.
+    """
 
     name: ClassVar[str] = "joint"
     n_joints: ClassVar[int] = 1
+    fc_neg: Any = Dahl().fc
+    asymmetric: bool = field(default=False, metadata={"static": True})
+
+    @property
+    def asymmetric_coulomb(self) -> bool:
+        return self.asymmetric
+
+    @property
+    def parameter_names(self) -> tuple[str, ...]:
+        return PARAMETERS + (ASYMMETRIC_PARAMETERS if self.asymmetric else ())
 
     def start_values(self, log: Log) -> dict[str, float]:
         """IDIM-LS and the presliding from the log (:func:`initial_guess`)."""
-        return initial_guess(log).values
+        return self.start_info(log)["values"]
 
     def start_info(self, log: Log, noise: MeasurementNoise | None = None) -> dict[str, Any]:
-        s = initial_guess(log, noise)
+        s = initial_guess(log, noise, asymmetric=self.asymmetric, stribeck=self.friction_model == "lugre")
         return {
-            "values": s.values,
+            "values": {k: v for k, v in s.values.items() if k in self.parameter_names},
             "sigma0_from": s.sigma0_from,
             "presliding_runs": s.presliding_runs,
             "derivative_half_width": s.half_width,
         }
 
+    def coulomb(self, v: Array) -> Array:
+        """The Coulomb level at velocity v: fc, or fc_neg where v < 0 for an asymmetric model."""
+        return jnp.where(v < 0, self.fc_neg, self.fc) if self.asymmetric else self.fc + 0.0 * v
+
+    def level(self, v: Array) -> Array:
+        """The level the bristle saturates at (fc for Dahl; LuGre: its Stribeck curve)."""
+        return self.coulomb(v)
+
+    def friction_at(self, v: Array) -> Dahl:
+        """The Dahl friction whose Coulomb level is :meth:`level` at v (the bristle equation at v)."""
+        return Dahl(sigma0=self.sigma0, fc=self.level(v), fv=self.fv)
+
+    def bristle_damping(self) -> Any:
+        """σ1 (0 for Dahl)."""
+        return 0.0
+
     def _rate(self, x: Array, u: Array) -> Array:
         v, z = x[1], x[2]
-        acc = (u - dahl_force(self.friction, z, v) - self.offset) / self.inertia
-        return jnp.stack([v, acc, dahl_rate(self.friction, z, v)])
+        fr = self.friction_at(v)
+        zdot = dahl_rate(fr, z, v)
+        acc = (u - dahl_force(fr, z, v) - self.bristle_damping() * zdot - self.offset) / self.inertia
+        return jnp.stack([v, acc, zdot])
 
     def initial_state(self, q0: Array, v0: Array, z0: Array) -> Array:
         return jnp.stack([q0[0], v0[0], z0])
 
     def sample_step(self, x: Array, u: Array, dt: float, substeps: int) -> Array:
         h = dt / substeps
-        coupling = ((1, 2, -self.sigma0 / self.inertia),)
 
         def sub(xx, _):
-            decay = ((2, dahl_decay_rate(self.friction, xx[1])),)
+            lam = dahl_decay_rate(self.friction_at(xx[1]), xx[1])
+            decay = ((2, lam),)
+            # z enters the acceleration as −(σ0 − σ1 λ) z / J (σ1 ż = σ1 (q̇ − λ z))
+            coupling = ((1, 2, -(self.sigma0 - self.bristle_damping() * lam) / self.inertia),)
             # the stages written out: 3.5x faster forward, 4x faster Jacobians, 1.8x faster
             # gradients than the stages' scan on the EMPS windows (measured, BENCHMARKS.md)
             return etdrk4_step(lambda v: self._rate(v, u), xx, decay, h, coupling, unroll=True), None
@@ -164,6 +259,37 @@ class JointModel(Model):
 
     def velocity_and_bristle(self, x: Array) -> tuple[Array, Array]:
         return x[..., 1], x[..., 2]
+
+    def friction_force(self, x: Array) -> Array:
+        """f = σ0 z + σ1 ż + fv q̇ along states x (..., 3) [N m or N]."""
+        v, z = self.velocity_and_bristle(x)
+        fr = self.friction_at(v)
+        return dahl_force(fr, z, v) + self.bristle_damping() * dahl_rate(fr, z, v)
+
+
+@_pytree
+@dataclass(frozen=True)
+class LuGreJointModel(JointModel):
+    """One actuated joint with LuGre friction; state (q, q̇, z). Defaults: the paper's Dahl values,
+    fs 10 % above fc, vs 0.05 rad/s and σ1 = 0.1 √(σ0 J)."""
+
+    name: ClassVar[str] = "joint"
+    friction_model: ClassVar[str] = "lugre"
+    sigma1: Any = 0.1 * math.sqrt(Dahl().sigma0 * Rig().I1)
+    fs: Any = 1.1 * Dahl().fc
+    vs: Any = 0.05
+
+    @property
+    def parameter_names(self) -> tuple[str, ...]:
+        return PARAMETERS + LUGRE_PARAMETERS + (ASYMMETRIC_PARAMETERS if self.asymmetric else ())
+
+    def level(self, v: Array) -> Array:
+        """g(q̇) = fc± + (fs − fc±) exp(−(q̇/vs)²), the Stribeck curve."""
+        fc = self.coulomb(v)
+        return fc + (self.fs - fc) * jnp.exp(-((v / self.vs) ** 2))
+
+    def bristle_damping(self) -> Any:
+        return self.sigma1
 
 
 @_pytree
@@ -196,3 +322,13 @@ class FurutaModel(Model):
 
 MODELS: dict[str, type[Model]] = {m.name: m for m in (JointModel, FurutaModel)}
 """The models by name (the command line's ``--model``)."""
+FRICTION_MODELS = ("dahl", "lugre")
+"""The friction models of the joint (the command line's ``--friction-model``); the Furuta plant's is Dahl."""
+
+
+def joint_model(friction_model: str = "dahl", asymmetric: bool = False) -> JointModel:
+    """The joint model with the named friction model (one of :data:`FRICTION_MODELS`)."""
+    classes = {"dahl": JointModel, "lugre": LuGreJointModel}
+    if friction_model not in classes:
+        raise ValueError(f"friction model must be one of {', '.join(FRICTION_MODELS)}, got {friction_model!r}")
+    return classes[friction_model](asymmetric=asymmetric)

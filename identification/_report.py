@@ -14,7 +14,9 @@ import numpy as np
 from idapbc_jax.io import save_figure, write_json
 from idapbc_jax.plots import new_figure, summary_page
 
+from ._compare import ModelComparison, plot_comparison
 from ._fit import FitResult, FitSettings, FreeRun
+from ._models import UNITS
 
 if TYPE_CHECKING:  # matplotlib is imported when a figure is drawn, not with the library
     from matplotlib.figure import Figure
@@ -30,6 +32,8 @@ def result_dict(res: FitResult, validation: dict | None, settings: FitSettings, 
     """The contents of result.json."""
     out = {
         "model": res.model.name,
+        "friction_model": res.model.friction_model,
+        "asymmetric": res.model.asymmetric_coulomb,
         "log": source,
         "params": {
             k: {"value": res.values[k], "std": res.std[k], "identifiable": res.identifiable[k]} for k in res.names
@@ -50,11 +54,7 @@ def result_dict(res: FitResult, validation: dict | None, settings: FitSettings, 
             "position": "rad (rotary) or m (prismatic), as in the log",
             "rms": "the log's position units",
             "loss": "squared reading-error standard deviations",
-            "sigma0": "N m/rad or N/m",
-            "fc": "N m or N",
-            "fv": "N m s/rad or N s/m",
-            "inertia": "kg m^2 or kg",
-            "offset": "N m or N",
+            **{k: UNITS[k] for k in res.model.parameter_names},
         },
         "settings": {
             "window_s": settings.window,
@@ -146,9 +146,13 @@ def plot_fit(res: FitResult) -> dict[str, Figure]:
     ax1 = fig.add_subplot()
     ax1.plot(res.v_sim.ravel(), res.friction.ravel(), ".", ms=1, alpha=0.5, label="along the fitted windows")
     ax1.set_xlabel("velocity [rad/s or m/s]")
-    ax1.set_ylabel("friction f = sigma0 z + fv v [N m or N]")
+    lugre = res.model.friction_model == "lugre"
+    ax1.set_ylabel(
+        ("friction f = sigma0 z + sigma1 dz/dt + fv v" if lugre else "friction f = sigma0 z + fv v") + " [N m or N]"
+    )
     ax1.legend(loc="upper left", fontsize=8)
-    ax1.set_title("Dahl friction along the fit (hysteresis at reversals)")
+    kind = ("asymmetric " if res.model.asymmetric_coulomb else "") + ("LuGre" if lugre else "Dahl")
+    ax1.set_title(f"{kind} friction along the fit (hysteresis at reversals)")
     ax1.grid(alpha=0.3)
     figs["friction_hysteresis"] = fig
     fig = new_figure(figsize=(6, 3.5), layout="tight")
@@ -170,14 +174,21 @@ def write_report(
     validation: dict | None = None,
     metadata: dict | None = None,
     run: FreeRun | None = None,
+    comparison: ModelComparison | None = None,
 ) -> list[Path]:
     """Write result.json (with ``metadata``: configuration, provenance) and the PNGs of
-    :func:`plot_fit` (and of :func:`plot_free_run` for ``run``) into ``out``; returns the paths."""
+    :func:`plot_fit` (and of :func:`plot_free_run` for ``run``, of :func:`plot_comparison` for
+    ``comparison``) into ``out``; returns the paths."""
     out = Path(out)
-    write_json(out / "result.json", {**result_dict(res, validation, settings, source), **(metadata or {})})
+    doc = result_dict(res, validation, settings, source)
+    if comparison is not None:
+        doc["comparison"] = comparison.as_dict()
+    write_json(out / "result.json", {**doc, **(metadata or {})})
     figures = plot_fit(res)
     if run is not None:
         figures["free_run"] = plot_free_run(run)
+    if comparison is not None:
+        figures["comparison"] = plot_comparison(comparison)
     paths = [out / "result.json"] + [save_figure(f, out / f"{k}.png") for k, f in figures.items()]
     lines = [f"{k:>8} = {res.values[k]:.6g} ± {res.std[k]:.3g}" for k in res.names]
     lines.append(f"RMS error {res.rms:.4g}, R² {res.r2:.6f}, {len(res.history) - 1} iterations ({res.stopped})")
@@ -187,7 +198,13 @@ def write_report(
         lines.append(f"validation on {validation['source']}: RMS {validation['rms']:.4g}, R² {validation['r2']:.6f}")
     if run is not None:
         lines.append(f"free run: RMSE {run.rmse:.4g}, fit {run.fit_percent:.2f} %, R² {run.r2:.6f}")
+    if comparison is not None:
+        lines += comparison.table()
     lines += [f"warning: {w}" for w in res.warnings]
-    page = summary_page(f"idapbc identify: {res.model.name} model, {source}", lines, list(figures.values()))
+    page = summary_page(
+        f"idapbc identify: {res.model.name} model ({res.model.friction_model} friction), {source}",
+        lines,
+        list(figures.values()),
+    )
     paths.append(save_figure(page, out / "summary.png"))
     return paths

@@ -128,12 +128,25 @@ def _presliding_sigma0(x, F, fc, resolution, min_run) -> tuple[float | None, int
     return sxy / sxx, runs
 
 
-def initial_guess(log: Log, noise: MeasurementNoise | None = None) -> Start:
+def _stribeck_columns(v: np.ndarray, vs: float) -> np.ndarray:
+    return np.sign(v) * np.exp(-((v / vs) ** 2))
+
+
+def initial_guess(
+    log: Log, noise: MeasurementNoise | None = None, asymmetric: bool = False, stribeck: bool = False
+) -> Start:
     """IDIM-LS of J, fv, fc and the offset, and σ0 from the presliding (see the module docstring).
 
-    **Arguments:** ``log``; ``noise`` of its first position column (measured if None).
+    **Arguments:** ``log``; ``noise`` of its first position column (measured if None);
+    ``asymmetric``: the Coulomb level one way (fc, for q̇ > 0) and the other (``fc_neg``), with
+    the offset then left at 0 (in sliding the three are confounded); ``stribeck``: also the
+    LuGre Stribeck curve, u = J q̈ + fv q̇ + fc sign(q̇) + (fs − fc) sign(q̇) exp(−(q̇/vs)²) + offset,
+    linear for each vs, with vs the best of a log-spaced grid from 0.3 % to 30 % of the fastest
+    motion (fs = 1.1 fc and vs 3 % of it when no grid value lowers the residual by 1 %), and
+    σ1 = 0.1 √(σ0 J).
 
-    **Returns:** a :class:`Start`; every value is finite and J, fc, fv, σ0 are positive.
+    **Returns:** a :class:`Start`; every value is finite and J, fc, fv, σ0 (and fc_neg, fs, vs,
+    σ1) are positive.
     """
     q = log.q[:, 0]
     dt = log.dt
@@ -151,16 +164,40 @@ def initial_guess(log: Log, noise: MeasurementNoise | None = None) -> Start:
     sel = np.nonzero(ok & (np.abs(np.nan_to_num(v)) > max(0.02 * vmax, 5 * v_noise)))[0]
     u = log.u
     u_scale = float(np.abs(u).max()) or 1.0
+    fc_neg = None
+    extra: dict[str, float] = {}
     if sel.size >= 8:
-        A = np.column_stack([a[sel], v[sel], np.sign(v[sel]), np.ones(sel.size)])
-        coef, *_ = np.linalg.lstsq(A, u[sel], rcond=None)
-        J, fv, fc, off = (float(c) for c in coef)
+        vv = v[sel]
+        if asymmetric:  # the columns of fc+ and fc−; the offset is confounded with them
+            base = [a[sel], vv, (vv > 0).astype(float), -(vv < 0).astype(float)]
+        else:
+            base = [a[sel], vv, np.sign(vv), np.ones(sel.size)]
+        A = np.column_stack(base)
+        coef, res0, *_ = np.linalg.lstsq(A, u[sel], rcond=None)
+        if stribeck:
+            ssr0 = float(np.sum((A @ coef - u[sel]) ** 2))
+            best = (ssr0 * 0.99, None, None)
+            for vs in np.geomspace(3e-3, 0.3, 13) * max(vmax, 1e-300):
+                As = np.column_stack([A, _stribeck_columns(vv, vs)])
+                c, *_ = np.linalg.lstsq(As, u[sel], rcond=None)
+                ssr = float(np.sum((As @ c - u[sel]) ** 2))
+                if ssr < best[0] and c[-1] > 0:
+                    best = (ssr, vs, c)
+            if best[1] is not None:
+                coef, extra = best[2][:-1], {"vs": float(best[1]), "dfs": float(best[2][-1])}
+        if asymmetric:
+            J, fv, fc, fc_neg = (float(c) for c in coef)
+            off = 0.0
+        else:
+            J, fv, fc, off = (float(c) for c in coef)
     else:
         J, fv, fc, off = 0.0, 0.0, 0.0, 0.0
     # physically bounded: positive, and not absurdly small against what the log shows
     J_floor = 1e-3 * u_scale / max(float(np.nanpercentile(np.abs(a), 99)) if ok.any() else 1.0, 1e-300)
     J = J if J > J_floor else J_floor
     fc = abs(fc) if abs(fc) > 1e-3 * u_scale else 1e-3 * u_scale
+    if fc_neg is not None:
+        fc_neg = abs(fc_neg) if abs(fc_neg) > 1e-3 * u_scale else 1e-3 * u_scale
     fv_floor = 1e-3 * u_scale / max(vmax, 1e-300)
     fv = fv if fv > fv_floor else fv_floor
     off = off if math.isfinite(off) and abs(off) < u_scale else 0.0
@@ -173,4 +210,10 @@ def initial_guess(log: Log, noise: MeasurementNoise | None = None) -> Start:
         sigma0 = fc / math.sqrt(lo * hi)
         source = "bounded guess"
     values = {"inertia": J, "fv": fv, "fc": fc, "offset": off, "sigma0": float(sigma0)}
+    if asymmetric:
+        values["fc_neg"] = fc_neg if fc_neg is not None else fc
+    if stribeck:
+        values["fs"] = fc + extra["dfs"] if extra else 1.1 * fc
+        values["vs"] = extra["vs"] if extra else 0.03 * max(vmax, 1e-300)
+        values["sigma1"] = 0.1 * math.sqrt(values["sigma0"] * J)
     return Start(values, source, nrev, k)

@@ -123,6 +123,78 @@ def simulate_pd(truth: Truth, ref, dt, kp, kd, step, noise, rng, limit=np.inf):
     )
 
 
+# --- LuGre, with an asymmetric Coulomb level (Canudas de Wit et al., IEEE TAC 40(3), 1995) ---
+#     g(v) = fc± + (fs − fc±) exp(−(v/vs)²),  ż = v − σ0 |v| z / g(v),  f = σ0 z + σ1 ż + σ2 v
+#     J q̈ = u − f − offset;  fc± = fcp for v ≥ 0, fcn for v < 0.
+
+
+@numba.njit(cache=True)
+def _lg_rate(v, z, u, J, s0, s1, s2, fcp, fcn, fs, vs, off):
+    fc = fcp if v >= 0 else fcn
+    g = fc + (fs - fc) * math.exp(-((v / vs) ** 2))
+    zd = v - s0 * abs(v) / g * z
+    acc = (u - s0 * z - s1 * zd - s2 * v - off) / J
+    return v, acc, zd
+
+
+@numba.njit(cache=True)
+def _lg_advance(q, v, z, u, dt, J, s0, s1, s2, fcp, fcn, fs, vs, off):
+    gmin = min(fcp, fcn, fs)
+    vmax = abs(v) + dt * (abs(u) + abs(s0 * z) + abs(s2 * v) + abs(off) + s1 * abs(v)) / J
+    lam = s0 / gmin * vmax
+    stiff = lam + math.sqrt(s0 / J) + (s2 + s1) / J + s1 * lam / J * dt
+    n = max(4, int(math.ceil(dt * stiff / 0.05)))
+    h = dt / n
+    for _ in range(n):
+        a1, b1, c1 = _lg_rate(v, z, u, J, s0, s1, s2, fcp, fcn, fs, vs, off)
+        a2, b2, c2 = _lg_rate(v + 0.5 * h * b1, z + 0.5 * h * c1, u, J, s0, s1, s2, fcp, fcn, fs, vs, off)
+        a3, b3, c3 = _lg_rate(v + 0.5 * h * b2, z + 0.5 * h * c2, u, J, s0, s1, s2, fcp, fcn, fs, vs, off)
+        a4, b4, c4 = _lg_rate(v + h * b3, z + h * c3, u, J, s0, s1, s2, fcp, fcn, fs, vs, off)
+        q += h / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
+        v += h / 6 * (b1 + 2 * b2 + 2 * b3 + b4)
+        z += h / 6 * (c1 + 2 * c2 + 2 * c3 + c4)
+    return q, v, z
+
+
+@numba.njit(cache=True)
+def _lg_open_loop(u, dt, J, s0, s1, s2, fcp, fcn, fs, vs, off):
+    n = u.size
+    q = np.zeros(n)
+    v = np.zeros(n)
+    z = np.zeros(n)
+    qq, vv, zz = 0.0, 0.0, 0.0
+    for k in range(n):
+        q[k], v[k], z[k] = qq, vv, zz
+        qq, vv, zz = _lg_advance(qq, vv, zz, u[k], dt, J, s0, s1, s2, fcp, fcn, fs, vs, off)
+    return q, v, z
+
+
+@dataclass(frozen=True)
+class LuGreTruth:
+    """A joint with LuGre friction: J, σ0, σ1, fv (σ2), fc (fc+), fc_neg (fc−), fs, vs, offset."""
+
+    inertia: float
+    sigma0: float
+    sigma1: float
+    fv: float
+    fc: float
+    fc_neg: float
+    fs: float
+    vs: float
+    offset: float = 0.0
+
+    def as_dict(self) -> dict[str, float]:
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+
+def simulate_lugre_open_loop(truth: LuGreTruth, u: np.ndarray, dt: float):
+    """(q, q̇, z) at the samples under the held inputs u, from rest (z = 0)."""
+    t = truth
+    return _lg_open_loop(
+        np.asarray(u, float), dt, t.inertia, t.sigma0, t.sigma1, t.fv, t.fc, t.fc_neg, t.fs, t.vs, t.offset
+    )
+
+
 def excitation(shape: str, truth_guess: Truth, duration: float, dt: float, rng: np.random.Generator):
     """An open-loop input of ``shape`` scaled from a user's rough guess of the parameters.
 

@@ -193,6 +193,12 @@ def _friction_file(path: Path, flag: str) -> Dahl:
     """A Dahl friction from identify's result.json (fitted and fixed values) or a configuration."""
     doc = _json(path)
     if doc is not None and "params" in doc:
+        if doc.get("friction_model", "dahl") != "dahl" or doc.get("asymmetric", False):
+            kind = ("asymmetric " if doc.get("asymmetric") else "") + str(doc.get("friction_model", "dahl"))
+            raise CliError(
+                f"{flag} {path}: an identification with {kind} friction; the plant and the controller of idapbc use "
+                "the symmetric Dahl model: give a fit made with --friction-model dahl and without --asymmetric"
+            )
         values = {**doc.get("fixed", {}), **{k: v["value"] for k, v in doc["params"].items()}}
         missing = [k for k in ("sigma0", "fc", "fv") if k not in values]
         if missing:

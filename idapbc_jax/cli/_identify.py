@@ -3,21 +3,27 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import numpy as np
 
+from idapbc_jax.io import write_json
 from identification import (
+    ALL_PARAMETERS,
+    FRICTION_MODELS,
     MODELS,
     OBJECTIVES,
-    PARAMETERS,
     FitSettings,
     FurutaModel,
     LogError,
+    Model,
+    compare_models,
     evaluate_free_run,
     excitation_profile,
     excitation_warnings,
     fit,
     free_run,
+    joint_model,
     load_log,
     parse_columns,
     write_report,
@@ -35,14 +41,27 @@ def _identify_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("log", type=_LOG, help="log file: .csv or .npz (t, q or q1[, q2], u) or the EMPS .mat")
     p.add_argument("--model", choices=tuple(MODELS), default="joint")
     p.add_argument(
+        "--friction-model",
+        type=names_list(FRICTION_MODELS, "friction model"),
+        default=("dahl",),
+        help="dahl (default), lugre, or both as dahl,lugre: each is fitted, the first is the result, and "
+        "the models are compared by AIC/BIC (on --validate's free run when given); joint model only",
+    )
+    p.add_argument(
+        "--asymmetric",
+        action="store_true",
+        help="a Coulomb level of its own for negative velocities (parameter fc_neg; fc is then fc+); joint model only",
+    )
+    p.add_argument(
         "--fit",
-        type=names_list(PARAMETERS, "parameter"),
-        default=("sigma0", "fc", "fv"),
-        help="parameters to fit (default sigma0,fc,fv)",
+        type=names_list(ALL_PARAMETERS, "parameter"),
+        default=None,
+        help="parameters to fit (default sigma0,fc,fv); each model also fits what it adds (lugre: sigma1,fs,vs; "
+        "--asymmetric: fc_neg) unless --set fixes it; with several models, a name applies to those that have it",
     )
     p.add_argument(
         "--set",
-        type=name_values(PARAMETERS, "--set"),
+        type=name_values(ALL_PARAMETERS, "--set"),
         default={},
         help="NAME=VALUE,...: fixed values or starting values",
     )
@@ -93,9 +112,39 @@ def _columns(text: str) -> dict[str, str]:
         raise argparse.ArgumentTypeError(str(e)) from None
 
 
+def _models(args: argparse.Namespace, system) -> list[Model]:
+    """The models to fit, checked against --fit and --set before any work."""
+    if args.model == "joint":
+        models: list[Model] = [joint_model(f, args.asymmetric) for f in args.friction_model]
+    else:
+        if args.friction_model != ("dahl",) or args.asymmetric:
+            raise CliError(
+                "--friction-model lugre and --asymmetric are for --model joint: the Furuta plant's friction is the "
+                "core's symmetric Dahl model"
+            )
+        models = [FurutaModel(rig=system.rig)]
+    for k in list(args.fit or ()) + list(args.set):
+        if not any(k in m.parameter_names for m in models):
+            kinds = " or ".join(("asymmetric " if m.asymmetric_coulomb else "") + m.friction_model for m in models)
+            raise CliError(
+                f"{k!r} is not a parameter of the {kinds} {models[0].name} model; its parameters are "
+                f"{', '.join(dict.fromkeys(n for m in models for n in m.parameter_names))}"
+            )
+    return models
+
+
+def _fit_names(model: Model, args: argparse.Namespace) -> tuple[str, ...]:
+    """What to fit in ``model``: the names of --fit (default sigma0,fc,fv) it has, and the
+    parameters its friction model adds (LuGre's sigma1, fs, vs; fc_neg) unless --set fixes them."""
+    asked = args.fit or ("sigma0", "fc", "fv")
+    extra = tuple(k for k in ("sigma1", "fs", "vs", "fc_neg") if k in model.parameter_names and k not in args.set)
+    return tuple(k for k in asked if k in model.parameter_names) + tuple(k for k in extra if k not in asked)
+
+
 def _identify(args: argparse.Namespace) -> int:
     system, experiment = configured(args)
-    model = MODELS[args.model]() if args.model == "joint" else FurutaModel(rig=system.rig)
+    models = _models(args, system)
+    model = models[0]
     try:
         log = load_log(args.log, model.n_joints, args.columns)
         val_log = load_log(args.validate, model.n_joints, args.columns) if args.validate else None
@@ -111,19 +160,49 @@ def _identify(args: argparse.Namespace) -> int:
         rtol=1e-8,
         objective=args.objective,
     )
-    progress(f"fitting {','.join(args.fit)} of the {model.name} model to {log.t.size} samples ...")
-    try:
-        res = fit(log, model, args.fit, args.set, settings, progress=progress, noise=args.noise)
-        validation = None
-        run = None
-        if val_log is not None:
-            validation = evaluate_free_run(res, val_log, settings)
-            if model.open_loop_stable:
-                run = free_run(res, val_log, settings, noise=args.noise)
-                validation["free_run"] = run.as_dict()
-    except (ValueError, FloatingPointError) as e:
-        raise CliError(str(e)) from None
-    paths = write_report(res, args.out, settings, log.source, validation, provenance(args, system, experiment), run)
+    fits, runs, validations = [], [], []
+    for m in models:
+        names = _fit_names(m, args)
+        values = {k: v for k, v in args.set.items() if k in m.parameter_names}
+        progress(
+            f"fitting {','.join(names)} of the {m.name} model ({m.friction_model} friction) to {log.t.size} samples ..."
+        )
+        try:
+            r = fit(log, m, names, values, settings, progress=progress, noise=args.noise)
+            validation = None
+            run = None
+            if val_log is not None:
+                validation = evaluate_free_run(r, val_log, settings)
+                if m.open_loop_stable:
+                    run = free_run(r, val_log, settings, noise=args.noise)
+                    validation["free_run"] = run.as_dict()
+        except (ValueError, FloatingPointError) as e:
+            raise CliError(str(e)) from None
+        fits.append(r)
+        runs.append(run)
+        validations.append(validation)
+    comparison = None
+    if len(fits) > 1:
+        have_runs = all(r is not None for r in runs)
+        comparison = compare_models(fits, [r for r in runs if r is not None] if have_runs else None)
+    meta = provenance(args, system, experiment)
+    res, validation, run = fits[0], validations[0], runs[0]
+    paths = write_report(res, args.out, settings, log.source, validation, meta, run, comparison)
+    for r, v, fr in zip(fits[1:], validations[1:], runs[1:]):
+        sub_dir = Path(args.out) / r.model.friction_model
+        paths += write_report(r, sub_dir, settings, log.source, v, meta, fr)
+    if comparison is not None:
+        write_json(Path(args.out) / "comparison.json", {**comparison.as_dict(), **meta})
+        paths.append(Path(args.out) / "comparison.json")
+    for r in fits[1:]:
+        print(f"[{r.model.friction_model}] " + ", ".join(f"{k} = {r.values[k]:.6g} ± {r.std[k]:.3g}" for k in r.names))
+        for w in r.warnings:
+            warn(f"[{r.model.friction_model}] {w}")
+    if comparison is not None:
+        for line in comparison.table():
+            print(line)
+    if len(fits) > 1:
+        print(f"[{res.model.friction_model}] (the result in {args.out}/result.json):")
     for n, j in zip(res.noise, range(len(res.noise))):
         print(f"reading error of column {j + 1}: {n.kind}, std {n.std:.3g}")
     for k in res.names:
@@ -136,7 +215,7 @@ def _identify(args: argparse.Namespace) -> int:
             print(f"free run of {val_log.source}: RMSE {run.rmse:.4g}, fit {run.fit_percent:.2f} %, R² {run.r2:.6f}")
     for w in res.warnings:
         warn(w)
-    print(f"wrote {args.out}/" + ", ".join(p.name for p in paths))
+    print(f"wrote {args.out}/" + ", ".join(str(Path(p).relative_to(Path(args.out))) for p in paths))
     return 0
 
 
@@ -166,5 +245,5 @@ def _excite(args: argparse.Namespace) -> int:
     return 0
 
 
-IDENTIFY = Command("identify", "fit Dahl friction (and inertia, offset) to a log", _identify_args, _identify)
+IDENTIFY = Command("identify", "fit Dahl or LuGre friction (and inertia, offset) to a log", _identify_args, _identify)
 EXCITE = Command("excite", "write a torque profile for identifying the Dahl parameters", _excite_args, _excite)
