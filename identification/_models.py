@@ -232,8 +232,17 @@ class JointModel(Model):
         """σ1 (0 for Dahl)."""
         return 0.0
 
+    @property
+    def _plain_dahl(self) -> bool:
+        """Symmetric Dahl: the core's friction as it is (the same arithmetic, bit for bit, as
+        before the other models existed, so that earlier fits and their measurements stand)."""
+        return self.friction_model == "dahl" and not self.asymmetric
+
     def _rate(self, x: Array, u: Array) -> Array:
         v, z = x[1], x[2]
+        if self._plain_dahl:
+            acc = (u - dahl_force(self.friction, z, v) - self.offset) / self.inertia
+            return jnp.stack([v, acc, dahl_rate(self.friction, z, v)])
         fr = self.friction_at(v)
         zdot = dahl_rate(fr, z, v)
         acc = (u - dahl_force(fr, z, v) - self.bristle_damping() * zdot - self.offset) / self.inertia
@@ -246,10 +255,14 @@ class JointModel(Model):
         h = dt / substeps
 
         def sub(xx, _):
-            lam = dahl_decay_rate(self.friction_at(xx[1]), xx[1])
-            decay = ((2, lam),)
-            # z enters the acceleration as −(σ0 − σ1 λ) z / J (σ1 ż = σ1 (q̇ − λ z))
-            coupling = ((1, 2, -(self.sigma0 - self.bristle_damping() * lam) / self.inertia),)
+            if self._plain_dahl:
+                decay = ((2, dahl_decay_rate(self.friction, xx[1])),)
+                coupling = ((1, 2, -self.sigma0 / self.inertia),)
+            else:
+                lam = dahl_decay_rate(self.friction_at(xx[1]), xx[1])
+                decay = ((2, lam),)
+                # z enters the acceleration as −(σ0 − σ1 λ) z / J (σ1 ż = σ1 (q̇ − λ z))
+                coupling = ((1, 2, -(self.sigma0 - self.bristle_damping() * lam) / self.inertia),)
             # the stages written out: 3.5x faster forward, 4x faster Jacobians, 1.8x faster
             # gradients than the stages' scan on the EMPS windows (measured, BENCHMARKS.md)
             return etdrk4_step(lambda v: self._rate(v, u), xx, decay, h, coupling, unroll=True), None
@@ -263,6 +276,8 @@ class JointModel(Model):
     def friction_force(self, x: Array) -> Array:
         """f = σ0 z + σ1 ż + fv q̇ along states x (..., 3) [N m or N]."""
         v, z = self.velocity_and_bristle(x)
+        if self._plain_dahl:
+            return dahl_force(self.friction, z, v)
         fr = self.friction_at(v)
         return dahl_force(fr, z, v) + self.bristle_damping() * dahl_rate(fr, z, v)
 

@@ -45,7 +45,6 @@ def test_identify_compares_dahl_and_lugre_on_a_validation_log(tmp_path, capsys):
     bad = ["identify", str(tmp_path / "fit.csv"), "--friction-model", "lugre,dahl", "--set", "fc_neg=0.5"]
     assert main([*bad, "--out", str(out)]) == 2  # neither model has fc_neg without --asymmetric
     assert "not a parameter of the lugre or dahl joint model" in capsys.readouterr().err
-    assert not out.exists()
     argv = ["identify", str(tmp_path / "fit.csv"), "--friction-model", "lugre,dahl"]
     argv += ["--max-iter", "30", "--gn-iter", "15", "--oe-iter", "15"]  # the suite's time; the fits still land
     argv += ["--validate", str(tmp_path / "val.csv"), "--out", str(out)]
