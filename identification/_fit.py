@@ -312,14 +312,14 @@ def fit(
     for k in fit_names:
         if k not in names_ok:
             raise ValueError(
-                f"unknown parameter {k!r} to fit for the {model.name} model with {_friction_label(model)} friction; "
+                f"unknown parameter {k!r} to fit for the {model.name} model with {model.friction_label} friction; "
                 f"choose from {', '.join(names_ok)}"
             )
     if len(set(fit_names)) != len(fit_names) or not fit_names:
         raise ValueError("name each parameter to fit once, and at least one")
     for k in values or {}:
         if k not in names_ok:
-            raise ValueError(f"{k!r} is not a parameter of the {_friction_label(model)} {model.name} model")
+            raise ValueError(f"{k!r} is not a parameter of the {model.friction_label} {model.name} model")
     noises = noise_of(log, noise)
     start_info = model.start_info(log, noises[0])
     start = {**start_info["values"], **(values or {})}
@@ -403,12 +403,6 @@ def fit(
     res = _summarise(prob, theta, history, stopped, t_start, warnings, floor=windows_std)
     res.noise, res.stages, res.start, res.objective = noises, stages, start_info, objective
     return res
-
-
-def _friction_label(model: Model) -> str:
-    return ("asymmetric " if model.asymmetric_coulomb else "") + model.friction_model.replace("lugre", "LuGre").replace(
-        "dahl", "Dahl"
-    )
 
 
 MISFIT_LOSS = 10.0

@@ -138,6 +138,13 @@ class Model:
         """The names of this model's parameters (:data:`PARAMETERS`, and the LuGre and asymmetric ones it has)."""
         return PARAMETERS
 
+    @property
+    def friction_label(self) -> str:
+        """The friction model in words: 'Dahl', 'LuGre', 'asymmetric Dahl', 'asymmetric LuGre'."""
+        return ("asymmetric " if self.asymmetric_coulomb else "") + {"dahl": "Dahl", "lugre": "LuGre"}[
+            self.friction_model
+        ]
+
     def parameters(self) -> dict[str, Any]:
         """{name: value} of :attr:`parameter_names`."""
         return {k: getattr(self, k) for k in self.parameter_names}

@@ -151,8 +151,7 @@ def plot_fit(res: FitResult) -> dict[str, Figure]:
         ("friction f = sigma0 z + sigma1 dz/dt + fv v" if lugre else "friction f = sigma0 z + fv v") + " [N m or N]"
     )
     ax1.legend(loc="upper left", fontsize=8)
-    kind = ("asymmetric " if res.model.asymmetric_coulomb else "") + ("LuGre" if lugre else "Dahl")
-    ax1.set_title(f"{kind} friction along the fit (hysteresis at reversals)")
+    ax1.set_title(f"{res.model.friction_label} friction along the fit (hysteresis at reversals)")
     ax1.grid(alpha=0.3)
     figs["friction_hysteresis"] = fig
     fig = new_figure(figsize=(6, 3.5), layout="tight")

@@ -173,7 +173,7 @@ def initial_guess(
         else:
             base = [a[sel], vv, np.sign(vv), np.ones(sel.size)]
         A = np.column_stack(base)
-        coef, res0, *_ = np.linalg.lstsq(A, u[sel], rcond=None)
+        coef, *_ = np.linalg.lstsq(A, u[sel], rcond=None)
         if stribeck:
             ssr0 = float(np.sum((A @ coef - u[sel]) ** 2))
             best = (ssr0 * 0.99, None, None)

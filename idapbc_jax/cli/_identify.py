@@ -10,7 +10,9 @@ import numpy as np
 from idapbc_jax.io import write_json
 from identification import (
     ALL_PARAMETERS,
+    ASYMMETRIC_PARAMETERS,
     FRICTION_MODELS,
+    LUGRE_PARAMETERS,
     MODELS,
     OBJECTIVES,
     FitSettings,
@@ -137,7 +139,8 @@ def _fit_names(model: Model, args: argparse.Namespace) -> tuple[str, ...]:
     """What to fit in ``model``: the names of --fit (default sigma0,fc,fv) it has, and the
     parameters its friction model adds (LuGre's sigma1, fs, vs; fc_neg) unless --set fixes them."""
     asked = args.fit or ("sigma0", "fc", "fv")
-    extra = tuple(k for k in ("sigma1", "fs", "vs", "fc_neg") if k in model.parameter_names and k not in args.set)
+    own = LUGRE_PARAMETERS + ASYMMETRIC_PARAMETERS
+    extra = tuple(k for k in own if k in model.parameter_names and k not in args.set)
     return tuple(k for k in asked if k in model.parameter_names) + tuple(k for k in extra if k not in asked)
 
 
