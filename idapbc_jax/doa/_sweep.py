@@ -73,7 +73,7 @@ UNDECIDED, CONVERGED, FAILED = 0, 1, 2
 """A start's status while it runs: no verdict yet, converged, failed."""
 
 _BLOCK = 40
-"""Samples between the early-exit checks of a chunk (0.1 s at Ts = 2.5 ms)."""
+"""Samples between the early-exit checks of a chunk (0.1 s at Ts = 2.5 ms; a shorter sweep runs its own length)."""
 _LANES = 256
 """Starts a device integrates side by side; a decided start's lane takes the next start of its queue."""
 
@@ -268,6 +268,7 @@ def _classify_queue(system, experiment, starts, limits, n_window, n_checks, mode
     """
     v = _verdicts(system, experiment, limits, n_window, n_checks, mode)
     step = jax.vmap(v.step)
+    blk = min(_BLOCK, n_checks)  # a sweep shorter than a block runs only its own samples
     m = starts.shape[0]
     lanes = min(lanes, m)
     carry = jax.vmap(v.init)(starts[:lanes])
@@ -288,7 +289,7 @@ def _classify_queue(system, experiment, starts, limits, n_window, n_checks, mode
             c, kk = ck
             return (step(c, kk), kk + 1), None
 
-        (carry, k), _ = jax.lax.scan(one, (carry, k), None, length=_BLOCK)
+        (carry, k), _ = jax.lax.scan(one, (carry, k), None, length=blk)
         done = (carry[2] != UNDECIDED) | (k >= n_checks)
         res = jax.vmap(v.finish)(carry)
         dest = jnp.where(done & (idx < m), idx, m)  # m is out of bounds: dropped
@@ -304,7 +305,7 @@ def _classify_queue(system, experiment, starts, limits, n_window, n_checks, mode
         return idx, carry, k, nxt + jnp.sum(done, dtype=jnp.int32), outs, blocks + 1
 
     idx, _, _, _, outs, blocks = jax.lax.while_loop(lambda st: jnp.any(st[0] < m), block, state)
-    work = (blocks * _BLOCK * lanes).astype(outs[-1].dtype) / m  # lane-samples per start
+    work = (blocks * blk * lanes).astype(outs[-1].dtype) / m  # lane-samples per start
     return (*outs, jnp.full((m,), work))
 
 
@@ -314,11 +315,12 @@ def _classify_local(system, experiment, starts, limits, n_window, n_checks, mode
         return _classify_queue(system, experiment, starts, limits, n_window, n_checks, mode, lanes)
     v = _verdicts(system, experiment, limits, n_window, n_checks, mode)
     step = jax.vmap(v.step, in_axes=(0, None))
+    blk = min(_BLOCK, n_checks)
 
     def block(state):
         k0, carry = state
-        carry, _ = jax.lax.scan(lambda c, j: (step(c, k0 + j), None), carry, jnp.arange(_BLOCK, dtype=jnp.int32))
-        return k0 + _BLOCK, carry
+        carry, _ = jax.lax.scan(lambda c, j: (step(c, k0 + j), None), carry, jnp.arange(blk, dtype=jnp.int32))
+        return k0 + blk, carry
 
     def more(state):
         k0, carry = state
