@@ -41,9 +41,17 @@ def test_gain_map_round_trip_and_admissible_everywhere():
     g = gm.gains(jnp.asarray(th0))
     for k in ij.GAIN_NAMES:
         assert float(getattr(g, k)) == pytest.approx(float(getattr(ij.Gains(), k)), rel=1e-12)
-    rng = np.random.default_rng(0)
-    for th in rng.normal(scale=5.0, size=(500, 5)):
-        assert tn.satisfies(RIG, gm.gains(jnp.asarray(th)), c)
+    # 500 random θ, mapped in one compiled call; every margin checked on all of them, and
+    # the library's satisfies (one eager call per gain set) on the first 50
+    thetas = np.random.default_rng(0).normal(scale=5.0, size=(500, 5))
+    gs = jax.jit(jax.vmap(gm.gains))(jnp.asarray(thetas))
+    k = {name: np.asarray(getattr(gs, name)) for name in ij.GAIN_NAMES}
+    eps = np.asarray(jax.vmap(lambda g: ij.epsilon(RIG, g))(gs))
+    bound = np.asarray(jax.vmap(lambda g: tn.k3_bound(RIG, g, c))(gs))
+    assert np.all(k["k1"] * k["k2"] < RIG.a3 / RIG.a2) and np.all(eps > c.delta)  # (A1), ε > δ
+    assert np.all(k["k3"] > bound) and np.all(k["kp"] > 0) and np.all(k["kv"] > 0)  # (A3)
+    for i in range(50):
+        assert tn.satisfies(RIG, ij.Gains(**{name: float(k[name][i]) for name in ij.GAIN_NAMES}), c)
 
 
 def test_initial_gains_outside_the_set_rejected():
