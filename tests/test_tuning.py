@@ -1,7 +1,6 @@
-"""Gain tuning: constraints by construction, gradients, and the improvement it must show."""
+"""Gain tuning: constraints by construction, gradients and the cost's pieces (the command line is in
+test_tuning_cli.py, the improvement it must show in test_tuning_improvement.py)."""
 
-import csv
-import json
 import math
 
 import jax
@@ -11,7 +10,6 @@ import pytest
 
 import idapbc_jax as ij
 import tuning as tn
-from idapbc_jax.cli import main
 from idapbc_jax.doa import RandomStarts, initial_states
 
 SYS = ij.System()
@@ -214,27 +212,6 @@ def test_sampled_reach_is_a_smooth_converged_fraction_with_exact_gradients():
     assert all(float(getattr(one, k)) == 0.0 for k in ij.GAIN_NAMES)
 
 
-def test_tune_cli_small(tmp_path, capsys):
-    argv = ["tune", "--steps", "1", "--ics", "2", "--test-ics", "2", "--horizon", "0.25", "--velocity", "filtered"]
-    rc = main([*argv, "--tune-cutoff", "--out", str(tmp_path)])
-    out, err = capsys.readouterr()
-    assert rc == 0, err
-    r = json.loads((tmp_path / "result.json").read_text())
-    assert set(r["gains"]["initial"]) == set(ij.GAIN_NAMES) and set(r["gains"]["tuned"]) == set(ij.GAIN_NAMES)
-    for split in ("train", "held_out"):
-        assert {"initial", "tuned"} <= set(r["cost"][split])
-    assert all(v > 0 for v in r["margins"]["tuned"].values() if isinstance(v, float))
-    # trained on the dithered 5-sub-step twin, evaluated on the exact one: this can fail
-    assert r["cost"]["train"]["tuned"] <= r["cost"]["train"]["initial"] * 1.001
-    # the tuned gains are judged with their own velocity filter corner
-    vc = r["velocity_cutoff"]
-    assert vc["initial"] == ij.Experiment().velocity_cutoff and vc["tuned"] != vc["initial"]
-    assert r["config"]["experiment"]["velocity_estimator"] == "filtered"
-    for name in ("history.csv", "cost_history.png", "responses.png", "held_out_costs.png"):
-        assert (tmp_path / name).stat().st_size > 100
-    assert (tmp_path / "history.csv").read_text().splitlines()[0].startswith("iteration,cost,k1,k2,k3,kp,kv")
-
-
 def test_velocity_filter_corner_is_tuned_inside_its_range_by_its_gradient():
     """The batch cost's derivative in the filtered estimator's corner matches central differences
     (the dither keeps it alive through the encoders); tune_cutoff moves the corner, stays inside
@@ -261,104 +238,6 @@ def test_velocity_filter_corner_is_tuned_inside_its_range_by_its_gradient():
         tn.tune(SYS, ij.Experiment(), starts, tn.TuneSettings(tune_cutoff=True))
 
 
-@pytest.mark.slow
-def test_tune_cli_pareto_front_in_one_vmapped_run(tmp_path, capsys):
-    """--pareto accuracy,reach: three weightings tuned together. Each point is admissible, its
-    held-out accuracy is cost_report's (effort weight 0) and its reach certified_reach's for its
-    gains; more weight on reach gives more reach and less accuracy; the dominance verdict follows
-    from the values."""
-    from idapbc_jax.certificate import certified_reach
-
-    argv = ["tune", "--pareto", "accuracy,reach", "--points", "3", "--steps", "2", "--ics", "2", "--test-ics", "2"]
-    assert main([*argv, "--horizon", "1.0", "--out", str(tmp_path)]) == 0, capsys.readouterr().err
-    r = json.loads((tmp_path / "pareto.json").read_text())
-    front = r["pareto"]
-    assert len(front["points"]) == 3 and (tmp_path / "pareto.png").stat().st_size > 10_000
-    exp = ij.Experiment()
-    test = initial_states(SYS, RandomStarts(tn.TRAINING_RANGES, n=2, seed=1, relative=True).points(exp))
-    n = ij.sample_count(1.0, exp.sample_period)
-    for pt in front["points"]:
-        assert sum(pt["weights"].values()) == pytest.approx(1.0)
-        g = ij.Gains(**pt["gains"])
-        assert tn.satisfies(RIG, g, tn.GainConstraints())
-        acc = tn.cost_report(SYS.replace(gains=g), exp, test, n, tn.CostWeights(u=0.0))["mean_cost"]
-        assert pt["accuracy"] == pytest.approx(acc, rel=1e-9)
-        assert pt["reach"] == pytest.approx(float(certified_reach(SYS.replace(gains=g), exp).area), rel=1e-9)
-    first, last = front["points"][0], front["points"][-1]  # mostly accuracy, mostly reach
-    assert last["reach"] > first["reach"] and last["accuracy"] > first["accuracy"]
-    init = front["initial"]
-    beats = [
-        i for i, pt in enumerate(front["points"]) if pt["accuracy"] <= init["accuracy"] and pt["reach"] >= init["reach"]
-    ]
-    assert front["dominating_points"] == beats and front["initial_dominated"] == bool(beats)
-    assert "Table I gains dominated" in capsys.readouterr().out
-
-
-@pytest.mark.parametrize(
-    "argv, words",
-    [
-        (["tune", "--fix", "k9", "--out", "o"], "unknown gain"),
-        (["tune", "--box", "q1=1:0", "--out", "o"], "LO <= HI"),
-        (["tune", "--box", "q1=0:1:3", "--out", "o"], "needs 2 values"),
-        (["tune", "--steps", "0", "--out", "o"], "whole number"),
-        (["tune", "--pareto", "accuracy", "--out", "o"], "2 or 3 objectives"),
-        (["tune", "--pareto", "accuracy,speed", "--out", "o"], "unknown objective"),
-        (["tune", "--pareto", "accuracy,reach", "--robust", "--out", "o"], "does not combine with --robust"),
-        (["tune", "--robust", "--spread", "0", "--out", "o"], "needs a --spread, a --rig-spread"),
-        (["tune", "--draw-noise", "1e-3", "--out", "o"], "add --robust"),
-        (["tune", "--sampled-reach-weight", "1", "--mode", "continuous", "--out", "o"], "needs the sampled twin"),
-        (["tune", "--pareto", "accuracy,reach", "--sampled-reach-weight", "1", "--out", "o"], "does not combine"),
-        (["tune", "--robust", "--draw-jitter", "1.5", "--out", "o"], "fraction in [0, 1)"),
-        (
-            ["tune", "--robust", "--draw-noise", "1e-3", "--noise-arm", "2e-3", "--out", "o"],
-            "below the experiment's own",
-        ),
-        (["tune", "--aggregate", "cvar", "--cvar-alpha", "2", "--out", "o"], "--cvar-alpha must be in (0, 1]"),
-        (["tune", "--tune-cutoff", "--out", "o"], "--tune-cutoff needs --velocity filtered"),
-    ],
-)
-def test_tune_cli_bad_input(argv, words, capsys, tmp_path, monkeypatch):
-    monkeypatch.chdir(tmp_path)
-    rc = main(argv)
-    err = capsys.readouterr().err
-    assert rc != 0 and words in err and len(err.strip().splitlines()) == 1
-
-
-@pytest.mark.slow
-def test_robust_tuning_lowers_held_out_cost_and_survives_friction_and_rig_errors():
-    """Trained on three plant draws (nominal; friction ×0.8 with every a_i ×0.9; friction ×1.2 with
-    every a_i ×1.1), from the paper's gains: >= 30 % lower cost on held-out starts in the sampled
-    twin, and still lower than the paper's gains on plants it was not trained on: each friction
-    parameter off on its own, all three off in directions of their own, and rig masses and inertias
-    off one or two at a time (the controller keeps the nominal rig). Over those rigs the tuned cost
-    moves by under 5 %."""
-    exp = ij.Experiment()
-    train = starts_in_box(SYS, exp, 8, 0)
-    test = starts_in_box(SYS, exp, 16, 1)
-    settings = tn.TuneSettings(
-        steps=8, learning_rate=0.05, horizon=5.0, robust_spread=(0.2, 0.2, 0.2), robust_rig_spread=0.1
-    )
-    res = tn.tune(SYS, exp.replace(substeps=5), train, settings, progress=lambda m: None)
-    n = 2000
-    for h in res.history:
-        assert tn.satisfies(RIG, ij.Gains(**{k: h[k] for k in ij.GAIN_NAMES}), settings.constraints)
-
-    def held_out(g, scale, rig_scale=None):
-        fr = ij.Dahl(sigma0=2764.0 * scale[0], fc=0.745 * scale[1], fv=0.144 * scale[2])
-        rig = RIG.replace(**{k: getattr(RIG, k) * v for k, v in (rig_scale or {}).items()})
-        s = ij.System(rig=rig, friction=fr, gains=g, model_friction=ij.Dahl(), model_rig=RIG)
-        return tn.cost_report(s, exp, test, n)["mean_cost"]
-
-    base, tuned = held_out(res.initial, (1, 1, 1)), held_out(res.tuned, (1, 1, 1))
-    assert tuned <= 0.7 * base, (base, tuned)
-    for scale in ((0.7, 1, 1), (1, 1.15, 1), (1, 1, 0.75), (1.1, 0.85, 1.25)):
-        assert held_out(res.tuned, scale) < held_out(res.initial, scale), scale
-    for rig_scale in ({"m2": 1.08}, {"m2": 0.92}, {"I1": 1.1, "m1": 0.9}, {"I2": 0.9, "m2": 1.05}):
-        off = held_out(res.tuned, (1, 1, 1), rig_scale)
-        assert off < held_out(res.initial, (1, 1, 1), rig_scale), rig_scale
-        assert abs(off / tuned - 1) < 0.05, (rig_scale, off, tuned)
-
-
 def test_worst_draw_aggregate_is_at_least_the_mean():
     exp = ij.Experiment(substeps=5)
     starts = starts_in_box(SYS, exp, 3, 4)
@@ -379,134 +258,6 @@ def test_worst_draw_aggregate_is_at_least_the_mean():
         tn.batch_cost(SYS, exp, starts, 100, frictions=draws, aggregate="median")
     with pytest.raises(ValueError, match="cvar_alpha"):
         tn.batch_cost(SYS, exp, starts, 100, frictions=draws, aggregate="cvar", cvar_alpha=0.0)
-
-
-@pytest.mark.slow
-def test_tune_cli_robust_worst_case_continuous_with_halfwidth(tmp_path, capsys):
-    """The options no other test runs: --robust --aggregate max, --mode continuous, --halfwidth,
-    --rig-spread, --reach-weight. The reach term makes the certified (q2, q̇2) area of L_V(c*) grow
-    from the paper's gains, iteration by iteration in history.csv; result.json's certified level is
-    lyapunov_estimate's for each gain set."""
-    from idapbc_jax.certificate import lyapunov_estimate
-
-    argv = ["tune", "--steps", "2", "--ics", "2", "--test-ics", "2", "--horizon", "0.5", "--robust", "--draws", "3"]
-    argv += ["--rig-spread", "0.1", "--reach-weight", "2"]
-    argv += ["--aggregate", "max", "--mode", "continuous", "--halfwidth", "25deg", "--out", str(tmp_path)]
-    assert main(argv) == 0, capsys.readouterr().err
-    r = json.loads((tmp_path / "result.json").read_text())
-    assert r["settings"]["aggregate"] == "max" and r["settings"]["mode"] == "continuous"
-    assert r["settings"]["halfwidth"] == pytest.approx(math.radians(25))
-    tuned = ij.Gains(**r["gains"]["tuned"])
-    assert ij.admissible_q2_halfwidth(RIG, tuned) >= math.radians(25)  # Md > 0 on the asked half-width
-    hp = r["cost"]["held_out_plants"]
-    assert hp["draws"] == len(hp["tuned"]["per_draw"]) == 8 and hp["rig_spread"] == 0.1
-    for label in ("initial", "tuned"):
-        assert hp[label]["worst"] == pytest.approx(max(hp[label]["per_draw"]))
-        assert hp[label]["worst_over_nominal"] == pytest.approx(hp[label]["worst"] / hp[label]["nominal"])
-    # the held-out plants are not the training draws (nominal, all -spread, all +spread) ...
-    fr = tn.friction_draws(ij.Dahl(), (0.2,) * 3, 11, seed=2)
-    assert not np.isin(np.asarray(fr.fc)[3:], [0.745, 0.745 * 0.8, 0.745 * 1.2]).any()
-    # ... and each is a plant other than the nominal: the initial gains' costs differ from draw to draw
-    assert np.ptp(hp["initial"]["per_draw"]) > 1e-6
-    out = capsys.readouterr().out
-    assert "held-out cost over 8 plants not trained on" in out and "certified L_V(c*)" in out
-    c = r["certified"]
-    for label in ("initial", "tuned"):
-        est = lyapunov_estimate(ij.System(gains=ij.Gains(**r["gains"][label])), ij.Experiment())
-        assert c[label]["level"] == pytest.approx(est.level, rel=1e-9)
-    with open(tmp_path / "history.csv") as f:
-        areas = [float(row["certified_area"]) for row in csv.DictReader(f)]
-    assert areas[0] == pytest.approx(c["initial"]["area"]) and r["settings"]["reach_weight"] == 2.0
-
-
-def test_tune_cli_robust_over_sensor_noise_and_jitter(tmp_path, capsys):
-    """--robust --draw-noise --draw-jitter (the friction and rig nominal): training runs over the
-    drawn sensors, and the 8 held-out draws are new levels with a noise of their own; each held-out
-    cost is that of a rollout of its experiment by hand (ideal encoders, so no rounding amplifies
-    the order of XLA's sums), and every draw moves the cost of the Table I gains."""
-    argv = ["tune", "--steps", "1", "--ics", "2", "--test-ics", "3", "--horizon", "1", "--robust", "--spread", "0"]
-    argv += ["--draw-noise", "3e-4,6e-4", "--draw-jitter", "0.2", "--counts-arm", "0", "--counts-pendulum", "0"]
-    argv += ["--w-failure", "0"]  # 1 s: the accuracy and effort terms, which the noise raises
-    assert main([*argv, "--out", str(tmp_path)]) == 0, capsys.readouterr().err
-    r = json.loads((tmp_path / "result.json").read_text())
-    assert r["settings"]["draw_noise"] == [3e-4, 6e-4] and r["settings"]["draw_jitter"] == 0.2
-    assert any("--horizon 1 s is shorter" in w for w in r["warnings"])  # in the file as on stderr
-    hp = r["cost"]["held_out_plants"]
-    lv = np.array([hp["sensors"][k] for k in ("noise_arm", "noise_pendulum", "sample_jitter")]).T
-    assert lv.shape == (8, 3) and np.all(lv >= 0) and np.all(lv <= [3e-4, 6e-4, 0.2])
-    assert not np.isclose(lv, [3e-4, 6e-4, 0.2]).all(axis=1).any()  # not the training's heavy corner
-    assert hp["noise_seed"] == r["provenance"]["seeds"]["held_out_noise"] == 3
-    exp = ij.Experiment(counts_arm=None, counts_pendulum=None)
-    test = initial_states(SYS, RandomStarts(tn.TRAINING_RANGES, n=3, seed=1, relative=True).points(exp))
-    for i in (0, 5):
-        e = exp.replace(noise_arm=lv[i, 0], noise_pendulum=lv[i, 1], sample_jitter=lv[i, 2])
-        w = tn.CostWeights(failure=0.0)
-        by_hand = tn.cost_report(SYS, e, test, 400, w, key=jax.random.PRNGKey(3))["mean_cost"]
-        assert hp["initial"]["per_draw"][i] == pytest.approx(by_hand, rel=1e-8)
-    # every draw moves the cost (either way: a little noise dithers the friction, and lowers it here)
-    assert np.abs(np.array(hp["initial"]["per_draw"]) / hp["initial"]["nominal"] - 1).min() > 1e-3
-    assert "held-out cost over 8 plants not trained on" in capsys.readouterr().out
-
-
-def test_tune_cli_sampled_reach_term_and_its_held_out_sweep(tmp_path, capsys):
-    """--sampled-reach-weight: history.csv carries the smooth reach S of every iterate, the first
-    the library's sampled_reach at the initial gains on the training twin (5 sub-steps, dithered
-    encoders of key seed folded with 2, reach starts of seed + 4); result.json's held-out converged
-    fractions are the DoA sweep's on the reach box's starts of seed + 5."""
-    from idapbc_jax.doa import SweepFidelity, sweep
-
-    argv = ["tune", "--steps", "1", "--ics", "2", "--test-ics", "2", "--horizon", "1", "--w-failure", "0"]
-    argv += ["--sampled-reach-weight", "5", "--reach-ics", "4", "--reach-horizon", "1.5", "--reach-test-ics", "16"]
-    assert main([*argv, "--out", str(tmp_path)]) == 0, capsys.readouterr().err
-    r = json.loads((tmp_path / "result.json").read_text())
-    with open(tmp_path / "history.csv") as f:
-        smooth = [float(row["sampled_reach"]) for row in csv.DictReader(f)]
-    exp = ij.Experiment()
-    reach = initial_states(SYS, RandomStarts(tn.REACH_RANGES, n=4, seed=4, relative=True).points(exp))
-    train = exp.replace(substeps=5, quantization="dither")
-    s0, _ = tn.sampled_reach(SYS, train, reach, 600, key=jax.random.fold_in(jax.random.PRNGKey(0), 2))
-    assert len(smooth) == 2 and smooth[0] == pytest.approx(float(s0), rel=1e-9) and 0 < smooth[0] < 1
-    sr = r["sampled_reach"]
-    held = RandomStarts(tn.REACH_RANGES, n=16, seed=5, relative=True).points(exp)
-    for label in ("initial", "tuned"):
-        v = sweep(SYS.replace(gains=ij.Gains(**r["gains"][label])), SweepFidelity().apply(exp), held, 8.0)
-        assert sr[label]["converged_fraction"] == pytest.approx(float(np.mean(v.converged)))
-        lo, hi = sr[label]["ci95"]
-        assert lo <= sr[label]["converged_fraction"] <= hi
-    assert r["provenance"]["seeds"]["reach_starts"] == 4 and r["provenance"]["seeds"]["held_out_reach_starts"] == 5
-    assert r["settings"]["reach_box"] == {k: list(v) for k, v in tn.REACH_RANGES.items()}
-    assert "held-out starts of the reach box" in capsys.readouterr().out
-
-
-@pytest.mark.slow
-def test_sampled_reach_term_enlarges_the_held_out_domain_of_attraction():
-    """Tuned with the sampled-reach term on 128 wide-box starts, the gains converge from more of 512
-    held-out starts of that box (DoA sweep, 8 s) than the paper's: the Wilson intervals do not
-    overlap, and of the starts where the two verdicts differ the tuned gains win most (a sign test
-    at 1e-3); the tracking cost on held-out starts of the small box stays below the paper's."""
-    from idapbc_jax.doa import SweepFidelity, sweep, wilson_interval
-
-    exp = ij.Experiment()
-    train = starts_in_box(SYS, exp, 8, 0)
-    reach = initial_states(SYS, RandomStarts(tn.REACH_RANGES, n=128, seed=4, relative=True).points(exp))
-    settings = tn.TuneSettings(steps=10, sampled_reach_weight=5.0)
-    res = tn.tune(SYS, exp.replace(substeps=5), train, settings, progress=lambda m: None, reach_starts=reach)
-    assert all(0 < h["sampled_reach"] < 1 for h in res.history)
-    held = RandomStarts(tn.REACH_RANGES, n=512, seed=9, relative=True).points(exp)
-    ci, conv = {}, {}
-    for label, g in (("initial", res.initial), ("tuned", res.tuned)):
-        conv[label] = np.asarray(sweep(SYS.replace(gains=g), SweepFidelity().apply(exp), held, 8.0).converged)
-        ci[label] = wilson_interval(int(conv[label].sum()), 512)
-    assert ci["tuned"][0] > ci["initial"][1], ci
-    wins, losses = int(np.sum(conv["tuned"] & ~conv["initial"])), int(np.sum(conv["initial"] & ~conv["tuned"]))
-    p = sum(math.comb(wins + losses, j) for j in range(wins, wins + losses + 1)) / 2 ** (wins + losses)
-    assert p < 1e-3, (wins, losses, p)
-    test = starts_in_box(SYS, exp, 16, 1)
-    costs = {
-        k: tn.cost_report(SYS.replace(gains=g), exp, test, 2000)["mean_cost"]
-        for k, g in (("i", res.initial), ("t", res.tuned))
-    }
-    assert costs["t"] < costs["i"], costs
 
 
 def test_reach_weight_enlarges_the_certified_estimate():
