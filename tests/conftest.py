@@ -16,6 +16,31 @@ jax.config.update("jax_numpy_rank_promotion", "raise")
 REPO = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("IDAPBC_SHARED", REPO.parent / "shared"))
 
+LONGEST_FIRST = (
+    "test_identification_robust.py",
+    "test_workflow.py",
+    "test_tuning_cli.py",
+    "test_notebooks.py",
+    "test_tuning.py",
+    "test_tuning_improvement.py",
+    "test_doa.py",
+    "test_identification_fit.py",
+    "test_benchmarks.py",
+    "test_doa_fidelity.py",
+    "test_identification_model_comparison.py",
+    "test_readme.py",
+    "test_twin.py",
+    "test_gradients.py",
+)
+"""The test files that take longest (CPU seconds, measured 2026-12-17; BENCHMARKS.md), in that
+order. ``--dist loadfile`` hands whole files to the two workers in collection order
+(``--no-loadscope-reorder``), so starting with the longest lets both workers finish together."""
+
+
+def pytest_collection_modifyitems(items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: the rest keep their order
+
 
 @pytest.fixture(scope="session")
 def shared_dir() -> Path:
