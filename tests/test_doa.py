@@ -105,6 +105,29 @@ def test_early_exit_gives_the_verdicts_of_the_whole_duration():
     assert full.simulated == 1.0 and fast.simulated < 0.6, fast.simulated
 
 
+def test_a_sweep_shorter_than_an_early_exit_block_runs_only_its_own_samples():
+    """12 samples, under the 40 of an early-exit block, with a 4-sample window and a 5 rad/s
+    velocity bound, so that all three fates occur (converged, failed, undecided at the end): the
+    verdicts are classify_start's for those 12 samples, with and without early exit, and the
+    queue simulates no more than 12 samples per start (it ran a whole block before)."""
+    exp = SweepFidelity().apply(EXP)
+    near = {"q1": (-0.02, 0.02), "q2": (-0.02, 0.02), "dq1": (-0.2, 0.2), "dq2": (-0.2, 0.2)}
+    wide = {"q1": (-0.08, 0.08), "q2": (-0.08, 0.08), "dq1": (-0.8, 0.8), "dq2": (-8, 8)}
+    starts = np.concatenate([RandomStarts(b, n=12, seed=3, relative=True).points(exp) for b in (near, wide)])
+    tol = Tolerance(window=4 * TS, fail_velocity=5.0)
+    fast = sweep(SYSTEM, exp, starts, 12 * TS, tol, chunk_size=16, lanes=4)
+    full = sweep(SYSTEM, exp, starts, 12 * TS, tol, chunk_size=16, early_exit=False)
+    ref = jax.jit(jax.vmap(lambda a: classify_start(SYSTEM, exp, a, 12, tol)))(jnp.asarray(starts))
+    conv, settle, finite = (np.asarray(a) for a in ref[:3])
+    failed = ~conv & (full.decided_at < 12 * TS)
+    assert conv.any() and failed.any() and (~conv & ~failed).any(), (conv.sum(), failed.sum())
+    for res in (fast, full):
+        np.testing.assert_array_equal(res.converged, conv)
+        np.testing.assert_array_equal(res.finite, finite)
+        np.testing.assert_allclose(res.settling_time, settle, rtol=0, atol=1e-12)
+    assert full.simulated == 1.0 and fast.simulated <= 1.0 + 1e-12, fast.simulated
+
+
 def test_continuous_mode_matches_rollout_continuous():
     s = np.array([EXP.qd1 + 0.2, math.radians(172), 0.0, 0.5, 0.0])
     n_checks = 1600
