@@ -259,8 +259,8 @@ def classify_start(
     return v.finish(carry)[:4]
 
 
-def _classify_queue(system, experiment, starts, limits, n_window, n_checks, mode, lanes):
-    """One device's share of a chunk as a queue: ``lanes`` starts side by side, blocks of samples in
+def _classify_queue(system, experiment, starts, limits, n_window, n_checks, mode, lanes, blk):
+    """One device's share of a chunk as a queue: ``lanes`` starts side by side, blocks of ``blk`` samples in
     a ``while_loop``; after each block every decided lane writes its result and takes the next start.
 
     The lanes stay busy until the queue runs dry, so the work is the sum of the starts' own times
@@ -268,7 +268,6 @@ def _classify_queue(system, experiment, starts, limits, n_window, n_checks, mode
     """
     v = _verdicts(system, experiment, limits, n_window, n_checks, mode)
     step = jax.vmap(v.step)
-    blk = min(_BLOCK, n_checks)  # a sweep shorter than a block runs only its own samples
     m = starts.shape[0]
     lanes = min(lanes, m)
     carry = jax.vmap(v.init)(starts[:lanes])
@@ -311,11 +310,11 @@ def _classify_queue(system, experiment, starts, limits, n_window, n_checks, mode
 
 def _classify_local(system, experiment, starts, limits, n_window, n_checks, mode, early_exit, lanes):
     """One device's share of a chunk: blocks of samples in a ``while_loop`` until all are decided."""
+    blk = min(_BLOCK, n_checks)  # a sweep shorter than a block runs only its own samples
     if early_exit:
-        return _classify_queue(system, experiment, starts, limits, n_window, n_checks, mode, lanes)
+        return _classify_queue(system, experiment, starts, limits, n_window, n_checks, mode, lanes, blk)
     v = _verdicts(system, experiment, limits, n_window, n_checks, mode)
     step = jax.vmap(v.step, in_axes=(0, None))
-    blk = min(_BLOCK, n_checks)
 
     def block(state):
         k0, carry = state
