@@ -1,6 +1,7 @@
 """Identification of the Dahl friction (and inertia, offset) from recorded trajectories.
 
-logs -> noise -> start -> models (Dahl, LuGre; symmetric or asymmetric Coulomb) -> multiple-shooting
+logs -> noise -> start -> models (Dahl, LuGre; symmetric or asymmetric Coulomb) -> closed loop (the
+controller a log was recorded under) -> multiple-shooting
 fit (optax L-BFGS through the simulator) -> output error -> uncertainty -> free run -> model
 comparison (AIC/BIC) -> report
 """
@@ -25,6 +26,11 @@ from ._logs import LogError as LogError
 from ._logs import load_log as load_log
 from ._logs import parse_columns as parse_columns
 from ._logs import save_log_csv as save_log_csv
+from ._loop import FEEDBACK as FEEDBACK
+from ._loop import REPLAY_TOLERANCE as REPLAY_TOLERANCE
+from ._loop import ClosedLoop as ClosedLoop
+from ._loop import LoopData as LoopData
+from ._loop import torque_noise as torque_noise
 from ._models import ALL_PARAMETERS as ALL_PARAMETERS
 from ._models import ASYMMETRIC_PARAMETERS as ASYMMETRIC_PARAMETERS
 from ._models import FRICTION_MODELS as FRICTION_MODELS

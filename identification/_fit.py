@@ -56,6 +56,7 @@ import optax
 from idapbc_jax import sample_count
 
 from ._logs import Log
+from ._loop import ClosedLoop, LoopData
 from ._models import ALL_PARAMETERS, POSITIVE, JointModel, Model
 from ._noise import MeasurementNoise, measurement_noise
 from ._start import SIGMA0_DECADES, SIGMA0_DECADES_PRESLIDING, SMOOTHING_S, local_velocity
@@ -112,6 +113,8 @@ class FitResult:
     ``stages`` holds, per stage run ('windows', 'simulation'), its RMS error [log units], R²,
     iterations and how it stopped; ``rms`` and ``r2`` are the last stage's. ``noise`` is the
     reading error used for each joint, ``start`` the starting values and how σ0 was found.
+    ``loop``: {"loop": "open"}, or the closed loop's controller settings, the compensation
+    schedule read from the log, the replay's agreement and the torque's RMS error.
     """
 
     model: Model
@@ -137,6 +140,7 @@ class FitResult:
     stages: dict[str, dict] = field(default_factory=dict)
     start: dict = field(default_factory=dict)
     objective: str = "windows"
+    loop: dict = field(default_factory=lambda: {"loop": "open"})
 
 
 def noise_of(log: Log, noise: float | Sequence[float] | None = None) -> list[MeasurementNoise]:
@@ -166,6 +170,8 @@ class _Problem:
         settings: FitSettings,
         noise: Sequence[MeasurementNoise] | None = None,
         samples: int | None = None,
+        loop: ClosedLoop | None = None,
+        loop_data: LoopData | None = None,
     ):
         self.log, self.model, self.names, self.settings = log, model, tuple(names), settings
         self.nj = model.n_joints
@@ -185,6 +191,16 @@ class _Problem:
         self.q0 = jnp.asarray(log.q[starts])
         self.u = jnp.asarray(np.stack([log.u[s : s + W] for s in starts]))
         self.q_meas = jnp.asarray(np.stack([log.q[s + 1 : s + W + 1] for s in starts]))
+        self.loop = None if loop is None else loop.for_log(log)
+        if self.loop is not None:  # the controller's state at each window's start, from its replay
+            data = loop_data if loop_data is not None else self.loop.prepare(log)
+            self.loop_data = data
+            idx = starts[:, None] + np.arange(W)[None, :]
+            # per window and sample: the readings, their velocity, the controller's ẑ, its switch
+            self.reference = tuple(
+                jnp.asarray(a) for a in (log.q[idx], data.velocity[idx], data.state[idx, 4], data.compensate[idx])
+            )
+            self.u_scale = float(data.torque_std)
         # each joint's residual in units of its reading error's std (weighted least squares)
         self.noise = list(noise) if noise is not None else noise_of(log)
         std = np.array([n.std for n in self.noise])
@@ -229,17 +245,37 @@ class _Problem:
         m = self.model.with_parameters(**p)
         return jax.vmap(m.initial_state)(self.q0, v0, z0)
 
-    def simulate(self, theta):
+    def simulate_all(self, theta):
+        """(positions (nwin, W, nj), states (nwin, W, n_state), the closed loop's torque
+        (nwin, W) or None in open loop) of every window."""
         m = self.model_at(theta)
+        if self.loop is None:
 
-        def one(x0, u):
-            return m.simulate_window(x0, u, self.log.dt, self.settings.substeps)
+            def one(x0, u):
+                return m.simulate_window(x0, u, self.log.dt, self.settings.substeps)
 
-        return jax.vmap(one)(self.states0(theta), self.u)
+            q, xs = jax.vmap(one)(self.states0(theta), self.u)
+            return q, xs, None
+        loop, sub = self.loop, self.settings.substeps
+        plant = loop.plant_system(m.system.rig, m.friction)  # type: ignore[attr-defined]
+
+        def closed(y0, ref, u):
+            return loop.simulate_window(plant, m.offset, y0, (*ref, u), sub)
+
+        return jax.vmap(closed)(self.states0(theta), self.reference, self.u)
+
+    def simulate(self, theta):
+        q, xs, _ = self.simulate_all(theta)
+        return q, xs
 
     def residuals(self, theta):
-        q_sim, _ = self.simulate(theta)
-        return ((q_sim - self.q_meas) / self.q_scale[None, None, :]).ravel()
+        q_sim, _, u_sim = self.simulate_all(theta)
+        r = (q_sim - self.q_meas) / self.q_scale[None, None, :]
+        if u_sim is None:
+            return r.ravel()
+        # window by window: its positions, then its torque (the Jacobian's blocks are per window)
+        ru = (u_sim - self.u) / self.u_scale
+        return jnp.concatenate([r.reshape(self.nwin, -1), ru], axis=1).ravel()
 
     def loss(self, theta):
         r = self.residuals(theta)
@@ -270,15 +306,25 @@ class _Problem:
         sub.nwin, sub.starts = pick.size, self.starts[pick]
         sub.q0, sub.u, sub.q_meas = self.q0[pick], self.u[pick], self.q_meas[pick]
         sub.v0_est, sub.zeta0 = self.v0_est[pick], self.zeta0[pick]
+        if self.loop is not None:
+            sub.reference = tuple(a[pick] for a in self.reference)
         return sub
+
+    @property
+    def rows_per_window(self) -> int:
+        """Residuals per window: W positions of each joint, and W torques in closed loop."""
+        return self.W * (self.nj + (1 if self.loop is not None else 0))
 
     def clusters(self) -> np.ndarray:
         """Cluster index of each residual for the sandwich: its window, or, for one window, its
         block of ``settings.window`` seconds."""
         if self.nwin > 1:
-            return np.repeat(np.arange(self.nwin), self.W * self.nj)
+            return np.repeat(np.arange(self.nwin), self.rows_per_window)
         block = max(2, sample_count(self.settings.window, self.log.dt))
-        return np.repeat(np.arange(self.W) // block, self.nj)
+        blocks = np.repeat(np.arange(self.W) // block, self.nj)
+        if self.loop is not None:
+            blocks = np.concatenate([blocks, np.arange(self.W) // block])
+        return blocks
 
 
 def _default_progress(msg: str) -> None:
@@ -293,6 +339,7 @@ def fit(
     settings: FitSettings = FitSettings(),
     progress: Callable[[str], None] | None = None,
     noise: float | Sequence[float] | None = None,
+    loop: ClosedLoop | None = None,
 ) -> FitResult:
     """Fit ``fit_names`` of ``model`` (default :class:`JointModel`) to the log (see the module docstring).
 
@@ -301,7 +348,10 @@ def fit(
     come from :meth:`Model.start_values`: for the joint, IDIM-LS and the presliding; for the
     Furuta plant, the model's own values, the paper's by default); ``settings``; ``progress``,
     called with each line of progress (default: stderr); ``noise``, the std of the reading error
-    (one value, or one per joint) instead of the measured one.
+    (one value, or one per joint) instead of the measured one; ``loop``, the controller a Furuta
+    log was recorded under (:class:`~identification.ClosedLoop`): the windows then simulate the
+    whole sampled loop and match the logged torque too (closed-loop identification), and the
+    whole-log simulation of the output-error stage stays near the measurement.
 
     **Returns:** a :class:`FitResult`.
     """
@@ -321,6 +371,11 @@ def fit(
         if k not in names_ok:
             raise ValueError(f"{k!r} is not a parameter of the {model.friction_label} {model.name} model")
     noises = noise_of(log, noise)
+    loop_data = None
+    if loop is not None:
+        if model.n_joints != 2:
+            raise ValueError(f"closed-loop identification is for the Furuta model, not the {model.name} model")
+        loop_data = loop.prepare(log)
     start_info = model.start_info(log, noises[0])
     start = {**start_info["values"], **(values or {})}
     if "offset" not in fit_names and "offset" not in (values or {}):
@@ -336,8 +391,13 @@ def fit(
                 f"the readings of position column {j + 1} never change by a measurable amount; residuals are "
                 "weighted by 1e-6 of the span instead (give --noise)"
             )
+    if loop_data is not None and loop_data.mismatch > 0.01:
+        warnings.append(
+            f"the controller replayed on the readings differs from the logged torque by {100 * loop_data.mismatch:.2g} % "
+            "RMS: its settings (--config) may not be quite the rig's"
+        )
     objective = settings.objective
-    if objective != "windows" and not model.open_loop_stable:
+    if objective != "windows" and not model.open_loop_stable and loop is None:
         why = f"the {model.name} model is unstable in open loop, so a whole-log simulation diverges"
         if objective == "simulation":  # asked for by name: it cannot be done as asked
             warnings.append(f"{why}: fitted on multiple-shooting windows instead")
@@ -349,7 +409,7 @@ def fit(
     names = tuple(fit_names)
     windows_std: dict[str, float] = {}
     if objective in ("windows", "both"):
-        prob = _Problem(log, model, names, start, settings, noises)
+        prob = _Problem(log, model, names, start, settings, noises, loop=loop, loop_data=loop_data)
         # a start the user chose, or the model's own (the Furuta rig's, the paper's), is kept
         kept = "sigma0" in (values or {}) or start_info.get("sigma0_from") == "model"
         near = start_info.get("sigma0_from") == "presliding"
@@ -368,7 +428,9 @@ def fit(
         values_now = start
         stopped = ""
     if objective in ("simulation", "both"):
-        prob = _Problem(log, model, names, values_now, settings, noises, samples=log.t.size - 1)
+        prob = _Problem(
+            log, model, names, values_now, settings, noises, samples=log.t.size - 1, loop=loop, loop_data=loop_data
+        )
         theta = prob.theta0()
         if objective == "simulation" and settings.multistart and "sigma0" in names and "sigma0" not in (values or {}):
             theta = _best_sigma0(prob, theta, progress, SIGMA0_DECADES)
@@ -402,6 +464,11 @@ def fit(
     # larger of the two is reported
     res = _summarise(prob, theta, history, stopped, t_start, warnings, floor=windows_std)
     res.noise, res.stages, res.start, res.objective = noises, stages, start_info, objective
+    res.loop = {"loop": "open"} if loop is None or loop_data is None else {**loop.describe(), **loop_data.summary(log)}
+    if loop is not None:
+        q_res = prob.q_meas.size
+        rt = np.asarray(prob.residuals(theta)).reshape(prob.nwin, -1)[:, q_res // prob.nwin :]
+        res.loop["torque_rms_error"] = float(np.sqrt(np.mean(rt**2)) * prob.u_scale)
     return res
 
 
@@ -699,10 +766,13 @@ def fit_quality(q_sim: np.ndarray, q_meas: np.ndarray) -> tuple[float, float]:
     return float(np.sqrt(err / q_sim.size)), 1.0 - err / sst if sst > 0 else float("nan")
 
 
-def evaluate_free_run(result: FitResult, log: Log, settings: FitSettings = FitSettings()) -> dict:
+def evaluate_free_run(
+    result: FitResult, log: Log, settings: FitSettings = FitSettings(), loop: ClosedLoop | None = None
+) -> dict:
     """RMS error and R² on another log: windows started from measured states (position, local
-    quadratic velocity, sliding bristle state), nothing fitted to it."""
-    prob = _Problem(log, result.model, (), result.model.parameters(), settings)
+    quadratic velocity, sliding bristle state), nothing fitted to it; with ``loop``, windows of
+    the closed loop (:class:`~identification.ClosedLoop`)."""
+    prob = _Problem(log, result.model, (), result.model.parameters(), settings, loop=loop)
     theta = prob.theta0()
     q_sim, _ = jax.jit(prob.simulate)(theta)
     q_sim = np.asarray(q_sim)

@@ -47,6 +47,7 @@ def result_dict(res: FitResult, validation: dict | None, settings: FitSettings, 
         "stopped": res.stopped,
         "warnings": res.warnings,
         "objective": res.objective,
+        "loop": res.loop,
         "stages": res.stages,
         "noise": [n.as_dict() for n in res.noise],
         "start": res.start,
@@ -193,6 +194,14 @@ def write_report(
     lines.append(f"RMS error {res.rms:.4g}, R² {res.r2:.6f}, {len(res.history) - 1} iterations ({res.stopped})")
     lines += [f"{k} stage: RMS error {q['rms']:.4g}, R² {q['r2']:.6f}" for k, q in res.stages.items()]
     lines += [f"reading error {j + 1}: {n.kind}, std {n.std:.3g}" for j, n in enumerate(res.noise)]
+    if res.loop.get("loop") == "closed":
+        lines.append(
+            "closed loop: the controller of the configuration simulated sample by sample; compensation on "
+            f"{100 * res.loop['compensation_on_fraction']:.0f} % of the samples, torque RMS error "
+            f"{res.loop['torque_rms_error']:.4g} N m"
+        )
+    else:
+        lines.append("open loop: the log's torque drives the model")
     if validation is not None:
         lines.append(f"validation on {validation['source']}: RMS {validation['rms']:.4g}, R² {validation['r2']:.6f}")
     if run is not None:

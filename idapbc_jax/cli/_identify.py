@@ -15,6 +15,7 @@ from identification import (
     LUGRE_PARAMETERS,
     MODELS,
     OBJECTIVES,
+    ClosedLoop,
     FitSettings,
     FurutaModel,
     LogError,
@@ -86,6 +87,14 @@ def _identify_args(p: argparse.ArgumentParser) -> None:
         help="multiple-shooting windows, the whole log's simulation (output error), or both in turn (default)",
     )
     p.add_argument(
+        "--loop",
+        choices=("open", "closed"),
+        default="open",
+        help="open (default): the log's torque drives the model; closed: the log was recorded under the controller "
+        "of --config (gains, qd1, encoders, velocity estimator, observer), which the fit simulates sample by sample "
+        "and whose torque it matches too (Furuta model only)",
+    )
+    p.add_argument(
         "--noise",
         type=positive_float,
         default=None,
@@ -125,6 +134,8 @@ def _models(args: argparse.Namespace, system) -> list[Model]:
                 "core's symmetric Dahl model"
             )
         models = [FurutaModel(rig=system.rig)]
+    if args.loop == "closed" and args.model != "furuta":
+        raise CliError("--loop closed is for --model furuta: a log recorded under the IDA-PBC controller")
     for k in list(args.fit or ()) + list(args.set):
         if not any(k in m.parameter_names for m in models):
             kinds = " or ".join(("asymmetric " if m.asymmetric_coulomb else "") + m.friction_model for m in models)
@@ -163,6 +174,16 @@ def _identify(args: argparse.Namespace) -> int:
         rtol=1e-8,
         objective=args.objective,
     )
+    loop = ClosedLoop(system, experiment) if args.loop == "closed" else None
+    if loop is not None:
+        if experiment.velocity_estimator == "exact":
+            raise CliError("--loop closed: the 'exact' velocity estimator of --config cannot be replayed from a log")
+        try:  # the controller's settings checked against the logged torque before any fit
+            loop.prepare(log)
+            if val_log is not None:
+                loop.prepare(val_log)
+        except ValueError as e:
+            raise CliError(str(e)) from None
     fits, runs, validations = [], [], []
     for m in models:
         names = _fit_names(m, args)
@@ -171,11 +192,11 @@ def _identify(args: argparse.Namespace) -> int:
             f"fitting {','.join(names)} of the {m.name} model ({m.friction_model} friction) to {log.t.size} samples ..."
         )
         try:
-            r = fit(log, m, names, values, settings, progress=progress, noise=args.noise)
+            r = fit(log, m, names, values, settings, progress=progress, noise=args.noise, loop=loop)
             validation = None
             run = None
             if val_log is not None:
-                validation = evaluate_free_run(r, val_log, settings)
+                validation = evaluate_free_run(r, val_log, settings, loop=loop)
                 if m.open_loop_stable:
                     run = free_run(r, val_log, settings, noise=args.noise)
                     validation["free_run"] = run.as_dict()
@@ -206,6 +227,13 @@ def _identify(args: argparse.Namespace) -> int:
             print(line)
     if len(fits) > 1:
         print(f"[{res.model.friction_model}] (the result in {args.out}/result.json):")
+    if res.loop.get("loop") == "closed":
+        lp = res.loop
+        print(
+            f"closed loop: controller replayed on the readings to {100 * lp['replay_torque_mismatch']:.2g} % of the "
+            f"logged torque, compensation on {100 * lp['compensation_on_fraction']:.0f} % of the samples; "
+            f"torque RMS error {lp['torque_rms_error']:.4g} N m (torque std {lp['torque_std']:.3g} N m)"
+        )
     for n, j in zip(res.noise, range(len(res.noise))):
         print(f"reading error of column {j + 1}: {n.kind}, std {n.std:.3g}")
     for k in res.names:
