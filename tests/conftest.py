@@ -24,6 +24,7 @@ LONGEST_FIRST = (
     "test_tuning.py",
     "test_tuning_improvement.py",
     "test_doa.py",
+    "test_identification_closed_loop.py",
     "test_identification_fit.py",
     "test_benchmarks.py",
     "test_doa_fidelity.py",

@@ -1,0 +1,110 @@
+"""Closed-loop identification (``--loop closed``): a Furuta log recorded under IDA-PBC, with a
+friction that is not the paper's, fitted by simulating the sampled loop.
+
+The logs come from the twin run sample by sample here: the paper's controller (its gains, its
+belief of the paper's Dahl friction, backward differences, the exact observer) on a plant whose
+friction is TRUTH, 25 ETDRK4 sub-steps per sample, quantising encoders with Gaussian noise, and the
+compensation switched on half-way, as in the paper's experiment. The fit simulates the loop
+another way (4 sub-steps, the controller's feedback on the deviation from the readings, no
+rounding), so it does not reproduce the log's arithmetic.
+"""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import idapbc_jax as ij
+import identification as idn
+from idapbc_jax.cli import main
+from idapbc_jax.twin import ControllerState, controller_update, encoder_model, plant_sample_step
+
+TRUTH = ij.Dahl(sigma0=1800.0, fc=0.55, fv=0.21)  # the issue's plant; the controller believes the paper's
+
+
+def closed_loop_log(duration: float, compensation_from: float, seed: int = 0, noise: bool = True) -> idn.Log:
+    """The rig under the paper's controller from the paper's start, compensation on from
+    ``compensation_from`` [s]."""
+    exp = ij.Experiment(noise_arm=2e-6 if noise else 0.0, noise_pendulum=3e-4 if noise else 0.0)
+    plant = ij.System(friction=TRUTH, model_friction=ij.Dahl())
+    n = int(round(duration / exp.sample_period))
+    comp = jnp.asarray((np.arange(n) * exp.sample_period >= compensation_from).astype(float))
+    measure = encoder_model(exp, jax.random.PRNGKey(seed) if noise else None, n, jnp.float64)
+    x0 = jnp.asarray(ij.PAPER_START)
+    y0 = jnp.concatenate([x0[:2], ij.momenta(plant.rig, x0[:2], x0[2:]), jnp.zeros(1)])
+
+    def step(carry, inp):
+        y, st = carry
+        k, c = inp
+        qm = measure(y[:2], k)
+        u, new, _ = controller_update(plant, exp, st, qm, k, compensate=c)
+        return (plant_sample_step(plant, exp, y, u), new), (qm, u)
+
+    st0 = ControllerState(jnp.zeros(2), jnp.zeros(2), jnp.asarray(0.0))
+    _, (qm, u) = jax.jit(lambda: jax.lax.scan(step, (y0, st0), (jnp.arange(n), comp)))()
+    t = np.arange(n) * exp.sample_period
+    return idn.Log.from_arrays(t, np.asarray(qm), np.asarray(u), "closed-loop twin")
+
+
+def test_the_replay_reads_the_compensation_switch_and_checks_the_controller():
+    """The controller replayed on the log's readings gives its torque to rounding, and the switch
+    from off to on where it happened; a controller with other gains or another qd1 is refused."""
+    log = closed_loop_log(2.0, 0.8)
+    data = idn.ClosedLoop(ij.System(), ij.Experiment()).prepare(log)
+    assert data.mismatch < 1e-9, data.mismatch
+    truth = (log.t >= 0.8).astype(float)
+    # where u_fric is zero on a sample the two readings agree: the switch is read everywhere else
+    assert np.mean(data.compensate == truth) > 0.99
+    assert abs(data.summary(log)["compensation_on_fraction"] - 0.6) < 0.01
+    for wrong in (
+        (ij.System(gains=ij.Gains(kv=10.0)), ij.Experiment()),
+        (ij.System(), ij.Experiment(qd1=-1.4)),
+    ):
+        with pytest.raises(ValueError, match="does not reproduce the logged torque"):
+            idn.ClosedLoop(*wrong).prepare(log)
+
+
+def test_closed_loop_is_refused_where_it_cannot_apply(tmp_path, capsys):
+    """--loop closed on the joint model, or with a controller that does not match the log: one line,
+    exit 2, before any fit."""
+    log = closed_loop_log(1.0, 0.5)
+    path = tmp_path / "cl.csv"
+    idn.save_log_csv(path, log.t, log.q, log.u)
+    assert main(["identify", str(path), "--loop", "closed", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "--loop closed is for --model furuta" in err and "Traceback" not in err
+    cfg = tmp_path / "wrong.toml"
+    cfg.write_text("[gains]\nkv = 10.0\n")
+    argv = ["identify", str(path), "--model", "furuta", "--loop", "closed", "--config", str(cfg)]
+    assert main([*argv, "--out", str(tmp_path / "o2")]) == 2
+    err = capsys.readouterr().err
+    assert "does not reproduce the logged torque" in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "o2" / "result.json").exists()
+
+
+@pytest.mark.slow
+def test_closed_loop_fit_recovers_a_friction_that_is_not_the_papers(tmp_path, capsys):
+    """The issue's case through the command line: a noisy, quantised log under IDA-PBC,
+    compensation off and then on, and a friction the controller does not know. On this 6 s log fc
+    and fv land within 10 % (the issue's 5 % holds on the benchmark's 16 s log, not here: fv is
+    5.3 % low), and the 3-std intervals of σ0, fc and fv cover the truth (σ0 itself is not found:
+    BENCHMARKS.md, "Closed-loop identification"); the report says the loop was closed and where the
+    compensation was switched on."""
+    log = closed_loop_log(6.0, 3.0, seed=3)
+    path = tmp_path / "cl.csv"
+    idn.save_log_csv(path, log.t, log.q, log.u)
+    argv = ["identify", str(path), "--model", "furuta", "--loop", "closed", "--fit", "sigma0,fc,fv"]
+    argv += ["--substeps", "4", "--max-iter", "20", "--objective", "windows"]
+    assert main([*argv, "--out", str(tmp_path / "o")]) == 0, capsys.readouterr().err
+    out = capsys.readouterr().out
+    assert "closed loop: controller replayed" in out
+    r = json.loads((tmp_path / "o" / "result.json").read_text())
+    assert r["loop"]["loop"] == "closed" and r["loop"]["gains"] == ij.Gains().as_dict()
+    assert r["loop"]["compensation_switches_s"][-1] == pytest.approx(3.0, abs=0.05)
+    p = r["params"]
+    for k in ("fc", "fv"):  # measured +3.6 % and −5.3 % on this 6 s log (0.3 % and 0.6 % on 16 s)
+        assert abs(p[k]["value"] / getattr(TRUTH, k) - 1) < 0.10, p
+    for k in ("sigma0", "fc", "fv"):  # σ0 is not found to 5 % (BENCHMARKS.md); its interval must say so
+        assert abs(p[k]["value"] - getattr(TRUTH, k)) <= 3 * p[k]["std"], p
