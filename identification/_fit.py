@@ -25,7 +25,9 @@ Output error (``objective="both"``, the default for the joint model, or ``"simul
 multiple-shooting optimum is refined by Levenberg–Marquardt on the simulation of the whole log
 from one initial state (its velocity and bristle state free), which weighs the slow drift that
 short windows cannot see. The RMS error of each stage is reported. The Furuta plant is unstable
-upright in open loop, so its whole-log simulation diverges; its fits stay on windows.
+upright in open loop, so its whole-log simulation diverges; its fits stay on windows, unless the
+log was recorded under the controller and ``loop`` closes the simulated loop
+(:mod:`identification._loop`).
 
 Uncertainty: Gauss–Newton at the optimum, with J the Jacobian of the residuals with respect to
 every free parameter (the per-window ones too, so the global standard errors account for them):
