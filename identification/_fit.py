@@ -406,6 +406,11 @@ def fit(
         else:
             progress(f"{why}: the output-error stage is left out")
         objective = "windows"
+    if objective == "both" and loop is not None:
+        # a whole-log simulation of the closed loop is possible (``objective="simulation"``) but
+        # not measured as a second stage: the default stays on the windows that were
+        progress("closed loop: the output-error stage is left out by default (ask for objective 'simulation')")
+        objective = "windows"
     history: list[float] = []
     stages: dict[str, dict] = {}
     names = tuple(fit_names)

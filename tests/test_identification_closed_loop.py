@@ -84,6 +84,20 @@ def test_closed_loop_is_refused_where_it_cannot_apply(tmp_path, capsys):
     assert not (tmp_path / "o2" / "result.json").exists()
 
 
+def test_the_true_plant_in_the_closed_loop_follows_an_unseen_log():
+    """The validation of a closed-loop fit: the true plant's windows, closed by the controller,
+    follow another log (another seed) to R² > 0.999, and those driven by the logged torque
+    alone, from the same start states, stray more than 5 times as far (the upright pendulum runs away)."""
+    log = closed_loop_log(2.0, 1.0, seed=5)
+    model = idn.FurutaModel().with_parameters(sigma0=TRUTH.sigma0, fc=TRUTH.fc, fv=TRUTH.fv)
+    res = idn.FitResult(model, (), {}, {}, np.zeros((0, 0)), {}, 0.0, 0.0, 0.0)
+    settings = idn.FitSettings(window=0.5, substeps=4)
+    closed = idn.evaluate_free_run(res, log, settings, loop=idn.ClosedLoop(ij.System(), ij.Experiment()))
+    opened = idn.evaluate_free_run(res, log, settings)
+    assert closed["r2"] > 0.999 and closed["windows"] == 3, closed  # 799 steps of 200 samples
+    assert closed["rms"] < opened["rms"] / 5, (closed, opened)  # measured 2.7 mrad against 34 mrad
+
+
 @pytest.mark.slow
 def test_closed_loop_fit_recovers_a_friction_that_is_not_the_papers(tmp_path, capsys):
     """The issue's case through the command line: a noisy, quantised log under IDA-PBC,
@@ -96,11 +110,12 @@ def test_closed_loop_fit_recovers_a_friction_that_is_not_the_papers(tmp_path, ca
     path = tmp_path / "cl.csv"
     idn.save_log_csv(path, log.t, log.q, log.u)
     argv = ["identify", str(path), "--model", "furuta", "--loop", "closed", "--fit", "sigma0,fc,fv"]
-    argv += ["--substeps", "4", "--max-iter", "20", "--objective", "windows"]
+    argv += ["--substeps", "4", "--max-iter", "20"]  # the default objective stays on the windows here
     assert main([*argv, "--out", str(tmp_path / "o")]) == 0, capsys.readouterr().err
     out = capsys.readouterr().out
     assert "closed loop: controller replayed" in out
     r = json.loads((tmp_path / "o" / "result.json").read_text())
+    assert list(r["stages"]) == ["windows"]
     assert r["loop"]["loop"] == "closed" and r["loop"]["gains"] == ij.Gains().as_dict()
     assert r["loop"]["compensation_switches_s"][-1] == pytest.approx(3.0, abs=0.05)
     p = r["params"]
