@@ -17,7 +17,7 @@ with σ_q each encoder's reading error and σ_u the torque's (:func:`torque_nois
 Why not the controller on re-quantised simulated readings alone: measured on twin logs of the
 paper's rig (4 096-count pendulum encoder, backward differences), the torque then chatters
 between the limits on one-count flips that a simulation cannot place where the rig had them; the
-loss is piecewise constant in the parameters and the fit stalled 11-35 % from the truth
+loss is piecewise constant in the parameters and the fit stalled 11-57 % from the truth
 (BENCHMARKS.md, "Closed-loop identification").
 
 The controller is a function of its readings alone, so replaying it on the logged readings
