@@ -196,7 +196,6 @@ class _Problem:
         self.loop = None if loop is None else loop.for_log(log)
         if self.loop is not None:  # the controller's state at each window's start, from its replay
             data = loop_data if loop_data is not None else self.loop.prepare(log)
-            self.loop_data = data
             idx = starts[:, None] + np.arange(W)[None, :]
             # per window and sample: the readings, their velocity, the controller's ẑ, its switch
             self.reference = tuple(
@@ -471,11 +470,10 @@ def fit(
     # larger of the two is reported
     res = _summarise(prob, theta, history, stopped, t_start, warnings, floor=windows_std)
     res.noise, res.stages, res.start, res.objective = noises, stages, start_info, objective
-    res.loop = {"loop": "open"} if loop is None or loop_data is None else {**loop.describe(), **loop_data.summary(log)}
-    if loop is not None:
-        q_res = prob.q_meas.size
-        rt = np.asarray(prob.residuals(theta)).reshape(prob.nwin, -1)[:, q_res // prob.nwin :]
-        res.loop["torque_rms_error"] = float(np.sqrt(np.mean(rt**2)) * prob.u_scale)
+    if loop is not None and loop_data is not None:
+        _, _, u_sim = prob.simulate_all(theta)
+        u_err = float(np.sqrt(np.mean((np.asarray(u_sim) - np.asarray(prob.u)) ** 2)))
+        res.loop = {**loop.describe(), **loop_data.summary(log), "torque_rms_error": u_err}
     return res
 
 

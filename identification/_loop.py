@@ -183,15 +183,12 @@ class ClosedLoop:
         n = q.shape[0]
         replay = jax.jit(replay_controller)
         on = replay(loop.system, loop.experiment, q, zhat0, jnp.ones(n))
-        u = np.asarray(log.u, dtype=float)
+        u, u_on = np.asarray(log.u, dtype=float), np.asarray(on.u)
         if loop.experiment.compensation:
-            off = replay(loop.system, loop.experiment, q, zhat0, jnp.zeros(n))
-            u_on, u_off = np.asarray(on.u), np.asarray(off.u)
+            u_off = np.asarray(replay(loop.system, loop.experiment, q, zhat0, jnp.zeros(n)).u)
             comp = _read_switch(u, u_on, u_off)
-        else:
-            u_on = np.asarray(on.u)
-            comp = np.zeros(n)
-            u_off = u_on
+        else:  # u_fric is left out whatever the switch
+            u_off, comp = u_on, np.zeros(n)
         u_rep = np.where(comp > 0, u_on, u_off)
         rms = float(np.sqrt(np.mean(u**2)))
         mismatch = float(np.sqrt(np.mean((u_rep - u) ** 2)) / rms) if rms > 0 else math.inf

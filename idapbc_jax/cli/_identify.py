@@ -176,8 +176,6 @@ def _identify(args: argparse.Namespace) -> int:
     )
     loop = ClosedLoop(system, experiment) if args.loop == "closed" else None
     if loop is not None:
-        if experiment.velocity_estimator == "exact":
-            raise CliError("--loop closed: the 'exact' velocity estimator of --config cannot be replayed from a log")
         try:  # the controller's settings checked against the logged torque before any fit
             loop.prepare(log)
             if val_log is not None:
