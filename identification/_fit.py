@@ -44,6 +44,7 @@ clusters of the sandwich.
 
 from __future__ import annotations
 
+import functools
 import math
 import sys
 import time
@@ -246,14 +247,15 @@ class _Problem:
         m = self.model.with_parameters(**p)
         return jax.vmap(m.initial_state)(self.q0, v0, z0)
 
-    def simulate_all(self, theta):
+    def simulate_all(self, theta, unroll: bool = True):
         """(positions (nwin, W, nj), states (nwin, W, n_state), the closed loop's torque
-        (nwin, W) or None in open loop) of every window."""
+        (nwin, W) or None in open loop) of every window; ``unroll`` as in
+        :meth:`~identification.Model.sample_step`."""
         m = self.model_at(theta)
         if self.loop is None:
 
             def one(x0, u):
-                return m.simulate_window(x0, u, self.log.dt, self.settings.substeps)
+                return m.simulate_window(x0, u, self.log.dt, self.settings.substeps, unroll)
 
             q, xs = jax.vmap(one)(self.states0(theta), self.u)
             return q, xs, None
@@ -261,7 +263,7 @@ class _Problem:
         plant = loop.plant_system(m.system.rig, m.friction)  # type: ignore[attr-defined]
 
         def closed(y0, ref, u):
-            return loop.simulate_window(plant, m.offset, y0, (*ref, u), sub)
+            return loop.simulate_window(plant, m.offset, y0, (*ref, u), sub, unroll)
 
         return jax.vmap(closed)(self.states0(theta), self.reference, self.u)
 
@@ -269,8 +271,8 @@ class _Problem:
         q, xs, _ = self.simulate_all(theta)
         return q, xs
 
-    def residuals(self, theta):
-        q_sim, _, u_sim = self.simulate_all(theta)
+    def residuals(self, theta, unroll: bool = True):
+        q_sim, _, u_sim = self.simulate_all(theta, unroll)
         r = (q_sim - self.q_meas) / self.q_scale[None, None, :]
         if u_sim is None:
             return r.ravel()
@@ -290,20 +292,30 @@ class _Problem:
         rows, that window's column j; the block-diagonal part is then laid out densely.
         """
         ng, nw, ns = len(self.names), self.nwin, self.nj + 1
+        res = functools.partial(self.residuals, unroll=self.model.tangent_unroll)
         if nw == 1:
-            return jax.jacfwd(self.residuals)(theta)
+            return jax.jacfwd(res)(theta)
         eye = jnp.eye(theta.size, dtype=theta.dtype)
         local = jnp.stack([jnp.zeros_like(theta).at[ng + j :: ns].set(1.0) for j in range(ns)])
         tangents = jnp.concatenate([eye[:ng], local])
-        cols = jax.vmap(lambda t: jax.jvp(self.residuals, (theta,), (t,))[1])(tangents)  # (ng + ns, M)
+        cols = jax.vmap(lambda t: jax.jvp(res, (theta,), (t,))[1])(tangents)  # (ng + ns, M)
         blocks = cols[ng:].reshape(ns, nw, -1)  # (ns, nw, rows per window)
         diag = jnp.einsum("jbm,bc->bmcj", blocks, jnp.eye(nw, dtype=theta.dtype))
         return jnp.concatenate([cols[:ng].T, diag.reshape(-1, nw * ns)], axis=1)
+
+    def jitted(self, name: str) -> Callable:
+        """``jax.jit`` of the method ``name``, made once per problem: the fit's stages and its
+        summary share one compilation of each (a new ``jax.jit`` of a bound method compiles anew)."""
+        cache = self.__dict__.setdefault("_jitted", {})
+        if name not in cache:
+            cache[name] = jax.jit(getattr(self, name))
+        return cache[name]
 
     def only(self, pick: np.ndarray) -> _Problem:
         """The same problem on the windows ``pick`` (indices) alone."""
         sub = _Problem.__new__(_Problem)
         sub.__dict__.update(self.__dict__)
+        sub.__dict__["_jitted"] = {}
         sub.nwin, sub.starts = pick.size, self.starts[pick]
         sub.q0, sub.u, sub.q_meas = self.q0[pick], self.u[pick], self.q_meas[pick]
         sub.v0_est, sub.zeta0 = self.v0_est[pick], self.zeta0[pick]
@@ -456,7 +468,7 @@ def fit(
                 f"the output-error stage stopped after {steps} Levenberg-Marquardt steps before converging; "
                 "raise --oe-iter (FitSettings.oe_iter)"
             )
-    final = float(jax.jit(prob.loss)(theta))
+    final = float(prob.jitted("loss")(theta))
     history.append(final)
     progress(f"final loss {final:.6e} (squared reading-error stds)")
     if final > MISFIT_LOSS:
@@ -483,7 +495,7 @@ to its noise) above which a fit warns: residuals over √10 ≈ 3.2 times the re
 
 
 def _stage_quality(prob: _Problem, theta) -> dict:
-    q_sim, _ = jax.jit(prob.simulate)(theta)
+    q_sim, _ = prob.jitted("simulate")(theta)
     rms, r2 = fit_quality(np.asarray(q_sim), np.asarray(prob.q_meas))
     return {"rms": rms, "r2": r2}
 
@@ -496,12 +508,12 @@ def _profile_states(prob: _Problem, theta, steps: int = 4):
     g = theta[:ng]
 
     def res_w(w):
-        return prob.residuals(jnp.concatenate([g, w.ravel()])).reshape(nw, -1)
+        return prob.residuals(jnp.concatenate([g, w.ravel()]), prob.model.tangent_unroll).reshape(nw, -1)
 
-    w = theta[ng:].reshape(nw, ns)
-    mu = jnp.full((nw,), 1e-3)
     eye = jnp.eye(ns)
-    for _ in range(steps):
+
+    def one_step(_, carry):
+        w, mu = carry
         cols = [jax.jvp(res_w, (w,), (jnp.zeros_like(w).at[:, j].set(1.0),)) for j in range(ns)]
         r = cols[0][0]
         J = jnp.stack([c[1] for c in cols], axis=-1)  # (nw, M, ns)
@@ -513,8 +525,10 @@ def _profile_states(prob: _Problem, theta, steps: int = 4):
         r_new = res_w(w + delta)
         old, new = jnp.sum(r**2, axis=1), jnp.sum(r_new**2, axis=1)
         better = jnp.isfinite(new) & (new < old)
-        w = jnp.where(better[:, None], w + delta, w)
-        mu = jnp.where(better, mu / 3, mu * 4)
+        return jnp.where(better[:, None], w + delta, w), jnp.where(better, mu / 3, mu * 4)
+
+    # a loop, not a Python unrolling: the step is compiled once, whatever ``steps`` is
+    w, _ = jax.lax.fori_loop(0, steps, one_step, (theta[ng:].reshape(nw, ns), jnp.full((nw,), 1e-3)))
     return jnp.concatenate([g, w.ravel()])
 
 
@@ -614,8 +628,8 @@ def _levenberg_marquardt(prob: _Problem, theta, history, max_steps: int, rtol: f
     """
     if max_steps <= 0:
         return theta, 0, False
-    res_fn = jax.jit(prob.residuals)
-    jac_fn = jax.jit(prob.jacobian)
+    res_fn = prob.jitted("residuals")
+    jac_fn = prob.jitted("jacobian")
     r = np.asarray(res_fn(theta))
     ssr = float(r @ r)
     if not math.isfinite(ssr):
@@ -669,8 +683,8 @@ def _summarise(
 ) -> FitResult:
     names = prob.names
     ng = len(names)
-    r = np.asarray(prob.residuals(theta))
-    J = np.asarray(jax.jit(prob.jacobian)(theta))
+    r = np.asarray(prob.jitted("residuals")(theta))
+    J = np.asarray(prob.jitted("jacobian")(theta))
     N, p = J.shape
     ssr = float(r @ r)
     s2 = ssr / max(N - p, 1)
@@ -732,7 +746,7 @@ def _summarise(
                     f"twice the resolution {res:.3g} of the readings (they cannot show presliding)"
                 )
             ident["sigma0"] = False
-    q_sim, xs = prob.simulate(theta)
+    q_sim, xs = prob.jitted("simulate")(theta)
     q_sim = np.asarray(q_sim)
     qm = np.asarray(prob.q_meas)
     rms, r2 = fit_quality(q_sim, qm)

@@ -219,6 +219,7 @@ class ClosedLoop:
         y0: Array,
         reference: tuple[Array, Array, Array, Array, Array],
         substeps: int,
+        unroll: bool = True,
     ) -> tuple[Array, Array, Array]:
         """The sampled loop over one window, the controller closing it on the deviation.
 
@@ -240,7 +241,8 @@ class ClosedLoop:
         sees (u − offset drives it); ``y0`` (5,), the plant state (q1, q2, p1, p2, z) at the
         window's first sample; ``reference``: per sample (W, ...) the readings q^ref (2), their
         velocity (2), the controller's ẑ, the compensation's switch and the logged torque;
-        ``substeps`` of the plant per sample.
+        ``substeps`` of the plant per sample; ``unroll``, the ETDRK4 stages written out or in a
+        scan (:meth:`~identification.Model.sample_step`).
 
         **Returns:** (positions (W, 2) and plant states (W, 5) at the W samples after y0, the
         torque (W,) applied from y0 on).
@@ -258,7 +260,7 @@ class ClosedLoop:
             u = u_log + self.feedback * du
             if exp.saturate:
                 u = jnp.clip(u, -exp.torque_limit, exp.torque_limit)
-            y_new = plant_sample_step(plant, exp, y, u - offset, unroll=True)
+            y_new = plant_sample_step(plant, exp, y, u - offset, unroll=unroll)
             return y_new, (y_new, u)
 
         _, (ys, us) = jax.lax.scan(step, y0, reference)

@@ -118,6 +118,9 @@ class Model:
     """The friction model's name: 'dahl' or 'lugre'."""
     open_loop_stable: ClassVar[bool] = True
     """Whether a simulation of a whole log, open loop, stays near it (False: fit on windows only)."""
+    tangent_unroll: ClassVar[bool] = True
+    """``unroll`` of :meth:`sample_step` in forward-mode products (the fit's Jacobians): chosen
+    per model by measurement (BENCHMARKS.md, "Identification on logs it never saw")."""
     sigma0: Any = Dahl().sigma0
     fc: Any = Dahl().fc
     fv: Any = Dahl().fv
@@ -165,19 +168,23 @@ class Model:
         """Model state from positions q0, velocities v0 (each (n_joints,)) and the bristle z0."""
         raise NotImplementedError
 
-    def sample_step(self, x: Array, u: Array, dt: float, substeps: int) -> Array:
-        """The state after one sample dt [s] of held input u, in ``substeps`` steps."""
+    def sample_step(self, x: Array, u: Array, dt: float, substeps: int, unroll: bool = True) -> Array:
+        """The state after one sample dt [s] of held input u, in ``substeps`` steps; ``unroll``:
+        the ETDRK4 stages written out (faster values and gradients) or in a scan (see
+        :attr:`tangent_unroll`)."""
         raise NotImplementedError
 
     def velocity_and_bristle(self, x: Array) -> tuple[Array, Array]:
         """(actuated-joint velocity, bristle state z) of a state x (..., n_state)."""
         raise NotImplementedError
 
-    def simulate_window(self, x0: Array, u: Array, dt: float, substeps: int) -> tuple[Array, Array]:
+    def simulate_window(
+        self, x0: Array, u: Array, dt: float, substeps: int, unroll: bool = True
+    ) -> tuple[Array, Array]:
         """Positions (W, n_joints) at the W samples after x0 under the inputs u (W,), and the states."""
 
         def step(x, uk):
-            x_new = self.sample_step(x, uk, dt, substeps)
+            x_new = self.sample_step(x, uk, dt, substeps, unroll)
             return x_new, x_new
 
         _, xs = jax.lax.scan(step, x0, u)
@@ -258,7 +265,7 @@ class JointModel(Model):
     def initial_state(self, q0: Array, v0: Array, z0: Array) -> Array:
         return jnp.stack([q0[0], v0[0], z0])
 
-    def sample_step(self, x: Array, u: Array, dt: float, substeps: int) -> Array:
+    def sample_step(self, x: Array, u: Array, dt: float, substeps: int, unroll: bool = True) -> Array:
         h = dt / substeps
 
         def sub(xx, _):
@@ -272,7 +279,7 @@ class JointModel(Model):
                 coupling = ((1, 2, -(self.sigma0 - self.bristle_damping() * lam) / self.inertia),)
             # the stages written out: 3.5x faster forward, 4x faster Jacobians, 1.8x faster
             # gradients than the stages' scan on the EMPS windows (measured, BENCHMARKS.md)
-            return etdrk4_step(lambda v: self._rate(v, u), xx, decay, h, coupling, unroll=True), None
+            return etdrk4_step(lambda v: self._rate(v, u), xx, decay, h, coupling, unroll=unroll), None
 
         x_new, _ = jax.lax.scan(sub, x, None, length=substeps)
         return x_new
@@ -322,6 +329,7 @@ class FurutaModel(Model):
     name: ClassVar[str] = "furuta"
     n_joints: ClassVar[int] = 2
     open_loop_stable: ClassVar[bool] = False
+    tangent_unroll: ClassVar[bool] = False  # the scan's stages: Jacobians 7x faster here (measured)
     rig: Rig = field(default_factory=Rig)
 
     @property
@@ -331,9 +339,9 @@ class FurutaModel(Model):
     def initial_state(self, q0: Array, v0: Array, z0: Array) -> Array:
         return jnp.concatenate([q0, momenta(self.system.rig, q0, v0), z0[None]])
 
-    def sample_step(self, x: Array, u: Array, dt: float, substeps: int) -> Array:
+    def sample_step(self, x: Array, u: Array, dt: float, substeps: int, unroll: bool = True) -> Array:
         experiment = Experiment(sample_period=dt, substeps=substeps)
-        return plant_sample_step(self.system, experiment, x, u - self.offset, unroll=True)
+        return plant_sample_step(self.system, experiment, x, u - self.offset, unroll=unroll)
 
     def velocity_and_bristle(self, x: Array) -> tuple[Array, Array]:
         rig = self.system.rig

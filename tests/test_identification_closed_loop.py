@@ -98,6 +98,34 @@ def test_the_true_plant_in_the_closed_loop_follows_an_unseen_log():
     assert closed["rms"] < opened["rms"] / 5, (closed, opened)  # measured 2.7 mrad against 34 mrad
 
 
+def test_the_closed_loop_jacobian_is_the_dense_one_and_matches_central_differences():
+    """The fit's Jacobian of the closed-loop residuals (the plant's ETDRK4 stages in a scan, one
+    tangent per window-state component) against the dense forward-mode Jacobian of the stages
+    written out, and its parameter columns against central differences of the residuals."""
+    from identification._fit import _Problem
+
+    log = closed_loop_log(1.0, 0.5, seed=1)
+    model = idn.FurutaModel()
+    names = ("sigma0", "fc", "fv")
+    prob = _Problem(
+        log,
+        model,
+        names,
+        model.start_values(log),
+        idn.FitSettings(window=0.25, substeps=4),
+        loop=idn.ClosedLoop(ij.System(), ij.Experiment()),
+    )
+    assert prob.nwin == 3 and not idn.FurutaModel.tangent_unroll
+    th = prob.theta0() + 0.01
+    J = np.asarray(prob.jitted("jacobian")(th))
+    np.testing.assert_allclose(J, jax.jacfwd(prob.residuals)(th), rtol=1e-9, atol=1e-9 * np.abs(J).max())
+    res = jax.jit(prob.residuals)
+    for i in range(len(names)):
+        h = 1e-6
+        fd = (np.asarray(res(th.at[i].add(h))) - np.asarray(res(th.at[i].add(-h)))) / (2 * h)
+        np.testing.assert_allclose(J[:, i], fd, rtol=1e-4, atol=1e-5 * np.abs(J[:, i]).max())
+
+
 @pytest.mark.slow
 def test_closed_loop_fit_recovers_a_friction_that_is_not_the_papers(tmp_path, capsys):
     """The issue's case through the command line: a noisy, quantised log under IDA-PBC,

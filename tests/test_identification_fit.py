@@ -137,7 +137,8 @@ def test_fit_loss_gradient_matches_central_differences():
         fd = (float(f(th.at[i].add(h))) - float(f(th.at[i].add(-h)))) / (2 * h)
         assert g[i] == pytest.approx(fd, rel=1e-5, abs=1e-8 * np.abs(g).max()), i
     # the structured Jacobian (one tangent per window-state component) is the dense one, on the
-    # joint's windows and on the Furuta plant's two-joint windows
+    # joint's windows and on the Furuta plant's two-joint windows (whose Jacobian steps the
+    # ETDRK4 stages in a scan, against the dense one of the stages written out)
     np.testing.assert_allclose(jax.jit(prob.jacobian)(th), jax.jacfwd(prob.residuals)(th), rtol=1e-10, atol=1e-12)
     log2 = idn.Log(t=t, q=np.stack([log.q[:, 0], np.pi + 0.01 * np.sin(9 * t)], axis=1), u=u, dt=2.5e-3, source="s")
     fur = _Problem(log2, idn.FurutaModel(), ("fc", "inertia"), idn.FurutaModel().start_values(log2), FitSettings(0.1))
