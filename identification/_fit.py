@@ -659,7 +659,8 @@ def _levenberg_marquardt(prob: _Problem, theta, history, max_steps: int, rtol: f
                 continue
             cand = theta + jnp.asarray(delta)
             rc = np.asarray(res_fn(cand))
-            sc = float(rc @ rc)
+            with np.errstate(over="ignore", invalid="ignore"):  # a step that diverges: rejected below
+                sc = float(rc @ rc)
             if np.isfinite(sc) and sc < ssr:
                 improved = True
                 break
