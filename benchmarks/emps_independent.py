@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -101,6 +102,10 @@ def main() -> None:
     ap.add_argument("--out", type=Path)
     a = ap.parse_args()
     folder = a.shared / "data" / "emps"
+    for name in ("DATA_EMPS.mat", "DATA_EMPS_PULSES.mat"):
+        if not (folder / name).is_file():
+            print(f"emps_independent: --shared {a.shared}: no {folder / name}", file=sys.stderr)
+            raise SystemExit(2)
     _, q_tr, f_tr, dt = load(folder / "DATA_EMPS.mat")
     _, q_te, f_te, _ = load(folder / "DATA_EMPS_PULSES.mat")
     s_tr, s_te = initial_state(q_tr, dt), initial_state(q_te, dt)
