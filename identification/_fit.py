@@ -177,6 +177,7 @@ class _Problem:
         loop_data: LoopData | None = None,
     ):
         self.log, self.model, self.names, self.settings = log, model, tuple(names), settings
+        self._jitted: dict[str, Callable] = {}
         self.nj = model.n_joints
         if log.joints != self.nj:
             raise ValueError(
@@ -306,16 +307,15 @@ class _Problem:
     def jitted(self, name: str) -> Callable:
         """``jax.jit`` of the method ``name``, made once per problem: the fit's stages and its
         summary share one compilation of each (a new ``jax.jit`` of a bound method compiles anew)."""
-        cache = self.__dict__.setdefault("_jitted", {})
-        if name not in cache:
-            cache[name] = jax.jit(getattr(self, name))
-        return cache[name]
+        if name not in self._jitted:
+            self._jitted[name] = jax.jit(getattr(self, name))
+        return self._jitted[name]
 
     def only(self, pick: np.ndarray) -> _Problem:
         """The same problem on the windows ``pick`` (indices) alone."""
         sub = _Problem.__new__(_Problem)
         sub.__dict__.update(self.__dict__)
-        sub.__dict__["_jitted"] = {}
+        sub._jitted = {}
         sub.nwin, sub.starts = pick.size, self.starts[pick]
         sub.q0, sub.u, sub.q_meas = self.q0[pick], self.u[pick], self.q_meas[pick]
         sub.v0_est, sub.zeta0 = self.v0_est[pick], self.zeta0[pick]
@@ -483,7 +483,7 @@ def fit(
     res = _summarise(prob, theta, history, stopped, t_start, warnings, floor=windows_std)
     res.noise, res.stages, res.start, res.objective = noises, stages, start_info, objective
     if loop is not None and loop_data is not None:
-        _, _, u_sim = prob.simulate_all(theta)
+        _, _, u_sim = prob.jitted("simulate_all")(theta)
         u_err = float(np.sqrt(np.mean((np.asarray(u_sim) - np.asarray(prob.u)) ** 2)))
         res.loop = {**loop.describe(), **loop_data.summary(log), "torque_rms_error": u_err}
     return res
@@ -495,7 +495,7 @@ to its noise) above which a fit warns: residuals over √10 ≈ 3.2 times the re
 
 
 def _stage_quality(prob: _Problem, theta) -> dict:
-    q_sim, _ = prob.jitted("simulate")(theta)
+    q_sim, _, _ = prob.jitted("simulate_all")(theta)
     rms, r2 = fit_quality(np.asarray(q_sim), np.asarray(prob.q_meas))
     return {"rms": rms, "r2": r2}
 
@@ -747,7 +747,7 @@ def _summarise(
                     f"twice the resolution {res:.3g} of the readings (they cannot show presliding)"
                 )
             ident["sigma0"] = False
-    q_sim, xs = prob.jitted("simulate")(theta)
+    q_sim, xs, _ = prob.jitted("simulate_all")(theta)
     q_sim = np.asarray(q_sim)
     qm = np.asarray(prob.q_meas)
     rms, r2 = fit_quality(q_sim, qm)
