@@ -577,6 +577,9 @@ def _windows_stage(prob: _Problem, history: list[float], settings: FitSettings, 
 
     with jax.numpy_dtype_promotion("standard"):
         state = opt.init(theta)
+    # optax's initial line-search info is weakly typed and its updates are not: without this the
+    # second iteration traced and compiled the whole step again (about 10 s per fit)
+    state = _strong(state)
     stopped = "max_iter" if settings.max_iter > 0 else "no L-BFGS"
     calm = 0
     t_loop = time.perf_counter()
@@ -615,6 +618,11 @@ def _windows_stage(prob: _Problem, history: list[float], settings: FitSettings, 
             stopped = f"{stopped}+gauss-newton({gn_steps})"
         converged = converged or gn_converged
     return theta, stopped, converged
+
+
+def _strong(tree):
+    """The same pytree with no weakly typed leaves (so that a jitted step's input types stay fixed)."""
+    return jax.tree.map(lambda x: jnp.asarray(x, dtype=jnp.result_type(x)), tree)
 
 
 def _levenberg_marquardt(prob: _Problem, theta, history, max_steps: int, rtol: float, progress, label: str):

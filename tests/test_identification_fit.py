@@ -1,6 +1,8 @@
 """Identification: recovery on the twin, an honest σ0 verdict, the EMPS benchmark, gradients."""
 
 import json
+import logging
+import re
 
 import jax
 import jax.numpy as jnp
@@ -47,7 +49,7 @@ def test_coarse_encoder_makes_sigma0_unidentifiable_through_the_cli_with_validat
     assert v["source"] == str(val_log) and v["r2"] > 0.98, v  # measured 0.991 (the arm read to 4096 counts)
 
 
-def test_sigma0_the_data_cannot_see_is_flagged_by_its_standard_error():
+def test_sigma0_the_data_cannot_see_is_flagged_by_its_standard_error(caplog):
     """A log of steady sliding in one direction (from an independent simulator, recorded from 0.3 s
     on, q̇ > 1.5 rad/s throughout): the bristle stays saturated, σ0 z = fc whatever σ0, so σ0 is
     invisible, while fc/σ0 spans many encoder counts and the fixed presliding rule cannot decide.
@@ -60,13 +62,24 @@ def test_sigma0_the_data_cannot_see_is_flagged_by_its_standard_error():
     assert np.diff(q[k:]).min() / dt > 1.5
     step = 2 * np.pi / 2**18
     log = idn.Log.from_arrays(t[k:] - t[k], read(q[k:], step, 0.0, np.random.default_rng(0)), u[k:])
-    r = idn.fit(
-        log,
-        idn.JointModel(inertia=truth.inertia),
-        ("sigma0", "fc", "fv"),
-        settings=FitSettings(window=0.5, objective="windows", multistart=False),
-        progress=lambda m: None,
-    )
+    with jax.log_compiles(True), caplog.at_level(logging.WARNING):
+        r = idn.fit(
+            log,
+            idn.JointModel(inertia=truth.inertia),
+            ("sigma0", "fc", "fv"),
+            settings=FitSettings(window=0.5, objective="windows", multistart=False),
+            progress=lambda m: None,
+        )
+    # each stage's program compiles once: a second compilation of one function for the same input
+    # types is a retrace (optax's weakly typed initial line-search state once made the whole L-BFGS
+    # step compile again at the second iteration, about 10 s per fit)
+    compiled = [
+        m.group(1)
+        for rec in caplog.records
+        if (m := re.match(r"Compiling (jit\((?:step|loss|residuals|jacobian|simulate_all)\) with .*)", rec.getMessage()))
+    ]
+    assert any(c.startswith("jit(step)") for c in compiled), compiled
+    assert len(compiled) == len(set(compiled)), [c[:60] for c in compiled if compiled.count(c) > 1]
     assert r.values["fc"] / r.values["sigma0"] > 2 * step  # the fixed rule does not decide ...
     assert not r.identifiable["sigma0"]  # ... the standard error does
     assert any(w.startswith("sigma0 is practically unidentifiable") for w in r.warnings), r.warnings
@@ -181,3 +194,4 @@ def test_shooting_windows_tile_the_whole_log(n, dt, window):
     last = prob.starts[-1] + prob.W  # the last sample the windows reach
     assert n - prob.W <= last + 1 <= n
     np.testing.assert_array_equal(np.asarray(prob.q_meas)[:, -1, 0], log.q[prob.starts + prob.W, 0])
+
