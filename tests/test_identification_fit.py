@@ -76,7 +76,9 @@ def test_sigma0_the_data_cannot_see_is_flagged_by_its_standard_error(caplog):
     compiled = [
         m.group(1)
         for rec in caplog.records
-        if (m := re.match(r"Compiling (jit\((?:step|loss|residuals|jacobian|simulate_all)\) with .*)", rec.getMessage()))
+        if (
+            m := re.match(r"Compiling (jit\((?:step|loss|residuals|jacobian|simulate_all)\) with .*)", rec.getMessage())
+        )
     ]
     assert any(c.startswith("jit(step)") for c in compiled), compiled
     assert len(compiled) == len(set(compiled)), [c[:60] for c in compiled if compiled.count(c) > 1]
@@ -194,4 +196,3 @@ def test_shooting_windows_tile_the_whole_log(n, dt, window):
     last = prob.starts[-1] + prob.W  # the last sample the windows reach
     assert n - prob.W <= last + 1 <= n
     np.testing.assert_array_equal(np.asarray(prob.q_meas)[:, -1, 0], log.q[prob.starts + prob.W, 0])
-
