@@ -566,17 +566,22 @@ def _windows_stage(prob: _Problem, history: list[float], settings: FitSettings, 
         theta = _best_sigma0(prob, theta, progress, decades)
     theta = jax.jit(lambda th: _profile_states(prob, th))(theta)
     opt = optax.lbfgs()
-    vag = optax.value_and_grad_from_state(prob.loss)
 
     @jax.jit
     def step(theta, state):
+        # the loss and its gradient at θ are the ones the line search stored when it accepted θ,
+        # so the step holds one copy of the loss's gradient (the line search's), not two
+        value, grad = optax.tree_utils.tree_get(state, "value"), optax.tree_utils.tree_get(state, "grad")
         with jax.numpy_dtype_promotion("standard"):  # optax mixes int32 counters and floats
-            value, grad = vag(theta, state=state)
             updates, state = opt.update(grad, state, theta, value=value, grad=grad, value_fn=prob.loss)
             return optax.apply_updates(theta, updates), state, value, grad
 
     with jax.numpy_dtype_promotion("standard"):
         state = opt.init(theta)
+    # at the start, from the residuals and the Jacobian that Gauss-Newton and the summary compile
+    # anyway: L = mean(r²), ∇L = 2 Jᵀr / M
+    r0, j0 = prob.jitted("residuals")(theta), prob.jitted("jacobian")(theta)
+    state = optax.tree_utils.tree_set(state, value=jnp.mean(r0**2), grad=2.0 * (j0.T @ r0) / r0.size)
     # optax's initial line-search info is weakly typed and its updates are not: without this the
     # second iteration traced and compiled the whole step again (about 10 s per fit)
     state = _strong(state)
