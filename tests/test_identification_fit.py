@@ -155,6 +155,9 @@ def test_fit_loss_gradient_matches_central_differences():
     # joint's windows and on the Furuta plant's two-joint windows (whose Jacobian steps the
     # ETDRK4 stages in a scan, against the dense one of the stages written out)
     np.testing.assert_allclose(jax.jit(prob.jacobian)(th), jax.jacfwd(prob.residuals)(th), rtol=1e-10, atol=1e-12)
+    # L-BFGS starts from the gradient 2 Jᵀr / M of that Jacobian (the reverse-mode one, above, is not compiled)
+    r, jac = prob.jitted("residuals")(th), prob.jitted("jacobian")(th)
+    np.testing.assert_allclose(2 * np.asarray(jac.T @ r) / r.size, g, rtol=1e-9, atol=1e-12 * np.abs(g).max())
     log2 = idn.Log(t=t, q=np.stack([log.q[:, 0], np.pi + 0.01 * np.sin(9 * t)], axis=1), u=u, dt=2.5e-3, source="s")
     fur = _Problem(log2, idn.FurutaModel(), ("fc", "inertia"), idn.FurutaModel().start_values(log2), FitSettings(0.1))
     th2 = fur.theta0() + 0.01
