@@ -12,6 +12,7 @@ from ._compare import information_criteria as information_criteria
 from ._compare import plot_comparison as plot_comparison
 from ._excite import excitation_profile as excitation_profile
 from ._excite import excitation_warnings as excitation_warnings
+from ._fit import MISFIT_LOSS as MISFIT_LOSS
 from ._fit import OBJECTIVES as OBJECTIVES
 from ._fit import FitResult as FitResult
 from ._fit import FitSettings as FitSettings

@@ -90,7 +90,10 @@ class FitSettings:
     ``gn_iter``, Levenberg–Marquardt steps after L-BFGS at most; ``objective``, one of
     :data:`OBJECTIVES`; ``oe_iter``, Levenberg–Marquardt steps of the output-error stage at most;
     ``multistart``, compare σ0 values about a start estimated from the log before iterating (a
-    start from ``values`` or the model's own is kept).
+    start from ``values`` or the model's own is kept); ``restarts``, with ``multistart``: when the
+    fit ends above :data:`MISFIT_LOSS` (residuals over 3.2 reading errors, a local minimum or
+    dynamics the model lacks), run its stages again from up to this many of the next σ0
+    candidates, best scored first, and keep the run with the lowest final loss.
     """
 
     window: float = 0.5
@@ -103,6 +106,7 @@ class FitSettings:
     objective: str = "both"
     oe_iter: int = 30
     multistart: bool = True
+    restarts: int = 2
 
     def __post_init__(self):
         if self.objective not in OBJECTIVES:
@@ -422,17 +426,101 @@ def fit(
         # not measured as a second stage: the default stays on the windows that were
         progress("closed loop: the output-error stage is left out by default (ask for objective 'simulation')")
         objective = "windows"
-    history: list[float] = []
-    stages: dict[str, dict] = {}
     names = tuple(fit_names)
-    windows_std: dict[str, float] = {}
+    windows_prob = None
+    starts: list = []
     if objective in ("windows", "both"):
-        prob = _Problem(log, model, names, start, settings, noises, loop=loop, loop_data=loop_data)
+        windows_prob = _Problem(log, model, names, start, settings, noises, loop=loop, loop_data=loop_data)
         # a start the user chose, or the model's own (the Furuta rig's, the paper's), is kept
         kept = "sigma0" in (values or {}) or start_info.get("sigma0_from") == "model"
         near = start_info.get("sigma0_from") == "presliding"
         decades = () if kept else SIGMA0_DECADES_PRESLIDING if near else SIGMA0_DECADES
-        theta, stopped, converged = _windows_stage(prob, history, settings, progress, decades)
+        starts = [windows_prob.theta0()]
+        if settings.multistart and "sigma0" in names and decades:
+            starts = _best_sigma0(windows_prob, starts[0], progress, decades, ranked=True) or starts
+    attempts = starts[: 1 + max(settings.restarts, 0)] if starts else [None]
+    best: dict | None = None
+    runs: list[dict] = []
+    for k, th0 in enumerate(attempts):
+        if best is not None:
+            progress(
+                f"restart {k}/{len(attempts) - 1}: the fit ended at a loss of {best['final']:.4g} (residuals "
+                f"{math.sqrt(best['final']):.3g} reading errors); again from sigma0 {_sigma0_of(windows_prob, th0):.4g}"
+            )
+        run = _stages(
+            log,
+            model,
+            names,
+            start,
+            values,
+            settings,
+            noises,
+            loop,
+            loop_data,
+            objective,
+            windows_prob,
+            th0,
+            t_start,
+            progress,
+        )
+        if len(attempts) > 1 and windows_prob is not None:
+            runs.append({"sigma0_start": _sigma0_of(windows_prob, th0), "loss": run["final"], "kept": False})
+        if best is None or run["final"] < best["final"]:
+            best = {**run, "index": k}
+        if best["final"] <= MISFIT_LOSS:
+            break
+    assert best is not None
+    prob, theta, history, stages, stopped = (
+        best["prob"],
+        best["theta"],
+        best["history"],
+        best["stages"],
+        best["stopped"],
+    )
+    warnings.extend(best["warnings"])
+    windows_std = best["windows_std"]
+    final = best["final"]
+    if len(runs) > 1:
+        runs[best["index"]]["kept"] = True
+        start_info["restarts"] = runs
+        stopped = f"{stopped}+restarts({len(runs) - 1})"
+        progress(f"kept the run from sigma0 {runs[best['index']]['sigma0_start']:.4g} (loss {final:.4g})")
+    if final > MISFIT_LOSS:
+        warnings.append(
+            f"the residuals are {math.sqrt(final):.3g} times the reading error: the model does not explain this "
+            "log to its noise (not converged, a local minimum, or dynamics the model lacks), and the standard "
+            "errors, which assume it does, understate the uncertainty"
+        )
+    # the windows' standard errors account for every window's free state; those of the single
+    # simulation can come out smaller than its integration and block-correlation errors: the
+    # larger of the two is reported
+    res = _summarise(prob, theta, history, stopped, t_start, warnings, floor=windows_std)
+    res.noise, res.stages, res.start, res.objective = noises, stages, start_info, objective
+    if loop is not None and loop_data is not None:
+        _, _, u_sim = prob.jitted("simulate_all")(theta)
+        u_err = float(np.sqrt(np.mean((np.asarray(u_sim) - np.asarray(prob.u)) ** 2)))
+        res.loop = {**loop.describe(), **loop_data.summary(log), "torque_rms_error": u_err}
+    return res
+
+
+def _sigma0_of(prob, theta) -> float:
+    return math.exp(float(theta[prob.names.index("sigma0")]))
+
+
+def _stages(
+    log, model, names, start, values, settings, noises, loop, loop_data, objective, windows_prob, th0, t_start, progress
+) -> dict:
+    """One run of the fit's stages (windows from θ0, then output error), as ``fit`` chains them:
+    {final, prob, theta, history, stages, stopped, warnings, windows_std}."""
+    history: list[float] = []
+    stages: dict[str, dict] = {}
+    warnings: list[str] = []
+    windows_std: dict[str, float] = {}
+    stopped = ""
+    values_now = start
+    if windows_prob is not None:
+        prob = windows_prob
+        theta, stopped, converged = _windows_stage(prob, th0, history, settings, progress)
         if objective == "both":
             windows_std = _summarise(prob, theta, history, stopped, t_start, []).std
         stages["windows"] = {**_stage_quality(prob, theta), "stopped": stopped, "iterations": len(history)}
@@ -442,9 +530,6 @@ def fit(
                 "raise --max-iter (FitSettings.max_iter, gn_iter)"
             )
         values_now = {**start, **{k: float(v) for k, v in prob.params(theta).items()}}
-    else:
-        values_now = start
-        stopped = ""
     if objective in ("simulation", "both"):
         prob = _Problem(
             log, model, names, values_now, settings, noises, samples=log.t.size - 1, loop=loop, loop_data=loop_data
@@ -471,22 +556,16 @@ def fit(
     final = float(prob.jitted("loss")(theta))
     history.append(final)
     progress(f"final loss {final:.6e} (squared reading-error stds)")
-    if final > MISFIT_LOSS:
-        warnings.append(
-            f"the residuals are {math.sqrt(final):.3g} times the reading error: the model does not explain this "
-            "log to its noise (not converged, a local minimum, or dynamics the model lacks), and the standard "
-            "errors, which assume it does, understate the uncertainty"
-        )
-    # the windows' standard errors account for every window's free state; those of the single
-    # simulation can come out smaller than its integration and block-correlation errors: the
-    # larger of the two is reported
-    res = _summarise(prob, theta, history, stopped, t_start, warnings, floor=windows_std)
-    res.noise, res.stages, res.start, res.objective = noises, stages, start_info, objective
-    if loop is not None and loop_data is not None:
-        _, _, u_sim = prob.jitted("simulate_all")(theta)
-        u_err = float(np.sqrt(np.mean((np.asarray(u_sim) - np.asarray(prob.u)) ** 2)))
-        res.loop = {**loop.describe(), **loop_data.summary(log), "torque_rms_error": u_err}
-    return res
+    return {
+        "final": final,
+        "prob": prob,
+        "theta": theta,
+        "history": history,
+        "stages": stages,
+        "stopped": stopped,
+        "warnings": warnings,
+        "windows_std": windows_std,
+    }
 
 
 MISFIT_LOSS = 10.0
@@ -532,11 +611,11 @@ def _profile_states(prob: _Problem, theta, steps: int = 4):
     return jnp.concatenate([g, w.ravel()])
 
 
-def _best_sigma0(prob: _Problem, theta, progress, decades=SIGMA0_DECADES):
+def _best_sigma0(prob: _Problem, theta, progress, decades=SIGMA0_DECADES, ranked: bool = False):
     """θ with σ0 the best on a grid over ``decades`` about its value (four per decade, at least 5),
     each candidate scored by the loss with the window start states profiled out
     (:func:`_profile_states`); the candidates run as one vmapped call on at most 8 of the
-    windows, spread over the log."""
+    windows, spread over the log. ``ranked``: every finite candidate's θ instead, best first."""
     i = prob.names.index("sigma0")
     lo, hi = min(decades), max(decades)
     cands = theta[i] + math.log(10.0) * jnp.linspace(lo, hi, max(5, int(round(4 * (hi - lo))) + 1))
@@ -556,16 +635,27 @@ def _best_sigma0(prob: _Problem, theta, progress, decades=SIGMA0_DECADES):
         f"sigma0 start: best of {cands.size} from {math.exp(float(cands[0])):.3g} to {math.exp(float(cands[-1])):.3g}"
         f" -> {math.exp(float(cands[j])):.4g} (profiled loss on {pick.size} windows {losses[j]:.4g})"
     )
-    return theta.at[i].set(cands[j])
+    if not ranked:
+        return theta.at[i].set(cands[j])
+    return [theta.at[i].set(cands[k]) for k in np.argsort(losses, kind="stable") if np.isfinite(losses[k])]
 
 
-def _windows_stage(prob: _Problem, history: list[float], settings: FitSettings, progress, decades=SIGMA0_DECADES):
-    """L-BFGS then Levenberg–Marquardt on the windows; (θ, how it stopped, converged)."""
-    theta = prob.theta0()
-    if settings.multistart and "sigma0" in prob.names and decades:
-        theta = _best_sigma0(prob, theta, progress, decades)
-    theta = jax.jit(lambda th: _profile_states(prob, th))(theta)
-    opt = optax.lbfgs()
+def _windows_stage(prob: _Problem, theta0, history: list[float], settings: FitSettings, progress):
+    """L-BFGS then Levenberg–Marquardt on the windows from θ0 (its window states profiled first);
+    (θ, how it stopped, converged). The compiled steps are kept on ``prob``, so that a restart
+    from another σ0 compiles nothing again."""
+    if "_profile" not in prob._jitted:
+        prob._jitted["_profile"] = jax.jit(lambda th: _profile_states(prob, th))
+        prob._jitted["_lbfgs_step"] = _lbfgs_step(prob)
+    theta = prob._jitted["_profile"](theta0)
+    return _windows_run(prob, prob._jitted["_lbfgs_step"], theta, history, settings, progress)
+
+
+_LBFGS = optax.lbfgs()
+
+
+def _lbfgs_step(prob: _Problem):
+    """One jitted L-BFGS iteration on the windows' loss: (θ, state) -> (θ', state', L(θ), ∇L(θ))."""
 
     @jax.jit
     def step(theta, state):
@@ -573,11 +663,17 @@ def _windows_stage(prob: _Problem, history: list[float], settings: FitSettings, 
         # so the step holds one copy of the loss's gradient (the line search's), not two
         value, grad = optax.tree_utils.tree_get(state, "value"), optax.tree_utils.tree_get(state, "grad")
         with jax.numpy_dtype_promotion("standard"):  # optax mixes int32 counters and floats
-            updates, state = opt.update(grad, state, theta, value=value, grad=grad, value_fn=prob.loss)
+            updates, state = _LBFGS.update(grad, state, theta, value=value, grad=grad, value_fn=prob.loss)
             return optax.apply_updates(theta, updates), state, value, grad
 
+    return step
+
+
+def _windows_run(prob: _Problem, step, theta, history: list[float], settings: FitSettings, progress):
+    """L-BFGS (``step``, from :func:`_lbfgs_step`) then Levenberg–Marquardt on the windows from θ;
+    (θ, how it stopped, converged)."""
     with jax.numpy_dtype_promotion("standard"):
-        state = opt.init(theta)
+        state = _LBFGS.init(theta)
     # at the start, from the residuals and the Jacobian that Gauss-Newton and the summary compile
     # anyway: L = mean(r²), ∇L = 2 Jᵀr / M
     r0, j0 = prob.jitted("residuals")(theta), prob.jitted("jacobian")(theta)

@@ -160,6 +160,29 @@ def test_randomised_recovery_on_logs_from_an_independent_simulator(seed):
     assert all(v["flag_ok"].values()), (case.describe(), v["flag_ok"], r.warnings)
 
 
+@pytest.mark.slow
+def test_a_fit_that_ends_in_a_local_minimum_restarts_from_the_next_sigma0_candidate():
+    """Draw 16 of the study's seed 2026 (a prismatic axis, 1 kHz, a 1.8 µm encoder plus noise,
+    σ0 2.4e6, no presliding to judge σ0 by): from the best-scored σ0 candidate (the top of its
+    grid) the fit ends at residuals of 7.5 reading errors with fv 7 % off; the restart from the
+    next candidate reaches the noise, and that run is kept."""
+    rng = np.random.default_rng(2026)
+    for _ in range(16):
+        case = draw_case(rng, duration=3.0)
+    assert case.kind == "prismatic"
+    log = idn.Log.from_arrays(case.t, case.y, case.u, source=case.describe())
+    settings = idn.FitSettings(window=0.5, substeps=max(1, int(round(case.dt / 2.5e-4))), gn_iter=40, rtol=1e-8)
+    r = idn.fit(log, idn.JointModel(), ("sigma0", "fc", "fv", "inertia", "offset"), settings=settings, progress=print)
+    runs = r.start["restarts"]
+    assert len(runs) >= 2 and runs[0]["loss"] > idn.MISFIT_LOSS and not runs[0]["kept"]
+    kept = next(x for x in runs if x["kept"])
+    assert kept["loss"] == min(x["loss"] for x in runs) == r.loss < 3.0
+    assert "restarts(" in r.stopped and not any("times the reading error" in w for w in r.warnings)
+    v = judge(case, r.values, r.std, r.identifiable)
+    assert all(v["within"][k] for k in v["checked"]), (v["errors"], r.warnings)
+    assert all(v["covered"].values()), (v["covered"], r.values, r.std)
+
+
 def test_identify_cli_records_noise_objective_and_free_run(tmp_path, capsys):
     rng = np.random.default_rng(5)
     truth = Truth(inertia=0.05, sigma0=5000.0, fc=0.4, fv=0.1, offset=0.0)
@@ -168,13 +191,13 @@ def test_identify_cli_records_noise_objective_and_free_run(tmp_path, capsys):
         idn.save_log_csv(tmp_path / name, t, y[:, None], u)
     out = tmp_path / "o"
     argv = ["identify", str(tmp_path / "fit.csv"), "--fit", "fc,fv,inertia", "--max-iter", "5", "--gn-iter", "5"]
-    argv += ["--oe-iter", "7"]
+    argv += ["--oe-iter", "7", "--restarts", "1"]
     argv += ["--noise", "2e-5", "--objective", "both", "--validate", str(tmp_path / "val.csv"), "--out", str(out)]
     assert main(argv) == 0, capsys.readouterr().err
     r = json.loads((out / "result.json").read_text())
     assert r["noise"] == [{"kind": "given", "step": 0.0, "sigma": 2e-5, "std": 2e-5}]
     assert r["objective"] == "both" and set(r["stages"]) == {"windows", "simulation"}
-    assert r["settings"]["gn_iter"] == 5 and r["settings"]["oe_iter"] == 7
+    assert r["settings"]["gn_iter"] == 5 and r["settings"]["oe_iter"] == 7 and r["settings"]["restarts"] == 1
     assert r["stages"]["simulation"]["iterations"] <= 7 and r["units"]["loss"].startswith("squared")
     fr = r["validation"]["free_run"]
     assert fr["state_samples"] == 20 and fr["samples"] == 1499 and fr["fit_percent"] > 90
@@ -183,3 +206,5 @@ def test_identify_cli_records_noise_objective_and_free_run(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "free run of" in printed and "simulation stage" in printed
     assert main([*argv[:-2], "--objective", "nope", "--out", str(out)]) == 2
+    assert main([*argv[:-2], "--restarts", "-1", "--out", str(out)]) == 2
+    assert "--restarts" in capsys.readouterr().err

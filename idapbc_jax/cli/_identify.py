@@ -33,7 +33,16 @@ from identification import (
 )
 
 from ._common import CliError, Command, add_config_option, configured, progress, provenance, warn
-from ._types import input_file, name_values, names_list, output_dir, output_file, positive_float, positive_int
+from ._types import (
+    input_file,
+    name_values,
+    names_list,
+    nonneg_int,
+    output_dir,
+    output_file,
+    positive_float,
+    positive_int,
+)
 
 __all__ = ["IDENTIFY", "EXCITE"]
 
@@ -79,6 +88,13 @@ def _identify_args(p: argparse.ArgumentParser) -> None:
         type=positive_int,
         default=30,
         help="Levenberg-Marquardt steps of the output-error stage at most (default 30)",
+    )
+    p.add_argument(
+        "--restarts",
+        type=nonneg_int,
+        default=2,
+        help="when the fit ends above 3.2 reading errors, run it again from up to this many of the next "
+        "sigma0 candidates and keep the lowest final loss (default 2; 0 turns it off)",
     )
     p.add_argument(
         "--objective",
@@ -171,6 +187,7 @@ def _identify(args: argparse.Namespace) -> int:
         max_iter=args.max_iter,
         gn_iter=args.gn_iter,
         oe_iter=args.oe_iter,
+        restarts=args.restarts,
         rtol=1e-8,
         objective=args.objective,
     )
