@@ -19,7 +19,8 @@ change stays below ``rtol`` (1e-10) for 5 iterations, the gradient's infinity no
 polished by at most ``gn_iter`` Levenberg–Marquardt steps on the residuals (the slow directions,
 such as σ0 against the per-window bristle states, converge there in a few steps), which stop when
 the sum of squares changes by less than ``rtol`` relatively. A fit that a cap stopped says so
-in its warnings, with the setting to raise.
+in its warnings, with the setting to raise. A fit that ends above :data:`MISFIT_LOSS` runs its
+stages again from up to ``restarts`` of the next σ0 candidates and keeps the lowest final loss.
 
 Output error (``objective="both"``, the default for the joint model, or ``"simulation"``): the
 multiple-shooting optimum is refined by Levenberg–Marquardt on the simulation of the whole log
