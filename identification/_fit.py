@@ -438,7 +438,71 @@ def fit(
         decades = () if kept else SIGMA0_DECADES_PRESLIDING if near else SIGMA0_DECADES
         starts = [windows_prob.theta0()]
         if settings.multistart and "sigma0" in names and decades:
-            starts = _best_sigma0(windows_prob, starts[0], progress, decades, ranked=True) or starts
+            starts = _sigma0_candidates(windows_prob, starts[0], progress, decades)
+
+    def run_stages(th0) -> dict:
+        """One run of the stages (windows from θ0, then output error): {final, prob, theta, history,
+        stages, stopped, warnings, windows_std}."""
+        history: list[float] = []
+        stages: dict[str, dict] = {}
+        run_warnings: list[str] = []
+        windows_std: dict[str, float] = {}
+        stopped = ""
+        values_now = start
+        if windows_prob is not None:
+            prob = windows_prob
+            theta, stopped, converged = _windows_stage(prob, th0, history, settings, progress)
+            if objective == "both":
+                windows_std = _summarise(prob, theta, history, stopped, t_start, []).std
+            stages["windows"] = {**_stage_quality(prob, theta), "stopped": stopped, "iterations": len(history)}
+            if not converged:
+                run_warnings.append(
+                    f"the multiple-shooting stage stopped on its iteration cap ({stopped}) before converging; "
+                    "raise --max-iter (FitSettings.max_iter, gn_iter)"
+                )
+            values_now = {**start, **{k: float(v) for k, v in prob.params(theta).items()}}
+        if objective in ("simulation", "both"):
+            prob = _Problem(
+                log, model, names, values_now, settings, noises, samples=log.t.size - 1, loop=loop, loop_data=loop_data
+            )
+            theta = prob.theta0()
+            if (
+                objective == "simulation"
+                and settings.multistart
+                and "sigma0" in names
+                and "sigma0" not in (values or {})
+            ):
+                theta = _sigma0_candidates(prob, theta, progress, SIGMA0_DECADES)[0]
+            n_before = len(history)
+            theta, steps, converged = _levenberg_marquardt(
+                prob, theta, history, settings.oe_iter, settings.rtol, progress, "output error"
+            )
+            oe_stop = "rtol" if converged else "oe_iter"
+            stopped = f"{stopped}+output-error({steps}, {oe_stop})" if stopped else f"output-error({steps}, {oe_stop})"
+            stages["simulation"] = {
+                **_stage_quality(prob, theta),
+                "stopped": oe_stop,
+                "iterations": len(history) - n_before,
+            }
+            if not converged:
+                run_warnings.append(
+                    f"the output-error stage stopped after {steps} Levenberg-Marquardt steps before converging; "
+                    "raise --oe-iter (FitSettings.oe_iter)"
+                )
+        final = float(prob.jitted("loss")(theta))
+        history.append(final)
+        progress(f"final loss {final:.6e} (squared reading-error stds)")
+        return {
+            "final": final,
+            "prob": prob,
+            "theta": theta,
+            "history": history,
+            "stages": stages,
+            "stopped": stopped,
+            "warnings": run_warnings,
+            "windows_std": windows_std,
+        }
+
     attempts = starts[: 1 + max(settings.restarts, 0)] if starts else [None]
     best: dict | None = None
     runs: list[dict] = []
@@ -448,22 +512,7 @@ def fit(
                 f"restart {k}/{len(attempts) - 1}: the fit ended at a loss of {best['final']:.4g} (residuals "
                 f"{math.sqrt(best['final']):.3g} reading errors); again from sigma0 {_sigma0_of(windows_prob, th0):.4g}"
             )
-        run = _stages(
-            log,
-            model,
-            names,
-            start,
-            values,
-            settings,
-            noises,
-            loop,
-            loop_data,
-            objective,
-            windows_prob,
-            th0,
-            t_start,
-            progress,
-        )
+        run = run_stages(th0)
         if len(attempts) > 1 and windows_prob is not None:
             runs.append({"sigma0_start": _sigma0_of(windows_prob, th0), "loss": run["final"], "kept": False})
         if best is None or run["final"] < best["final"]:
@@ -506,67 +555,6 @@ def fit(
 
 def _sigma0_of(prob, theta) -> float:
     return math.exp(float(theta[prob.names.index("sigma0")]))
-
-
-def _stages(
-    log, model, names, start, values, settings, noises, loop, loop_data, objective, windows_prob, th0, t_start, progress
-) -> dict:
-    """One run of the fit's stages (windows from θ0, then output error), as ``fit`` chains them:
-    {final, prob, theta, history, stages, stopped, warnings, windows_std}."""
-    history: list[float] = []
-    stages: dict[str, dict] = {}
-    warnings: list[str] = []
-    windows_std: dict[str, float] = {}
-    stopped = ""
-    values_now = start
-    if windows_prob is not None:
-        prob = windows_prob
-        theta, stopped, converged = _windows_stage(prob, th0, history, settings, progress)
-        if objective == "both":
-            windows_std = _summarise(prob, theta, history, stopped, t_start, []).std
-        stages["windows"] = {**_stage_quality(prob, theta), "stopped": stopped, "iterations": len(history)}
-        if not converged:
-            warnings.append(
-                f"the multiple-shooting stage stopped on its iteration cap ({stopped}) before converging; "
-                "raise --max-iter (FitSettings.max_iter, gn_iter)"
-            )
-        values_now = {**start, **{k: float(v) for k, v in prob.params(theta).items()}}
-    if objective in ("simulation", "both"):
-        prob = _Problem(
-            log, model, names, values_now, settings, noises, samples=log.t.size - 1, loop=loop, loop_data=loop_data
-        )
-        theta = prob.theta0()
-        if objective == "simulation" and settings.multistart and "sigma0" in names and "sigma0" not in (values or {}):
-            theta = _best_sigma0(prob, theta, progress, SIGMA0_DECADES)
-        n_before = len(history)
-        theta, steps, converged = _levenberg_marquardt(
-            prob, theta, history, settings.oe_iter, settings.rtol, progress, "output error"
-        )
-        oe_stop = "rtol" if converged else "oe_iter"
-        stopped = f"{stopped}+output-error({steps}, {oe_stop})" if stopped else f"output-error({steps}, {oe_stop})"
-        stages["simulation"] = {
-            **_stage_quality(prob, theta),
-            "stopped": oe_stop,
-            "iterations": len(history) - n_before,
-        }
-        if not converged:
-            warnings.append(
-                f"the output-error stage stopped after {steps} Levenberg-Marquardt steps before converging; "
-                "raise --oe-iter (FitSettings.oe_iter)"
-            )
-    final = float(prob.jitted("loss")(theta))
-    history.append(final)
-    progress(f"final loss {final:.6e} (squared reading-error stds)")
-    return {
-        "final": final,
-        "prob": prob,
-        "theta": theta,
-        "history": history,
-        "stages": stages,
-        "stopped": stopped,
-        "warnings": warnings,
-        "windows_std": windows_std,
-    }
 
 
 MISFIT_LOSS = 10.0
@@ -612,11 +600,12 @@ def _profile_states(prob: _Problem, theta, steps: int = 4):
     return jnp.concatenate([g, w.ravel()])
 
 
-def _best_sigma0(prob: _Problem, theta, progress, decades=SIGMA0_DECADES, ranked: bool = False):
-    """θ with σ0 the best on a grid over ``decades`` about its value (four per decade, at least 5),
-    each candidate scored by the loss with the window start states profiled out
-    (:func:`_profile_states`); the candidates run as one vmapped call on at most 8 of the
-    windows, spread over the log. ``ranked``: every finite candidate's θ instead, best first."""
+def _sigma0_candidates(prob: _Problem, theta, progress, decades=SIGMA0_DECADES) -> list:
+    """θ with σ0 on a grid over ``decades`` about its value (four per decade, at least 5), best
+    first: each candidate scored by the loss with the window start states profiled out
+    (:func:`_profile_states`), the candidates run as one vmapped call on at most 8 of the windows,
+    spread over the log. Candidates whose score is not finite are left out (if all are, the
+    first of the grid is returned alone)."""
     i = prob.names.index("sigma0")
     lo, hi = min(decades), max(decades)
     cands = theta[i] + math.log(10.0) * jnp.linspace(lo, hi, max(5, int(round(4 * (hi - lo))) + 1))
@@ -636,9 +625,8 @@ def _best_sigma0(prob: _Problem, theta, progress, decades=SIGMA0_DECADES, ranked
         f"sigma0 start: best of {cands.size} from {math.exp(float(cands[0])):.3g} to {math.exp(float(cands[-1])):.3g}"
         f" -> {math.exp(float(cands[j])):.4g} (profiled loss on {pick.size} windows {losses[j]:.4g})"
     )
-    if not ranked:
-        return theta.at[i].set(cands[j])
-    return [theta.at[i].set(cands[k]) for k in np.argsort(losses, kind="stable") if np.isfinite(losses[k])]
+    ranked = [k for k in np.argsort(losses, kind="stable") if np.isfinite(losses[k])] or [j]
+    return [theta.at[i].set(cands[k]) for k in ranked]
 
 
 def _windows_stage(prob: _Problem, theta0, history: list[float], settings: FitSettings, progress):
