@@ -160,12 +160,41 @@ def test_randomised_recovery_on_logs_from_an_independent_simulator(seed):
     assert all(v["flag_ok"].values()), (case.describe(), v["flag_ok"], r.warnings)
 
 
+def test_a_fit_that_ends_above_the_noise_restarts_from_the_next_sigma0_candidates_and_keeps_the_lowest():
+    """A log with an encoder interpolation error the model lacks (as in
+    test_a_model_that_cannot_explain_the_log_says_so) ends above the misfit threshold from any
+    start, on any machine: the fit runs again from the next σ0 candidates, records every run's
+    start and final loss, keeps the lowest, and still warns."""
+    rng = np.random.default_rng(4)
+    t, y, u = _sine_log(rng, ROTARY, 1e-3, 1.0, 2 * np.pi / 2**18, 0.0)
+    log = idn.Log.from_arrays(t, y + 5e-5 * np.sin(8 * y), u)
+    lines: list[str] = []
+    settings = idn.FitSettings(window=0.5, max_iter=10, gn_iter=5, objective="windows", restarts=2)
+    r = idn.fit(
+        log, idn.JointModel(inertia=ROTARY.inertia), ("sigma0", "fc", "fv"), settings=settings, progress=lines.append
+    )
+    runs = r.start["restarts"]
+    assert len(runs) == 3 and all(x["loss"] > idn.MISFIT_LOSS for x in runs)
+    best_scored = float(next(m for m in lines if m.startswith("sigma0 start:")).rsplit("-> ", 1)[1].split()[0])
+    assert runs[0]["sigma0_start"] == pytest.approx(best_scored, rel=1e-3)  # the best-scored candidate first
+    assert len({round(math.log10(x["sigma0_start"]), 6) for x in runs}) == 3  # then the next ones, each once
+    assert [x["kept"] for x in runs].count(True) == 1
+    kept = next(x for x in runs if x["kept"])
+    assert kept["loss"] == min(x["loss"] for x in runs) == pytest.approx(r.loss, rel=1e-12)
+    assert r.stopped.endswith("+restarts(2)")
+    assert sum(m.startswith("restart ") for m in lines) == 2
+    assert any("times the reading error" in w for w in r.warnings)
+
+
 @pytest.mark.slow
-def test_a_fit_that_ends_in_a_local_minimum_restarts_from_the_next_sigma0_candidate():
+def test_a_case_whose_first_run_can_end_in_a_local_minimum_is_recovered():
     """Draw 16 of the study's seed 2026 (a prismatic axis, 1 kHz, a 1.8 µm encoder plus noise,
-    σ0 2.4e6, no presliding to judge σ0 by): from the best-scored σ0 candidate (the top of its
-    grid) the fit ends at residuals of 7.5 reading errors with fv 7 % off; the restart from the
-    next candidate reaches the noise, and that run is kept."""
+    σ0 2.4e6, no presliding to judge σ0 by). On the Intel Xeon of 2026-12-17 its first run, from the
+    best-scored σ0 candidate, ended at residuals of 7.5 reading errors with fv 7 % off, and the
+    restart from the next candidate reached the noise; on the AMD EPYC of 2026-12-17 the first run
+    reaches the noise itself (the surface is kinked, and rounding picks the path). Either way the
+    fit must end at the noise with every judged parameter within tolerance and covered, and a
+    misfit run must not be the one kept."""
     rng = np.random.default_rng(2026)
     for _ in range(16):
         case = draw_case(rng, duration=3.0)
@@ -173,11 +202,10 @@ def test_a_fit_that_ends_in_a_local_minimum_restarts_from_the_next_sigma0_candid
     log = idn.Log.from_arrays(case.t, case.y, case.u, source=case.describe())
     settings = idn.FitSettings(window=0.5, substeps=max(1, int(round(case.dt / 2.5e-4))), gn_iter=40, rtol=1e-8)
     r = idn.fit(log, idn.JointModel(), ("sigma0", "fc", "fv", "inertia", "offset"), settings=settings, progress=print)
-    runs = r.start["restarts"]
-    assert len(runs) >= 2 and runs[0]["loss"] > idn.MISFIT_LOSS and not runs[0]["kept"]
-    kept = next(x for x in runs if x["kept"])
-    assert kept["loss"] == min(x["loss"] for x in runs) == r.loss < 3.0
-    assert "restarts(" in r.stopped and not any("times the reading error" in w for w in r.warnings)
+    runs = r.start.get("restarts")
+    if runs is not None:  # the first run was a misfit: it is not the one kept
+        assert runs[0]["loss"] > idn.MISFIT_LOSS and not runs[0]["kept"] and "restarts(" in r.stopped
+    assert r.loss < 3.0 and not any("times the reading error" in w for w in r.warnings)
     v = judge(case, r.values, r.std, r.identifiable)
     assert all(v["within"][k] for k in v["checked"]), (v["errors"], r.warnings)
     assert all(v["covered"].values()), (v["covered"], r.values, r.std)
