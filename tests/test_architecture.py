@@ -115,6 +115,7 @@ def test_the_top_level_is_the_user_tier():
         "plots",
         "doa",
         "cli",
+        "programs",
     }
     assert {"System", "Experiment", "simulate", "rollout", "furuta_design", "lyapunov_estimate"} <= public
     assert len(public) < 60

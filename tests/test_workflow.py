@@ -179,3 +179,27 @@ def test_the_compilation_cache_is_filled_and_changes_no_result(tmp_path):
         if i == 0:
             assert any((tmp_path / "cache").iterdir()), "nothing was cached"
     assert outs[0] == outs[1]
+
+
+def test_a_second_tune_call_loads_the_traced_objective_and_gives_the_same_result(tmp_path):
+    """The warm start of #12: with the cache on, the first call keeps the traced objective (a
+    jax.export program) beside the compiled code, the second loads it; both give the iterates and
+    the tuned gains of a call with the cache off, which traces with plain jax.jit."""
+    argv = [sys.executable, "-m", "idapbc_jax", "tune", "--steps", "1", "--ics", "2", "--test-ics", "2"]
+    argv += ["--horizon", "1"]
+    runs = []
+    for i, cached in enumerate((False, True, True)):
+        env = {k: v for k, v in os.environ.items() if k != "IDAPBC_NO_CACHE"}
+        env["IDAPBC_CACHE_DIR"] = str(tmp_path / "cache")
+        if not cached:
+            env["IDAPBC_NO_CACHE"] = "1"
+        out = tmp_path / f"t{i}"
+        r = subprocess.run([*argv, "--out", str(out)], env=env, cwd=REPO, capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+        history = np.loadtxt(out / "history.csv", delimiter=",", skiprows=1, usecols=(1, 2, 3, 4, 5, 6))
+        runs.append((history, json.loads((out / "result.json").read_text())["gains"]["tuned"]))
+        kept = list((tmp_path / "cache" / "programs").glob("tune-objective-*.jaxexport"))
+        assert len(kept) == (0 if i == 0 else 1), kept
+    for history, tuned in runs[1:]:
+        np.testing.assert_allclose(history, runs[0][0], rtol=1e-12)  # the cost and gains of each iterate
+        assert tuned == pytest.approx(runs[0][1], rel=1e-12)

@@ -14,6 +14,7 @@ import optax
 
 from idapbc_jax import GAIN_NAMES, Dahl, Experiment, Gains, Rig, System, sample_count
 from idapbc_jax.certificate import certified_reach
+from idapbc_jax.programs import cached_jit
 from idapbc_jax.twin import check_mode
 
 from ._constraints import GainConstraints, GainMap, constraint_margins, satisfies
@@ -242,7 +243,12 @@ def tune(
 
     area = jax.jit(lambda g: certified_reach(system.replace(gains=g), experiment).area)
 
-    value_and_grad = jax.jit(jax.value_and_grad(objective, has_aux=True))
+    # everything the objective closes over is computed from these
+    value_and_grad = cached_jit(
+        "tune-objective",
+        jax.value_and_grad(objective, has_aux=True),
+        key=(system, experiment, starts, settings, reach_starts),
+    )
     opt = optax.apply_if_finite(optax.adam(settings.learning_rate), max_consecutive_errors=1000)
     theta = jnp.asarray(gmap.initial_theta())
     if cmap is not None:

@@ -52,6 +52,9 @@ def _use_compilation_cache(jax) -> None:
         return
     jax.config.update("jax_compilation_cache_dir", str(path))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)  # the many small ones add up
+    from idapbc_jax.programs import use_program_cache
+
+    use_program_cache(path / "programs")  # and the traced programs, so a second call need not trace them
 
 
 def build_parser() -> argparse.ArgumentParser:
