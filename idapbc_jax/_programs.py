@@ -104,7 +104,7 @@ def _load_or_export(name: str, jitted, key: Any, args: tuple) -> Callable:
         exported = jax.export.export(jitted)(*args)
         try:
             blob = exported.serialize()
-        except ImportError:  # flatbuffers missing: run the program, keep nothing
+        except Exception:  # noqa: BLE001 - flatbuffers missing, or a pytree node it cannot write: keep nothing
             return jax.jit(exported.call)
         _keep(path, blob)
     return jax.jit(exported.call)
@@ -131,8 +131,8 @@ def _keep(path: Path, blob: bytes | bytearray) -> None:
 def cached_jit(name: str, fn: Callable, key: Any) -> Callable:
     """``jax.jit(fn)``, with its traced program kept between processes in the program cache.
 
-    **Arguments:** ``name``, a file-name-safe label; ``fn``, a function of arrays (pytrees of
-    arrays) whose outputs are arrays; ``key``, a pytree of every value ``fn`` closes over, or of
+    **Arguments:** ``name``, a file-name-safe label; ``fn``, a function of arrays (or tuples,
+    lists and dicts of them, which a kept program can record) returning the same; ``key``, a pytree of every value ``fn`` closes over, or of
     the values they are all computed from (arrays hashed by content, other leaves by ``repr``).
 
     **Returns:** a function of the same arguments. Without a program cache it is ``jax.jit(fn)``;
