@@ -103,10 +103,9 @@ def _load_or_export(name: str, jitted, key: Any, args: tuple) -> Callable:
     if exported is None:
         exported = jax.export.export(jitted)(*args)
         try:
-            blob = exported.serialize()
+            _keep(path, exported.serialize())
         except Exception:  # noqa: BLE001 - flatbuffers missing, or a pytree node it cannot write: keep nothing
-            return jax.jit(exported.call)
-        _keep(path, blob)
+            pass
     return jax.jit(exported.call)
 
 
@@ -132,8 +131,9 @@ def cached_jit(name: str, fn: Callable, key: Any) -> Callable:
     """``jax.jit(fn)``, with its traced program kept between processes in the program cache.
 
     **Arguments:** ``name``, a file-name-safe label; ``fn``, a function of arrays (or tuples,
-    lists and dicts of them, which a kept program can record) returning the same; ``key``, a pytree of every value ``fn`` closes over, or of
-    the values they are all computed from (arrays hashed by content, other leaves by ``repr``).
+    lists and dicts of them, which a kept program can record) returning the same; ``key``, a
+    pytree of every value ``fn`` closes over, or of the values they are all computed from (arrays
+    hashed by content, other leaves by ``repr``).
 
     **Returns:** a function of the same arguments. Without a program cache it is ``jax.jit(fn)``;
     with one, each new argument signature loads the program kept for it (or traces, keeps and runs
