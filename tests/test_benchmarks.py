@@ -80,3 +80,25 @@ def test_rollouts_benchmark_runs_and_reports_the_per_substep_comparison(tmp_path
     methods = [r["method"] for r in doc["rows"]]
     assert any(m.startswith("numba") and "x" in m for m in methods) and len(doc["per_substep"]) == 3
     assert all(r["rate"] > 0 for r in doc["rows"]) and "per plant sub-step" in proc.stdout
+
+
+def test_the_emps_runs_plants_differ_by_the_benchmarks_own_inverse_model(shared_dir):
+    """The independent EMPS check's inverse-model least squares: on DATA_EMPS it reproduces the
+    reference published with the data (SOURCE.md) to within 1 % in M and 2 % in Fv and Fc
+    (measured 0.01 %, 1.0 %, 1.0 %); fitted
+    to DATA_EMPS_PULSES alone, M and Fv move by many of their standard errors (measured 16 and 4.4),
+    which is why no rigid-body model trained on DATA_EMPS follows PULSES to the published baselines
+    (BENCHMARKS.md)."""
+    emps = pytest.importorskip("benchmarks.emps_independent")
+    folder = shared_dir / "data" / "emps"
+    fits = {}
+    for name in ("DATA_EMPS.mat", "DATA_EMPS_PULSES.mat"):
+        _, q, force, dt = emps.load(folder / name)
+        fits[name] = emps.idim_ls(q, force, dt)
+    train, test = fits["DATA_EMPS.mat"], fits["DATA_EMPS_PULSES.mat"]
+    ref = emps.REFERENCE
+    for k, tol in (("M", 0.01), ("Fc", 0.02), ("Fv", 0.02)):
+        assert abs(train["values"][k] / ref[k] - 1) < tol, (k, train)
+    for k in ("M", "Fv"):
+        gap = abs(test["values"][k] - train["values"][k])
+        assert gap > 3 * math.hypot(test["std"][k], train["std"][k]), (k, train, test)
