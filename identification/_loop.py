@@ -54,7 +54,7 @@ logged torque's RMS, with which a log is fitted in closed loop (larger: the cont
 are not those the rig ran with)."""
 
 
-FEEDBACK = 0.3
+FEEDBACK = 0.1
 """The default fraction α of the controller's gain that closes the simulated loop on its deviation
 (:class:`ClosedLoop`), chosen by measurement (BENCHMARKS.md)."""
 
@@ -128,18 +128,28 @@ class ClosedLoop:
 
     The log's sample period is the controller's Ts (the experiment's ``sample_period`` is replaced
     by it). ``feedback`` α scales the controller's answer to the simulation's deviation
-    (:meth:`simulate_window`): 1 is the controller's full gain; the default 0.3 was chosen by
-    measurement (BENCHMARKS.md, "Closed-loop identification"): the reference velocity is read from
-    quantised, noisy readings, and the full gain feeds that noise into the simulated plant.
+    (:meth:`simulate_window`): 1 is the controller's full gain; the default 0.1 was chosen by
+    measurement (BENCHMARKS.md, "Closed-loop identification"). ``velocity_feedback``: whether that
+    answer also sees the deviation of the velocity from the readings' (a local quadratic fit of
+    quantised, noisy readings). By default it does not: the controller is given the simulation's
+    own velocity in both of its terms, so only the positions' deviation is fed back. Simulated from
+    the true plant's true states, the velocity's reference put 57 times the squared arm error of the
+    positions' alone into the simulation (α = 0.1; BENCHMARKS.md).
     """
 
     system: System
     experiment: Experiment
     feedback: float = FEEDBACK
+    velocity_feedback: bool = False
 
     def for_log(self, log: Log) -> ClosedLoop:
         """This loop with the controller's Ts set to the log's sample period."""
-        return ClosedLoop(self.system, self.experiment.replace(sample_period=float(log.dt)), self.feedback)
+        return ClosedLoop(
+            self.system,
+            self.experiment.replace(sample_period=float(log.dt)),
+            self.feedback,
+            self.velocity_feedback,
+        )
 
     def describe(self) -> dict[str, Any]:
         """The controller's settings, for the report."""
@@ -162,6 +172,7 @@ class ClosedLoop:
             "feedback": self.feedback,
             "feedback_is": "the fraction of the controller's gain acting on the simulation's deviation from the "
             "readings, added to the logged torque",
+            "velocity_feedback": self.velocity_feedback,
         }
 
     def prepare(self, log: Log, zhat0: float = 0.0) -> LoopData:
@@ -230,8 +241,9 @@ class ClosedLoop:
 
         C the IDA-PBC law with its compensation (:func:`idapbc_jax.control_torque`, unsaturated,
         with the ẑ and the switch the rig's controller had at k), p̂ = M̂(q) q̇ with the controller's
-        M̂, α = ``feedback``; the reference is the log's readings q^ref and a local quadratic fit
-        of their velocity.
+        M̂, α = ``feedback``; the reference is the log's readings q^ref and, with
+        ``velocity_feedback``, a local quadratic fit of their velocity (p̂^ref = M̂(q^ref) q̇^ref);
+        without it (the default), the simulation's own velocity (p̂^ref = M̂(q^ref) q̇_k).
         Where the simulation follows the measurement the plant gets the torque the rig got, with
         the chatter its encoders' noise put in it; where it strays, the controller's own feedback
         brings it back, as on the rig, and what it takes shows in the torque residual. Smooth in
@@ -255,7 +267,9 @@ class ClosedLoop:
             q_r, v_r, zh, c, u_log = inp
             v_sim = velocities(plant.rig, y[:2], y[2:4])
             p_sim = momenta(ctrl_rig, y[:2], v_sim)
-            p_ref = momenta(ctrl_rig, q_r, v_r)
+            # the readings' velocity carries their quantisation through a derivative: by default
+            # the deviation is the positions' alone (the simulation's velocity on both sides)
+            p_ref = momenta(ctrl_rig, q_r, v_r if self.velocity_feedback else v_sim)
             du = control_torque(plant, free, y[:2], p_sim, zh, c) - control_torque(plant, free, q_r, p_ref, zh, c)
             u = u_log + self.feedback * du
             if exp.saturate:

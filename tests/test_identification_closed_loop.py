@@ -27,6 +27,14 @@ TRUTH = ij.Dahl(sigma0=1800.0, fc=0.55, fv=0.21)  # the issue's plant; the contr
 def closed_loop_log(duration: float, compensation_from: float, seed: int = 0, noise: bool = True) -> idn.Log:
     """The rig under the paper's controller from the paper's start, compensation on from
     ``compensation_from`` [s]."""
+    return closed_loop_run(duration, compensation_from, seed, noise)[0]
+
+
+def closed_loop_run(
+    duration: float, compensation_from: float, seed: int = 0, noise: bool = True
+) -> tuple[idn.Log, np.ndarray]:
+    """(the log of :func:`closed_loop_log`, the plant's true state (q1, q2, p1, p2, z) at every
+    sample (N, 5), before the reading of that sample)."""
     exp = ij.Experiment(noise_arm=2e-6 if noise else 0.0, noise_pendulum=3e-4 if noise else 0.0)
     plant = ij.System(friction=TRUTH, model_friction=ij.Dahl())
     n = int(round(duration / exp.sample_period))
@@ -40,12 +48,12 @@ def closed_loop_log(duration: float, compensation_from: float, seed: int = 0, no
         k, c = inp
         qm = measure(y[:2], k)
         u, new, _ = controller_update(plant, exp, st, qm, k, compensate=c)
-        return (plant_sample_step(plant, exp, y, u), new), (qm, u)
+        return (plant_sample_step(plant, exp, y, u), new), (qm, u, y)
 
     st0 = ControllerState(jnp.zeros(2), jnp.zeros(2), jnp.asarray(0.0))
-    _, (qm, u) = jax.jit(lambda: jax.lax.scan(step, (y0, st0), (jnp.arange(n), comp)))()
+    _, (qm, u, ys) = jax.jit(lambda: jax.lax.scan(step, (y0, st0), (jnp.arange(n), comp)))()
     t = np.arange(n) * exp.sample_period
-    return idn.Log.from_arrays(t, np.asarray(qm), np.asarray(u), "closed-loop twin")
+    return idn.Log.from_arrays(t, np.asarray(qm), np.asarray(u), "closed-loop twin"), np.asarray(ys)
 
 
 def test_the_replay_reads_the_compensation_switch_and_checks_the_controller():
@@ -87,7 +95,10 @@ def test_closed_loop_is_refused_where_it_cannot_apply(tmp_path, capsys):
 def test_the_true_plant_in_the_closed_loop_follows_an_unseen_log():
     """The validation of a closed-loop fit: the true plant's windows, closed by the controller,
     follow another log (another seed) to R² > 0.999, and those driven by the logged torque
-    alone, from the same start states, stray more than 5 times as far (the upright pendulum runs away)."""
+    alone, from the same start states, stray more than twice as far (the upright pendulum runs
+    away; the default loop feeds back a tenth of the controller's answer to the positions' deviation
+    alone, so from measured start states it strays further than a stiffer loop would: 13 mrad RMS
+    against 2.7 with α = 0.3 on the velocity too, BENCHMARKS.md)."""
     log = closed_loop_log(2.0, 1.0, seed=5)
     model = idn.FurutaModel().with_parameters(sigma0=TRUTH.sigma0, fc=TRUTH.fc, fv=TRUTH.fv)
     res = idn.FitResult(model, (), {}, {}, np.zeros((0, 0)), {}, 0.0, 0.0, 0.0)
@@ -95,7 +106,7 @@ def test_the_true_plant_in_the_closed_loop_follows_an_unseen_log():
     closed = idn.evaluate_free_run(res, log, settings, loop=idn.ClosedLoop(ij.System(), ij.Experiment()))
     opened = idn.evaluate_free_run(res, log, settings)
     assert closed["r2"] > 0.999 and closed["windows"] == 3, closed  # 799 steps of 200 samples
-    assert closed["rms"] < opened["rms"] / 5, (closed, opened)  # measured 2.7 mrad against 34 mrad
+    assert closed["rms"] < opened["rms"] / 2, (closed, opened)  # measured 13.1 mrad against 33.9 mrad
 
 
 def test_the_closed_loop_jacobian_is_the_dense_one_and_matches_central_differences():
@@ -129,11 +140,10 @@ def test_the_closed_loop_jacobian_is_the_dense_one_and_matches_central_differenc
 @pytest.mark.slow
 def test_closed_loop_fit_recovers_a_friction_that_is_not_the_papers(tmp_path, capsys):
     """The issue's case through the command line: a noisy, quantised log under IDA-PBC,
-    compensation off and then on, and a friction the controller does not know. On this 6 s log fc
-    and fv land within 10 % (the issue's 5 % holds on the benchmark's 16 s log, not here: fv is
-    5.3 % low), and the 3-std intervals of σ0, fc and fv cover the truth (σ0 itself is not found:
-    BENCHMARKS.md, "Closed-loop identification"); the report says the loop was closed and where the
-    compensation was switched on."""
+    compensation off and then on, and a friction the controller does not know. σ0, fc and fv land
+    within the issue's 5 % and their 3-std intervals cover the truth (measured on this 6 s log:
+    see BENCHMARKS.md, "Closed-loop identification"); fc and fv were fitted first with σ0 held,
+    the report says the loop was closed and where the compensation was switched on."""
     log = closed_loop_log(6.0, 3.0, seed=3)
     path = tmp_path / "cl.csv"
     idn.save_log_csv(path, log.t, log.q, log.u)
@@ -145,9 +155,45 @@ def test_closed_loop_fit_recovers_a_friction_that_is_not_the_papers(tmp_path, ca
     r = json.loads((tmp_path / "o" / "result.json").read_text())
     assert list(r["stages"]) == ["windows"]
     assert r["loop"]["loop"] == "closed" and r["loop"]["gains"] == ij.Gains().as_dict()
+    assert r["loop"]["feedback"] == idn.FEEDBACK and r["loop"]["velocity_feedback"] is False
     assert r["loop"]["compensation_switches_s"][-1] == pytest.approx(3.0, abs=0.05)
+    assert r["start"]["prefit"]["fitted"] == ["fc", "fv"] and r["settings"]["reprofile"] == idn.REPROFILE_CLOSED_LOOP
     p = r["params"]
-    for k in ("fc", "fv"):  # measured +3.6 % and −5.3 % on this 6 s log (0.3 % and 0.6 % on 16 s)
-        assert abs(p[k]["value"] / getattr(TRUTH, k) - 1) < 0.10, p
-    for k in ("sigma0", "fc", "fv"):  # σ0 is not found to 5 % (BENCHMARKS.md); its interval must say so
+    for k in ("sigma0", "fc", "fv"):
+        assert abs(p[k]["value"] / getattr(TRUTH, k) - 1) < 0.05, p
         assert abs(p[k]["value"] - getattr(TRUTH, k)) <= 3 * p[k]["std"], p
+
+
+def test_the_deviation_feedback_on_positions_alone_keeps_the_true_plant_on_its_log():
+    """Why the simulated loop feeds back the positions' deviation alone: from the true plant's true
+    state at each window's start, with the true friction, the default loop follows the log nearly
+    as closely as the logged torque alone does (the integrator's own error at 4 sub-steps), while
+    the readings' velocity as reference feeds their noise into the plant and strays tens of times
+    further (measured 185 against 10 463 squared reading errors on the arm, open loop 131)."""
+    from identification._fit import _Problem
+
+    log, states = closed_loop_run(8.0, 4.0, seed=0)
+    model = idn.FurutaModel().with_parameters(sigma0=TRUTH.sigma0, fc=TRUTH.fc, fv=TRUTH.fv)
+    names = ("sigma0", "fc", "fv")
+    start = {**model.start_values(log), "sigma0": TRUTH.sigma0, "fc": TRUTH.fc, "fv": TRUTH.fv}
+    arm = {}
+    for label, loop in (
+        ("positions", idn.ClosedLoop(ij.System(), ij.Experiment())),
+        ("velocity", idn.ClosedLoop(ij.System(), ij.Experiment(), velocity_feedback=True)),
+        ("open", None),
+    ):
+        prob = _Problem(log, model, names, start, idn.FitSettings(window=0.5, substeps=4), loop=loop)
+        y0 = jnp.asarray(states[prob.starts])
+        if loop is None:
+            q, _ = jax.vmap(lambda y, u: model.simulate_window(y, u, log.dt, 4))(y0, prob.u)
+        else:
+            lp = prob.loop
+            plant = lp.plant_system(model.system.rig, model.friction)
+            q = jax.vmap(lambda y, ref, u: lp.simulate_window(plant, model.offset, y, (*ref, u), 4)[0])(
+                y0, prob.reference, prob.u
+            )
+        r = (np.asarray(q) - np.asarray(prob.q_meas)) / np.asarray(prob.q_scale)
+        arm[label] = float(np.mean(r[..., 0] ** 2))
+    assert idn.ClosedLoop(ij.System(), ij.Experiment()).feedback == idn.FEEDBACK == 0.1
+    assert arm["positions"] < 2 * arm["open"], arm
+    assert arm["velocity"] > 20 * arm["positions"], arm
