@@ -14,6 +14,7 @@ from ._excite import excitation_profile as excitation_profile
 from ._excite import excitation_warnings as excitation_warnings
 from ._fit import MISFIT_LOSS as MISFIT_LOSS
 from ._fit import OBJECTIVES as OBJECTIVES
+from ._fit import REPROFILE_CLOSED_LOOP as REPROFILE_CLOSED_LOOP
 from ._fit import FitResult as FitResult
 from ._fit import FitSettings as FitSettings
 from ._fit import FreeRun as FreeRun

@@ -94,7 +94,9 @@ class FitSettings:
     start from ``values`` or the model's own is kept); ``restarts``, with ``multistart``: when the
     fit ends above :data:`MISFIT_LOSS` (residuals over 3.2 reading errors, a local minimum or
     dynamics the model lacks), run its stages again from up to this many of the next σ0
-    candidates, best scored first, and keep the run with the lowest final loss.
+    candidates, best scored first, and keep the run with the lowest final loss; ``reprofile``,
+    damped Gauss–Newton steps on every window's start state alone between L-BFGS and
+    Levenberg–Marquardt (``None``: :data:`REPROFILE_CLOSED_LOOP` in closed loop, none otherwise).
     """
 
     window: float = 0.5
@@ -108,6 +110,7 @@ class FitSettings:
     oe_iter: int = 30
     multistart: bool = True
     restarts: int = 2
+    reprofile: int | None = None
 
     def __post_init__(self):
         if self.objective not in OBJECTIVES:
@@ -430,10 +433,28 @@ def fit(
     names = tuple(fit_names)
     windows_prob = None
     starts: list = []
+    # in closed loop the model's own σ0 is the controller's belief, not a measurement: it is compared
+    # with others, and at the plant's other parameters, fitted first with σ0 held (at the controller's
+    # fc and fv the comparison prefers the softest bristle: BENCHMARKS.md)
+    compare_closed = (
+        loop is not None
+        and objective in ("windows", "both")
+        and settings.multistart
+        and "sigma0" in names
+        and "sigma0" not in (values or {})
+    )
+    others = tuple(k for k in names if k != "sigma0")
+    if compare_closed and others:
+        progress(f"closed loop: {', '.join(others)} first, sigma0 held at {start['sigma0']:.4g}")
+        pre = _Problem(log, model, others, start, settings, noises, loop=loop, loop_data=loop_data)
+        theta_pre, pre_stop, _ = _windows_stage(pre, pre.theta0(), [], settings, progress)
+        start = {**start, **{k: float(v) for k, v in pre.params(theta_pre).items()}}
+        start_info = {**start_info, "values": dict(start), "prefit": {"fitted": list(others), "stopped": pre_stop}}
     if objective in ("windows", "both"):
         windows_prob = _Problem(log, model, names, start, settings, noises, loop=loop, loop_data=loop_data)
         # a start the user chose, or the model's own (the Furuta rig's, the paper's), is kept
-        kept = "sigma0" in (values or {}) or start_info.get("sigma0_from") == "model"
+        # (but not in closed loop, above)
+        kept = "sigma0" in (values or {}) or (start_info.get("sigma0_from") == "model" and not compare_closed)
         near = start_info.get("sigma0_from") == "presliding"
         decades = () if kept else SIGMA0_DECADES_PRESLIDING if near else SIGMA0_DECADES
         starts = [windows_prob.theta0()]
@@ -560,6 +581,10 @@ def _sigma0_of(prob, theta) -> float:
 MISFIT_LOSS = 10.0
 """The final loss (mean squared residual in reading-error stds, 1 for a model that explains the log
 to its noise) above which a fit warns: residuals over √10 ≈ 3.2 times the reading error."""
+
+REPROFILE_CLOSED_LOOP = 48
+"""Damped Gauss–Newton steps on the window start states between L-BFGS and Levenberg–Marquardt in
+a closed-loop fit (:attr:`FitSettings.reprofile`), chosen by measurement (BENCHMARKS.md)."""
 
 
 def _stage_quality(prob: _Problem, theta) -> dict:
@@ -700,6 +725,17 @@ def _windows_run(prob: _Problem, step, theta, history: list[float], settings: Fi
     if len(history) > n0:
         progress(f"L-BFGS stopped ({stopped}) after {len(history) - n0} iterations, loss {history[-1]:.6e}")
     converged = stopped not in ("max_iter", "no L-BFGS")
+    steps = settings.reprofile
+    if steps is None:
+        steps = REPROFILE_CLOSED_LOOP if prob.loop is not None else 0
+    if settings.gn_iter > 0 and steps > 0:
+        # L-BFGS moves the few parameters and the many window states together and leaves the
+        # states behind; Levenberg-Marquardt then polishes from states that fit the parameters
+        key = f"_reprofile_{steps}"
+        if key not in prob._jitted:
+            prob._jitted[key] = jax.jit(lambda th: _profile_states(prob, th, steps))
+        theta = prob._jitted[key](theta)
+        progress(f"window states profiled ({steps} steps): loss {float(prob.jitted('loss')(theta)):.6e}")
     if settings.gn_iter > 0:
         theta, gn_steps, gn_converged = _levenberg_marquardt(
             prob, theta, history, settings.gn_iter, settings.rtol, progress, "gauss-newton"
