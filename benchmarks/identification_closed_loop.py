@@ -8,8 +8,10 @@ arm, 0.3 mrad on the pendulum), the compensation off for the first half and on f
 σ0, fc and fv are fitted twice with the command line's settings: driven by the logged torque
 (``--loop open``) and with the controller closing the simulated loop (``--loop closed``).
 
-    python benchmarks/identification_closed_loop.py [--duration 16] [--seed 0] [--window 0.5]
-        [--substeps 4] [--max-iter 20] [--out FILE.json]
+    python benchmarks/identification_closed_loop.py [--duration 16] [--seeds 0[,1,...]]
+        [--loop {both,closed,open}] [--window 0.5] [--substeps 4] [--max-iter 20] [--out FILE.json]
+
+Every seed draws another log (its encoders' noise) of the same duration.
 """
 
 from __future__ import annotations
@@ -34,13 +36,15 @@ import identification as idn  # noqa: E402
 NAMES = ("sigma0", "fc", "fv")
 
 
-def run(duration: float, seed: int, window: float, substeps: int, max_iter: int) -> dict:
+def run(duration: float, seed: int, window: float, substeps: int, max_iter: int, loops: str = "both") -> dict:
     log = closed_loop_log(duration, duration / 2, seed=seed)
     settings = idn.FitSettings(
         window=window, substeps=substeps, max_iter=max_iter, gn_iter=40, rtol=1e-8, objective="windows"
     )
     rows = {}
     for name, loop in (("open", None), ("closed", idn.ClosedLoop(ij.System(), ij.Experiment()))):
+        if loops not in ("both", name):
+            continue
         t0 = time.perf_counter()
         r = idn.fit(log, idn.FurutaModel(), NAMES, None, settings, progress=lambda m: None, loop=loop)
         rows[name] = {
@@ -59,7 +63,7 @@ def run(duration: float, seed: int, window: float, substeps: int, max_iter: int)
             "loop": r.loop,
         }
         print(
-            f"--loop {name:6s} {rows[name]['seconds']:6.0f} s  "
+            f"{duration:g} s seed {seed} --loop {name:6s} {rows[name]['seconds']:6.0f} s  loss {r.loss:8.4g}  "
             + "  ".join(f"{k} {p['error_percent']:+6.2f} % (z {p['z']:+.2f})" for k, p in rows[name]["params"].items()),
             flush=True,
         )
@@ -75,13 +79,18 @@ def run(duration: float, seed: int, window: float, substeps: int, max_iter: int)
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--duration", type=float, default=16.0)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seeds", default="0", help="comma-separated seeds, one log each (default 0)")
+    p.add_argument("--loop", choices=("both", "closed", "open"), default="both")
     p.add_argument("--window", type=float, default=0.5)
     p.add_argument("--substeps", type=int, default=4)
     p.add_argument("--max-iter", type=int, default=20)
     p.add_argument("--out", type=Path, default=None)
     a = p.parse_args(argv)
-    doc = run(a.duration, a.seed, a.window, a.substeps, a.max_iter)
+    try:
+        seeds = [int(x) for x in a.seeds.split(",")]
+    except ValueError:
+        p.error(f"--seeds: comma-separated integers, got {a.seeds!r}")
+    doc = {"runs": [run(a.duration, s, a.window, a.substeps, a.max_iter, a.loop) for s in seeds]}
     if a.out is not None:
         a.out.write_text(json.dumps(doc, indent=2))
     return 0
