@@ -21,6 +21,10 @@ such as σ0 against the per-window bristle states, converge there in a few steps
 the sum of squares changes by less than ``rtol`` relatively. A fit that a cap stopped says so
 in its warnings, with the setting to raise. A fit that ends above :data:`MISFIT_LOSS` runs its
 stages again from up to ``restarts`` of the next σ0 candidates and keeps the lowest final loss.
+In closed loop (``loop``), a fit of σ0 without a given start first fits the other parameters with
+σ0 held at the model's (the controller's belief), compares the σ0 candidates at those, and
+profiles the window states by ``reprofile`` Gauss–Newton steps before the Levenberg–Marquardt
+polish.
 
 Output error (``objective="both"``, the default for the joint model, or ``"simulation"``): the
 multiple-shooting optimum is refined by Levenberg–Marquardt on the simulation of the whole log
