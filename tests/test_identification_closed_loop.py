@@ -142,13 +142,14 @@ def test_closed_loop_fit_recovers_a_friction_that_is_not_the_papers(tmp_path, ca
     """The issue's case through the command line: a noisy, quantised log under IDA-PBC,
     compensation off and then on, and a friction the controller does not know. σ0, fc and fv land
     within the issue's 5 % and their 3-std intervals cover the truth (measured on this 6 s log:
-    see BENCHMARKS.md, "Closed-loop identification"); fc and fv were fitted first with σ0 held,
-    the report says the loop was closed and where the compensation was switched on."""
+    see BENCHMARKS.md, "Closed-loop identification", which runs it with the default two restarts;
+    here ``--restarts 0`` keeps the suite's time, 164 s alone); fc and fv were fitted first with σ0
+    held, the report says the loop was closed and where the compensation was switched on."""
     log = closed_loop_log(6.0, 3.0, seed=3)
     path = tmp_path / "cl.csv"
     idn.save_log_csv(path, log.t, log.q, log.u)
     argv = ["identify", str(path), "--model", "furuta", "--loop", "closed", "--fit", "sigma0,fc,fv"]
-    argv += ["--substeps", "4", "--max-iter", "20"]  # the default objective stays on the windows here
+    argv += ["--substeps", "4", "--max-iter", "20", "--restarts", "0"]  # windows only, by default
     assert main([*argv, "--out", str(tmp_path / "o")]) == 0, capsys.readouterr().err
     out = capsys.readouterr().out
     assert "closed loop: controller replayed" in out
