@@ -116,6 +116,13 @@ class FitSettings:
     restarts: int = 2
     reprofile: int | None = None
 
+    def reprofile_steps(self, closed_loop: bool) -> int:
+        """The window-state steps before the polish: ``reprofile``, or by default
+        :data:`REPROFILE_CLOSED_LOOP` in closed loop and none in open loop."""
+        if self.reprofile is not None:
+            return self.reprofile
+        return REPROFILE_CLOSED_LOOP if closed_loop else 0
+
     def __post_init__(self):
         if self.objective not in OBJECTIVES:
             raise ValueError(f"objective must be one of {', '.join(OBJECTIVES)}, got {self.objective!r}")
@@ -729,9 +736,7 @@ def _windows_run(prob: _Problem, step, theta, history: list[float], settings: Fi
     if len(history) > n0:
         progress(f"L-BFGS stopped ({stopped}) after {len(history) - n0} iterations, loss {history[-1]:.6e}")
     converged = stopped not in ("max_iter", "no L-BFGS")
-    steps = settings.reprofile
-    if steps is None:
-        steps = REPROFILE_CLOSED_LOOP if prob.loop is not None else 0
+    steps = settings.reprofile_steps(prob.loop is not None)
     if settings.gn_iter > 0 and steps > 0:
         # L-BFGS moves the few parameters and the many window states together and leaves the
         # states behind; Levenberg-Marquardt then polishes from states that fit the parameters

@@ -15,7 +15,7 @@ from idapbc_jax.io import save_figure, write_json
 from idapbc_jax.plots import new_figure, summary_page
 
 from ._compare import ModelComparison, plot_comparison
-from ._fit import REPROFILE_CLOSED_LOOP, FitResult, FitSettings, FreeRun
+from ._fit import FitResult, FitSettings, FreeRun
 from ._models import UNITS
 
 if TYPE_CHECKING:  # matplotlib is imported when a figure is drawn, not with the library
@@ -68,13 +68,7 @@ def result_dict(res: FitResult, validation: dict | None, settings: FitSettings, 
             "max_rel_std": settings.max_rel_std,
             "multistart": settings.multistart,
             "restarts": settings.restarts,
-            "reprofile": (
-                settings.reprofile
-                if settings.reprofile is not None
-                else REPROFILE_CLOSED_LOOP
-                if res.loop.get("loop") == "closed"
-                else 0
-            ),
+            "reprofile": settings.reprofile_steps(res.loop.get("loop") == "closed"),
         },
         "window_s": settings.window,
         "seconds": res.seconds,
