@@ -5,8 +5,11 @@ plant's Dahl friction, the friction and the rig the controller believes (``[mode
 ``[model_rig]``, optional), the gains, and the experiment (sample period, sub-steps, encoders, torque limit, noise, velocity
 estimator, observer, compensation, saturation). Every value is in SI units, angles in rad; an
 encoder count of 0 means an ideal sensor. Missing tables and keys keep their defaults (the paper's
-values); an unknown table or key, a value of the wrong type or outside its range is an error that
-names it. Read with the standard library's ``tomllib``.
+values); an unknown table or key, a value of the wrong type (``saturate = "false"``) or outside
+its range is an error that names it, before any work. An angle is a number in rad or a string
+with its unit (``qd1 = "-90deg"``). Tables named after a command hold that command's options
+(read by the command line, :mod:`idapbc_jax.cli._options`). Read with the standard library's
+``tomllib``; :func:`resolve_config` is the one resolution of defaults, files and flags.
 
 :func:`config_dict` turns a (System, Experiment) into the same nested dict, which result files
 embed as their fully resolved configuration; :func:`load_config` also reads it back from such a
@@ -18,68 +21,143 @@ from __future__ import annotations
 import json
 import math
 import tomllib
+from collections.abc import Mapping, Sequence
 from dataclasses import fields
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
-from ._params import GAIN_NAMES, Dahl, Experiment, Gains, ParameterError, Rig, System
+from ._params import (
+    GAIN_NAMES,
+    INTEGRATORS,
+    OBSERVER_DISCRETIZATIONS,
+    VELOCITY_ESTIMATORS,
+    Dahl,
+    Experiment,
+    Gains,
+    ParameterError,
+    Rig,
+    System,
+)
 
-__all__ = ["CONFIG_UNITS", "config_dict", "system_from_config", "load_config", "config_toml", "ConfigError"]
+__all__ = [
+    "CONFIG_KEYS",
+    "CONFIG_UNITS",
+    "ConfigKey",
+    "ConfigError",
+    "ConfigFile",
+    "config_dict",
+    "system_from_config",
+    "resolve_config",
+    "read_config",
+    "load_config",
+    "config_toml",
+    "parse_angle_text",
+]
 
 
 class ConfigError(ParameterError):
     """A configuration cannot be used; the message names the file, the table and the key."""
 
 
-CONFIG_UNITS: dict[str, dict[str, str]] = {
-    "rig": {
-        "l1": "m, arm length",
-        "m1": "kg, arm mass",
-        "lc1": "m, arm centre of mass",
-        "I1": "kg m^2, arm inertia",
-        "l2": "m, pendulum length",
-        "m2": "kg, pendulum mass",
-        "lc2": "m, pendulum centre of mass",
-        "I2": "kg m^2, pendulum inertia",
-        "g": "m/s^2, gravity",
-    },
-    "friction": {"sigma0": "N m/rad, bristle stiffness", "fc": "N m, Coulomb level", "fv": "N m s/rad, viscous"},
-    "model_friction": {"sigma0": "N m/rad", "fc": "N m", "fv": "N m s/rad"},
-    "model_rig": {
-        "l1": "m",
-        "m1": "kg",
-        "lc1": "m",
-        "I1": "kg m^2",
-        "l2": "m",
-        "m2": "kg",
-        "lc2": "m",
-        "I2": "kg m^2",
-        "g": "m/s^2",
-    },
-    "gains": {"k1": "-", "k2": "-", "k3": "-", "kp": "-", "kv": "-"},
+class ConfigKey(NamedTuple):
+    """One key of a configuration table: its type, unit and meaning.
+
+    ``kind``: ``"number"`` (a finite int or float), ``"angle"`` (a number in rad, or a string with
+    the unit, ``"-90deg"`` / ``"1.5rad"``), ``"bool"`` (true/false, never a string), ``"counts"``
+    (encoder counts/rev: 0 = ideal, else a whole number >= 2), ``"whole"`` (a whole number >= 1),
+    ``"choice"`` (one of ``choices``).
+    """
+
+    kind: str
+    unit: str
+    doc: str
+    choices: tuple[str, ...] = ()
+
+
+def _rig_keys(doc: bool) -> dict[str, ConfigKey]:
+    spec = {
+        "l1": ("m", "arm length"),
+        "m1": ("kg", "arm mass"),
+        "lc1": ("m", "arm centre of mass"),
+        "I1": ("kg m^2", "arm inertia"),
+        "l2": ("m", "pendulum length"),
+        "m2": ("kg", "pendulum mass"),
+        "lc2": ("m", "pendulum centre of mass"),
+        "I2": ("kg m^2", "pendulum inertia"),
+        "g": ("m/s^2", "gravity"),
+    }
+    return {k: ConfigKey("number", u, d if doc else "") for k, (u, d) in spec.items()}
+
+
+def _friction_keys(doc: bool) -> dict[str, ConfigKey]:
+    spec = {
+        "sigma0": ("N m/rad", "bristle stiffness"),
+        "fc": ("N m", "Coulomb level"),
+        "fv": ("N m s/rad", "viscous"),
+    }
+    return {k: ConfigKey("number", u, d if doc else "") for k, (u, d) in spec.items()}
+
+
+CONFIG_KEYS: dict[str, dict[str, ConfigKey]] = {
+    "rig": _rig_keys(True),
+    "friction": _friction_keys(True),
+    "model_friction": _friction_keys(False),
+    "model_rig": _rig_keys(False),
+    "gains": {k: ConfigKey("number", "-", "") for k in GAIN_NAMES},
     "experiment": {
-        "qd1": "rad, desired arm angle",
-        "sample_period": "s, controller sample period Ts",
-        "substeps": "plant integrator steps per sample",
-        "integrator": "etdrk4 | midpoint | semi-implicit, the plant integrator",
-        "counts_arm": "encoder counts/rev of the arm, 0 = ideal",
-        "counts_pendulum": "encoder counts/rev of the pendulum, 0 = ideal",
-        "torque_limit": "N m, motor limit",
-        "saturate": "clip the torque at the limit",
-        "compensation": "friction compensation on",
-        "velocity_estimator": "backward | filtered | exact",
-        "velocity_cutoff": "rad/s, corner of the filtered estimator",
-        "observer": "exact | euler, discretisation of the observer",
-        "noise_arm": "rad, std of the arm's position noise",
-        "noise_pendulum": "rad, std of the pendulum's position noise",
-        "sample_jitter": "fraction of Ts, amplitude of the uniform sample-period jitter",
-        "quantization": "round | dither",
+        "qd1": ConfigKey("angle", "rad", 'desired arm angle (a number in rad, or a string such as "-90deg")'),
+        "sample_period": ConfigKey("number", "s", "controller sample period Ts"),
+        "substeps": ConfigKey("whole", "-", "plant integrator steps per sample"),
+        "integrator": ConfigKey("choice", "-", "the plant integrator", INTEGRATORS),
+        "counts_arm": ConfigKey("counts", "counts/rev", "encoder counts/rev of the arm, 0 = ideal"),
+        "counts_pendulum": ConfigKey("counts", "counts/rev", "encoder counts/rev of the pendulum, 0 = ideal"),
+        "torque_limit": ConfigKey("number", "N m", "motor limit"),
+        "saturate": ConfigKey("bool", "-", "clip the torque at the limit"),
+        "compensation": ConfigKey("bool", "-", "friction compensation on"),
+        "velocity_estimator": ConfigKey("choice", "-", "the velocity estimator", VELOCITY_ESTIMATORS),
+        "velocity_cutoff": ConfigKey("number", "rad/s", "corner of the filtered estimator"),
+        "observer": ConfigKey("choice", "-", "discretisation of the observer", OBSERVER_DISCRETIZATIONS),
+        "noise_arm": ConfigKey("number", "rad", "std of the arm's position noise"),
+        "noise_pendulum": ConfigKey("number", "rad", "std of the pendulum's position noise"),
+        "sample_jitter": ConfigKey("number", "-", "fraction of Ts, amplitude of the uniform sample-period jitter"),
+        "quantization": ConfigKey(
+            "choice", "-", "the encoders' rounding or its dithered surrogate", ("round", "dither")
+        ),
     },
 }
-"""Tables and keys of a configuration, with each key's unit and meaning."""
+"""Tables and keys of a configuration: each key's type, unit and meaning. The one schema that
+:func:`resolve_config` checks and :func:`config_toml` writes."""
+
+
+def _describe(key: ConfigKey) -> str:
+    what = " | ".join(key.choices) if key.kind == "choice" else key.unit
+    return f"{what}, {key.doc}" if key.doc else what
+
+
+CONFIG_UNITS: dict[str, dict[str, str]] = {
+    table: {k: _describe(key) for k, key in keys.items()} for table, keys in CONFIG_KEYS.items()
+}
+"""Tables and keys of a configuration, with each key's unit and meaning (text of :data:`CONFIG_KEYS`)."""
 
 _CLASSES = {"rig": Rig, "friction": Dahl, "model_friction": Dahl, "model_rig": Rig, "gains": Gains}
 _OPTIONAL = ("model_friction", "model_rig")  # absent: the controller believes the plant's own
+
+
+def parse_angle_text(text: str) -> float:
+    """An angle in rad from text: a number (rad), or a number followed by ``deg`` or ``rad``.
+
+    **Raises:** ``ValueError`` naming the text when it is not such an angle or not finite.
+    """
+    num, unit = text.strip(), "rad"
+    if num.lower().endswith(("deg", "rad")):
+        num, unit = num[:-3].strip(), num[-3:].lower()
+    try:
+        v = float(num)
+    except ValueError:
+        raise ValueError(f"expected an angle (a number, optionally followed by deg or rad), got {text!r}") from None
+    if not math.isfinite(v):
+        raise ValueError(f"expected a finite angle, got {text!r}")
+    return math.radians(v) if unit == "deg" else v
 
 
 def _plain(v: Any) -> Any:
@@ -98,7 +176,7 @@ def config_dict(system: System, experiment: Experiment) -> dict[str, dict[str, A
         model = getattr(system, name)
         if model is not None:
             out[name] = {f.name: float(getattr(model, f.name)) for f in fields(model)}
-    for key in CONFIG_UNITS["experiment"]:
+    for key in CONFIG_KEYS["experiment"]:
         v = getattr(experiment, key)
         if key.startswith("counts_"):
             v = 0 if v is None else int(v)
@@ -106,69 +184,148 @@ def config_dict(system: System, experiment: Experiment) -> dict[str, dict[str, A
     return out
 
 
-def _table(doc: dict, name: str, source: str) -> dict[str, Any]:
-    t = doc.get(name, {})
-    if not isinstance(t, dict):
-        raise ConfigError(f"{source}: [{name}] must be a table")
-    for key, value in t.items():
-        if key not in CONFIG_UNITS[name]:
-            raise ConfigError(f"{source}: unknown key {key!r} in [{name}]; known: {', '.join(CONFIG_UNITS[name])}")
-        if isinstance(value, float) and not math.isfinite(value):
-            raise ConfigError(f"{source}: [{name}] {key} must be finite, got {value}")
-    return t
+def _value(table: str, key: str, value: Any, source: str) -> Any:
+    """``value`` of ``[table] key`` checked against its :class:`ConfigKey`, as the pytrees take it."""
+    spec = CONFIG_KEYS[table][key]
+    where = f"{source}: [{table}] {key}"
+    number = isinstance(value, int | float) and not isinstance(value, bool)
+    if spec.kind in ("number", "angle"):
+        if spec.kind == "angle" and isinstance(value, str):
+            try:
+                return parse_angle_text(value)
+            except ValueError as e:
+                raise ConfigError(f"{where}: {e}") from None
+        if not number:
+            want = 'a number in rad or a string such as "-90deg"' if spec.kind == "angle" else "a number"
+            raise ConfigError(f"{where} must be {want}, got {value!r}")
+        if not math.isfinite(value):
+            raise ConfigError(f"{where} must be finite, got {value}")
+        return float(value)
+    if spec.kind == "bool":
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where} must be true or false (not a string or number), got {value!r}")
+        return value
+    if spec.kind == "counts":
+        if not isinstance(value, int) or isinstance(value, bool) or value < 0 or value == 1:
+            raise ConfigError(f"{where} must be 0 (ideal) or a whole number >= 2, got {value!r}")
+        return None if value == 0 else value
+    if spec.kind == "whole":
+        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+            raise ConfigError(f"{where} must be a whole number >= 1, got {value!r}")
+        return value
+    if not isinstance(value, str) or value not in spec.choices:
+        raise ConfigError(f"{where} must be one of {', '.join(map(repr, spec.choices))}, got {value!r}")
+    return value
+
+
+def _checked(doc: Mapping[str, Any], source: str) -> dict[str, dict[str, Any]]:
+    """The physical tables of ``doc``, every key known and every value of its type."""
+    out: dict[str, dict[str, Any]] = {}
+    for name, table in doc.items():
+        if name not in CONFIG_KEYS:
+            raise ConfigError(f"{source}: unknown table [{name}]; known: {', '.join(CONFIG_KEYS)}")
+        if not isinstance(table, Mapping):
+            raise ConfigError(f"{source}: [{name}] must be a table")
+        for key in table:
+            if key not in CONFIG_KEYS[name]:
+                raise ConfigError(f"{source}: unknown key {key!r} in [{name}]; known: {', '.join(CONFIG_KEYS[name])}")
+        out[name] = {k: _value(name, k, v, source) for k, v in table.items()}
+        _build_table(name, out[name], source)  # each layer's values checked where they come from
+    return out
+
+
+def _build_table(name: str, values: Mapping[str, Any], source: str) -> Any:
+    try:
+        if name == "experiment":
+            return Experiment(**values)
+        return _CLASSES[name](**values)
+    except (TypeError, ValueError) as e:
+        raise ConfigError(f"{source}: [{name}] {e}") from None
+
+
+def resolve_config(*layers: tuple[str, Mapping[str, Any]]) -> tuple[System, Experiment]:
+    """The one resolution of a run's physical settings: the defaults (the paper's values), then
+    each layer in turn, the last winning key by key.
+
+    **Arguments:**
+    - ``layers``: ``(source, doc)`` pairs, ``doc`` a nested dict {table: {key: value}} of
+      :data:`CONFIG_KEYS` (a configuration file, a friction or gains file, the command line's
+      flags); ``source`` names it in errors (a path, or the flags).
+
+    **Returns:** the (System, Experiment) that runs. A key of no table, a value of the wrong type
+    (``saturate = "false"``), an angle without a known unit or a value out of its range raises
+    :class:`ConfigError` naming the source, the table and the key, before any work.
+    """
+    merged: dict[str, dict[str, Any]] = {}
+    for source, doc in layers:
+        for name, table in _checked(doc, source).items():
+            merged.setdefault(name, {}).update(table)
+    built: dict[str, Any] = {}
+    for name in _CLASSES:
+        t = merged.get(name, {})
+        built[name] = None if name in _OPTIONAL and not t else _build_table(name, t, "config")
+    experiment = _build_table("experiment", merged.get("experiment", {}), "config")
+    return System(**built), experiment
 
 
 def system_from_config(doc: dict, source: str = "config") -> tuple[System, Experiment]:
     """(System, Experiment) from a configuration dict; defaults where a table or key is missing."""
-    unknown = set(doc) - set(CONFIG_UNITS)
-    if unknown:
-        raise ConfigError(f"{source}: unknown table(s) {', '.join(sorted(unknown))}; known: {', '.join(CONFIG_UNITS)}")
-    built: dict[str, Any] = {}
-    for name, cls in _CLASSES.items():
-        t = _table(doc, name, source)
-        if name in _OPTIONAL and not t:
-            built[name] = None
-            continue
-        try:
-            built[name] = cls(**{k: float(v) for k, v in t.items()})
-        except (TypeError, ValueError) as e:
-            raise ConfigError(f"{source}: [{name}] {e}") from None
-    exp = dict(_table(doc, "experiment", source))
-    for key in ("counts_arm", "counts_pendulum"):
-        if key in exp:
-            v = exp[key]
-            if not isinstance(v, int) or isinstance(v, bool) or v < 0 or v == 1:
-                raise ConfigError(f"{source}: [experiment] {key} must be 0 (ideal) or a whole number >= 2, got {v!r}")
-            exp[key] = None if v == 0 else v
-    try:
-        experiment = Experiment(**exp)
-    except (TypeError, ValueError) as e:
-        raise ConfigError(f"{source}: [experiment] {e}") from None
-    system = System(**built)
-    return system, experiment
+    return resolve_config((source, doc))
 
 
-def load_config(path: str | Path) -> tuple[System, Experiment]:
-    """Read a TOML configuration, or the ``"config"`` entry of a result JSON written by ``idapbc``."""
+class ConfigFile(NamedTuple):
+    """A configuration as read from a file: its physical tables, the tables of commands'
+    options (``[simulate]``, ``[doa]``, ...), and, for a result file of idapbc, the command that
+    wrote it (``None`` for a TOML configuration)."""
+
+    path: Path
+    physical: dict[str, Any]
+    commands: dict[str, dict[str, Any]]
+    result_of: str | None
+
+
+def read_config(path: str | Path, commands: Sequence[str] = ()) -> ConfigFile:
+    """Read a TOML configuration, or the ``"config"`` entry of a result JSON written by ``idapbc``.
+
+    **Arguments:** ``path``; ``commands``: the names of the tables that hold a command's options
+    (kept apart, unchecked here: their command checks them).
+
+    **Returns:** a :class:`ConfigFile`; its physical tables are checked (:func:`resolve_config`).
+    """
     path = Path(path)
     try:
         text = path.read_text()
     except OSError as e:
         raise ConfigError(f"{path}: cannot read ({e.strerror or e})") from None
+    result_of = None
     if path.suffix.lower() == ".json":
         try:
             doc = json.loads(text)
         except json.JSONDecodeError as e:
             raise ConfigError(f"{path}: not JSON ({e})") from None
-        if not isinstance(doc, dict) or "config" not in doc:
+        if not isinstance(doc, dict) or not isinstance(doc.get("config"), dict):
             raise ConfigError(f"{path}: a result file of idapbc holds its configuration under 'config'; none here")
+        prov = doc.get("provenance")
+        result_of = str(prov.get("command")) if isinstance(prov, dict) and prov.get("command") else "unknown"
         doc = doc["config"]
     else:
         try:
             doc = tomllib.loads(text)
         except tomllib.TOMLDecodeError as e:
             raise ConfigError(f"{path}: not valid TOML ({e})") from None
-    return system_from_config(doc, str(path))
+    physical = {k: v for k, v in doc.items() if k not in commands}
+    command_tables = {k: v for k, v in doc.items() if k in commands}
+    for name, table in command_tables.items():
+        if not isinstance(table, dict):
+            raise ConfigError(f"{path}: [{name}] must be a table")
+    resolve_config((str(path), physical))  # checked now, before any work
+    return ConfigFile(path, physical, command_tables, result_of)
+
+
+def load_config(path: str | Path) -> tuple[System, Experiment]:
+    """The (System, Experiment) of a TOML configuration or of a result JSON's ``"config"``."""
+    conf = read_config(path)
+    return resolve_config((str(conf.path), conf.physical))
 
 
 def _toml_value(v: Any) -> str:
@@ -186,7 +343,8 @@ def config_toml(system: System | None = None, experiment: Experiment | None = No
     d = config_dict(System() if system is None else system, Experiment() if experiment is None else experiment)
     lines = [
         "# idapbc configuration. SI units; angles in rad. Every key is optional (default: the paper's value).",
-        "# Command-line flags override these values.",
+        "# Command-line flags override these values. A table named after a command ([simulate], [doa], [tune],",
+        "# [identify], ...) holds that command's own options under their long names (e.g. [doa] samples = 4000).",
     ]
     heads = {
         "rig": "the Furuta pendulum (Table I)",

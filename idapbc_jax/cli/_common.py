@@ -1,9 +1,12 @@
 """What the subcommands share: the command record, messages, the option groups that build the
 core's parameter pytrees, and the provenance every result file records.
 
-Where the parameters come from, last wins: the paper's defaults, ``--config FILE`` (TOML, or a
-result file of idapbc), ``--friction`` / ``--model-friction`` / ``--gains FILE`` (a result of
-``identify`` or ``tune``, or a config), then the single flags (``--k1``, ``--sigma0``, ``--ts``, ...).
+Where the parameters come from, last wins, resolved once by :func:`idapbc_jax.io.resolve_config`:
+the paper's defaults, ``--config FILE`` (TOML, or a result file of the same command),
+``--friction`` / ``--model-friction`` / ``--gains FILE`` (a result of ``identify`` or ``tune``, or a
+config), then the single flags (``--k1``, ``--sigma0``, ``--ts``, ``--no-compensation``, ...). A flag
+that is not given leaves the file's value alone. The resolved values are what runs and what
+:func:`provenance` records.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ import datetime
 import hashlib
 import json
 import math
+import os
 import sys
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -21,9 +25,9 @@ from typing import Any, NamedTuple
 import idapbc_jax
 from idapbc_jax import GAIN_NAMES, Dahl, Experiment, Gains, System, admissibility, admissible_q2_halfwidth
 from idapbc_jax.integrate import INTEGRATORS
-from idapbc_jax.io import ConfigError, config_dict, load_config
+from idapbc_jax.io import ConfigError, config_dict, load_config, read_config, resolve_config
 
-from ._types import angle, fraction, input_file, nonneg_float, nonneg_int, positive_float, positive_int, warn
+from ._types import angle, encoder_counts, fraction, input_file, nonneg_float, positive_float, positive_int, warn
 
 __all__ = [
     "Command",
@@ -36,7 +40,11 @@ __all__ = [
     "add_system_options",
     "add_experiment_options",
     "add_qd1_option",
+    "add_compensation_option",
     "configured",
+    "resolved",
+    "physical",
+    "PHYSICAL_FILES",
     "gains_from",
     "build_gains",
     "build_system",
@@ -100,16 +108,38 @@ def add_config_option(p: argparse.ArgumentParser) -> None:
     )
 
 
+PHYSICAL_FILES = ("config", "gains", "friction", "model_friction")
+"""The options that name files of physical settings: their effect is in a result's ``config``."""
+
+
+def physical(action: argparse.Action, table: str, key: str, value: Any = None) -> argparse.Action:
+    """Mark ``action`` as the flag of ``[table] key`` of the configuration: given, it overrides
+    the file's value (with ``value`` for a flag that takes none); not given, it leaves it alone."""
+    action.physical = (table, key, value)  # type: ignore[attr-defined]
+    return action
+
+
 def add_gain_options(p: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
     for name in GAIN_NAMES:
-        p.add_argument(f"--{name}", type=positive_float, default=None, help=f"gain {name}")
+        physical(p.add_argument(f"--{name}", type=positive_float, default=None, help=f"gain {name}"), "gains", name)
     p.add_argument("--delta", type=positive_float, default=0.15, help="δ of condition (A3) (default 0.15)")
 
 
 def add_qd1_option(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
+    a = p.add_argument(
         "--qd1", type=angle(2 * math.pi, "--qd1"), default=None, help="desired arm angle [rad] (default -pi/2)"
     )
+    physical(a, "experiment", "qd1")
+
+
+def add_compensation_option(p: argparse.ArgumentParser) -> None:
+    a = p.add_argument(
+        "--compensation",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="switch the friction compensation on or off (default on, or --config's [experiment] compensation)",
+    )
+    physical(a, "experiment", "compensation")
 
 
 def add_system_options(p: argparse.ArgumentParser) -> None:
@@ -117,9 +147,9 @@ def add_system_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("gains and friction (defaults: the paper's Table I and Section 3.1, or --config)")
     add_gain_options(g)
     g.add_argument("--gains", type=_CONFIG, default=None, help="gains from tune's result.json or a config")
-    g.add_argument("--sigma0", type=positive_float, default=None, help="Dahl stiffness σ0 [N m/rad]")
-    g.add_argument("--fc", type=positive_float, default=None, help="Coulomb level fc [N m]")
-    g.add_argument("--fv", type=nonneg_float, default=None, help="viscous coefficient fv [N m s/rad]")
+    physical(g.add_argument("--sigma0", type=positive_float, help="Dahl stiffness σ0 [N m/rad]"), "friction", "sigma0")
+    physical(g.add_argument("--fc", type=positive_float, help="Coulomb level fc [N m]"), "friction", "fc")
+    physical(g.add_argument("--fv", type=nonneg_float, help="viscous coefficient fv [N m s/rad]"), "friction", "fv")
     g.add_argument(
         "--friction", type=_CONFIG, default=None, help="the plant's friction from identify's result.json or a config"
     )
@@ -131,42 +161,46 @@ def add_system_options(p: argparse.ArgumentParser) -> None:
     )
 
 
-def add_experiment_options(p: argparse.ArgumentParser) -> None:
+def add_experiment_options(p: argparse.ArgumentParser, fidelity: bool = True) -> None:
+    """The twin's flags; ``fidelity=False`` leaves out ``--integrator`` and ``--substeps`` (a
+    command whose own options of those names set something else)."""
     g = p.add_argument_group("sampled-data twin (defaults: the paper's rig, or --config)")
-    g.add_argument("--ts", type=positive_float, default=None, help="sample period [s] (default 0.0025)")
-    g.add_argument(
-        "--substeps", type=positive_int, default=None, help="plant steps per sample (default 25, i.e. 0.1 ms)"
+
+    def flag(key: str, *names: str, value: Any = None, **kw) -> None:
+        physical(g.add_argument(*names, **kw), "experiment", key, value)
+
+    flag("sample_period", "--ts", type=positive_float, help="sample period [s] (default 0.0025)")
+    if fidelity:
+        flag("substeps", "--substeps", type=positive_int, help="plant steps per sample (default 25, i.e. 0.1 ms)")
+        flag("integrator", "--integrator", choices=INTEGRATORS, help="plant integrator (default etdrk4)")
+    flag(
+        "counts_arm",
+        "--counts-arm",
+        type=encoder_counts,
+        help="arm encoder counts/rev, 0 = ideal (default 655360)",
     )
-    g.add_argument(
-        "--integrator",
-        choices=INTEGRATORS,
-        default=None,
-        help="plant integrator (default etdrk4; doa: the measured sweep default, see README)",
+    flag(
+        "counts_pendulum",
+        "--counts-pendulum",
+        type=encoder_counts,
+        help="pendulum encoder counts/rev, 0 = ideal (default 4096)",
     )
-    g.add_argument(
-        "--counts-arm", type=nonneg_int, default=None, help="arm encoder counts/rev, 0 = ideal (default 655360)"
-    )
-    g.add_argument(
-        "--counts-pendulum", type=nonneg_int, default=None, help="pendulum encoder counts/rev, 0 = ideal (default 4096)"
-    )
-    g.add_argument("--velocity", choices=("backward", "filtered", "exact"), default=None, help="velocity estimator")
-    g.add_argument("--torque-limit", type=positive_float, default=None, help="torque limit [N m] (default 4)")
-    g.add_argument("--no-saturation", action="store_true", help="do not clip the torque")
-    g.add_argument("--noise-arm", type=nonneg_float, default=None, help="arm position noise std [rad] (default 0)")
-    g.add_argument(
-        "--noise-pendulum", type=nonneg_float, default=None, help="pendulum position noise std [rad] (default 0)"
-    )
-    g.add_argument(
+    flag("velocity_estimator", "--velocity", choices=("backward", "filtered", "exact"), help="velocity estimator")
+    flag("torque_limit", "--torque-limit", type=positive_float, help="torque limit [N m] (default 4)")
+    flag("saturate", "--no-saturation", value=False, action="store_true", default=None, help="do not clip the torque")
+    flag("noise_arm", "--noise-arm", type=nonneg_float, help="arm position noise std [rad] (default 0)")
+    flag("noise_pendulum", "--noise-pendulum", type=nonneg_float, help="pendulum position noise std [rad] (default 0)")
+    flag(
+        "sample_jitter",
         "--jitter",
         type=fraction,
-        default=None,
         help="sample-period jitter: each hold lasts Ts (1 + J e), e uniform in [-1, 1] (a fraction < 1; default 0)",
     )
     g.add_argument("--seed", type=int, default=0, help="PRNG seed of the measurement noise, jitter and random draws")
 
 
 def configured(args: argparse.Namespace) -> tuple[System, Experiment]:
-    """The System and Experiment of ``--config``, or the defaults (the file is read once per run)."""
+    """The System and Experiment of ``--config`` alone, or the defaults (the file is read once)."""
     cached = getattr(args, "configured_", None)
     if cached is not None:
         return cached
@@ -221,18 +255,64 @@ def _gains_file(path: Path) -> Gains:
         raise CliError(f"--gains: {e}") from None
 
 
+def _flag_layers(args: argparse.Namespace) -> list[tuple[str, dict]]:
+    """One layer per physical flag given on the command line, named by the flag."""
+    layers = []
+    for dest, (table, key, value, flag) in getattr(args, "physical_", {}).items():
+        given = getattr(args, dest, None)
+        if given is None or given is False and value is not None:
+            continue
+        layers.append((flag, {table: {key: given if value is None else value}}))
+    return layers
+
+
+def resolved(args: argparse.Namespace) -> tuple[System, Experiment]:
+    """The run's (System, Experiment): the defaults, then ``--config``, then the friction and
+    gains files, then the flags that were given, resolved once (:func:`idapbc_jax.io.resolve_config`)
+    and kept on ``args``. Not yet checked against (A1)/(A3): see :func:`build_system`."""
+    cached = getattr(args, "resolved_", None)
+    if cached is not None:
+        return cached
+    layers: list[tuple[str, Any]] = []
+    path = getattr(args, "config", None)
+    conf = getattr(args, "config_file_", None)
+    if path is not None:
+        if conf is None:
+            try:
+                conf = read_config(path)
+            except ConfigError as e:
+                raise CliError(str(e)) from None
+        layers.append((str(path), conf.physical))
+    if getattr(args, "friction", None) is not None:
+        fr = _friction_file(args.friction, "--friction")
+        layers.append((f"--friction {args.friction}", {"friction": _as_table(fr)}))
+    if getattr(args, "model_friction", None) is not None:
+        fr = _friction_file(args.model_friction, "--model-friction")
+        layers.append((f"--model-friction {args.model_friction}", {"model_friction": _as_table(fr)}))
+    if getattr(args, "gains", None) is not None:
+        layers.append((f"--gains {args.gains}", {"gains": _gains_file(args.gains).as_dict()}))
+    layers += _flag_layers(args)
+    try:
+        pair = resolve_config(*layers)
+    except ConfigError as e:
+        raise CliError(str(e)) from None
+    args.resolved_ = pair
+    return pair
+
+
+def _as_table(friction: Dahl) -> dict[str, float]:
+    return {k: float(getattr(friction, k)) for k in ("sigma0", "fc", "fv")}
+
+
 def gains_from(args: argparse.Namespace) -> Gains:
     """The gains of the command line over ``--gains FILE`` over ``--config`` (not yet checked)."""
-    gains = configured(args)[0].gains
-    if getattr(args, "gains", None) is not None:
-        gains = _gains_file(args.gains)
-    return gains.replace(**{k: getattr(args, k) for k in GAIN_NAMES if getattr(args, k) is not None})
+    return resolved(args)[0].gains
 
 
 def build_gains(args: argparse.Namespace) -> Gains:
     """:func:`gains_from`, checked against (A1) and (A3)."""
-    gains = gains_from(args)
-    rig = configured(args)[0].rig
+    system = resolved(args)[0]
+    gains, rig = system.gains, system.rig
     adm = admissibility(rig, gains, args.delta)
     if not adm.a1_holds:
         raise CliError(f"gains violate (A1): k1*k2 = {gains.k1 * gains.k2:.6g} must be < a3/a2 = {rig.a3 / rig.a2:.6g}")
@@ -244,49 +324,22 @@ def build_gains(args: argparse.Namespace) -> Gains:
 
 
 def build_system(args: argparse.Namespace) -> System:
-    """The closed loop's parameters: --config, then the friction and gains files, then the flags."""
-    system = configured(args)[0]
-    friction = system.friction
-    if args.friction is not None:
-        friction = _friction_file(args.friction, "--friction")
-    friction = friction.replace(**{k: getattr(args, k) for k in ("sigma0", "fc", "fv") if getattr(args, k) is not None})
-    model = system.model_friction
-    if args.model_friction is not None:
-        model = _friction_file(args.model_friction, "--model-friction")
-    return system.replace(friction=friction, gains=build_gains(args), model_friction=model)
+    """The closed loop's parameters as resolved (:func:`resolved`), the gains checked against (A1), (A3)."""
+    build_gains(args)
+    return resolved(args)[0]
 
 
 def build_experiment(args: argparse.Namespace, **overrides) -> Experiment:
-    """The experiment of --config with the twin's options (and ``--qd1``) over it."""
-    kw: dict = {}
-    for opt, field in (
-        ("qd1", "qd1"),
-        ("ts", "sample_period"),
-        ("substeps", "substeps"),
-        ("integrator", "integrator"),
-        ("velocity", "velocity_estimator"),
-        ("torque_limit", "torque_limit"),
-        ("noise_arm", "noise_arm"),
-        ("noise_pendulum", "noise_pendulum"),
-        ("jitter", "sample_jitter"),
-    ):
-        if getattr(args, opt, None) is not None:
-            kw[field] = getattr(args, opt)
-    for opt in ("counts_arm", "counts_pendulum"):
-        v = getattr(args, opt, None)
-        if v is not None:
-            if v == 1:
-                raise CliError(f"--{opt.replace('_', '-')} must be 0 (ideal) or >= 2, got {v}")
-            kw[opt] = None if v == 0 else v
-    if getattr(args, "no_saturation", False):
-        kw["saturate"] = False
-    kw.update(overrides)
-    return configured(args)[1].replace(**kw)
+    """The experiment as resolved (:func:`resolved`); ``overrides`` are a command's own choices
+    (never a value that the configuration or a flag sets)."""
+    return resolved(args)[1].replace(**overrides)
 
 
 def noise_key(args: argparse.Namespace, experiment: Experiment):
-    """A PRNG key of ``--seed`` when the experiment has measurement noise or sample-period jitter, else None."""
-    if float(experiment.noise_arm) > 0 or float(experiment.noise_pendulum) > 0 or float(experiment.sample_jitter) > 0:
+    """A PRNG key of ``--seed`` when the experiment draws anything (measurement noise, sample-period
+    jitter, dithered quantisation), else None."""
+    noisy = float(experiment.noise_arm) > 0 or float(experiment.noise_pendulum) > 0
+    if noisy or float(experiment.sample_jitter) > 0 or experiment.quantization == "dither":
         import jax
 
         return jax.random.PRNGKey(args.seed)
@@ -362,6 +415,37 @@ def _inputs(args: argparse.Namespace) -> dict[str, str]:
     return out
 
 
+def _created_utc() -> str:
+    """The time a result is written, ISO 8601 UTC; ``SOURCE_DATE_EPOCH`` (seconds) fixes it, so
+    that a rerun can be compared byte for byte."""
+    epoch = os.environ.get("SOURCE_DATE_EPOCH")
+    when = (
+        datetime.datetime.fromtimestamp(int(epoch), datetime.UTC)
+        if epoch and epoch.strip().isdigit()
+        else datetime.datetime.now(datetime.UTC)
+    )
+    return when.isoformat(timespec="seconds")
+
+
+def _option_value(v: Any) -> Any:
+    if isinstance(v, Path):
+        return str(v)
+    if isinstance(v, tuple | list):
+        return [_option_value(x) for x in v]
+    if isinstance(v, dict):
+        return {str(k): _option_value(x) for k, x in v.items()}
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v if v is None or isinstance(v, bool | int | float | str) else str(v)
+
+
+def resolved_options(args: argparse.Namespace) -> dict[str, Any]:
+    """The run's own options as they ran (defaults included), plain values, for reading; the
+    physical settings are in ``config``."""
+    skip = {"argv", "command", "no_cache", "traceback", *PHYSICAL_FILES, *getattr(args, "physical_", {})}
+    return {k: _option_value(v) for k, v in vars(args).items() if not k.endswith("_") and k not in skip}
+
+
 def provenance(
     args: argparse.Namespace,
     system: System | None,
@@ -369,19 +453,23 @@ def provenance(
     seeds: Mapping[str, Any] | None = None,
 ) -> dict:
     """What makes a result file rerunnable, to merge into it: ``config``, the fully resolved
-    configuration (``--config`` takes the file back), and ``provenance``: the version, the command
-    line, the seeds, the SHA-256 of every input file, the units and the time."""
+    configuration with the run's own options as given under the command's name (``--config`` of the
+    same command takes the file back and runs the run again), and ``provenance``: the version, the
+    command line, every option as it ran, the seeds, the SHA-256 of every input file, the units and
+    the time."""
     out: dict[str, Any] = {
         "provenance": {
             "idapbc_version": idapbc_jax.__version__,
             "command": args.command,
             "argv": list(getattr(args, "argv", sys.argv[1:])),
+            "options": resolved_options(args),
             "seeds": dict(seeds or {}),
             "inputs_sha256": _inputs(args),
             "units": UNITS,
-            "created_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+            "created_utc": _created_utc(),
         }
     }
     if system is not None and experiment is not None:
         out["config"] = config_dict(system, experiment)
+        out["config"][args.command] = dict(getattr(args, "options_", {}))
     return out

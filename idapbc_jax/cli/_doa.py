@@ -27,10 +27,12 @@ from idapbc_jax.doa import (
     refined_lattice,
     write_study,
 )
+from idapbc_jax.integrate import INTEGRATORS
 
 from ._common import (
     CliError,
     Command,
+    add_compensation_option,
     add_experiment_options,
     add_qd1_option,
     add_system_options,
@@ -98,7 +100,22 @@ def _args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=positive_float, default=10.0, help="simulated time per start [s] (default 10)")
     p.add_argument("--mode", choices=MODES, default="sampled", help="closed loop (default sampled)")
     add_qd1_option(p)
-    p.add_argument("--no-compensation", action="store_true", help="switch the friction compensation off")
+    add_compensation_option(p)
+    p.add_argument(
+        "--integrator",
+        dest="sweep_integrator",
+        choices=INTEGRATORS,
+        default=None,
+        help=f"the sweep's plant integrator (default {SweepFidelity().integrator}, measured: see BENCHMARKS.md); "
+        "in --mode continuous, the integrator of the rollouts",
+    )
+    p.add_argument(
+        "--substeps",
+        dest="sweep_substeps",
+        type=positive_int,
+        default=None,
+        help=f"the sweep's plant steps per sample (default {SweepFidelity().substeps})",
+    )
     p.add_argument("--float32", action="store_true", help="run the rollouts in float32 (faster; see README)")
     p.add_argument(
         "--angle-tol",
@@ -141,7 +158,7 @@ def _args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--process-id", type=int, default=None, help="this process's index, 0 .. N-1")
     p.add_argument("--out", type=output_dir, required=True, help="folder for result.npz, summary.json and the PNGs")
     add_system_options(p)
-    add_experiment_options(p)
+    add_experiment_options(p, fidelity=False)
 
 
 def _start_jax(args: argparse.Namespace) -> None:
@@ -188,18 +205,24 @@ def _run(args: argparse.Namespace) -> int:
     size = starts.size if lattice is None else lattice.size
     check_memory(size * 16 * 8 * 3, "this sweep", "use fewer starts per run")
     default = SweepFidelity()
-    fidelity = SweepFidelity(args.integrator or default.integrator, args.substeps or default.substeps)
+    fidelity = SweepFidelity(args.sweep_integrator or default.integrator, args.sweep_substeps or default.substeps)
+    experiment = build_experiment(args)
+    if args.mode == "continuous" and (args.sweep_integrator or args.sweep_substeps):
+        experiment = experiment.replace(
+            integrator=args.sweep_integrator or experiment.integrator,
+            substeps=args.sweep_substeps or experiment.substeps,
+        )
     conf = configured(args)[1]
     if (
         args.mode == "sampled"
         and (conf.integrator, conf.substeps) != (Experiment().integrator, Experiment().substeps)
-        and (args.integrator is None or args.substeps is None)
+        and (args.sweep_integrator is None or args.sweep_substeps is None)
     ):
         warn(
             f"the configuration's {conf.integrator} x {conf.substeps} sub-steps are simulation's fidelity; the sweep "
-            f"runs {fidelity.integrator} x {fidelity.substeps} (--integrator and --substeps set it)"
+            f"runs {fidelity.integrator} x {fidelity.substeps} (--integrator and --substeps, or [doa] integrator "
+            "and substeps, set it)"
         )
-    experiment = build_experiment(args, compensation=not args.no_compensation)
     if float(experiment.noise_arm) > 0 or float(experiment.noise_pendulum) > 0:
         raise CliError(
             "doa sweeps are noise-free: set the position noise to 0 (--noise-arm/--noise-pendulum, --config)"

@@ -27,6 +27,7 @@ from idapbc_jax.plots import plot_reproduction, plot_trajectory, summary_page
 from ._common import (
     CliError,
     Command,
+    add_compensation_option,
     add_config_option,
     add_experiment_options,
     add_gain_options,
@@ -40,6 +41,7 @@ from ._common import (
     gains_from,
     meta_path,
     noise_key,
+    physical,
     progress,
     provenance,
     warn,
@@ -81,8 +83,14 @@ def _simulate_args(p: argparse.ArgumentParser) -> None:
         help="drive the rig open loop with this torque profile (CSV t,u, e.g. from idapbc excite): writes a log "
         "t,q1,q2,u of the encoder readings for idapbc identify",
     )
-    p.add_argument("--no-compensation", action="store_true", help="switch the friction compensation off")
-    p.add_argument("--observer", choices=("exact", "euler"), default=None, help="observer discretisation (sampled)")
+    add_compensation_option(p)
+    physical(
+        p.add_argument(
+            "--observer", choices=("exact", "euler"), default=None, help="observer discretisation (sampled)"
+        ),
+        "experiment",
+        "observer",
+    )
     p.add_argument("--output-dt", type=positive_float, default=1e-3, help="output spacing in continuous mode [s]")
     p.add_argument("--out", type=output_file(".csv"), required=True, help="CSV file to write (and its .meta.json)")
     p.add_argument("--plot", type=output_file(".png"), default=None, help="PNG file to write")
@@ -135,11 +143,7 @@ def _open_loop(args: argparse.Namespace, system, experiment) -> int:
 def _simulate(args: argparse.Namespace) -> int:
     if args.mode == "continuous" and args.observer is not None:
         raise CliError("--observer chooses the observer's discretisation and applies to --mode sampled only")
-    system = build_system(args)
-    overrides = {"compensation": not args.no_compensation}
-    if args.observer is not None:
-        overrides["observer"] = args.observer
-    experiment = build_experiment(args, **overrides)
+    system, experiment = build_system(args), build_experiment(args)
     if args.torque is not None:
         return _open_loop(args, system, experiment)
     if args.x0 is None or args.duration is None:
@@ -169,7 +173,7 @@ def _simulate(args: argparse.Namespace) -> int:
     write_result(meta_path(args.out), meta)
     print(f"wrote {args.out} ({len(table['t'])} rows) and {meta_path(args.out).name}")
     if args.plot is not None:
-        title = f"{args.mode}, {'no ' if args.no_compensation else ''}compensation"
+        title = f"{args.mode}, {'' if experiment.compensation else 'no '}compensation"
         save_figure(plot_trajectory(table, title=title, qd1=float(experiment.qd1)), args.plot)
         print(f"wrote {args.plot}")
     return 0

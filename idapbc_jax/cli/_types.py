@@ -18,6 +18,8 @@ from collections.abc import Callable, Collection
 from pathlib import Path
 from typing import TypeVar
 
+from idapbc_jax.io import parse_angle_text
+
 __all__ = [
     "finite_float",
     "positive_float",
@@ -25,6 +27,7 @@ __all__ = [
     "fraction",
     "positive_int",
     "nonneg_int",
+    "encoder_counts",
     "float_list",
     "ANGLE_UNIT",
     "warn",
@@ -101,6 +104,14 @@ def nonneg_int(text: str) -> int:
     return _whole(text, 0)
 
 
+def encoder_counts(text: str) -> int:
+    """Encoder counts per revolution: 0 (an ideal sensor) or a whole number >= 2."""
+    v = _whole(text, 0)
+    if v == 1:
+        raise Bad(f"expected 0 (ideal) or a whole number >= 2, got {text!r}")
+    return v
+
+
 def float_list(n: int | None = None, names: str = "", angles: int = 0) -> Callable[[str], list[float]]:
     """Comma-separated finite numbers, exactly ``n`` of them when given (``names`` says which);
     the first ``angles`` of them are angles (rad unless suffixed ``deg``)."""
@@ -144,20 +155,15 @@ ANGLE_UNIT = "rad"
 
 def parse_angle(text: str, unit: str = ANGLE_UNIT, limit: float = 2 * math.pi, what: str = "angle") -> float:
     """An angle in radians from ``text``: a finite number, in ``unit`` ("deg" or "rad") unless it
-    ends in an explicit ``deg`` or ``rad``. A value without a suffix whose size exceeds ``limit``
-    [rad] looks like degrees: it is read as radians, with a warning."""
-    num, suffix = text.strip(), None
-    if num.lower().endswith(("deg", "rad")):
-        num, suffix = num[:-3].strip(), num[-3:].lower()
+    ends in an explicit ``deg`` or ``rad`` (:func:`idapbc_jax.io.parse_angle_text`). A value
+    without a suffix whose size exceeds ``limit`` [rad] looks like degrees: it is read as radians,
+    with a warning."""
+    suffixed = text.strip().lower().endswith(("deg", "rad"))
     try:
-        v = float(num)
-    except ValueError:
-        raise Bad(f"expected an angle (a number, optionally followed by deg or rad), got {text!r}") from None
-    if not math.isfinite(v):
-        raise Bad(f"expected a finite angle, got {text!r}")
-    if (suffix or unit) == "deg":
-        return math.radians(v)
-    if suffix is None and abs(v) > limit:
+        v = parse_angle_text(text if suffixed else f"{text}{unit}")
+    except ValueError as e:
+        raise Bad(str(e).replace(f"{text}{unit}", text)) from None
+    if not suffixed and unit == "rad" and abs(v) > limit:
         warn_after_parsing(f"{what} {text} is read as {v:g} rad, which looks like degrees: write {text}deg for degrees")
     return v
 
@@ -280,28 +286,33 @@ def input_file(*suffixes: str) -> Callable[[str], Path]:
     return parse
 
 
-def _probe_folder(folder: Path, text: str) -> None:
-    """Create ``folder`` and check that a file can be written in it."""
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        probe = folder / f".idapbc-write-test-{os.getpid()}"
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as e:
-        raise Bad(f"cannot write into {folder} for {text}: {e.strerror or e}") from None
+def _check_folder(folder: Path, text: str) -> None:
+    """Check that ``folder`` could be written: it is a writable folder, or the nearest folder
+    above it that exists is. Nothing is created: the command creates its outputs once its
+    checks have passed, so a refused run leaves nothing behind."""
+    probe = folder
+    while not probe.exists():
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if not probe.is_dir():
+        raise Bad(f"cannot write into {folder} for {text}: {probe} is not a directory")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise Bad(f"cannot write into {folder} for {text}: {probe} is not writable")
 
 
 def output_dir(text: str) -> Path:
-    """A folder to write into: created if missing, and checked to be writable."""
+    """A folder to write into: an existing writable folder, or one that can be created (it is
+    created only when the command writes its first file)."""
     p = Path(text)
     if p.exists() and not p.is_dir():
         raise Bad(f"{text} exists and is not a directory")
-    _probe_folder(p, text)
+    _check_folder(p, text)
     return p
 
 
 def output_file(suffix: str) -> Callable[[str], Path]:
-    """A file to write, ending in ``suffix``; its folder is created and checked to be writable."""
+    """A file to write, ending in ``suffix``, in a folder that is writable or can be created."""
 
     def parse(text: str) -> Path:
         p = Path(text)
@@ -309,7 +320,7 @@ def output_file(suffix: str) -> Callable[[str], Path]:
             raise Bad(f"must name a {suffix} file, got {text!r}")
         if p.is_dir():
             raise Bad(f"{text} is a directory")
-        _probe_folder(p.parent, text)
+        _check_folder(p.parent, text)
         return p
 
     return parse
