@@ -42,6 +42,7 @@ from ._params import (
 __all__ = [
     "CONFIG_KEYS",
     "CONFIG_UNITS",
+    "COMMAND_TABLES",
     "ConfigKey",
     "ConfigError",
     "ConfigFile",
@@ -80,7 +81,7 @@ def _rig_keys(doc: bool) -> dict[str, ConfigKey]:
         "m1": ("kg", "arm mass"),
         "lc1": ("m", "arm centre of mass"),
         "I1": ("kg m^2", "arm inertia"),
-        "l2": ("m", "pendulum length"),
+        "l2": ("m", "pendulum length (recorded; the model's a1..a4 of eq. 28 use lc2, not l2)"),
         "m2": ("kg", "pendulum mass"),
         "lc2": ("m", "pendulum centre of mass"),
         "I2": ("kg m^2", "pendulum inertia"),
@@ -284,7 +285,12 @@ class ConfigFile(NamedTuple):
     result_of: str | None
 
 
-def read_config(path: str | Path, commands: Sequence[str] = ()) -> ConfigFile:
+COMMAND_TABLES = ("simulate", "reproduce", "info", "config", "identify", "excite", "tune", "doa")
+"""The tables that hold a command's own options (``[doa] samples = 4000``): one per ``idapbc``
+command, read by the command line; every other table is physical and checked here."""
+
+
+def read_config(path: str | Path, commands: Sequence[str] = COMMAND_TABLES) -> ConfigFile:
     """Read a TOML configuration, or the ``"config"`` entry of a result JSON written by ``idapbc``.
 
     **Arguments:** ``path``; ``commands``: the names of the tables that hold a command's options

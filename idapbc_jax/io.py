@@ -1,5 +1,6 @@
 """Files at the edge: CSV tables, JSON, figures, and the TOML configuration of a rig."""
 
+from ._config import COMMAND_TABLES as COMMAND_TABLES
 from ._config import CONFIG_KEYS as CONFIG_KEYS
 from ._config import CONFIG_UNITS as CONFIG_UNITS
 from ._config import ConfigError as ConfigError

@@ -205,8 +205,13 @@ def configured(args: argparse.Namespace) -> tuple[System, Experiment]:
     if cached is not None:
         return cached
     path = getattr(args, "config", None)
+    conf = getattr(args, "config_file_", None)
     try:
-        pair = (System(), Experiment()) if path is None else load_config(path)
+        if path is None:
+            pair = (System(), Experiment())
+        else:
+            conf = read_config(path) if conf is None else conf
+            pair = resolve_config((str(path), conf.physical))
     except ConfigError as e:
         raise CliError(str(e)) from None
     args.configured_ = pair

@@ -118,7 +118,7 @@ def _with_config_tables(parser: argparse.ArgumentParser, argv: list[str]):
     path = config_path_in(tail)
     if path is None or not path.is_file() or path.suffix.lower() not in (".toml", ".json"):
         return argv, None  # none, or argparse names what is wrong with it
-    conf = read_config(path, commands=tuple(_BY_NAME))
+    conf = read_config(path)
     if conf.result_of is not None and conf.result_of != name and name != "config":
         use = _RESULT_USE.get(conf.result_of, "").format(path=path)
         raise CliError(

@@ -83,10 +83,11 @@ def given_options(sub: argparse.ArgumentParser, argv: Sequence[str]) -> dict[str
 
 def recorded_options(sub: argparse.ArgumentParser, argv: Sequence[str]) -> dict[str, Any]:
     """The run's own options as given (file and command line), to record in its result under the
-    command's name: every option but the physical ones, their files and the outputs."""
+    command's name by their flags' long names: every option but the physical ones, their files and
+    the outputs."""
     own = _own_actions(sub)
     given = given_options(sub, argv)
-    return {k: v for k, v in given.items() if k in own and k not in OUTPUT_DESTS}
+    return {_long_name(own[k]): v for k, v in given.items() if k in own and k not in OUTPUT_DESTS}
 
 
 def config_path_in(argv: Sequence[str]) -> Path | None:
@@ -126,6 +127,7 @@ def table_tokens(
     table = conf.commands.get(command) or {}
     own = _own_actions(sub)
     by_name = {d.replace("_", "-"): d for d in own}
+    by_name.update({_long_name(a): d for d, a in own.items()})  # the flag's name wins over its dest
     tokens: list[str] = []
     positionals: list[str] = []
     for key, value in table.items():
@@ -143,13 +145,13 @@ def table_tokens(
             raise ConfigError(f"{where}: unknown option of idapbc {command}; known: {known}")
         if dest in OUTPUT_DESTS:
             raise ConfigError(f"{where}: outputs are given on the command line")
-        if dest in skip:
-            continue
         a = own[dest]
         flag = next((s for s in a.option_strings if s.startswith("--")), None)
         if a.nargs == 0 or isinstance(a, argparse.BooleanOptionalAction):
             if not isinstance(value, bool):
                 raise ConfigError(f"{where} must be true or false, got {value!r}")
+            if dest in skip:
+                continue
             assert flag is not None  # a switch is an option
             if isinstance(a, argparse.BooleanOptionalAction):
                 tokens.append(flag if value else f"--no-{flag.removeprefix('--')}")
@@ -168,6 +170,8 @@ def table_tokens(
                 raise ConfigError(f"{where}: {e}") from None
             if a.choices is not None and parsed not in a.choices:
                 raise ConfigError(f"{where} must be one of {', '.join(map(str, a.choices))}, got {text!r}")
+        if dest in skip:  # checked all the same: a bad file is refused even where a flag wins
+            continue
         if flag is None:  # a positional
             positionals += texts
         elif isinstance(a, argparse._AppendAction) or a.nargs in (None, "?"):
