@@ -56,6 +56,9 @@ from ._rollout import Trajectory as Trajectory
 from ._rollout import rollout as rollout
 from ._rollout import sample_count as sample_count
 from ._simulate import TABLE_COLUMNS as TABLE_COLUMNS
+from ._simulate import LoopVerdict as LoopVerdict
+from ._simulate import LoopWarning as LoopWarning
+from ._simulate import loop_verdict as loop_verdict
 from ._simulate import simulate as simulate
 from ._simulate import trajectory_columns as trajectory_columns
 from ._twin import SampledRollout as SampledRollout

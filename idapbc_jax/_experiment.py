@@ -8,11 +8,12 @@ the friction compensation. The summary numbers are taken over the last 5 s.
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 
 from ._params import Experiment, System
-from ._simulate import simulate
+from ._simulate import LoopWarning, loop_verdict, simulate
 
 __all__ = ["PAPER_START", "PAPER_DURATION", "summarize", "reproduce_experiment"]
 
@@ -48,16 +49,22 @@ def reproduce_experiment(
     """Run the experiment with and without compensation.
 
     Returns ``{"compensated": table, "uncompensated": table, "summary": {...}}``
-    where the tables hold the columns of :data:`TABLE_COLUMNS`.
+    where the tables hold the columns of :data:`TABLE_COLUMNS`; each case's summary holds its
+    :class:`LoopVerdict` under ``"verdict"``, and a case whose pendulum fell, left the interval
+    where Md ≻ 0 or is not upright at the end is warned of (:class:`LoopWarning`).
     """
     system = System() if system is None else system
     experiment = Experiment() if experiment is None else experiment
     out: dict = {"summary": {}}
     for name, comp in (("compensated", True), ("uncompensated", False)):
         exp = experiment.replace(compensation=comp)
-        table = simulate(system, exp, x0, duration, mode="sampled")
+        table = simulate(system, exp, x0, duration, mode="sampled", check=False)
         out[name] = table
         out["summary"][name] = summarize(table, float(experiment.qd1), window)
+        verdict = loop_verdict(system, table)
+        out["summary"][name]["verdict"] = verdict.as_dict()
+        for msg in verdict.messages():
+            warnings.warn(f"{name}: {msg}", LoopWarning, stacklevel=2)
     out["summary"]["settings"] = {
         "x0": list(map(float, x0)),
         "duration_s": duration,

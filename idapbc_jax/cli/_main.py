@@ -15,6 +15,7 @@ import os
 import re
 import sys
 import traceback
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -62,6 +63,11 @@ def _use_compilation_cache(jax) -> None:
     from idapbc_jax.programs import use_program_cache
 
     use_program_cache(path / "programs")  # and the traced programs, so a second call need not trace them
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """A warning of the library, printed as ``idapbc: warning: ...`` (its text, no source line)."""
+    warn(str(message))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -194,7 +200,9 @@ def main(arguments: Sequence[str] | None = None) -> int:
             jax.config.update("jax_enable_x64", True)
         if not (args.no_cache or os.environ.get("IDAPBC_NO_CACHE")):
             _use_compilation_cache(jax)
-        return _BY_NAME[args.command].run(args) or 0
+        with warnings.catch_warnings():
+            warnings.showwarning = _show_warning  # the library's warnings as the command's own lines
+            return _BY_NAME[args.command].run(args) or 0
     except (CliError, ParameterError, LogError) as e:  # bad input (ConfigError is a ParameterError)
         take_pending_warnings()
         print(f"idapbc: error: {e}".splitlines()[0], file=sys.stderr)

@@ -15,6 +15,7 @@ from idapbc_jax import (
     PAPER_DURATION,
     TABLE_COLUMNS,
     design_report,
+    loop_verdict,
     momenta,
     reproduce_experiment,
     rollout_open_loop,
@@ -155,19 +156,26 @@ def _simulate(args: argparse.Namespace) -> int:
     check_start(system, args.x0[1])
     progress(f"simulating {args.duration:g} s in {args.mode} mode ...")
     key = noise_key(args, experiment)
-    table = simulate(system, experiment, args.x0, args.duration, mode=args.mode, key=key, output_dt=args.output_dt)
+    table = simulate(
+        system, experiment, args.x0, args.duration, mode=args.mode, key=key, output_dt=args.output_dt, check=False
+    )
     finite_rows = np.all(np.isfinite(np.column_stack([table[k] for k in TABLE_COLUMNS])), axis=1)
     if not finite_rows.all():
         bad = int(np.argmin(finite_rows))
         warn(
             f"the simulation diverged (non-finite state from t = {table['t'][bad]:.6g} s); rows from there are nan/inf"
         )
+    verdict = loop_verdict(system, table)
+    for msg in verdict.messages():
+        if verdict.finite:
+            warn(msg)
     write_table_csv(args.out, table, TABLE_COLUMNS)
     meta = {
         "columns": TABLE_UNITS,
         "mode": args.mode,
         "x0": list(args.x0),
         "duration_s": args.duration,
+        "verdict": verdict.as_dict(),
         **provenance(args, system, experiment, {"noise": args.seed if key is not None else None}),
     }
     write_result(meta_path(args.out), meta)
