@@ -285,7 +285,7 @@ class ConfigFile(NamedTuple):
     result_of: str | None
 
 
-COMMAND_TABLES = ("simulate", "reproduce", "info", "config", "identify", "excite", "tune", "doa")
+COMMAND_TABLES = ("simulate", "reproduce", "info", "config", "design", "identify", "excite", "tune", "doa")
 """The tables that hold a command's own options (``[doa] samples = 4000``): one per ``idapbc``
 command, read by the command line; every other table is physical and checked here."""
 

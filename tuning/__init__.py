@@ -8,6 +8,12 @@ from ._constraints import GainMap as GainMap
 from ._constraints import constraint_margins as constraint_margins
 from ._constraints import k3_bound as k3_bound
 from ._constraints import satisfies as satisfies
+from ._design import PAPER_SCALED as PAPER_SCALED
+from ._design import DesignSettings as DesignSettings
+from ._design import GainDesign as GainDesign
+from ._design import NaturalUnits as NaturalUnits
+from ._design import design_gains as design_gains
+from ._design import natural_units as natural_units
 from ._objective import AGGREGATES as AGGREGATES
 from ._objective import REACH_RANGES as REACH_RANGES
 from ._objective import RIG_DRAWN as RIG_DRAWN

@@ -250,8 +250,10 @@ def _friction_file(path: Path, flag: str) -> Dahl:
 
 
 def _gains_file(path: Path) -> Gains:
-    """The tuned gains of tune's result.json, or the gains of a configuration."""
+    """The tuned gains of tune's result.json, design's gains, or the gains of a configuration."""
     doc = _json(path)
+    if doc is not None and doc.get("kind") == "design" and isinstance(doc.get("gains"), dict):
+        return Gains(**{k: float(doc["gains"][k]) for k in GAIN_NAMES})
     if doc is not None and "gains" in doc and isinstance(doc["gains"], dict) and "tuned" in doc["gains"]:
         return Gains(**{k: float(doc["gains"]["tuned"][k]) for k in GAIN_NAMES})
     try:

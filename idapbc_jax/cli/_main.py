@@ -24,6 +24,7 @@ from idapbc_jax.io import read_config
 from identification import LogError
 
 from ._common import CliError, Command, warn
+from ._design import DESIGN
 from ._doa import DOA
 from ._identify import EXCITE, IDENTIFY
 from ._options import config_path_in, given_options, physical_flags, recorded_options, table_tokens
@@ -33,7 +34,7 @@ from ._types import take_pending_warnings
 
 __all__ = ["main", "build_parser", "COMMANDS"]
 
-COMMANDS: tuple[Command, ...] = (SIMULATE, REPRODUCE, INFO, CONFIG, IDENTIFY, EXCITE, TUNE, DOA)
+COMMANDS: tuple[Command, ...] = (SIMULATE, REPRODUCE, INFO, CONFIG, DESIGN, IDENTIFY, EXCITE, TUNE, DOA)
 """Every subcommand, in the order ``idapbc --help`` lists them."""
 _BY_NAME = {c.name: c for c in COMMANDS}
 

@@ -1,0 +1,271 @@
+"""Gains for any Furuta rig: the paper's design carried to the rig's own scales, checked in its
+sampled twin.
+
+The IDA-PBC gains have units: k1, k2 are pure numbers, k3 an inertia [kg m²] (it is the first
+entry of Md), kp an energy per rad² [N m] (Vd's (kp/2)φ²), kv a torque per rate [N m s/rad]
+(u_di = −kv Gᵀ Md⁻¹ p). The rig's natural units are its pendulum's inertia a2 [kg m²], its gravity
+torque a4 = m2 g lc2 [N m] and the time τ = √(a2/a4) [s] (eq. 28). In them the paper's gains are
+
+    k1·a2/a3-ratio kept,  k3' = k3/a2,  kp' = kp/a4,  kv' = kv/√(a2 a4),
+
+and a rig a hundred times lighter gets gains a hundred times smaller, not the paper's. The design
+keeps (A1)'s margin of the paper (k1 k2 = 0.476 a3/a2), raises k3 above (A3)'s bound where the rig
+needs it, and then checks the sampled loop (the rig's Ts, encoders, torque limit and friction) from
+a start box scaled to the rig. Where the scaled gains do not stabilise every start of the box, it
+searches kp' and kv' over factors of 2 around them (closest first) and keeps the first that does,
+or the best; a design that stabilises nothing, or only part of the box, says so.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from idapbc_jax import Experiment, Gains, ParameterError, Rig, System, admissibility, admissible_q2_halfwidth
+from idapbc_jax.doa import RandomStarts, SweepFidelity, Tolerance, sweep
+
+__all__ = [
+    "NaturalUnits",
+    "DesignSettings",
+    "GainDesign",
+    "natural_units",
+    "design_gains",
+    "check_fidelity",
+    "PAPER_SCALED",
+]
+
+
+@dataclass(frozen=True)
+class NaturalUnits:
+    """The rig's own scales: inertia a2 [kg m²], torque a4 [N m], time τ = √(a2/a4) [s], and
+    the gains' units built from them (k3: a2; kp: a4; kv: √(a2 a4) = a4 τ)."""
+
+    inertia: float
+    torque: float
+    time: float
+
+    @property
+    def rate(self) -> float:
+        """[rad/s] 1/τ."""
+        return 1.0 / self.time
+
+    def gain_units(self) -> dict[str, float]:
+        """{gain: its unit on this rig} (k1, k2 are pure numbers)."""
+        return {"k1": 1.0, "k2": 1.0, "k3": self.inertia, "kp": self.torque, "kv": self.torque * self.time}
+
+    def scaled(self, gains: Gains) -> dict[str, float]:
+        """The gains in the rig's units (pure numbers)."""
+        u = self.gain_units()
+        return {k: float(v) / u[k] for k, v in gains.as_dict().items()}
+
+    def unscaled(self, scaled: dict[str, float]) -> Gains:
+        """Gains in SI from their values in the rig's units."""
+        u = self.gain_units()
+        return Gains(**{k: float(f"{v * u[k]:.12g}") for k, v in scaled.items()})  # Table I's back exactly
+
+
+def natural_units(rig: Rig) -> NaturalUnits:
+    """:class:`NaturalUnits` of ``rig`` (a2, a4 of eq. 28)."""
+    a2, a4 = float(rig.a2), float(rig.a4)
+    return NaturalUnits(inertia=a2, torque=a4, time=math.sqrt(a2 / a4))
+
+
+PAPER_SCALED = natural_units(Rig()).scaled(Gains())
+"""Table I's gains in Table I's rig's natural units (k3' ≈ 13.8, kp' ≈ 0.343, kv' ≈ 163)."""
+_PAPER_A1_RATIO = float(Gains().k1 * Gains().k2 * Rig().a2 / Rig().a3)  # k1 k2 / (a3/a2) of Table I
+
+
+@dataclass(frozen=True)
+class DesignSettings:
+    """How the design checks its gains.
+
+    starts: random starts of the check box (plus its corners); seed: of those starts; duration
+    [s] of each check rollout, in units of the rig's τ (``duration_tau``, at least 6 s);
+    box_fraction: the box's q2 half-width as a fraction of the strip where Md ≻ 0; box_rate: its q̇2
+    half-width in units of 1/τ; required: the converged fraction that counts as stabilised;
+    factors: the multipliers of kp' and kv' searched (closest to 1 first); k3_margin: k3 at least
+    this times (A3)'s bound; delta: δ of (A3) (None: 0.15 rad, or a third of ε where ε is small).
+    """
+
+    starts: int = 48
+    seed: int = 0
+    duration_tau: float = 60.0
+    box_fraction: float = 0.5
+    box_rate: float = 0.25
+    required: float = 1.0
+    factors: tuple[float, ...] = (1.0, 0.5, 2.0, 0.25, 4.0, 0.125, 8.0)
+    k3_margin: float = 1.5
+    delta: float | None = None
+    tolerance: Tolerance = field(default_factory=Tolerance)
+
+    def __post_init__(self) -> None:
+        if int(self.starts) != self.starts or self.starts < 1:
+            raise ParameterError(f"DesignSettings.starts must be a whole number >= 1, got {self.starts!r}")
+        for name in ("duration_tau", "box_fraction", "box_rate", "k3_margin"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ParameterError(f"DesignSettings.{name} must be positive, got {v!r}")
+        if not 0 < self.box_fraction <= 1:
+            raise ParameterError(f"DesignSettings.box_fraction must lie in (0, 1], got {self.box_fraction!r}")
+        if not 0 < self.required <= 1:
+            raise ParameterError(f"DesignSettings.required must lie in (0, 1], got {self.required!r}")
+        if not self.factors or any(not (math.isfinite(f) and f > 0) for f in self.factors):
+            raise ParameterError("DesignSettings.factors must be positive numbers")
+
+
+@dataclass(frozen=True)
+class GainDesign:
+    """The outcome of :func:`design_gains`.
+
+    gains: the designed gains (SI); scaled: the same in the rig's units; units: the rig's
+    :class:`NaturalUnits`; delta: δ of (A3); box: the check box {name: (lo, hi)} [rad, rad/s]
+    (q1 at qd1, q̇1 = 0); duration: [s] of each check; converged_fraction: of the box's starts;
+    status: ``"stabilised"`` (at least the required fraction), ``"partial"`` or ``"failed"`` (no
+    start converged); tried: every candidate checked, in order, with its fraction; warnings.
+    """
+
+    gains: Gains
+    scaled: dict[str, float]
+    units: NaturalUnits
+    delta: float
+    box: dict[str, tuple[float, float]]
+    duration: float
+    converged_fraction: float
+    status: str
+    tried: tuple[dict, ...]
+    warnings: tuple[str, ...] = ()
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "stabilised"
+
+    def as_dict(self) -> dict:
+        """Plain values for a result file (units: gains SI; scaled pure numbers; angles rad)."""
+        return {
+            "kind": "design",
+            "status": self.status,
+            "gains": self.gains.as_dict(),
+            "scaled_gains": dict(self.scaled),
+            "natural_units": {**dataclasses.asdict(self.units), "gain_units": self.units.gain_units()},
+            "delta": self.delta,
+            "box": {k: list(v) for k, v in self.box.items()},
+            "duration_s": self.duration,
+            "converged_fraction": self.converged_fraction,
+            "tried": [dict(t) for t in self.tried],
+            "warnings": list(self.warnings),
+        }
+
+
+def check_fidelity(experiment: Experiment, units: NaturalUnits) -> SweepFidelity:
+    """The sweep's integrator with its step no longer than the paper's sweep step (Ts/3 at
+    2.5 ms, measured: BENCHMARKS.md) nor τ/150 of this rig: a lighter, faster rig or a longer
+    Ts gets more sub-steps."""
+    default = SweepFidelity()
+    h = min(PAPER_SWEEP_STEP, units.time / 150.0)
+    return SweepFidelity(default.integrator, max(default.substeps, math.ceil(experiment.sample_period / h - 1e-9)))
+
+
+PAPER_SWEEP_STEP = Experiment().sample_period / SweepFidelity().substeps
+"""[s] The sweep's measured plant step on the paper's rig."""
+
+
+def _delta(rig: Rig, gains: Gains, delta: float | None) -> float:
+    if delta is not None:
+        return float(delta)
+    eps = float(admissibility(rig, gains, 0.15).epsilon)
+    return 0.15 if 0.15 < 0.6 * eps else eps / 3.0
+
+
+def _admissible(rig: Rig, scaled: dict[str, float], units: NaturalUnits, settings: DesignSettings):
+    """The candidate's SI gains with k3 raised above (A3)'s bound, and its δ."""
+    gains = units.unscaled(scaled)
+    delta = _delta(rig, gains, settings.delta)
+    adm = admissibility(rig, gains, delta)
+    if not adm.delta_valid:
+        raise ParameterError(f"delta {delta:g} must lie in (0, epsilon = {adm.epsilon:.4g}) for this rig")
+    k3 = max(float(gains.k3), settings.k3_margin * adm.k3_bound)
+    return gains.replace(k3=k3), delta
+
+
+def design_gains(
+    rig: Rig,
+    experiment: Experiment | None = None,
+    system: System | None = None,
+    settings: DesignSettings | None = None,
+) -> GainDesign:
+    """Admissible gains for ``rig`` whose sampled loop stabilises a start box scaled to the rig.
+
+    **Arguments:**
+    - ``rig``: the plant (and the controller's model, unless ``system`` says otherwise);
+    - ``experiment``: the twin that checks them (Ts, encoders, torque limit, compensation), run
+      noise-free at the sweep's fidelity (:class:`idapbc_jax.doa.SweepFidelity`); default the paper's;
+    - ``system``: the plant's friction and the controller's models (its gains are replaced);
+      default ``System(rig=rig)``, the paper's friction;
+    - ``settings``: :class:`DesignSettings`.
+
+    **Returns:** a :class:`GainDesign`; ``status`` says whether the loop stabilised the box.
+    """
+    settings = DesignSettings() if settings is None else settings
+    experiment = Experiment() if experiment is None else experiment
+    system = System(rig=rig) if system is None else system.replace(rig=rig)
+    units = natural_units(rig)
+    base = dict(PAPER_SCALED)
+    k12 = math.sqrt(_PAPER_A1_RATIO * float(rig.a3 / rig.a2))  # (A1) k1 k2 < a3/a2 with the paper's margin
+    base["k1"] = base["k2"] = k12
+    check_exp = check_fidelity(experiment, units).apply(
+        experiment.replace(noise_arm=0.0, noise_pendulum=0.0, sample_jitter=0.0)
+    )
+    duration = max(6.0, settings.duration_tau * units.time)
+    gains0, delta = _admissible(rig, base, units, settings)
+    half = float(admissible_q2_halfwidth(rig, gains0))
+    qd1 = float(experiment.qd1)
+    box = {
+        "q2": (math.pi - settings.box_fraction * half, math.pi + settings.box_fraction * half),
+        "dq2": (-settings.box_rate * units.rate, settings.box_rate * units.rate),
+    }
+    fixed = {"q1": qd1, "dq1": 0.0, "z": 0.0}
+    random = RandomStarts(box, n=settings.starts, seed=settings.seed, fixed=fixed).points(check_exp)
+    corners = np.array([[qd1, q2, 0.0, dq2, 0.0] for q2 in box["q2"] for dq2 in box["dq2"]])
+    starts = np.concatenate([corners, random])
+    order = sorted(
+        ((fp, fv) for fp in settings.factors for fv in settings.factors),
+        key=lambda f: (abs(math.log(f[0])) + abs(math.log(f[1])), abs(math.log(f[1]))),
+    )
+    tried: list[dict] = []
+    best: tuple[float, Gains, dict] | None = None
+    for fp, fv in order:
+        scaled = {**base, "kp": base["kp"] * fp, "kv": base["kv"] * fv}
+        gains, _ = _admissible(rig, scaled, units, settings)
+        r = sweep(system.replace(gains=gains), check_exp, starts, duration, settings.tolerance)
+        frac = float(np.mean(r.converged))
+        tried.append({"kp_factor": fp, "kv_factor": fv, "gains": gains.as_dict(), "converged_fraction": frac})
+        if best is None or frac > best[0]:
+            best = (frac, gains, scaled)
+        if frac >= settings.required:
+            break
+    assert best is not None
+    frac, gains, _ = best
+    status = "stabilised" if frac >= settings.required else "partial" if frac > 0 else "failed"
+    warns = []
+    if status != "stabilised":
+        warns.append(
+            f"no gains tried stabilise the whole check box: the best converges from {100 * frac:.0f} % of its "
+            f"{starts.shape[0]} starts ({len(tried)} candidates; kp and kv x {min(settings.factors):g} .. "
+            f"{max(settings.factors):g} of the scaled paper's); check the torque limit, friction and sample period "
+            "against the rig's scales (idapbc info)"
+        )
+    return GainDesign(
+        gains=gains,
+        scaled=units.scaled(gains),
+        units=units,
+        delta=delta,
+        box=box,
+        duration=duration,
+        converged_fraction=frac,
+        status=status,
+        tried=tuple(tried),
+        warnings=tuple(warns),
+    )
