@@ -15,6 +15,7 @@ from ._excite import excitation_warnings as excitation_warnings
 from ._fit import MISFIT_LOSS as MISFIT_LOSS
 from ._fit import OBJECTIVES as OBJECTIVES
 from ._fit import REPROFILE_CLOSED_LOOP as REPROFILE_CLOSED_LOOP
+from ._fit import RESULT_KIND as RESULT_KIND
 from ._fit import FitResult as FitResult
 from ._fit import FitSettings as FitSettings
 from ._fit import FreeRun as FreeRun
@@ -40,6 +41,8 @@ from ._models import LUGRE_PARAMETERS as LUGRE_PARAMETERS
 from ._models import MODELS as MODELS
 from ._models import PARAMETERS as PARAMETERS
 from ._models import UNITS as UNITS
+from ._models import UNITS_PRISMATIC as UNITS_PRISMATIC
+from ._models import UNITS_ROTARY as UNITS_ROTARY
 from ._models import FurutaModel as FurutaModel
 from ._models import JointModel as JointModel
 from ._models import LuGreJointModel as LuGreJointModel
@@ -50,7 +53,6 @@ from ._noise import MeasurementNoise as MeasurementNoise
 from ._noise import measurement_noise as measurement_noise
 from ._report import plot_fit as plot_fit
 from ._report import plot_free_run as plot_free_run
-from ._report import result_dict as result_dict
 from ._report import write_report as write_report
 from ._start import SIGMA0_DECADES as SIGMA0_DECADES
 from ._start import SIGMA0_DECADES_PRESLIDING as SIGMA0_DECADES_PRESLIDING

@@ -53,25 +53,29 @@ import functools
 import math
 import sys
 import time
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
 
-from idapbc_jax import sample_count
+from idapbc_jax import ParameterError, Rig, sample_count
+from idapbc_jax.io import ResultError, json_ready, kind_text, read_json, result_kind, same_values, write_json
 
 from ._logs import Log
 from ._loop import ClosedLoop, LoopData
-from ._models import ALL_PARAMETERS, POSITIVE, JointModel, Model
+from ._models import ALL_PARAMETERS, MODELS, POSITIVE, FurutaModel, JointModel, Model, joint_model
 from ._noise import MeasurementNoise, measurement_noise
 from ._start import SIGMA0_DECADES, SIGMA0_DECADES_PRESLIDING, SMOOTHING_S, local_velocity
 
 __all__ = [
     "FitSettings",
     "FitResult",
+    "RESULT_KIND",
     "FreeRun",
     "OBJECTIVES",
     "fit",
@@ -128,7 +132,7 @@ class FitSettings:
             raise ValueError(f"objective must be one of {', '.join(OBJECTIVES)}, got {self.objective!r}")
 
 
-@dataclass
+@dataclass(frozen=True, eq=False)
 class FitResult:
     """A fit's outcome: ``model`` carries every parameter at its fitted or fixed value.
 
@@ -137,6 +141,18 @@ class FitResult:
     reading error used for each joint, ``start`` the starting values and how σ0 was found.
     ``loop``: {"loop": "open"}, or the closed loop's controller settings, the compensation
     schedule read from the log, the replay's agreement and the torque's RMS error.
+
+    What the file records besides (:meth:`to_json`): ``source``, the log fitted; ``settings``,
+    the :class:`FitSettings` the fit ran with (``reprofile`` None is resolved to the steps that ran); ``windows``, the
+    multiple-shooting windows (``count``, ``samples`` each, ``window_s``, and the log's tail
+    they leave out, ``dropped_tail_samples``, ``dropped_tail_s``), None where no windows stage
+    ran; ``validation``, :func:`evaluate_free_run` on another log (and its ``free_run``);
+    ``comparison``, :meth:`ModelComparison.as_dict`; ``config`` and ``provenance``, what makes
+    the run repeatable (the command line's). ``t``, ``q_meas``, ``q_sim``, ``v_sim`` and
+    ``friction`` are the fitted trajectories, for the figures: they are not in the file and not
+    compared by ``==``, which compares everything else (NaN equal to NaN).
+
+    Frozen: a changed result is a new one (``dataclasses.replace``).
     """
 
     model: Model
@@ -148,21 +164,250 @@ class FitResult:
     loss: float
     rms: float
     r2: float
-    history: list[float] = field(default_factory=list)
+    history: tuple[float, ...] = ()
     stopped: str = ""
-    warnings: list[str] = field(default_factory=list)
+    warnings: tuple[str, ...] = ()
     identifiable: dict[str, bool] = field(default_factory=dict)
-    t: np.ndarray | None = None
-    q_meas: np.ndarray | None = None
-    q_sim: np.ndarray | None = None
-    v_sim: np.ndarray | None = None
-    friction: np.ndarray | None = None
+    t: np.ndarray | None = field(default=None, compare=False)
+    q_meas: np.ndarray | None = field(default=None, compare=False)
+    q_sim: np.ndarray | None = field(default=None, compare=False)
+    v_sim: np.ndarray | None = field(default=None, compare=False)
+    friction: np.ndarray | None = field(default=None, compare=False)
     seconds: float = 0.0
-    noise: list[MeasurementNoise] = field(default_factory=list)
+    noise: tuple[MeasurementNoise, ...] = ()
     stages: dict[str, dict] = field(default_factory=dict)
     start: dict = field(default_factory=dict)
     objective: str = "windows"
     loop: dict = field(default_factory=lambda: {"loop": "open"})
+    source: str = ""
+    settings: FitSettings | None = None
+    windows: dict | None = None
+    validation: dict | None = None
+    comparison: dict | None = None
+    config: dict | None = None
+    provenance: dict | None = None
+
+    def __post_init__(self):
+        for name in ("names", "history", "warnings", "noise"):
+            object.__setattr__(self, name, tuple(getattr(self, name)))
+        object.__setattr__(self, "correlation", np.asarray(self.correlation, dtype=float))
+        if self.settings is not None and self.settings.reprofile is None:  # the steps the fit ran
+            steps = self.settings.reprofile_steps(self.loop.get("loop") == "closed")
+            object.__setattr__(self, "settings", replace(self.settings, reprofile=steps))
+        names = set(self.names)
+        if len(names) != len(self.names):
+            raise ParameterError(f"FitResult.names names a parameter twice: {self.names}")
+        for what in ("values", "std", "identifiable"):
+            keys = set(getattr(self, what))
+            if keys != names and not (what == "identifiable" and not keys):
+                raise ParameterError(
+                    f"FitResult.{what} must have one entry per fitted name {self.names}, has {sorted(keys)}"
+                )
+        params = self.model.parameters()
+        given = {**self.fixed, **self.values}
+        unknown = [k for k in given if k not in params]
+        if unknown:
+            raise ParameterError(
+                f"FitResult: {', '.join(unknown)} not a parameter of the {self.model.friction_label} {self.model.name} model"
+            )
+        differ = [k for k, v in given.items() if not same_values(float(params[k]), v)]
+        if differ:
+            raise ParameterError(f"FitResult: the model's {', '.join(differ)} differ from the fitted or fixed values")
+        n = len(self.names)
+        if self.correlation.shape != (n, n):
+            raise ParameterError(f"FitResult.correlation must be ({n}, {n}), got {self.correlation.shape}")
+        if self.objective not in OBJECTIVES:
+            raise ParameterError(f"FitResult.objective must be one of {', '.join(OBJECTIVES)}, got {self.objective!r}")
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, FitResult) and same_values(self, other)
+
+    __hash__ = None  # type: ignore[assignment]  # holds dicts and arrays
+
+    @property
+    def units(self) -> dict[str, str]:
+        """The units of result.json's numbers, by model (:attr:`Model.units`)."""
+        m = self.model
+        known = m.joint != "rotary or prismatic"
+        return {
+            "position": m.units["position"] if known else "rad (rotary) or m (prismatic), as in the log",
+            "rms": m.units["position"] if known else "the log's position units",
+            "loss": "squared reading-error standard deviations",
+            **{k: m.units[k] for k in m.parameter_names},
+        }
+
+    def to_json(self) -> dict[str, Any]:
+        """The contents of result.json (plain JSON values; non-finite numbers as None).
+
+        **Returns:** a dict: ``kind`` ("identify"), ``model``, ``friction_model``, ``asymmetric``,
+        ``log``, ``params`` ({name: {value, std, identifiable}}), ``fixed``, ``correlation``
+        ({names, matrix}), ``loss``, ``rms``, ``r2``, ``iterations``, ``stopped``, ``warnings``,
+        ``objective``, ``loop``, ``stages``, ``noise``, ``start``, ``units``, ``settings``,
+        ``window_s``, ``windows``, ``seconds``, ``history`` (the loss per iteration), ``rig``
+        (the Furuta model's), and, where set, ``validation``, ``comparison``, ``config``,
+        ``provenance``.
+        """
+        m, s = self.model, self.settings
+        out: dict[str, Any] = {
+            "kind": RESULT_KIND,
+            "model": m.name,
+            "friction_model": m.friction_model,
+            "asymmetric": m.asymmetric_coulomb,
+            "log": self.source,
+            "params": {
+                k: {"value": self.values[k], "std": self.std[k], "identifiable": self.identifiable.get(k, False)}
+                for k in self.names
+            },
+            "fixed": self.fixed,
+            "correlation": {"names": list(self.names), "matrix": self.correlation.tolist()},
+            "loss": self.loss,
+            "rms": self.rms,
+            "r2": self.r2,
+            "iterations": max(len(self.history) - 1, 0),
+            "stopped": self.stopped,
+            "warnings": list(self.warnings),
+            "objective": self.objective,
+            "loop": self.loop,
+            "stages": self.stages,
+            "noise": [n.as_dict() for n in self.noise],
+            "start": self.start,
+            "units": self.units,
+            "settings": None
+            if s is None
+            else {
+                "window_s": s.window,
+                "substeps": s.substeps,
+                "max_iter": s.max_iter,
+                "gn_iter": s.gn_iter,
+                "oe_iter": s.oe_iter,
+                "rtol": s.rtol,
+                "gtol": s.gtol,
+                "max_rel_std": s.max_rel_std,
+                "multistart": s.multistart,
+                "restarts": s.restarts,
+                "reprofile": s.reprofile,
+                "objective": s.objective,
+            },
+            "window_s": None if s is None else s.window,
+            "windows": self.windows,
+            "seconds": self.seconds,
+            "history": list(self.history),
+        }
+        if isinstance(m, FurutaModel):
+            out["rig"] = {f.name: float(getattr(m.rig, f.name)) for f in fields(m.rig)}
+        for name in ("validation", "comparison", "config", "provenance"):
+            if getattr(self, name) is not None:
+                out[name] = getattr(self, name)
+        return json_ready(out)
+
+    @classmethod
+    def from_json(cls, doc: Mapping[str, Any], source: str = "the document") -> FitResult:
+        """The result that :meth:`to_json` wrote (from files of earlier versions too, which lack
+        ``kind``, ``history``, ``windows``; numbers written as null read back as NaN).
+
+        **Arguments:** ``doc``, the parsed result.json; ``source``, its name for the messages.
+
+        **Returns:** a :class:`FitResult` without the trajectories (``t``, ``q_sim``, ... None).
+
+        Raises :class:`~idapbc_jax.io.ResultError`, one line, for a document that is not the
+        result of an identification (a tune or doa result, a configuration) or lacks an entry.
+        """
+        kind = result_kind(doc)
+        if kind != RESULT_KIND:
+            raise ResultError(f"{source}: {kind_text(kind)}, not a result of idapbc identify")
+        try:
+            return cls._read(doc)
+        except KeyError as e:
+            raise ResultError(f"{source}: a result of idapbc identify without the entry {e}") from None
+        except (TypeError, ValueError, AttributeError) as e:
+            text = " ".join(str(e).split())
+            raise ResultError(f"{source}: a result of idapbc identify that cannot be read ({text})") from None
+
+    @classmethod
+    def _read(cls, doc: Mapping[str, Any]) -> FitResult:
+        model: Model
+        if doc["model"] == JointModel.name:
+            model = joint_model(doc["friction_model"], bool(doc["asymmetric"]))
+        elif doc["model"] == FurutaModel.name:
+            if doc["friction_model"] != "dahl" or doc["asymmetric"]:
+                raise ValueError("the Furuta model's friction is the symmetric Dahl model")
+            rig = doc.get("rig") or (doc.get("config") or {}).get("rig") or {}
+            model = FurutaModel(rig=Rig(**{k: float(v) for k, v in rig.items()}))
+        else:
+            raise ValueError(f"unknown model {doc['model']!r}; known: {', '.join(MODELS)}")
+        params = doc["params"]
+        names = tuple(params)
+        values = {k: _number(params[k]["value"]) for k in names}
+        fixed = {k: _number(v) for k, v in doc.get("fixed", {}).items()}
+        unknown = [k for k in {**fixed, **values} if k not in model.parameter_names]
+        if unknown:
+            raise ValueError(f"{', '.join(unknown)} not a parameter of the {model.friction_label} {model.name} model")
+        s = doc.get("settings")
+        settings = None
+        if s is not None:
+            settings = FitSettings(
+                window=float(s["window_s"]),
+                substeps=int(s["substeps"]),
+                max_iter=int(s["max_iter"]),
+                rtol=float(s["rtol"]),
+                gtol=float(s["gtol"]),
+                max_rel_std=float(s["max_rel_std"]),
+                gn_iter=int(s["gn_iter"]),
+                objective=str(s.get("objective", doc["objective"])),
+                oe_iter=int(s["oe_iter"]),
+                multistart=bool(s["multistart"]),
+                restarts=int(s["restarts"]),
+                reprofile=None if s.get("reprofile") is None else int(s["reprofile"]),
+            )
+        matrix = doc["correlation"]["matrix"]
+        corr = np.array([[_number(v) for v in row] for row in matrix], dtype=float).reshape(len(names), len(names))
+        return cls(
+            model=model.with_parameters(**fixed, **values),
+            names=names,
+            values=values,
+            std={k: _number(params[k]["std"]) for k in names},
+            correlation=corr,
+            fixed=fixed,
+            loss=_number(doc["loss"]),
+            rms=_number(doc["rms"]),
+            r2=_number(doc["r2"]),
+            history=tuple(_number(v) for v in doc.get("history", ())),
+            stopped=str(doc.get("stopped", "")),
+            warnings=tuple(str(w) for w in doc.get("warnings", ())),
+            identifiable={k: bool(params[k]["identifiable"]) for k in names},
+            seconds=_number(doc.get("seconds", 0.0)),
+            noise=tuple(MeasurementNoise(str(n["kind"]), float(n["step"]), float(n["sigma"])) for n in doc["noise"]),
+            stages=dict(doc.get("stages", {})),
+            start=dict(doc.get("start", {})),
+            objective=str(doc["objective"]),
+            loop=dict(doc.get("loop", {"loop": "open"})),
+            source=str(doc.get("log", "")),
+            settings=settings,
+            windows=doc.get("windows"),
+            validation=doc.get("validation"),
+            comparison=doc.get("comparison"),
+            config=doc.get("config"),
+            provenance=doc.get("provenance"),
+        )
+
+    def save(self, path: str | Path) -> Path:
+        """Write :meth:`to_json` to ``path`` (folders created); returns the path."""
+        write_json(path, self.to_json())
+        return Path(path)
+
+    @classmethod
+    def load(cls, path: str | Path) -> FitResult:
+        """:meth:`from_json` of the file ``path`` (ResultError, one line, for an unreadable file)."""
+        return cls.from_json(read_json(path), source=str(path))
+
+
+RESULT_KIND = "identify"
+"""The ``kind`` of identify's result.json (:func:`idapbc_jax.io.result_kind`)."""
+
+
+def _number(v: Any) -> float:
+    """A number of a result file: null (a non-finite number written) reads as NaN."""
+    return math.nan if v is None else float(v)
 
 
 def noise_of(log: Log, noise: float | Sequence[float] | None = None) -> list[MeasurementNoise]:
@@ -342,6 +587,19 @@ class _Problem:
             sub.reference = tuple(a[pick] for a in self.reference)
         return sub
 
+    def window_info(self) -> dict[str, Any]:
+        """The windows, for the report: ``count``, ``samples`` each, ``window_s`` [s], and the
+        tail of the log after the last whole window, which no window fits: ``dropped_tail_samples``,
+        ``dropped_tail_s`` [s]."""
+        tail = int(self.log.t.size - 1 - self.nwin * self.W)
+        return {
+            "count": int(self.nwin),
+            "samples": int(self.W),
+            "window_s": self.W * self.log.dt,
+            "dropped_tail_samples": tail,
+            "dropped_tail_s": tail * self.log.dt,
+        }
+
     @property
     def rows_per_window(self) -> int:
         """Residuals per window: W positions of each joint, and W torques in closed loop."""
@@ -463,6 +721,13 @@ def fit(
         start_info = {**start_info, "values": dict(start), "prefit": {"fitted": list(others), "stopped": pre_stop}}
     if objective in ("windows", "both"):
         windows_prob = _Problem(log, model, names, start, settings, noises, loop=loop, loop_data=loop_data)
+        tail = windows_prob.window_info()
+        if tail["dropped_tail_samples"] and objective == "windows":  # "both": the output error fits the tail
+            warnings.append(
+                f"the last {tail['dropped_tail_s']:.3g} s of the log ({tail['dropped_tail_samples']} samples) are not "
+                f"fitted: they do not fill a whole window of {tail['window_s']:.3g} s ({tail['count']} windows); "
+                "choose a window that divides the log (--window, FitSettings.window)"
+            )
         # a start the user chose, or the model's own (the Furuta rig's, the paper's), is kept
         # (but not in closed loop, above)
         kept = "sigma0" in (values or {}) or (start_info.get("sigma0_from") == "model" and not compare_closed)
@@ -577,12 +842,20 @@ def fit(
     # simulation can come out smaller than its integration and block-correlation errors: the
     # larger of the two is reported
     res = _summarise(prob, theta, history, stopped, t_start, warnings, floor=windows_std)
-    res.noise, res.stages, res.start, res.objective = noises, stages, start_info, objective
+    extra: dict[str, Any] = {
+        "noise": noises,
+        "stages": stages,
+        "start": start_info,
+        "objective": objective,
+        "source": log.source,
+        "settings": settings,
+        "windows": None if windows_prob is None else windows_prob.window_info(),
+    }
     if loop is not None and loop_data is not None:
         _, _, u_sim = prob.jitted("simulate_all")(theta)
         u_err = float(np.sqrt(np.mean((np.asarray(u_sim) - np.asarray(prob.u)) ** 2)))
-        res.loop = {**loop.describe(), **loop_data.summary(log), "torque_rms_error": u_err}
-    return res
+        extra["loop"] = {**loop.describe(), **loop_data.summary(log), "torque_rms_error": u_err}
+    return replace(res, **extra)
 
 
 def _sigma0_of(prob, theta) -> float:
@@ -909,9 +1182,9 @@ def _summarise(
         loss=float(history[-1]),
         rms=rms,
         r2=r2,
-        history=history,
+        history=tuple(history),
         stopped=stopped,
-        warnings=warnings,
+        warnings=tuple(warnings),
         identifiable=ident,
         t=t,
         q_meas=qm,
@@ -946,6 +1219,7 @@ def evaluate_free_run(
         "rms": rms,
         "r2": r2,
         "windows": prob.nwin,
+        "dropped_tail_s": prob.window_info()["dropped_tail_s"],
         "source": log.source,
     }
 

@@ -54,6 +54,8 @@ __all__ = [
     "ALL_PARAMETERS",
     "POSITIVE",
     "UNITS",
+    "UNITS_ROTARY",
+    "UNITS_PRISMATIC",
     "Model",
     "JointModel",
     "LuGreJointModel",
@@ -84,7 +86,36 @@ UNITS = {
     "vs": "rad/s or m/s",
     "fc_neg": "N m or N",
 }
-"""The unit of each parameter, rotary or prismatic."""
+"""The unit of each parameter, rotary or prismatic (a joint model, which does not know which)."""
+UNITS_ROTARY = {
+    "sigma0": "N m/rad",
+    "fc": "N m",
+    "fv": "N m s/rad",
+    "inertia": "kg m^2",
+    "offset": "N m",
+    "sigma1": "N m s/rad",
+    "fs": "N m",
+    "vs": "rad/s",
+    "fc_neg": "N m",
+}
+"""The unit of each parameter of a rotary joint (the Furuta plant's arm)."""
+UNITS_PRISMATIC = {
+    "sigma0": "N/m",
+    "fc": "N",
+    "fv": "N s/m",
+    "inertia": "kg",
+    "offset": "N",
+    "sigma1": "N s/m",
+    "fs": "N",
+    "vs": "m/s",
+    "fc_neg": "N",
+}
+"""The unit of each parameter of a prismatic joint."""
+_QUANTITY_UNITS = {
+    "rotary": {"position": "rad", "velocity": "rad/s", "force": "N m", **UNITS_ROTARY},
+    "prismatic": {"position": "m", "velocity": "m/s", "force": "N", **UNITS_PRISMATIC},
+    "rotary or prismatic": {"position": "rad or m", "velocity": "rad/s or m/s", "force": "N m or N", **UNITS},
+}
 
 
 def _pytree(cls):
@@ -121,6 +152,9 @@ class Model:
     tangent_unroll: ClassVar[bool] = True
     """``unroll`` of :meth:`sample_step` in forward-mode products (the fit's Jacobians): chosen
     per model by measurement (BENCHMARKS.md, "Identification on logs it never saw")."""
+    joint: ClassVar[str] = "rotary or prismatic"
+    """The kind of the actuated joint, which sets the units: 'rotary', 'prismatic', or 'rotary or
+    prismatic' where the model cannot know (a joint model: the log's units decide)."""
     sigma0: Any = Dahl().sigma0
     fc: Any = Dahl().fc
     fv: Any = Dahl().fv
@@ -147,6 +181,14 @@ class Model:
         return ("asymmetric " if self.asymmetric_coulomb else "") + {"dahl": "Dahl", "lugre": "LuGre"}[
             self.friction_model
         ]
+
+    @property
+    def units(self) -> dict[str, str]:
+        """The unit of the position, velocity and force (torque) of the actuated joint, and of each
+        of :attr:`parameter_names`, by :attr:`joint` (rotary: rad, rad/s, N m, N m/rad, ...;
+        prismatic: m, m/s, N, N/m, ...)."""
+        table = _QUANTITY_UNITS[self.joint]
+        return {k: table[k] for k in ("position", "velocity", "force", *self.parameter_names)}
 
     def parameters(self) -> dict[str, Any]:
         """{name: value} of :attr:`parameter_names`."""
@@ -329,6 +371,7 @@ class FurutaModel(Model):
     name: ClassVar[str] = "furuta"
     n_joints: ClassVar[int] = 2
     open_loop_stable: ClassVar[bool] = False
+    joint: ClassVar[str] = "rotary"
     tangent_unroll: ClassVar[bool] = False  # the scan's stages: Jacobians 7x faster here (measured)
     rig: Rig = field(default_factory=Rig)
 

@@ -1,85 +1,52 @@
 """What an identification run shows: result.json and its figures (no physics here).
 
 :func:`plot_fit` returns the figures as matplotlib ``Figure`` objects; :func:`write_report` writes
-result.json and the PNGs.
+result.json (:meth:`FitResult.to_json`, the one schema) and the PNGs.
 """
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from idapbc_jax.io import save_figure, write_json
+from idapbc_jax.io import save_figure
 from idapbc_jax.plots import new_figure, summary_page
 
 from ._compare import ModelComparison, plot_comparison
-from ._fit import FitResult, FitSettings, FreeRun
-from ._models import UNITS
+from ._fit import FitResult, FreeRun
 
 if TYPE_CHECKING:  # matplotlib is imported when a figure is drawn, not with the library
     from matplotlib.figure import Figure
 
 
-__all__ = ["result_dict", "plot_fit", "plot_free_run", "write_report", "FIGURES"]
+__all__ = ["plot_fit", "plot_free_run", "write_report", "FIGURES"]
 
 FIGURES = ("positions", "residuals", "friction_hysteresis", "loss_history")
 """The figures of a fit, by file stem (and ``free_run`` when a validation log was freely simulated)."""
 
 
-def result_dict(res: FitResult, validation: dict | None, settings: FitSettings, source: str) -> dict:
-    """The contents of result.json."""
-    out = {
-        "model": res.model.name,
-        "friction_model": res.model.friction_model,
-        "asymmetric": res.model.asymmetric_coulomb,
-        "log": source,
-        "params": {
-            k: {"value": res.values[k], "std": res.std[k], "identifiable": res.identifiable[k]} for k in res.names
-        },
-        "fixed": res.fixed,
-        "correlation": {"names": list(res.names), "matrix": np.asarray(res.correlation).tolist()},
-        "loss": res.loss,
-        "rms": res.rms,
-        "r2": res.r2,
-        "iterations": len(res.history) - 1,
-        "stopped": res.stopped,
-        "warnings": res.warnings,
-        "objective": res.objective,
-        "loop": res.loop,
-        "stages": res.stages,
-        "noise": [n.as_dict() for n in res.noise],
-        "start": res.start,
-        "units": {
-            "position": "rad (rotary) or m (prismatic), as in the log",
-            "rms": "the log's position units",
-            "loss": "squared reading-error standard deviations",
-            **{k: UNITS[k] for k in res.model.parameter_names},
-        },
-        "settings": {
-            "window_s": settings.window,
-            "substeps": settings.substeps,
-            "max_iter": settings.max_iter,
-            "gn_iter": settings.gn_iter,
-            "oe_iter": settings.oe_iter,
-            "rtol": settings.rtol,
-            "gtol": settings.gtol,
-            "max_rel_std": settings.max_rel_std,
-            "multistart": settings.multistart,
-            "restarts": settings.restarts,
-            "reprofile": settings.reprofile_steps(res.loop.get("loop") == "closed"),
-        },
-        "window_s": settings.window,
-        "seconds": res.seconds,
-    }
-    if validation is not None:
-        out["validation"] = validation
-    return out
+def _stages_text(res: FitResult) -> str:
+    """The optimisers of the stages that ran, in words, for the loss figure's legend."""
+    parts = []
+    windows = res.stages.get("windows")
+    if windows is not None:
+        stopped = str(windows.get("stopped", ""))
+        if "no L-BFGS" not in stopped:
+            parts.append("L-BFGS")
+        if "gauss-newton" in stopped:
+            parts.append("Levenberg-Marquardt")
+    if "simulation" in res.stages:
+        parts.append("output error (Levenberg-Marquardt)")
+    if not parts:
+        return "loss"
+    return parts[0] if len(parts) == 1 else ", ".join(parts[:-1]) + ", then " + parts[-1]
 
 
-def _joint_label(j: int, nj: int) -> str:
-    return f"q{j + 1} [rad]" if nj > 1 else "q [rad or m]"
+def _joint_label(j: int, nj: int, unit: str = "rad or m") -> str:
+    return f"q{j + 1} [rad]" if nj > 1 else f"q [{unit}]"
 
 
 def plot_free_run(run: FreeRun, ax=None) -> Figure:
@@ -122,6 +89,8 @@ def plot_fit(res: FitResult) -> dict[str, Figure]:
     assert res.v_sim is not None and res.friction is not None, "a FitResult of fit()"
     t = res.t.ravel()
     nj = res.q_meas.shape[-1]
+    units = res.model.units
+    whole = "simulation" in res.stages  # the trajectories are the last stage's: the whole log's simulation
     qm = res.q_meas.reshape(-1, nj)
     qs = res.q_sim.reshape(-1, nj)
     figs = {}
@@ -129,8 +98,9 @@ def plot_fit(res: FitResult) -> dict[str, Figure]:
     ax = fig.subplots(nj, 1, sharex=True, squeeze=False)
     for j in range(nj):
         ax[j, 0].plot(t, qm[:, j], lw=0.8, label="measured")
-        ax[j, 0].plot(t, qs[:, j], lw=0.8, ls="--", label="simulated (multiple shooting)")
-        ax[j, 0].set_ylabel(_joint_label(j, nj))
+        label = "simulated (output error, the whole log)" if whole else "simulated (multiple shooting)"
+        ax[j, 0].plot(t, qs[:, j], lw=0.8, ls="--", label=label)
+        ax[j, 0].set_ylabel(_joint_label(j, nj, units["position"]))
         ax[j, 0].grid(alpha=0.3)
     ax[0, 0].legend()
     ax[-1, 0].set_xlabel("t [s]")
@@ -140,18 +110,20 @@ def plot_fit(res: FitResult) -> dict[str, Figure]:
     for j in range(nj):
         _window_marks(ax[j, 0], res.t[:, 0] - np.diff(res.t[0, :2]))
         ax[j, 0].plot(t, qs[:, j] - qm[:, j], lw=0.6, label="simulated - measured")
-        ax[j, 0].set_ylabel(f"residual {_joint_label(j, nj)}")
+        ax[j, 0].set_ylabel(f"residual {_joint_label(j, nj, units['position'])}")
         ax[j, 0].grid(alpha=0.3)
     ax[0, 0].legend(loc="upper right", fontsize=8)
     ax[-1, 0].set_xlabel("t [s]")
     figs["residuals"] = fig
     fig = new_figure(figsize=(6, 4.5), layout="tight")
     ax1 = fig.add_subplot()
-    ax1.plot(res.v_sim.ravel(), res.friction.ravel(), ".", ms=1, alpha=0.5, label="along the fitted windows")
-    ax1.set_xlabel("velocity [rad/s or m/s]")
+    along = "along the fitted whole-log simulation" if whole else "along the fitted windows"
+    ax1.plot(res.v_sim.ravel(), res.friction.ravel(), ".", ms=1, alpha=0.5, label=along)
+    ax1.set_xlabel(f"velocity [{units['velocity']}]")
     lugre = res.model.friction_model == "lugre"
     ax1.set_ylabel(
-        ("friction f = sigma0 z + sigma1 dz/dt + fv v" if lugre else "friction f = sigma0 z + fv v") + " [N m or N]"
+        ("friction f = sigma0 z + sigma1 dz/dt + fv v" if lugre else "friction f = sigma0 z + fv v")
+        + f" [{units['force']}]"
     )
     ax1.legend(loc="upper left", fontsize=8)
     ax1.set_title(f"{res.model.friction_label} friction along the fit (hysteresis at reversals)")
@@ -159,7 +131,7 @@ def plot_fit(res: FitResult) -> dict[str, Figure]:
     figs["friction_hysteresis"] = fig
     fig = new_figure(figsize=(6, 3.5), layout="tight")
     ax1 = fig.add_subplot()
-    ax1.semilogy(res.history, label="L-BFGS, Levenberg-Marquardt, then output error")
+    ax1.semilogy(res.history, label=_stages_text(res))
     ax1.set_xlabel("iteration")
     ax1.set_ylabel("loss [squared reading-error stds]")
     ax1.legend(fontsize=8)
@@ -171,21 +143,23 @@ def plot_fit(res: FitResult) -> dict[str, Figure]:
 def write_report(
     res: FitResult,
     out: str | Path,
-    settings: FitSettings,
-    source: str,
-    validation: dict | None = None,
-    metadata: dict | None = None,
     run: FreeRun | None = None,
     comparison: ModelComparison | None = None,
 ) -> list[Path]:
-    """Write result.json (with ``metadata``: configuration, provenance) and the PNGs of
-    :func:`plot_fit` (and of :func:`plot_free_run` for ``run``, of :func:`plot_comparison` for
-    ``comparison``) into ``out``; returns the paths."""
+    """Write result.json (:meth:`FitResult.save`: the result with its validation, configuration
+    and provenance) and the PNGs of :func:`plot_fit` (and of :func:`plot_free_run` for ``run``,
+    of :func:`plot_comparison` for ``comparison``, whose numbers go into result.json too) into
+    ``out``.
+
+    **Arguments:** ``res`` of :func:`fit` (with its trajectories); ``out``, a folder; ``run``, the
+    free run of the validation log; ``comparison``, of :func:`compare_models`.
+
+    **Returns:** the paths written.
+    """
     out = Path(out)
-    doc = result_dict(res, validation, settings, source)
-    if comparison is not None:
-        doc["comparison"] = comparison.as_dict()
-    write_json(out / "result.json", {**doc, **(metadata or {})})
+    if comparison is not None and res.comparison is None:
+        res = replace(res, comparison=comparison.as_dict())
+    res.save(out / "result.json")
     figures = plot_fit(res)
     if run is not None:
         figures["free_run"] = plot_free_run(run)
@@ -204,6 +178,7 @@ def write_report(
         )
     else:
         lines.append("open loop: the log's torque drives the model")
+    validation = res.validation
     if validation is not None:
         lines.append(f"validation on {validation['source']}: RMS {validation['rms']:.4g}, R² {validation['r2']:.6f}")
     if run is not None:
@@ -212,7 +187,7 @@ def write_report(
         lines += comparison.table()
     lines += [f"warning: {w}" for w in res.warnings]
     page = summary_page(
-        f"idapbc identify: {res.model.name} model ({res.model.friction_model} friction), {source}",
+        f"idapbc identify: {res.model.name} model ({res.model.friction_model} friction), {res.source}",
         lines,
         list(figures.values()),
     )

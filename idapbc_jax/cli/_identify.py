@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -199,7 +200,7 @@ def _identify(args: argparse.Namespace) -> int:
                 loop.prepare(val_log)
         except ValueError as e:
             raise CliError(str(e)) from None
-    fits, runs, validations = [], [], []
+    fits, runs = [], []
     for m in models:
         names = _fit_names(m, args)
         values = {k: v for k, v in args.set.items() if k in m.parameter_names}
@@ -208,28 +209,27 @@ def _identify(args: argparse.Namespace) -> int:
         )
         try:
             r = fit(log, m, names, values, settings, progress=progress, noise=args.noise, loop=loop)
-            validation = None
             run = None
             if val_log is not None:
                 validation = evaluate_free_run(r, val_log, settings, loop=loop)
                 if m.open_loop_stable:
                     run = free_run(r, val_log, settings, noise=args.noise)
                     validation["free_run"] = run.as_dict()
+                r = replace(r, validation=validation)
         except (ValueError, FloatingPointError) as e:
             raise CliError(str(e)) from None
         fits.append(r)
         runs.append(run)
-        validations.append(validation)
     comparison = None
     if len(fits) > 1:
         have_runs = all(r is not None for r in runs)
         comparison = compare_models(fits, [r for r in runs if r is not None] if have_runs else None)
-    meta = provenance(args, system, experiment)
-    res, validation, run = fits[0], validations[0], runs[0]
-    paths = write_report(res, args.out, settings, log.source, validation, meta, run, comparison)
-    for r, v, fr in zip(fits[1:], validations[1:], runs[1:]):
-        sub_dir = Path(args.out) / r.model.friction_model
-        paths += write_report(r, sub_dir, settings, log.source, v, meta, fr)
+    meta = provenance(args, system, experiment)  # {"provenance": ..., "config": ...}: fields of the result
+    fits = [replace(r, **meta) for r in fits]
+    res, run = fits[0], runs[0]
+    paths = write_report(res, args.out, run, comparison)
+    for r, fr in zip(fits[1:], runs[1:]):
+        paths += write_report(r, Path(args.out) / r.model.friction_model, fr)
     if comparison is not None:
         write_json(Path(args.out) / "comparison.json", {**comparison.as_dict(), **meta})
         paths.append(Path(args.out) / "comparison.json")
@@ -255,8 +255,9 @@ def _identify(args: argparse.Namespace) -> int:
         print(f"{k:>8} = {res.values[k]:.6g} ± {res.std[k]:.3g}")
     for stage, q in res.stages.items():
         print(f"{stage:>10} stage: RMS error {q['rms']:.4g}, R² {q['r2']:.6f} ({q['stopped']})")
-    if validation and val_log is not None:
-        print(f"validation on {val_log.source}: windows RMS {validation['rms']:.4g}, R² {validation['r2']:.6f}")
+    if res.validation and val_log is not None:
+        v = res.validation
+        print(f"validation on {val_log.source}: windows RMS {v['rms']:.4g}, R² {v['r2']:.6f}")
         if run is not None:
             print(f"free run of {val_log.source}: RMSE {run.rmse:.4g}, fit {run.fit_percent:.2f} %, R² {run.r2:.6f}")
     for w in res.warnings:
