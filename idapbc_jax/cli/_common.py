@@ -21,7 +21,8 @@ from typing import Any, NamedTuple
 import idapbc_jax
 from idapbc_jax import GAIN_NAMES, Dahl, Experiment, Gains, System, admissibility, admissible_q2_halfwidth
 from idapbc_jax.integrate import INTEGRATORS
-from idapbc_jax.io import ConfigError, config_dict, load_config
+from idapbc_jax.io import ConfigError, ResultError, config_dict, load_config, result_kind
+from identification import FitResult
 
 from ._types import angle, fraction, input_file, nonneg_float, nonneg_int, positive_float, positive_int, warn
 
@@ -190,24 +191,27 @@ def _json(path: Path) -> dict | None:
 
 
 def _friction_file(path: Path, flag: str) -> Dahl:
-    """A Dahl friction from identify's result.json (fitted and fixed values) or a configuration."""
+    """The Dahl friction of identify's result.json (:meth:`identification.FitResult.from_json`:
+    the fitted and fixed values) or of a configuration; any other result file is refused."""
     doc = _json(path)
-    if doc is not None and "params" in doc:
-        if doc.get("friction_model", "dahl") != "dahl" or doc.get("asymmetric", False):
-            kind = ("asymmetric " if doc.get("asymmetric") else "") + str(doc.get("friction_model", "dahl"))
-            raise CliError(
-                f"{flag} {path}: an identification with {kind} friction; the plant and the controller of idapbc use "
-                "the symmetric Dahl model: give a fit made with --friction-model dahl and without --asymmetric"
-            )
-        values = {**doc.get("fixed", {}), **{k: v["value"] for k, v in doc["params"].items()}}
-        missing = [k for k in ("sigma0", "fc", "fv") if k not in values]
-        if missing:
-            raise CliError(f"{flag} {path}: the identification result has no {', '.join(missing)}")
-        return Dahl(**{k: float(values[k]) for k in ("sigma0", "fc", "fv")})
+    if doc is None or result_kind(doc) == "config":
+        try:
+            return load_config(path)[0].friction
+        except ConfigError as e:
+            raise CliError(f"{flag}: {e}") from None
     try:
-        return load_config(path)[0].friction
-    except ConfigError as e:
-        raise CliError(f"{flag}: {e}") from None
+        model = FitResult.from_json(doc, source=str(path)).model
+    except ResultError as e:
+        raise CliError(f"{flag} {e}; give identify's result.json or a configuration") from None
+    if model.friction_model != "dahl" or model.asymmetric_coulomb:
+        raise CliError(
+            f"{flag} {path}: an identification with {model.friction_label} friction; the plant and the controller of "
+            "idapbc use the symmetric Dahl model: give a fit made with --friction-model dahl and without --asymmetric"
+        )
+    try:
+        return model.friction
+    except ValueError as e:  # a ParameterError of the Dahl friction
+        raise CliError(f"{flag} {path}: {e}") from None
 
 
 def _gains_file(path: Path) -> Gains:
