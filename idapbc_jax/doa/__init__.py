@@ -16,6 +16,8 @@ from ._plots import plot_doa_slice as plot_doa_slice
 from ._refine import MAX_REFINED_POINTS as MAX_REFINED_POINTS
 from ._refine import refine_grid as refine_grid
 from ._refine import refined_lattice as refined_lattice
+from ._report import RESULT_KIND as RESULT_KIND
+from ._report import DoaReport as DoaReport
 from ._report import DoaSlice as DoaSlice
 from ._report import DoaStudy as DoaStudy
 from ._report import doa_summary as doa_summary

@@ -3,8 +3,9 @@
 :func:`domain_of_attraction` computes everything (the sweep at the measured :class:`SweepFidelity`,
 the uncertain starts (:mod:`._certify`, on by default for grids), the boundary refinement of a
 grid (:mod:`._refine`), L_V(c*), which starts lie in it, the summary and the arrays each figure
-needs) and returns a :class:`DoaStudy`; :meth:`DoaStudy.figures` draws them and
-:func:`write_study` writes them:
+needs) and returns a :class:`DoaStudy`; :meth:`DoaStudy.figures` draws them, and
+:func:`write_study` writes them and :meth:`DoaStudy.report`'s :class:`DoaReport` (which reads the
+files back, :meth:`DoaReport.load`):
 
 - ``result.npz``: starts (N, 5), names, converged, settling_time (NaN where failed), finite,
   final_error (N, 4), decided_at (N,), uncertain (N,), evaluated (N,), in_lyapunov (N,);
@@ -21,10 +22,10 @@ from __future__ import annotations
 import itertools
 import json
 import math
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -38,7 +39,16 @@ from idapbc_jax import (
     lyapunov_estimate,
     starts_in_lyapunov_estimate,
 )
-from idapbc_jax.io import json_ready, save_figure, write_json
+from idapbc_jax.io import (
+    ResultError,
+    json_ready,
+    kind_text,
+    read_json,
+    result_kind,
+    same_values,
+    save_figure,
+    write_json,
+)
 from idapbc_jax.plots import summary_page
 
 from ._certify import Certify, boundary_mask, perturbations, uncertain_starts, wilson_interval
@@ -51,7 +61,16 @@ if TYPE_CHECKING:  # matplotlib is imported when a figure is drawn, not with the
     from matplotlib.figure import Figure
 
 
-__all__ = ["DoaSlice", "DoaStudy", "domain_of_attraction", "doa_summary", "fraction_text", "write_study"]
+__all__ = [
+    "DoaSlice",
+    "DoaStudy",
+    "DoaReport",
+    "RESULT_KIND",
+    "domain_of_attraction",
+    "doa_summary",
+    "fraction_text",
+    "write_study",
+]
 
 LYAPUNOV_GRID = 241
 """Points per axis of the grid on which L_V(c*) is drawn in a slice."""
@@ -159,6 +178,11 @@ class DoaStudy:
     summary: dict
     slices: list[DoaSlice] = field(default_factory=list)
     planes: dict[tuple[str, str], tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=dict)
+
+    def report(self, config: dict | None = None, provenance: dict | None = None) -> DoaReport:
+        """What :func:`write_study` writes: a :class:`DoaReport` of this study, with the run's
+        ``config`` and ``provenance``."""
+        return DoaReport(self.summary, self.result, self.in_lyapunov, config, provenance)
 
     @property
     def title(self) -> str:
@@ -329,35 +353,175 @@ def fraction_text(summary: dict) -> str:
     return text
 
 
-def write_study(study: DoaStudy, out: str | Path, metadata: dict | None = None) -> list[Path]:
-    """Write result.npz, summary.json and the PNGs into ``out``; returns the paths written.
+RESULT_KIND = "doa"
+"""The ``kind`` of doa's summary.json (:func:`idapbc_jax.io.result_kind`)."""
 
-    ``metadata`` (the configuration and provenance of the run, say) goes into summary.json and, as
-    JSON text with the units, into result.npz's ``metadata``.
+_SUMMARY_KEYS = ("starts", "converged", "fraction_converged", "lyapunov_level", "settings")
+_FILE_KEYS = ("kind", "units", "config", "provenance")
+
+
+@dataclass(frozen=True, eq=False)
+class DoaReport:
+    """What a domain-of-attraction study writes and reads back: summary.json (:meth:`to_json`)
+    and result.npz (:meth:`save`, :meth:`load`), one schema for the library and the command line.
+
+    **Fields:** ``summary``, the numbers of :func:`doa_summary` (with ``flips`` and
+    ``refinement``); ``result``, the sweep's arrays (a :class:`DoaResult`, None when read from
+    summary.json alone); ``in_lyapunov`` (N,) bool, the starts inside L_V(c*) (None with
+    ``result``); ``config`` and ``provenance``, what makes the run repeatable (the command
+    line's). ``==`` compares every field (arrays by value, NaN equal to NaN, JSON's null equal to
+    NaN). Frozen.
+    """
+
+    summary: dict[str, Any]
+    result: DoaResult | None = None
+    in_lyapunov: np.ndarray | None = None
+    config: dict | None = None
+    provenance: dict | None = None
+
+    def __post_init__(self):
+        missing = [k for k in _SUMMARY_KEYS if k not in self.summary]
+        if missing:
+            raise ParameterError(f"DoaReport.summary lacks {', '.join(missing)}")
+        clash = [k for k in _FILE_KEYS if k in self.summary]
+        if clash:
+            raise ParameterError(f"DoaReport.summary must not hold the file's own entries {', '.join(clash)}")
+        if (self.result is None) != (self.in_lyapunov is None):
+            raise ParameterError("DoaReport: give both the sweep's result and in_lyapunov, or neither")
+        if self.result is not None and self.in_lyapunov is not None:
+            n = int(self.result.converged.size)
+            object.__setattr__(self, "in_lyapunov", np.asarray(self.in_lyapunov, dtype=bool))
+            if self.in_lyapunov.shape != (n,) or n != self.summary["starts"]:
+                raise ParameterError(
+                    f"DoaReport: {self.summary['starts']} starts in the summary, {n} in the result and "
+                    f"{self.in_lyapunov.shape} in in_lyapunov"
+                )
+
+    def __eq__(self, other) -> bool:
+        if not isinstance(other, DoaReport):
+            return False
+        if (self.result is None) != (other.result is None):
+            return False
+        mine = (self.summary, self.in_lyapunov, self.config, self.provenance)
+        theirs = (other.summary, other.in_lyapunov, other.config, other.provenance)
+        arrays = self.result is None or same_values(tuple(self.result), tuple(other.result))  # type: ignore[arg-type]
+        return arrays and same_values(mine, theirs)
+
+    __hash__ = None  # type: ignore[assignment]  # holds dicts and arrays
+
+    def to_json(self) -> dict[str, Any]:
+        """The contents of summary.json (plain JSON values; non-finite numbers as None):
+        ``kind`` ("doa"), the summary's numbers, ``units`` (of result.npz's arrays) and, where
+        set, ``config`` and ``provenance``."""
+        out: dict[str, Any] = {"kind": RESULT_KIND, **self.summary, "units": UNITS}
+        for name in ("config", "provenance"):
+            if getattr(self, name) is not None:
+                out[name] = getattr(self, name)
+        return json_ready(out)
+
+    @classmethod
+    def from_json(cls, doc: Mapping[str, Any], source: str = "the document") -> DoaReport:
+        """The report of summary.json alone (``result`` None; :meth:`load` reads result.npz too).
+
+        **Arguments:** ``doc``, the parsed summary.json (of earlier versions too, without
+        ``kind``); ``source``, its name for the messages.
+
+        Raises :class:`~idapbc_jax.io.ResultError`, one line, for a document that is not the
+        summary of a doa run (an identify or tune result, a configuration) or lacks an entry.
+        """
+        kind = result_kind(doc)
+        if kind != RESULT_KIND:
+            raise ResultError(f"{source}: {kind_text(kind)}, not a result of idapbc doa (its summary.json)")
+        summary = {k: v for k, v in doc.items() if k not in _FILE_KEYS}
+        missing = [k for k in _SUMMARY_KEYS if k not in summary]
+        if missing:
+            raise ResultError(f"{source}: a result of idapbc doa without {', '.join(missing)}")
+        return cls(summary, config=doc.get("config"), provenance=doc.get("provenance"))
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The arrays of result.npz (see the module docstring); ``metadata`` holds the units,
+        ``config`` and ``provenance`` as JSON text."""
+        if self.result is None or self.in_lyapunov is None:
+            raise ParameterError("DoaReport: a report read from summary.json alone has no arrays")
+        res = self.result
+        meta = {
+            "units": UNITS,
+            **{k: getattr(self, k) for k in ("config", "provenance") if getattr(self, k) is not None},
+        }
+        return {
+            "starts": res.starts,
+            "names": np.array(START_NAMES),
+            "converged": res.converged,
+            "settling_time": res.settling_time,
+            "finite": res.finite,
+            "final_error": res.final_error,
+            "decided_at": res.decided_at,
+            "uncertain": np.zeros(res.converged.shape, bool) if res.uncertain is None else res.uncertain,
+            "evaluated": np.ones(res.converged.shape, bool) if res.evaluated is None else res.evaluated,
+            "in_lyapunov": self.in_lyapunov,
+            "metadata": np.array(json.dumps(json_ready(meta))),
+        }
+
+    def save(self, out: str | Path) -> list[Path]:
+        """Write result.npz (where there are arrays) and summary.json into the folder ``out``;
+        returns the paths."""
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        paths = []
+        if self.result is not None:
+            np.savez_compressed(out / "result.npz", **self.arrays())  # type: ignore[arg-type]
+            paths.append(out / "result.npz")
+        write_json(out / "summary.json", self.to_json())
+        return paths + [out / "summary.json"]
+
+    @classmethod
+    def load(cls, out: str | Path) -> DoaReport:
+        """The report in the folder ``out``: summary.json, and result.npz when it is there (the
+        uncertain and evaluated arrays read back as None where the summary says there were none).
+
+        Raises :class:`~idapbc_jax.io.ResultError`, one line, for files that are not a doa run's.
+        """
+        out = Path(out)
+        report = cls.from_json(read_json(out / "summary.json"), source=str(out / "summary.json"))
+        npz = out / "result.npz"
+        if not npz.exists():
+            return report
+        s = report.summary
+        try:
+            with np.load(npz, allow_pickle=False) as f:
+                a = {k: f[k] for k in f.files}
+            result = DoaResult(
+                starts=a["starts"],
+                converged=a["converged"],
+                settling_time=a["settling_time"],
+                finite=a["finite"],
+                final_error=a["final_error"],
+                decided_at=a["decided_at"],
+                seconds=float(s["seconds"]),
+                starts_per_second=float(s["starts_per_second"]),
+                simulated=float(s["simulated_fraction"]),
+                uncertain=None if s.get("uncertain") is None else a["uncertain"],
+                evaluated=None if s.get("refinement") is None else a["evaluated"],
+            )
+            return replace(report, result=result, in_lyapunov=a["in_lyapunov"])
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            text = " ".join(str(e).split())
+            raise ResultError(f"{npz}: not the arrays of a doa run ({type(e).__name__}: {text})") from None
+
+
+def write_study(study: DoaStudy, out: str | Path, metadata: dict | None = None) -> list[Path]:
+    """Write result.npz, summary.json (:meth:`DoaReport.save` of :meth:`DoaStudy.report`) and the
+    PNGs into ``out``; returns the paths written.
+
+    ``metadata``: ``config`` and ``provenance`` of the run (:func:`idapbc_jax.cli` gives them),
+    which go into summary.json and, as JSON text with the units, into result.npz's ``metadata``.
     """
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    res = study.result
-    summary = {**study.summary, "units": UNITS, **(metadata or {})}
-    np.savez_compressed(
-        out / "result.npz",
-        starts=res.starts,
-        names=np.array(START_NAMES),
-        converged=res.converged,
-        settling_time=res.settling_time,
-        finite=res.finite,
-        final_error=res.final_error,
-        decided_at=res.decided_at,
-        uncertain=np.zeros(res.converged.shape, bool) if res.uncertain is None else res.uncertain,
-        evaluated=np.ones(res.converged.shape, bool) if res.evaluated is None else res.evaluated,
-        in_lyapunov=study.in_lyapunov,
-        metadata=np.array(json.dumps(json_ready({"units": UNITS, **(metadata or {})}))),
-    )
-    write_json(out / "summary.json", summary)
-    paths = [out / "result.npz", out / "summary.json"]
+    report = study.report(**(metadata or {}))
+    paths = report.save(out)
     figures = study.figures()
     paths += [save_figure(fig, out / f"{name}.png") for name, fig in figures.items()]
-    s = study.summary
+    s = report.summary
     lo, hi = s["lyapunov_q2_interval_deg"]
     lines = [
         f"converged {s['converged']}/{s['starts']} ({fraction_text(s)}), "
