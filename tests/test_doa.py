@@ -17,7 +17,7 @@ from conftest import REPO
 import idapbc_jax as ij
 from idapbc_jax import design
 from idapbc_jax.certificate import lyapunov_estimate, min_potential_over_arm, starts_in_lyapunov_estimate
-from idapbc_jax.doa import GridStarts, RandomStarts, SweepFidelity, Tolerance, classify_start, sweep
+from idapbc_jax.doa import DoaReport, GridStarts, RandomStarts, SweepFidelity, Tolerance, classify_start, sweep
 
 SYSTEM = ij.System()
 EXP = ij.Experiment()
@@ -529,6 +529,11 @@ def test_cli_doa_writes_result_summary_and_plots(tmp_path, capsys):
     np.testing.assert_allclose(summary["admissible_q2_interval_rad"], est.md_interval)
     assert (out / "doa_q2_dq2.png").stat().st_size > 20_000
     assert "converged" in cap.out and "Lyapunov level" in cap.out and "starts (100 %)" in cap.err
+    # the files are a DoaReport's own: it reads them back, arrays and summary alike
+    report = DoaReport.load(out)
+    assert report.to_json() == summary and report.provenance is not None and report.result is not None
+    np.testing.assert_array_equal(report.result.converged, res["converged"])
+    assert (report.result.uncertain is None) == (summary["uncertain"] is None)
 
 
 def test_cli_doa_random_samples_continuous_float32(tmp_path, capsys):

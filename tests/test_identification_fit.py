@@ -47,6 +47,8 @@ def test_coarse_encoder_makes_sigma0_unidentifiable_through_the_cli_with_validat
         assert abs(r["params"][k]["value"] / getattr(TRUTH, k) - 1) < 0.03, (k, r["params"][k])
     v = r["validation"]
     assert v["source"] == str(val_log) and v["r2"] > 0.98, v  # measured 0.991 (the arm read to 4096 counts)
+    back = idn.FitResult.load(tmp_path / "o" / "result.json")  # the file is the result's own, read back whole
+    assert back.to_json() == r and isinstance(back.model, idn.FurutaModel) and back.validation == v
 
 
 def test_sigma0_the_data_cannot_see_is_flagged_by_its_standard_error(caplog):

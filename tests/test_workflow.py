@@ -16,6 +16,7 @@ from conftest import REPO
 from test_readme import blocks
 
 import idapbc_jax as ij
+import identification as idn
 from idapbc_jax.cli import main
 from idapbc_jax.io import config_dict, config_toml, load_config
 
@@ -42,10 +43,16 @@ def test_the_readme_workflow_chains_and_every_step_reruns_from_its_file(tmp_path
         assert abs(fitted[k] / truth - 1) < (0.05 if k == "sigma0" else 0.01), (k, fitted[k])
         assert abs(fitted[k] - truth) < 4 * fit["params"][k]["std"] + 0.002 * truth, k
         assert fit["params"][k]["identifiable"], k
-    # 30 + 10 iterations are too few for the stopping criterion here, and the fit says so: it stopped
-    # on its cap, and its residuals are still above the reading error (nothing else)
-    assert len(fit["warnings"]) == 2, fit["warnings"]
-    assert "iteration cap" in fit["warnings"][0] and "times the reading error" in fit["warnings"][1]
+    # the 12 s log holds 11 whole windows of 1 s, and the fit says that the rest is not fitted; 30 + 10
+    # iterations are too few for the stopping criterion here, and the fit says so too: it stopped on
+    # its cap, and its residuals are still above the reading error (nothing else)
+    assert len(fit["warnings"]) == 3, fit["warnings"]
+    assert "not fitted" in fit["warnings"][0]
+    assert "iteration cap" in fit["warnings"][1] and "times the reading error" in fit["warnings"][2]
+    samples = len((tmp_path / "twin_log.csv").read_text().splitlines()) - 1
+    w = fit["windows"]
+    assert w["count"] == (samples - 1) // w["samples"] and w["dropped_tail_samples"] == (samples - 1) % w["samples"] > 0
+    assert idn.FitResult.load(tmp_path / "fit" / "result.json").to_json() == fit  # the file is the result's own
     assert (
         fit["provenance"]["inputs_sha256"]["twin_log.csv"]
         == hashlib.sha256((tmp_path / "twin_log.csv").read_bytes()).hexdigest()
