@@ -41,7 +41,7 @@ def result_kind(doc: Any) -> str:
     **Arguments:** ``doc``, a parsed JSON document.
 
     **Returns:** ``"identify"`` (identify's result.json), ``"tune"`` (tune's result.json),
-    ``"doa"`` (doa's summary.json), ``"config"`` (the tables of a configuration, bare or under
+    ``"doa"`` (doa's summary.json), ``"comparison"`` (identify's comparison.json), ``"config"`` (the tables of a configuration, bare or under
     ``config`` alone), another command's name (from ``provenance.command``: ``"simulate"``, ...),
     ``"unknown"``, or ``"not an object"``.
     """
@@ -57,6 +57,8 @@ def result_kind(doc: Any) -> str:
         return "tune"
     if "fraction_converged" in doc and "lyapunov_level" in doc:
         return "doa"
+    if "criteria" in doc and "labels" in doc and "best" in doc:
+        return "comparison"
     prov = doc.get("provenance")
     if isinstance(prov, Mapping) and isinstance(prov.get("command"), str):
         return str(prov["command"])
@@ -71,6 +73,8 @@ def kind_text(kind: str) -> str:
         return "a configuration"
     if kind in ("unknown", "not an object"):
         return "not a result file of idapbc"
+    if kind == "comparison":
+        return "the model comparison of idapbc identify (comparison.json)"
     return f"a result of idapbc {kind}"
 
 

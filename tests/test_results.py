@@ -182,10 +182,11 @@ def test_a_fit_result_is_frozen_and_checks_what_it_holds():
         (TUNE_LIKE, "a result of idapbc tune"),
         (CONFIG_LIKE, "a configuration"),
         ({"config": CONFIG_LIKE}, "a configuration"),
+        ({"labels": ["dahl"], "best": "dahl", "criteria": "AIC", "provenance": {"command": "identify"}}, "the model"),
         ({"anything": 1}, "not a result file of idapbc"),
         ([1, 2], "not a result file of idapbc"),
     ],
-    ids=["doa", "tune", "config", "config-in-json", "other", "list"],
+    ids=["doa", "tune", "config", "config-in-json", "comparison", "other", "list"],
 )
 def test_a_fit_result_refuses_a_file_of_another_kind_in_one_line(doc, what):
     with pytest.raises(ResultError) as e:
