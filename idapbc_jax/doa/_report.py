@@ -167,9 +167,10 @@ def _scatter_plane(starts: RandomStarts, system, experiment, estimate, result: D
     return _lyapunov_plane(system, experiment, estimate, a, b, xlim, ylim, through)
 
 
-@dataclass
+@dataclass(frozen=True)
 class DoaStudy:
-    """Everything a domain-of-attraction study computed (see :func:`domain_of_attraction`)."""
+    """Everything a domain-of-attraction study computed (see :func:`domain_of_attraction`); frozen,
+    built once."""
 
     result: DoaResult
     starts: GridStarts | RandomStarts
@@ -317,18 +318,19 @@ def domain_of_attraction(
     summary = doa_summary(result, estimate, in_lyap, settings)
     summary["flips"] = flips
     summary["refinement"] = refinement
-    study = DoaStudy(result, starts, estimate, in_lyap, summary)
+    slices = []
     if isinstance(starts, GridStarts) and len(starts.varied) > 1:
-        study.slices = [
+        slices = [
             _grid_slice(starts, system, experiment, estimate, result, a, b)
             for a, b in itertools.combinations(starts.varied, 2)
         ]
+    planes = {}
     if isinstance(starts, RandomStarts):
-        study.planes = {
+        planes = {
             (a, b): _scatter_plane(starts, system, experiment, estimate, result, a, b)
             for a, b in itertools.combinations(starts.varied, 2)
         }
-    return study
+    return DoaStudy(result, starts, estimate, in_lyap, summary, slices, planes)
 
 
 def _labels(experiment: Experiment, certify: Certify, mode: str) -> list[str]:
