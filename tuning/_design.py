@@ -34,6 +34,7 @@ __all__ = [
     "natural_units",
     "design_gains",
     "check_fidelity",
+    "rig_tolerance",
     "PAPER_SCALED",
 ]
 
@@ -84,8 +85,9 @@ class DesignSettings:
 
     starts: random starts of the check box (plus its corners); seed: of those starts; duration
     [s] of each check rollout, in units of the rig's τ (``duration_tau``, at least 6 s);
-    box_fraction: the box's q2 half-width as a fraction of the strip where Md ≻ 0; box_rate: its q̇2
-    half-width in units of 1/τ; required: the converged fraction that counts as stabilised;
+    box_fraction: the box's q2 half-width w as a fraction of the strip where Md ≻ 0; box_rate: its q̇2
+    half-width in units of w/τ (the paper's box is then ±13° and ±1.5 rad/s); tolerance: when a
+    start has converged (None: :func:`rig_tolerance`); required: the converged fraction that counts as stabilised;
     factors: the multipliers of kp' and kv' searched (closest to 1 first); k3_margin: k3 at least
     this times (A3)'s bound; delta: δ of (A3) (None: 0.15 rad, or a third of ε where ε is small).
     """
@@ -94,12 +96,12 @@ class DesignSettings:
     seed: int = 0
     duration_tau: float = 60.0
     box_fraction: float = 0.5
-    box_rate: float = 0.25
+    box_rate: float = 1.0
     required: float = 1.0
     factors: tuple[float, ...] = (1.0, 0.5, 2.0, 0.25, 4.0, 0.125, 8.0)
     k3_margin: float = 1.5
     delta: float | None = None
-    tolerance: Tolerance = field(default_factory=Tolerance)
+    tolerance: Tolerance | None = None
 
     def __post_init__(self) -> None:
         if int(self.starts) != self.starts or self.starts < 1:
@@ -136,6 +138,7 @@ class GainDesign:
     converged_fraction: float
     status: str
     tried: tuple[dict, ...]
+    tolerance: Tolerance = field(default_factory=Tolerance)
     warnings: tuple[str, ...] = ()
 
     @property
@@ -153,10 +156,23 @@ class GainDesign:
             "delta": self.delta,
             "box": {k: list(v) for k, v in self.box.items()},
             "duration_s": self.duration,
+            "tolerance": dataclasses.asdict(self.tolerance),
             "converged_fraction": self.converged_fraction,
             "tried": [dict(t) for t in self.tried],
             "warnings": list(self.warnings),
         }
+
+
+PAPER_TAU = natural_units(Rig()).time
+"""[s] τ of Table I's rig."""
+
+
+def rig_tolerance(units: NaturalUnits) -> Tolerance:
+    """The sweep's default tolerance with its rate bound carried to the rig: 0.5 rad/s on the
+    paper's rig, in proportion to 1/τ on a faster one (never tighter than the default); a light
+    rig's rates are larger in rad/s for the same motion."""
+    default = Tolerance()
+    return dataclasses.replace(default, velocity=default.velocity * max(1.0, PAPER_TAU / units.time))
 
 
 def check_fidelity(experiment: Experiment, units: NaturalUnits) -> SweepFidelity:
@@ -222,10 +238,12 @@ def design_gains(
     gains0, delta = _admissible(rig, base, units, settings)
     half = float(admissible_q2_halfwidth(rig, gains0))
     qd1 = float(experiment.qd1)
+    w = settings.box_fraction * half  # the box scales with the strip in angle, and in rate by 1/τ
     box = {
-        "q2": (math.pi - settings.box_fraction * half, math.pi + settings.box_fraction * half),
-        "dq2": (-settings.box_rate * units.rate, settings.box_rate * units.rate),
+        "q2": (math.pi - w, math.pi + w),
+        "dq2": (-settings.box_rate * w * units.rate, settings.box_rate * w * units.rate),
     }
+    tolerance = rig_tolerance(units) if settings.tolerance is None else settings.tolerance
     fixed = {"q1": qd1, "dq1": 0.0, "z": 0.0}
     random = RandomStarts(box, n=settings.starts, seed=settings.seed, fixed=fixed).points(check_exp)
     corners = np.array([[qd1, q2, 0.0, dq2, 0.0] for q2 in box["q2"] for dq2 in box["dq2"]])
@@ -239,7 +257,7 @@ def design_gains(
     for fp, fv in order:
         scaled = {**base, "kp": base["kp"] * fp, "kv": base["kv"] * fv}
         gains, _ = _admissible(rig, scaled, units, settings)
-        r = sweep(system.replace(gains=gains), check_exp, starts, duration, settings.tolerance)
+        r = sweep(system.replace(gains=gains), check_exp, starts, duration, tolerance)
         frac = float(np.mean(r.converged))
         tried.append({"kp_factor": fp, "kv_factor": fv, "gains": gains.as_dict(), "converged_fraction": frac})
         if best is None or frac > best[0]:
@@ -267,5 +285,6 @@ def design_gains(
         converged_fraction=frac,
         status=status,
         tried=tuple(tried),
+        tolerance=tolerance,
         warnings=tuple(warns),
     )

@@ -38,7 +38,10 @@ def _args(p: argparse.ArgumentParser) -> None:
         help="the box's q2 half-width as a fraction of the interval where Md > 0 (default 0.5)",
     )
     p.add_argument(
-        "--box-rate", type=positive_float, default=0.25, help="the box's dq2 half-width in units of 1/tau (0.25)"
+        "--box-rate",
+        type=positive_float,
+        default=1.0,
+        help="the box's dq2 half-width in units of w/tau, w its q2 half-width (default 1)",
     )
     p.add_argument(
         "--required",
@@ -82,6 +85,7 @@ def _run(args: argparse.Namespace) -> int:
     print(
         f"{d.status}: {100 * d.converged_fraction:.0f} % of the check box converged in the sampled twin "
         f"({len(d.tried)} candidate(s)); check it with: idapbc doa {conf}--gains {path} --samples 1000 --box {box}"
+        f" --velocity-tol {d.tolerance.velocity:.3g}"
     )
     for w in d.warnings:
         warn(w)

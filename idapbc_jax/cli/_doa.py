@@ -290,6 +290,12 @@ def _run(args: argparse.Namespace) -> int:
         f"{summary['converged_in_lyapunov_estimate']}/{summary['starts_in_lyapunov_estimate']} starts inside converged, "
         f"{summary['converged_outside_lyapunov_estimate']} converged outside"
     )
+    if summary.get("certificate_violations"):
+        warn(
+            f"{summary['certificate_violations']} of the {summary['starts_in_lyapunov_estimate']} starts inside "
+            "L_V(c*) failed: the estimate certifies the continuous-time loop without saturation, not the sampled, "
+            "saturated loop swept here (marked in result.npz as certificate_violation and on the figures)"
+        )
     print(f"wrote {args.out}/result.npz, summary.json and PNGs", file=sys.stderr)
     return 0
 

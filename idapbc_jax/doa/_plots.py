@@ -120,8 +120,12 @@ def plot_doa_scatter(
     fig: Figure | None = None,
     lyap_grid: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     uncertain: np.ndarray | None = None,
+    violations: np.ndarray | None = None,
 ) -> Figure:
     """Random starts projected on two components: converged/failed and settling time [s].
+
+    ``violations`` (N,) marks the starts inside L_V(c*) that failed (the certificate is for the
+    continuous-time loop without saturation; the sampled, saturated loop can fail inside it).
 
     ``lyap_grid`` = (xf, yf, mask) draws the boundary of L_V(c*) in the (x, y) plane through the
     other components' values (see :func:`plot_doa_slice`); ``uncertain`` (N,) marks the starts
@@ -134,11 +138,17 @@ def plot_doa_scatter(
         pick = np.random.default_rng(0).choice(n_all, MAX_SCATTER, replace=False)
         xp, yp, converged, settling_time = xp[pick], yp[pick], converged[pick], settling_time[pick]
         uncertain = None if uncertain is None else uncertain[pick]
+        violations = None if violations is None else violations[pick]
     fig, axes = _two_panels(fig)
     axes[0].scatter(xp[~converged], yp[~converged], s=6, c="#d9534f", label="failed")
     axes[0].scatter(xp[converged], yp[converged], s=6, c="#5cb85c", label="converged")
     if uncertain is not None and np.any(uncertain):
         axes[0].scatter(xp[uncertain], yp[uncertain], s=14, marker="x", c="#555555", label="uncertain")
+    if violations is not None and np.any(violations):
+        axes[0].scatter(
+            xp[violations], yp[violations], s=30, marker="x", c="k", label="inside L_V(c*), failed (sampled loop)"
+        )
+        axes[0].legend(loc="upper right", fontsize=7)
     shown = f" ({converged.size} drawn)" if n_all > converged.size else ""
     axes[0].set_title(f"converged: {100 * frac_all:.1f} % of {n_all} starts{shown}")
     sc = axes[1].scatter(xp[converged], yp[converged], s=6, c=settling_time[converged], cmap="viridis")

@@ -72,6 +72,12 @@ __all__ = [
     "write_study",
 ]
 
+CERTIFICATE_SCOPE = (
+    "L_V(c*) certifies the continuous-time loop without saturation and with exact friction; the swept loop "
+    "(sampled, saturated, quantised) can fail inside it: such starts are counted as certificate_violations"
+)
+"""What the Lyapunov estimate certifies, written into every summary beside its violations."""
+
 LYAPUNOV_GRID = 241
 """Points per axis of the grid on which L_V(c*) is drawn in a slice."""
 
@@ -102,6 +108,8 @@ def doa_summary(result: DoaResult, estimate: LyapunovEstimate, in_lyapunov: np.n
         "starts_in_lyapunov_estimate": int(np.sum(in_lyapunov)),
         "converged_in_lyapunov_estimate": int(np.sum(conv & in_lyapunov)),
         "converged_outside_lyapunov_estimate": int(np.sum(conv & ~in_lyapunov)),
+        "certificate_violations": int(np.sum(in_lyapunov & ~conv)),
+        "certificate_scope": CERTIFICATE_SCOPE,
         "seconds": result.seconds,
         "starts_per_second": result.starts_per_second,
         "devices": jax.device_count(),
@@ -221,6 +229,7 @@ class DoaStudy:
                 self.title,
                 lyap_grid=self.planes.get((a, b)),
                 uncertain=res.uncertain,
+                violations=self.in_lyapunov & ~res.converged,
             )
             for a, b in itertools.combinations(varied, 2)
         }
@@ -461,6 +470,7 @@ class DoaReport:
             "uncertain": np.zeros(res.converged.shape, bool) if res.uncertain is None else res.uncertain,
             "evaluated": np.ones(res.converged.shape, bool) if res.evaluated is None else res.evaluated,
             "in_lyapunov": self.in_lyapunov,
+            "certificate_violation": self.in_lyapunov & ~res.converged,
             "metadata": np.array(json.dumps(json_ready(meta))),
         }
 
@@ -526,11 +536,16 @@ def write_study(study: DoaStudy, out: str | Path, metadata: dict | None = None) 
     s = report.summary
     lo, hi = s["lyapunov_q2_interval_deg"]
     lines = [
-        f"converged {s['converged']}/{s['starts']} ({fraction_text(s)}), "
-        f"{s['failed_non_finite']} non-finite; {s['starts_per_second']:.1f} starts/s on {s['devices']} device(s)",
+        f"converged {s['converged']}/{s['starts']} ({fraction_text(s)}), {s['failed_non_finite']} non-finite",
         f"Lyapunov estimate: c* = {s['lyapunov_level']:.6g} J ({s['lyapunov_limited_by']}), q2 in ({lo:.2f}, {hi:.2f}) deg",
         f"inside it: {s['converged_in_lyapunov_estimate']}/{s['starts_in_lyapunov_estimate']} converged; "
-        f"{s['converged_outside_lyapunov_estimate']} converged outside",
+        f"{s['converged_outside_lyapunov_estimate']} converged outside"
+        + (
+            f"; {s['certificate_violations']} failed inside it (the certificate is for the continuous-time loop "
+            "without saturation)"
+            if s.get("certificate_violations")
+            else ""
+        ),
         f"settling time: median {s['settling_time_median_s']} s, max {s['settling_time_max_s']} s",
     ]
     page = summary_page(f"idapbc doa: {study.title}", lines, list(figures.values()), columns=1)
