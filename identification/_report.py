@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from idapbc_jax.io import save_figure, write_json
-from idapbc_jax.plots import new_figure, summary_page
+from idapbc_jax.plots import fmt, new_figure, summary_page
 
 from ._compare import ModelComparison, plot_comparison
 from ._fit import FitResult, FitSettings, FreeRun
@@ -192,7 +192,7 @@ def write_report(
     if comparison is not None:
         figures["comparison"] = plot_comparison(comparison)
     paths = [out / "result.json"] + [save_figure(f, out / f"{k}.png") for k, f in figures.items()]
-    lines = [f"{k:>8} = {res.values[k]:.6g} ± {res.std[k]:.3g}" for k in res.names]
+    lines = [f"{k:>8} = {fmt(res.values[k], 6)} ± {fmt(res.std[k], 3)}" for k in res.names]
     lines.append(f"RMS error {res.rms:.4g}, R² {res.r2:.6f}, {len(res.history) - 1} iterations ({res.stopped})")
     lines += [f"{k} stage: RMS error {q['rms']:.4g}, R² {q['r2']:.6f}" for k, q in res.stages.items()]
     lines += [f"reading error {j + 1}: {n.kind}, std {n.std:.3g}" for j, n in enumerate(res.noise)]

@@ -39,7 +39,7 @@ from idapbc_jax import (
     starts_in_lyapunov_estimate,
 )
 from idapbc_jax.io import json_ready, save_figure, write_json
-from idapbc_jax.plots import summary_page
+from idapbc_jax.plots import fmt, summary_page
 
 from ._certify import Certify, boundary_mask, perturbations, uncertain_starts, wilson_interval
 from ._plots import plot_doa_line, plot_doa_scatter, plot_doa_slice
@@ -365,7 +365,7 @@ def write_study(study: DoaStudy, out: str | Path, metadata: dict | None = None) 
         f"Lyapunov estimate: c* = {s['lyapunov_level']:.6g} J ({s['lyapunov_limited_by']}), q2 in ({lo:.2f}, {hi:.2f}) deg",
         f"inside it: {s['converged_in_lyapunov_estimate']}/{s['starts_in_lyapunov_estimate']} converged; "
         f"{s['converged_outside_lyapunov_estimate']} converged outside",
-        f"settling time: median {s['settling_time_median_s']} s, max {s['settling_time_max_s']} s",
+        f"settling time: median {fmt(s['settling_time_median_s'])} s, max {fmt(s['settling_time_max_s'])} s",
     ]
     page = summary_page(f"idapbc doa: {study.title}", lines, list(figures.values()), columns=1)
     paths.append(save_figure(page, out / "summary.png"))
