@@ -49,6 +49,7 @@ from ._params import Gains as Gains
 from ._params import ParameterError as ParameterError
 from ._params import Rig as Rig
 from ._params import System as System
+from ._params import is_paper_rig as is_paper_rig
 from ._plant import momenta as momenta
 from ._plant import velocities as velocities
 from ._rollout import MODES as MODES

@@ -22,7 +22,7 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
-from ._params import GAIN_NAMES, Dahl, Experiment, Gains, ParameterError, Rig, System
+from ._params import GAIN_NAMES, Dahl, Experiment, Gains, ParameterError, Rig, System, is_paper_rig
 
 __all__ = ["CONFIG_UNITS", "config_dict", "system_from_config", "load_config", "config_toml", "ConfigError"]
 
@@ -183,13 +183,16 @@ def _toml_value(v: Any) -> str:
 
 def config_toml(system: System | None = None, experiment: Experiment | None = None) -> str:
     """A commented TOML configuration of ``system`` and ``experiment`` (defaults: the paper's)."""
-    d = config_dict(System() if system is None else system, Experiment() if experiment is None else experiment)
+    system = System() if system is None else system
+    d = config_dict(system, Experiment() if experiment is None else experiment)
     lines = [
         "# idapbc configuration. SI units; angles in rad. Every key is optional (default: the paper's value).",
         "# Command-line flags override these values.",
     ]
     heads = {
-        "rig": "the Furuta pendulum (Table I)",
+        "rig": "the Furuta pendulum (Table I)"
+        if is_paper_rig(system.rig)
+        else "the Furuta pendulum (configured; the defaults are Table I's)",
         "friction": "the plant's Dahl friction at the arm (eqs. 2-3)",
         "model_friction": "the friction the controller believes (compensation and observer); omit = [friction]",
         "model_rig": "the rig the controller believes (its law, passive output, momenta); omit = [rig]",

@@ -7,7 +7,7 @@ import math
 from typing import Any
 
 from ._furuta_design import admissibility, admissible_q2_halfwidth, k3_bound_at
-from ._params import Gains, Rig
+from ._params import Gains, Rig, is_paper_rig
 
 __all__ = ["design_report", "PRINTED_PAPER"]
 
@@ -23,11 +23,17 @@ PRINTED_PAPER: dict[str, Any] = {
 
 
 def design_report(rig: Rig, gains: Gains, delta: float = 0.15) -> dict:
-    """Everything ``idapbc info`` prints, as plain Python values (JSON-ready)."""
+    """Everything ``idapbc info`` prints, as plain Python values (JSON-ready).
+
+    The errata compare the printed paper with what its formulas give for ``rig``: "from Table I"
+    where ``rig`` is the paper's (:func:`idapbc_jax.is_paper_rig`), "from the configured rig"
+    otherwise; the printed values are Table I's either way.
+    """
     adm = admissibility(rig, gains, delta)
     half = admissible_q2_halfwidth(rig, gains) if adm.a1_holds else 0.0
     eps = adm.epsilon
     eps_printed = PRINTED_PAPER["epsilon_rad"]
+    source = "Table I" if is_paper_rig(rig) else "the configured rig"
     discrepancies = [
         {
             "what": "potential energy, eq. (27)",
@@ -46,7 +52,7 @@ def design_report(rig: Rig, gains: Gains, delta: float = 0.15) -> dict:
             "what": "epsilon, Appendix",
             "printed": f"{eps_printed} rad ({PRINTED_PAPER['epsilon_deg']} deg), "
             f"q2 in ({PRINTED_PAPER['q2_interval_deg'][0]}, {PRINTED_PAPER['q2_interval_deg'][1]}) deg",
-            "used": f"{eps:.4f} rad ({math.degrees(eps):.2f} deg) = arccos(sqrt(r1/r2)) from Table I",
+            "used": f"{eps:.4f} rad ({math.degrees(eps):.2f} deg) = arccos(sqrt(r1/r2)) from {source}",
             "why": f"the printed k3 > {PRINTED_PAPER['k3_bound_delta_0.15']} (delta = 0.15) agrees with "
             f"the computed epsilon (bound {adm.k3_bound:.4f}), not with 0.45 rad",
         },

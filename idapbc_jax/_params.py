@@ -21,6 +21,7 @@ import numpy as np
 
 __all__ = [
     "Rig",
+    "is_paper_rig",
     "Dahl",
     "Gains",
     "GAIN_NAMES",
@@ -154,6 +155,15 @@ class Rig(_Replace):
     def a4(self):
         """a4 = m2 g lc2 [N m] (eq. 28)."""
         return self.m2 * self.g * self.lc2
+
+
+def is_paper_rig(rig: Rig) -> bool:
+    """Whether ``rig`` is the paper's Furuta pendulum, every dimension that of Table I (``Rig()``);
+    what labels use to name the rig they describe. False for traced (abstract) values."""
+    try:
+        return all(float(getattr(rig, f.name)) == float(getattr(Rig(), f.name)) for f in dataclasses.fields(Rig))
+    except (TypeError, jax.errors.ConcretizationTypeError):
+        return False
 
 
 @_pytree

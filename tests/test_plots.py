@@ -115,3 +115,14 @@ def test_overview_draws_each_case_torque_on_its_own_axes_with_the_limit():
         average = [ln for ln in lines if ln.get_label().startswith("moving average")]
         assert len(average) == 1 and np.abs(average[0].get_ydata()[20:-20]).max() < 0.2  # the chatter averaged out
         assert sorted(ln.get_ydata()[0] for ln in lines if ln.get_linestyle() == "--") == [-4.0, 4.0]
+
+
+def test_info_errata_name_the_rig_they_were_computed_from():
+    def used(rig):
+        rep = ij.design_report(rig, ij.Gains())
+        return next(d["used"] for d in rep["discrepancies"] if d["what"].startswith("epsilon"))
+
+    assert ij.is_paper_rig(ij.Rig()) and not ij.is_paper_rig(ij.Rig(m2=0.4))
+    assert used(ij.Rig()).endswith("from Table I")
+    other = used(ij.Rig(m2=0.4, lc2=0.15))
+    assert other.endswith("from the configured rig") and "Table I" not in other

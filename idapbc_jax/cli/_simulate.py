@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 
 import jax
@@ -14,7 +15,10 @@ from idapbc_jax import (
     MODES,
     PAPER_DURATION,
     TABLE_COLUMNS,
+    Experiment,
+    System,
     design_report,
+    is_paper_rig,
     momenta,
     reproduce_experiment,
     rollout_open_loop,
@@ -22,7 +26,7 @@ from idapbc_jax import (
     simulate,
 )
 from idapbc_jax.io import config_toml, json_ready, read_table_csv, save_figure, write_table_csv
-from idapbc_jax.plots import plot_reproduction, plot_trajectory, summary_page
+from idapbc_jax.plots import fmt, plot_reproduction, plot_trajectory, summary_page
 
 from ._common import (
     CliError,
@@ -175,6 +179,28 @@ def _simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def reproduce_lines(summary: dict, system: System, experiment: Experiment, window: float) -> list[str]:
+    """The text of reproduce's summary page: what was run, then a table of the statistics of
+    :func:`idapbc_jax.reproduce_experiment`'s ``summary`` over the last ``window`` [s]."""
+    rig = "the paper's rig (Table I)" if is_paper_rig(system.rig) else "the configured rig"
+    gains = ", ".join(f"{k} = {fmt(v)}" for k, v in system.gains.as_dict().items())
+    lines = [
+        f"{rig}; gains {gains}; qd1 = {fmt(math.degrees(float(experiment.qd1)))} deg",
+        f"sampled-data twin: Ts = {fmt(1e3 * experiment.sample_period)} ms, torque limit "
+        f"{fmt(float(experiment.torque_limit))} N m; statistics over the last {fmt(window)} s",
+        "",
+        f"{'':>14}  {'q1 mean error':>14}  {'q1 peak-to-peak':>15}  {'q2 peak-to-peak':>15}  {'max |u|':>9}",
+    ]
+    for case in ("compensated", "uncompensated"):
+        c = summary[case]
+        err = c["q1_mean_error_deg"]
+        lines.append(
+            f"{case:>14}  {('+' if err >= 0 else '') + fmt(err) + ' deg':>14}  {fmt(c['q1_peak_to_peak_deg']) + ' deg':>15}"
+            f"  {fmt(c['q2_peak_to_peak_deg']) + ' deg':>15}  {fmt(c['u_max']) + ' N m':>9}"
+        )
+    return lines
+
+
 def _reproduce_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=output_dir, required=True, help="directory for the figures, CSVs and summary.json")
     p.add_argument("--duration", type=positive_float, default=None, help="experiment length [s] (default 20)")
@@ -193,16 +219,15 @@ def _reproduce(args: argparse.Namespace) -> int:
     result = reproduce_experiment(system, experiment, duration=duration, window=args.window)
     for case in ("compensated", "uncompensated"):
         write_table_csv(out / f"{case}.csv", result[case], TABLE_COLUMNS)
-    figures = plot_reproduction(result, float(experiment.qd1))
+    figures = plot_reproduction(result, float(experiment.qd1), float(experiment.torque_limit))
     for name, fig in figures.items():
         save_figure(fig, out / f"{name}.png")
     s = result["summary"]
-    lines = [
-        f"{case:>14}: q1 mean error {s[case]['q1_mean_error_deg']:+.3f} deg, q1 p-p {s[case]['q1_peak_to_peak_deg']:.3f} "
-        f"deg, q2 p-p {s[case]['q2_peak_to_peak_deg']:.3f} deg (last {args.window:g} s), |u|max {s[case]['u_max']:.3f} N m"
-        for case in ("compensated", "uncompensated")
-    ]
-    page = summary_page(f"idapbc reproduce: {duration:g} s", lines, [figures["overview"]], columns=1)
+    page = summary_page(
+        f"idapbc reproduce: {fmt(duration)} s",
+        reproduce_lines(s, system, experiment, args.window),
+        [figures["overview"]],
+    )
     save_figure(page, out / "summary.png")
     write_result(out / "summary.json", {**s, "columns": TABLE_UNITS, **provenance(args, system, experiment)})
     for case in ("compensated", "uncompensated"):
