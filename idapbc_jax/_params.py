@@ -290,6 +290,15 @@ class Experiment(_Replace):
     ``quantization`` ``"round"`` (the encoders' exact rounding) or ``"dither"``, a differentiable
     surrogate that adds uniform noise of one count instead (needs a PRNG key; used to train gains,
     whose cost must see the quantisation noise that the derivative of rounding cannot).
+
+    Gradients: with ``"round"`` and encoder counts set (the default), ``jax.grad`` of a cost
+    of the sampled twin is *not* its derivative. The sampled cost is piecewise constant between
+    roundings, and the gradient through the rounding is the straight-through one (that of the
+    ideal-sensor loop along the quantised trajectory, :func:`idapbc_jax.twin.quantize`), which
+    central differences do not confirm at any step (in kv, steps of 1e-6 to 1e-2 miss it by 5 %
+    to orders of magnitude, ``tests/test_gradients.py``); tracing it warns once
+    (:class:`idapbc_jax.twin.RoundingGradientWarning`). Differentiate :meth:`differentiable`
+    instead, where gradient and differences agree to 1e-5.
     """
 
     qd1: Any = -math.pi / 2
@@ -339,3 +348,21 @@ class Experiment(_Replace):
             raise ParameterError(f"{name}.quantization must be 'round' or 'dither', got {self.quantization!r}")
         if self.observer not in OBSERVER_DISCRETIZATIONS:
             raise ParameterError(f"{name}.observer must be one of {OBSERVER_DISCRETIZATIONS}, got {self.observer!r}")
+
+    def differentiable(self, dither: bool = False) -> Experiment:
+        """This experiment as a twin whose sampled costs ``jax.grad`` differentiates exactly.
+
+        **Arguments:** ``dither``: False (default) for ideal encoders (``counts_arm`` and
+        ``counts_pendulum`` None: the readings are the angles, plus the experiment's noise where a
+        PRNG key is given); True to keep the encoders' resolution as one count of uniform noise
+        (``quantization="dither"``): then every rollout of it needs a PRNG key (``key=``), and the
+        gradient is that of the cost for that draw of the noise.
+
+        **Returns:** the experiment with only these fields changed (everything else, saturation
+        included, as it was). Its rollouts are smooth functions of every leaf between the kinks
+        of saturation and friction, so ``jax.grad`` agrees with central differences, which it
+        does not through the rounding of ``quantization="round"`` (see the class docstring).
+        """
+        if dither:
+            return self.replace(quantization="dither")
+        return self.replace(counts_arm=None, counts_pendulum=None, quantization="round")

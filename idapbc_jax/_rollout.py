@@ -142,6 +142,11 @@ def rollout(
     only; ``t`` stays the nominal k·Ts); ``remat``
     checkpoints each sample for reverse-mode gradients over long horizons. Pure and jit-able with
     ``n_samples`` and ``mode`` static; batch over starts with :func:`jax.vmap`.
+
+    Gradients of the sampled mode: differentiate ``experiment.differentiable()`` (or
+    ``experiment.differentiable(dither=True)`` with a ``key``); through the default rounding
+    encoders ``jax.grad`` is not the derivative of the sampled cost (see
+    :meth:`Experiment.differentiable`) and warns once. The continuous mode has no encoders.
     """
     measure = periods = None
     if key is not None:

@@ -16,6 +16,8 @@ velocity (as on the rig, started at rest).
 
 from __future__ import annotations
 
+import functools
+import warnings
 from typing import NamedTuple
 
 import jax
@@ -33,6 +35,7 @@ from ._plant import momenta, velocities, velocity_components
 __all__ = [
     "SampledRollout",
     "quantize",
+    "RoundingGradientWarning",
     "encoder_model",
     "sample_periods",
     "sampled_loop_carry",
@@ -64,6 +67,34 @@ class SampledRollout(NamedTuple):
     x_final: Array
 
 
+class RoundingGradientWarning(UserWarning):
+    """A gradient was taken through the encoders' rounding (``Experiment.quantization="round"``
+    with ``counts_arm``/``counts_pendulum`` set): it is the straight-through derivative of
+    :func:`quantize`, not the derivative of the sampled cost (see :meth:`Experiment.differentiable`)."""
+
+
+ROUNDING_GRADIENT_MESSAGE = (
+    "a derivative was traced through the encoders' rounding: it is the straight-through derivative "
+    "(the ideal-sensor loop along the quantised trajectory), not the derivative of the sampled cost, "
+    "which finite differences would not confirm at any step; differentiate experiment.differentiable() "
+    "(ideal encoders) or experiment.differentiable(dither=True) with a PRNG key instead"
+)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
+def _round_straight_through(angle: Array, step: float) -> Array:
+    return angle + jax.lax.stop_gradient(jnp.round(angle / step) * step - angle)
+
+
+@_round_straight_through.defjvp
+def _round_straight_through_jvp(step, primals, tangents):
+    # runs when a derivative is traced (not when it is evaluated): the warning costs nothing per call,
+    # and Python's warning filter shows it once per process
+    warnings.warn(ROUNDING_GRADIENT_MESSAGE, RoundingGradientWarning, stacklevel=1)
+    (angle,), (d_angle,) = primals, tangents
+    return _round_straight_through(angle, step), d_angle
+
+
 def quantize(angle: Array, counts: int | None) -> Array:
     """Encoder reading: angle rounded to the nearest of ``counts`` steps per revolution.
 
@@ -71,11 +102,14 @@ def quantize(angle: Array, counts: int | None) -> Array:
     has derivative zero almost everywhere, which would cut the feedback out of every gradient and
     leave that of the open-loop, unstable pendulum (exploding over a few seconds); the
     straight-through derivative is that of the ideal-sensor loop along the quantised trajectory.
+    That is *not* the derivative of the sampled cost, a piecewise-constant function of the
+    parameters between roundings (finite differences disagree with it at every step size), so
+    tracing a derivative through it warns once (:class:`RoundingGradientWarning`); differentiate
+    :meth:`Experiment.differentiable` instead.
     """
     if counts is None:
         return angle
-    step = 2.0 * jnp.pi / counts
-    return angle + jax.lax.stop_gradient(jnp.round(angle / step) * step - angle)
+    return _round_straight_through(angle, 2.0 * jnp.pi / counts)
 
 
 def plant_sample_step(
@@ -282,6 +316,12 @@ def rollout_sampled(
     ``remat=True`` checkpoints each sample (``jax.checkpoint``): reverse-mode
     gradients then store one carry per sample instead of every sub-step's
     intermediates, so memory stays bounded for long horizons.
+
+    Gradients: differentiate ``experiment.differentiable()`` (ideal encoders), or
+    ``experiment.differentiable(dither=True)`` with a ``key``. Through the default rounding
+    encoders ``jax.grad`` gives the straight-through derivative of :func:`quantize`, not the
+    derivative of the sampled cost (finite differences disagree at every step size), and warns
+    once (:class:`RoundingGradientWarning`).
     """
     measure = encoder_model(experiment, key, n_samples, x0.dtype)
     step = sampled_loop_step(system, experiment, measure, periods=sample_periods(experiment, key, n_samples, x0.dtype))
@@ -299,7 +339,9 @@ def rollout_open_loop(
 
     y0: plant state (q1, q2, p1, p2, z), shape (5,); torque: (N,) [N m], one value per sample.
     Returns (states (N, 5) at the sample instants, encoder readings (N, 2)) — what a data logger
-    on the rig would record, with the experiment's quantisation and (with ``key``) noise.
+    on the rig would record, with the experiment's quantisation and (with ``key``) noise. The
+    states are differentiable; the readings through rounding encoders have the straight-through
+    derivative of :func:`quantize`, not that of the rounded values.
     """
     n = torque.shape[0]
     measure = encoder_model(experiment, key, n, y0.dtype)

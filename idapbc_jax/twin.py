@@ -7,6 +7,7 @@ from ._rollout import check_mode as check_mode
 from ._rollout import closed_loop_stepper as closed_loop_stepper
 from ._twin import ControllerReplay as ControllerReplay
 from ._twin import ControllerState as ControllerState
+from ._twin import RoundingGradientWarning as RoundingGradientWarning
 from ._twin import SampledRollout as SampledRollout
 from ._twin import controller_update as controller_update
 from ._twin import encoder_model as encoder_model

@@ -1,6 +1,7 @@
 """jax.grad through batched rollouts against central finite differences (float64)."""
 
 import math
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -8,7 +9,8 @@ import numpy as np
 import pytest
 
 import idapbc_jax as ij
-from idapbc_jax import Experiment, System
+from idapbc_jax import Experiment, Gains, System
+from idapbc_jax.twin import RoundingGradientWarning
 
 SYS = System()
 STARTS = jnp.stack(
@@ -73,3 +75,70 @@ def test_gradient_wrt_every_parameter_matches_central_differences(loss, exp):
     bad = {n: (a, b) for n, a, b, r in zip(names, g, fd, rel) if r > 1e-5}
     assert not bad, bad
     assert np.count_nonzero(np.abs(g) > 0) >= 15  # the loss depends on (almost) all of them
+
+
+# ---------------------------------------------------------------------------
+# the README's gradient: exact on the differentiable twin, not through rounding encoders
+
+README_STARTS = jnp.stack([ij.initial_state(SYS.rig, 0.0, math.pi + d) for d in (-0.2, 0.0, 0.2)])
+
+
+def readme_cost(system, exp, n=200, key=None):
+    """The README's cost: the mean squared q2 error [rad^2] over n samples from three starts."""
+    xs = jax.vmap(lambda x: ij.rollout_sampled(system, exp, x, n, key=key).x)(README_STARTS)
+    return jnp.mean((xs[..., 1] - jnp.pi) ** 2)
+
+
+def test_differentiable_twin_changes_only_the_encoders():
+    exp = Experiment(noise_arm=1e-4, substeps=10, torque_limit=3.0)
+    ideal, dithered = exp.differentiable(), exp.differentiable(dither=True)
+    assert ideal == exp.replace(counts_arm=None, counts_pendulum=None)
+    assert dithered == exp.replace(quantization="dither")
+    assert Experiment(quantization="dither").differentiable().quantization == "round"  # nothing left to dither
+    with pytest.raises(ValueError, match="PRNG key"):
+        ij.rollout_sampled(SYS, dithered, README_STARTS[0], 2)
+
+
+@pytest.mark.slow
+def test_readme_gradient_on_the_differentiable_twin_matches_central_differences():
+    """jax.grad of the README's cost on Experiment().differentiable(), every leaf of the System
+    against central differences (steps 1e-6 relative: the cost is piecewise smooth, its kinks
+    where dq1 or the torque's saturation switch; 0.5 s keeps them apart), no rounding warning."""
+    exp = Experiment().differentiable()
+    system = jax.tree_util.tree_map(lambda v: jnp.asarray(float(v)), SYS)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RoundingGradientWarning)
+        grad = jax.jit(jax.grad(lambda s: readme_cost(s, exp)))(system)
+    g = np.array([float(v) for v in jax.tree_util.tree_leaves(grad)])
+    fd = finite_differences(jax.jit(lambda s: readme_cost(s, exp)), system)
+    names = [jax.tree_util.keystr(k) for k, _ in jax.tree_util.tree_flatten_with_path(system)[0]]
+    assert len(g) == 17 and np.count_nonzero(g) >= 15
+    rel = np.abs(g - fd) / np.maximum(np.abs(fd), 1e-6 * np.abs(fd).max())
+    bad = {n: (a, b) for n, a, b, r in zip(names, g, fd, rel) if r > 1e-4}
+    assert not bad, bad
+
+
+@pytest.mark.slow
+def test_gradient_through_rounding_encoders_is_not_the_derivative_and_warns():
+    """The claim of Experiment's docstring: on the default rounding encoders the derivative JAX
+    traces of the sampled cost in kv (forward mode here: the same rule jax.grad transposes, at a
+    quarter of the compile time) disagrees with central differences at every step from 1e-6 to 1e-2
+    (relative), by 5 % at the least and by orders of magnitude at small steps, where the
+    differentiable twin agrees to 1e-4 at every one of them; and tracing it warns."""
+    base = Gains()
+
+    def cost(kv, exp):
+        return readme_cost(SYS.replace(gains=base.replace(kv=kv)), exp, n=100)
+
+    def errors(exp):
+        f = jax.jit(lambda kv: cost(kv, exp))
+        ad = float(jax.jit(lambda kv: jax.jvp(lambda k: cost(k, exp), (kv,), (1.0,))[1])(jnp.asarray(base.kv)))
+        steps = base.kv * np.array([1e-6, 1e-4, 1e-3, 1e-2])
+        fd = np.array([(float(f(base.kv + h)) - float(f(base.kv - h))) / (2 * h) for h in steps])
+        return np.abs(fd - ad) / abs(ad)
+
+    with pytest.warns(RoundingGradientWarning, match="straight-through"):
+        rounded = errors(Experiment())
+    assert rounded.min() > 0.05 and rounded[0] > 10, rounded
+    ideal = errors(Experiment().differentiable())
+    assert ideal.max() < 1e-4, ideal

@@ -196,8 +196,11 @@ def test_model_rig_is_what_the_controller_computes_with_and_the_plant_ignores():
 
 def test_quantize_gradient_is_straight_through_and_dither_is_one_count():
     step = 2 * np.pi / 4096
-    g = jax.vmap(jax.grad(lambda a: twin.quantize(a, 4096)))(jnp.linspace(-1.0, 1.0, 7))
+    with pytest.warns(twin.RoundingGradientWarning):  # traced once, warned once, values unchanged
+        g = jax.vmap(jax.grad(lambda a: twin.quantize(a, 4096)))(jnp.linspace(-1.0, 1.0, 7))
     np.testing.assert_array_equal(np.asarray(g), 1.0)  # the identity, not rounding's zero
+    a = jnp.linspace(-1.0, 1.0, 101)
+    np.testing.assert_array_equal(twin.quantize(a, 4096), jnp.round(a / step) * step)  # exact rounding
     exp = Experiment(quantization="dither", counts_arm=None, counts_pendulum=4096)
     measure = twin.encoder_model(exp, jax.random.PRNGKey(0), 20000, jnp.float64)
     q = jnp.array([0.3, 3.0])
