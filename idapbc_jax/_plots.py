@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import re
 import textwrap
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -27,6 +27,7 @@ __all__ = [
     "plot_joint",
     "plot_reproduction",
     "plot_overview",
+    "plot_torque",
     "moving_average",
     "CASE_STYLES",
     "REPRODUCTION_FIGURES",
@@ -53,12 +54,17 @@ def new_axes(ax: Axes | None, figsize: tuple[float, float]) -> tuple[Figure, Axe
 
 
 def plot_trajectory(
-    table: dict[str, np.ndarray], title: str = "", qd1: float | None = None, fig: Figure | None = None
+    table: dict[str, np.ndarray],
+    title: str = "",
+    qd1: float | None = None,
+    fig: Figure | None = None,
+    torque_limit: float | None = None,
 ) -> Figure:
     """Four panels against t [s]: q1, q2 [deg], the torque u [N m] and Hd_total [J] (log scale).
 
     ``table``: the columns of :data:`idapbc_jax.TABLE_COLUMNS`; ``qd1`` [rad] drawn as the
-    reference; ``fig``: an empty figure to draw into.
+    reference; ``fig``: an empty figure to draw into; ``torque_limit`` [N m]: the saturation
+    limit, dashed on the torque panel (which draws as :func:`plot_torque`).
     """
     fig = new_figure(figsize=(8, 9), layout="tight") if fig is None else fig
     ax = fig.subplots(4, 1, sharex=True)
@@ -70,13 +76,12 @@ def plot_trajectory(
     ax[1].plot(t, np.degrees(table["q2"]), label="q2")
     ax[1].axhline(180.0, color="k", lw=0.8, ls="--", label="upright (180 deg)")
     ax[1].set_ylabel("q2 [deg]")
-    ax[2].plot(t, table["u"], lw=0.7)
-    ax[2].set_ylabel("u [N m]")
+    plot_torque(t, table["u"], torque_limit, ax=ax[2])
     ax[3].semilogy(t, np.maximum(table["Hd"], 1e-16))
     ax[3].set_ylabel("Hd_total [J]")
     ax[3].set_xlabel("t [s]")
     for a in ax[:2]:
-        a.legend(loc="best", fontsize=8)
+        a.legend(loc="best", fontsize=8)  # the torque panel has its own
     for a in ax:
         a.grid(True, alpha=0.3)
     if title:
@@ -125,8 +130,43 @@ def moving_average(x: np.ndarray, window: int) -> np.ndarray:
     return np.convolve(x, kernel, mode="same") / np.convolve(np.ones_like(x), kernel, mode="same")
 
 
-CASE_STYLES = {"uncompensated": {"color": "tab:red", "lw": 1.0}, "compensated": {"color": "tab:blue", "lw": 1.1}}
+CASE_STYLES: dict[str, dict[str, Any]] = {
+    "uncompensated": {"color": "tab:red", "lw": 1.0},
+    "compensated": {"color": "tab:blue", "lw": 1.1},
+}
 """The colours of the two cases of the paper's experiment in every figure of it."""
+
+
+def plot_torque(
+    t: np.ndarray,
+    u: np.ndarray,
+    torque_limit: float | None = None,
+    average: float = 0.05,
+    label: str = "u",
+    color: str = "tab:blue",
+    ax: Axes | None = None,
+) -> Figure:
+    """A torque u [N m] against t [s] that can be read where it chatters: every sample faintly,
+    its centred moving average over ``average`` [s] on top (:func:`moving_average`; 0: none) and
+    the saturation limit ±``torque_limit`` [N m] dashed (None: not drawn).
+
+    **Returns:** the figure of ``ax`` (a new 8 x 3 in one otherwise).
+    """
+    fig, ax = new_axes(ax, (8, 3))
+    t, u = np.asarray(t), np.asarray(u)
+    n = int(round(average / (t[1] - t[0]))) if t.size > 1 and average > 0 else 0
+    if n > 1:
+        ax.plot(t, u, color=color, lw=0.5, alpha=0.25, label=f"{label}, every sample")
+        ax.plot(t, moving_average(u, n), color=color, lw=1.4, label=f"moving average over {fmt(average * 1e3)} ms")
+    else:
+        ax.plot(t, u, color=color, lw=0.9, label=label)
+    if torque_limit is not None:
+        for sign in (1, -1):
+            ax.axhline(sign * torque_limit, color="k", lw=0.8, ls="--", label=None if sign < 0 else "saturation limit")
+        ax.set_ylim(-1.15 * torque_limit, 1.5 * torque_limit)  # the legend above the limit
+    ax.set_ylabel("u [N m]")
+    ax.legend(loc="upper right", fontsize=8, ncols=3)
+    return fig
 
 
 def plot_overview(
@@ -163,19 +203,8 @@ def plot_overview(
         ax[i].legend(loc="upper right", fontsize=8, ncols=3)
     for a, case in zip(ax[2:], cases):
         tab = result[case]
-        t, u = np.asarray(tab["t"]), np.asarray(tab["u"])
-        n = max(1, int(round(average / (t[1] - t[0])))) if t.size > 1 else 1
-        color = CASE_STYLES[case]["color"]
-        a.plot(t, u, color=color, lw=0.5, alpha=0.25, label=f"{case}, every sample")
-        a.plot(t, moving_average(u, n), color=color, lw=1.4, label=f"moving average over {fmt(average * 1e3)} ms")
-        if torque_limit is not None:
-            for sign in (1, -1):
-                a.axhline(
-                    sign * torque_limit, color="k", lw=0.8, ls="--", label=None if sign < 0 else "saturation limit"
-                )
-            a.set_ylim(-1.15 * torque_limit, 1.15 * torque_limit)
+        plot_torque(tab["t"], tab["u"], torque_limit, average, case, str(CASE_STYLES[case]["color"]), ax=a)
         a.set_ylabel(f"u [N m]\n{case}")
-        a.legend(loc="upper right", fontsize=8, ncols=3)
     ax[-1].set_xlabel("Time [s]")
     ax[0].set_title("without and with friction compensation")
     for a in ax:

@@ -10,6 +10,7 @@ from ._plots import new_figure as new_figure
 from ._plots import plot_joint as plot_joint
 from ._plots import plot_overview as plot_overview
 from ._plots import plot_reproduction as plot_reproduction
+from ._plots import plot_torque as plot_torque
 from ._plots import plot_trajectory as plot_trajectory
 from ._plots import summary_page as summary_page
 from ._plots import wrap_text as wrap_text

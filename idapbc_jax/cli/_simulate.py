@@ -174,7 +174,8 @@ def _simulate(args: argparse.Namespace) -> int:
     print(f"wrote {args.out} ({len(table['t'])} rows) and {meta_path(args.out).name}")
     if args.plot is not None:
         title = f"{args.mode}, {'no ' if args.no_compensation else ''}compensation"
-        save_figure(plot_trajectory(table, title=title, qd1=float(experiment.qd1)), args.plot)
+        limit = float(experiment.torque_limit) if experiment.saturate else None
+        save_figure(plot_trajectory(table, title=title, qd1=float(experiment.qd1), torque_limit=limit), args.plot)
         print(f"wrote {args.plot}")
     return 0
 
@@ -219,7 +220,8 @@ def _reproduce(args: argparse.Namespace) -> int:
     result = reproduce_experiment(system, experiment, duration=duration, window=args.window)
     for case in ("compensated", "uncompensated"):
         write_table_csv(out / f"{case}.csv", result[case], TABLE_COLUMNS)
-    figures = plot_reproduction(result, float(experiment.qd1), float(experiment.torque_limit))
+    limit = float(experiment.torque_limit) if experiment.saturate else None
+    figures = plot_reproduction(result, float(experiment.qd1), limit)
     for name, fig in figures.items():
         save_figure(fig, out / f"{name}.png")
     s = result["summary"]
