@@ -27,13 +27,14 @@ def design_report(rig: Rig, gains: Gains, delta: float = 0.15) -> dict:
 
     The errata compare the printed paper with what its formulas give for ``rig``: "from Table I"
     where ``rig`` is the paper's (:func:`idapbc_jax.is_paper_rig`), "from the configured rig"
-    otherwise; the printed values are Table I's either way.
+    otherwise, whose epsilon is then not compared with the printed one (that is Table I's).
     """
     adm = admissibility(rig, gains, delta)
     half = admissible_q2_halfwidth(rig, gains) if adm.a1_holds else 0.0
     eps = adm.epsilon
     eps_printed = PRINTED_PAPER["epsilon_rad"]
-    source = "Table I" if is_paper_rig(rig) else "the configured rig"
+    paper = is_paper_rig(rig)
+    source = "Table I" if paper else "the configured rig"
     discrepancies = [
         {
             "what": "potential energy, eq. (27)",
@@ -54,7 +55,10 @@ def design_report(rig: Rig, gains: Gains, delta: float = 0.15) -> dict:
             f"q2 in ({PRINTED_PAPER['q2_interval_deg'][0]}, {PRINTED_PAPER['q2_interval_deg'][1]}) deg",
             "used": f"{eps:.4f} rad ({math.degrees(eps):.2f} deg) = arccos(sqrt(r1/r2)) from {source}",
             "why": f"the printed k3 > {PRINTED_PAPER['k3_bound_delta_0.15']} (delta = 0.15) agrees with "
-            f"the computed epsilon (bound {adm.k3_bound:.4f}), not with 0.45 rad",
+            f"the computed epsilon (bound {adm.k3_bound:.4f}), not with 0.45 rad"
+            if paper
+            else f"the printed values are Table I's; the configured rig's epsilon (k3 bound {adm.k3_bound:.4f}) "
+            "is its own, and Table I's (idapbc info without a configured rig) is what the paper misprints",
         },
     ]
     if adm.delta_valid:

@@ -118,11 +118,13 @@ def test_overview_draws_each_case_torque_on_its_own_axes_with_the_limit():
 
 
 def test_info_errata_name_the_rig_they_were_computed_from():
-    def used(rig):
+    def erratum(rig):
         rep = ij.design_report(rig, ij.Gains())
-        return next(d["used"] for d in rep["discrepancies"] if d["what"].startswith("epsilon"))
+        return next(d for d in rep["discrepancies"] if d["what"].startswith("epsilon"))
 
     assert ij.is_paper_rig(ij.Rig()) and not ij.is_paper_rig(ij.Rig(m2=0.4))
-    assert used(ij.Rig()).endswith("from Table I")
-    other = used(ij.Rig(m2=0.4, lc2=0.15))
-    assert other.endswith("from the configured rig") and "Table I" not in other
+    assert erratum(ij.Rig())["used"].endswith("from Table I")
+    assert "agrees with the computed epsilon" in erratum(ij.Rig())["why"]
+    other = erratum(ij.Rig(m2=0.4, lc2=0.15))
+    assert other["used"].endswith("from the configured rig") and "Table I" not in other["used"]
+    assert "agrees" not in other["why"]  # the printed bound is Table I's: not compared with this rig's
