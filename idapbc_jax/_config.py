@@ -37,6 +37,7 @@ from ._params import (
     ParameterError,
     Rig,
     System,
+    is_paper_rig,
 )
 
 __all__ = [
@@ -346,14 +347,17 @@ def _toml_value(v: Any) -> str:
 
 def config_toml(system: System | None = None, experiment: Experiment | None = None) -> str:
     """A commented TOML configuration of ``system`` and ``experiment`` (defaults: the paper's)."""
-    d = config_dict(System() if system is None else system, Experiment() if experiment is None else experiment)
+    system = System() if system is None else system
+    d = config_dict(system, Experiment() if experiment is None else experiment)
     lines = [
         "# idapbc configuration. SI units; angles in rad. Every key is optional (default: the paper's value).",
         "# Command-line flags override these values. A table named after a command ([simulate], [doa], [tune],",
         "# [identify], ...) holds that command's own options under their long names (e.g. [doa] samples = 4000).",
     ]
     heads = {
-        "rig": "the Furuta pendulum (Table I)",
+        "rig": "the Furuta pendulum (Table I)"
+        if is_paper_rig(system.rig)
+        else "the Furuta pendulum (configured; the defaults are Table I's)",
         "friction": "the plant's Dahl friction at the arm (eqs. 2-3)",
         "model_friction": "the friction the controller believes (compensation and observer); omit = [friction]",
         "model_rig": "the rig the controller believes (its law, passive output, momenta); omit = [rig]",
