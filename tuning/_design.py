@@ -84,7 +84,7 @@ class DesignSettings:
     """How the design checks its gains.
 
     starts: random starts of the check box (plus its corners); seed: of those starts; duration
-    [s] of each check rollout, in units of the rig's τ (``duration_tau``, at least 6 s);
+    [s] of each check rollout, in units of the rig's τ (``duration_tau``, at least 10 s, doa's default);
     box_fraction: the box's q2 half-width w as a fraction of the strip where Md ≻ 0; box_rate: its q̇2
     half-width in units of w/τ (the paper's box is then ±13° and ±1.5 rad/s); tolerance: when a
     start has converged (None: :func:`rig_tolerance`); required: the converged fraction that counts as stabilised;
@@ -94,7 +94,7 @@ class DesignSettings:
 
     starts: int = 48
     seed: int = 0
-    duration_tau: float = 60.0
+    duration_tau: float = 100.0
     box_fraction: float = 0.5
     box_rate: float = 1.0
     required: float = 1.0
@@ -167,12 +167,21 @@ PAPER_TAU = natural_units(Rig()).time
 """[s] τ of Table I's rig."""
 
 
-def rig_tolerance(units: NaturalUnits) -> Tolerance:
-    """The sweep's default tolerance with its rate bound carried to the rig: 0.5 rad/s on the
-    paper's rig, in proportion to 1/τ on a faster one (never tighter than the default); a light
-    rig's rates are larger in rad/s for the same motion."""
+def rig_tolerance(units: NaturalUnits, experiment: Experiment | None = None) -> Tolerance:
+    """The sweep's default tolerance carried to the rig and its sensors: the rate bound 0.5 rad/s
+    on the paper's rig, in proportion to 1/τ on a faster one, and never below the rate of one
+    count per sample of the coarser encoder (2π/counts/Ts: a backward difference resolves no
+    less, and the loop chatters at that level); the angle bound 3°, and never below 4 counts."""
     default = Tolerance()
-    return dataclasses.replace(default, velocity=default.velocity * max(1.0, PAPER_TAU / units.time))
+    velocity = default.velocity * max(1.0, PAPER_TAU / units.time)
+    angle = default.angle
+    if experiment is not None:
+        counts = [c for c in (experiment.counts_arm, experiment.counts_pendulum) if c is not None]
+        if counts:
+            step = 2 * math.pi / min(counts)
+            velocity = max(velocity, step / experiment.sample_period)
+            angle = max(angle, 4 * step)
+    return dataclasses.replace(default, velocity=velocity, angle=angle)
 
 
 def check_fidelity(experiment: Experiment, units: NaturalUnits) -> SweepFidelity:
@@ -234,7 +243,7 @@ def design_gains(
     check_exp = check_fidelity(experiment, units).apply(
         experiment.replace(noise_arm=0.0, noise_pendulum=0.0, sample_jitter=0.0)
     )
-    duration = max(6.0, settings.duration_tau * units.time)
+    duration = max(10.0, settings.duration_tau * units.time)
     gains0, delta = _admissible(rig, base, units, settings)
     half = float(admissible_q2_halfwidth(rig, gains0))
     qd1 = float(experiment.qd1)
@@ -243,7 +252,7 @@ def design_gains(
         "q2": (math.pi - w, math.pi + w),
         "dq2": (-settings.box_rate * w * units.rate, settings.box_rate * w * units.rate),
     }
-    tolerance = rig_tolerance(units) if settings.tolerance is None else settings.tolerance
+    tolerance = rig_tolerance(units, experiment) if settings.tolerance is None else settings.tolerance
     fixed = {"q1": qd1, "dq1": 0.0, "z": 0.0}
     random = RandomStarts(box, n=settings.starts, seed=settings.seed, fixed=fixed).points(check_exp)
     corners = np.array([[qd1, q2, 0.0, dq2, 0.0] for q2 in box["q2"] for dq2 in box["dq2"]])

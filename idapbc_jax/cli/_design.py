@@ -85,7 +85,7 @@ def _run(args: argparse.Namespace) -> int:
     print(
         f"{d.status}: {100 * d.converged_fraction:.0f} % of the check box converged in the sampled twin "
         f"({len(d.tried)} candidate(s)); check it with: idapbc doa {conf}--gains {path} --samples 1000 --box {box}"
-        f" --velocity-tol {d.tolerance.velocity:.3g}"
+        f" --velocity-tol {d.tolerance.velocity:.3g} --angle-tol {d.tolerance.angle:.3g}"
     )
     for w in d.warnings:
         warn(w)
