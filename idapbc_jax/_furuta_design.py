@@ -224,7 +224,7 @@ def epsilon(rig: Rig, gains: Gains) -> Array:
 def k3_bound_at(rig: Rig, gains: Gains, theta: ArrayLike) -> Array:
     """The right side of (A2) at |q2 − π| = θ [rad]: k3 above it keeps Md ≻ 0 out to θ.
 
-    r3² cos²θ / ([k1k2a3 + a2 sin²θ][−r1 + r2 cos²θ]); (A3) is this at θ = ε − δ.
+    r3² cos²θ / ((k1k2a3 + a2 sin²θ)(−r1 + r2 cos²θ)); (A3) is this at θ = ε − δ.
     """
     r = design_constants(rig, gains)
     c2 = jnp.cos(theta) ** 2
@@ -249,7 +249,7 @@ def k3_bound_on(rig: Rig, gains: Gains, theta: ArrayLike) -> Array:
 
 
 def k3_lower_bound(rig: Rig, gains: Gains, delta: ArrayLike) -> Array:
-    """(A3), made sufficient: k3 must exceed the largest r3² cos²θ/([k1k2a3 + a2 sin²θ][−r1 + r2 cos²θ])
+    """(A3), made sufficient: k3 must exceed the largest r3² cos²θ/((k1k2a3 + a2 sin²θ)(−r1 + r2 cos²θ))
     over 0 ≤ θ ≤ ε − δ, 0 < δ < ε (the paper takes θ = ε − δ only; see :func:`k3_bound_on`)."""
     return k3_bound_on(rig, gains, epsilon(rig, gains) - delta)
 
