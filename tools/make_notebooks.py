@@ -27,7 +27,9 @@ the torque is held over the sample and saturated at 4 N·m, and the plant (with 
 fc = 0.745 N·m, fv = 0.144 N·m·s/rad) is integrated between samples.
 
 Desired arm position qd1 = −90°, start at rest with the pendulum 10° from upright, 20 s, with and without the
-friction compensation (the paper's Figs. 3–6).""",
+friction compensation (the paper's Figs. 3–6).
+
+**Data:** none measured; every trajectory here is simulated by the package (the paper's Table I rig and friction unless stated). Run it: `pip install ".[notebooks]" && jupyter lab notebooks/` from the checkout.""",
     ),
     (
         "code",
@@ -116,7 +118,9 @@ The cost (see `tuning/_objective.py`) integrates the squared errors of q1 − qd
 adds the time in saturation and a penalty for starts that do not converge, over a batch of starts rolled
 out by `jax.vmap` in the sampled-data twin. The gains are a smooth image of free parameters, so every iterate
 satisfies (A1), (A3) (δ = 0.15), kp > 0 and kv > 0. Training replaces the encoders' rounding by one count of
-dither (its derivative is not zero) and uses 5 plant sub-steps; everything is evaluated on the exact twin.""",
+dither (its derivative is not zero) and uses 5 plant sub-steps; everything is evaluated on the exact twin.
+
+**Data:** none measured; every trajectory here is simulated by the package (the paper's Table I rig and friction unless stated). Run it: `pip install ".[notebooks]" && jupyter lab notebooks/` from the checkout.""",
     ),
     (
         "code",
@@ -210,7 +214,13 @@ IDENTIFY = [
    benchmark's published reference.
 
 The fit is multiple shooting: windows of the log, each simulated from its own estimated start state, with
-optax's L-BFGS and a Gauss–Newton polish; standard errors from the Gauss–Newton information.""",
+optax's L-BFGS and a Gauss–Newton polish; standard errors from the Gauss–Newton information.
+
+**Data:** part 1 simulates its log here (no file needed). Part 2 reads `DATA_EMPS.mat` of the EMPS benchmark
+(A. Janot, M. Gautier, M. Brunot, *Data set and reference models of EMPS*, Nonlinear System Identification
+Benchmarks workshop 2019; https://www.nonlinearbenchmark.org/benchmarks/emps) from `$IDAPBC_SHARED/data/emps`,
+by default `../shared/data/emps` beside the checkout; `python tools/fetch_emps.py` puts it there (`docs/data.md`
+has its source and terms). Run it: `pip install ".[notebooks]" && jupyter lab notebooks/` from the checkout.""",
     ),
     (
         "code",
@@ -290,7 +300,9 @@ from the parameters, then classify starts on a grid by rollouts:
 * **sampled**: the twin of the rig (2.5 ms sampling, encoders, backward differences, saturation).
 
 A start has converged if it is within 3° and 0.5 rad/s of the equilibrium at the end and stayed there over the
-last second; the settling time is when it entered for good.""",
+last second; the settling time is when it entered for good.
+
+**Data:** none measured; every trajectory here is simulated by the package (the paper's Table I rig and friction unless stated). Run it: `pip install ".[notebooks]" && jupyter lab notebooks/` from the checkout.""",
     ),
     (
         "code",
@@ -398,7 +410,7 @@ for name, study in results.items():
 The same sampled sweep in float32 (about 1.7× the throughput on this CPU): the fraction of starts classified
 differently, and where they lie. (Every sweep here runs the measured sweep default, the exponential midpoint rule
 with 3 sub-steps per sample, and marks the boundary starts whose verdict one encoder count or another integrator
-flips as uncertain: see the README.)""",
+flips as uncertain: see the domain-of-attraction guide, `docs/guides/doa.md`.)""",
     ),
     (
         "code",
