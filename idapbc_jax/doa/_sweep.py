@@ -69,8 +69,12 @@ __all__ = [
     "FAILED",
 ]
 
-UNDECIDED, CONVERGED, FAILED = 0, 1, 2
-"""A start's status while it runs: no verdict yet, converged, failed."""
+UNDECIDED = 0
+"""A start's status while it has no verdict."""
+CONVERGED = 1
+"""A start's status once it has stayed inside the tolerances for a whole window."""
+FAILED = 2
+"""A start's status once it has left the divergence bound, or is not finite."""
 
 _BLOCK = 40
 """Samples between the early-exit checks of a chunk (0.1 s at Ts = 2.5 ms; a shorter sweep runs its own length)."""
