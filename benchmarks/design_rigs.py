@@ -78,9 +78,19 @@ def inertia_constants(rig: dict) -> tuple[float, float, float, float]:
     return a1, a2, rig["m2"] * rig["l1"] * rig["lc2"], rig["m2"] * rig["g"] * rig["lc2"]
 
 
-def independent_fraction(case: dict, gains: dict, box: dict, duration: float, qd1: float, n_random: int = 24) -> float:
+def independent_fraction(
+    case: dict,
+    gains: dict,
+    box: dict,
+    duration: float,
+    qd1: float,
+    n_random: int = 24,
+    angle_tol: float = math.radians(3),
+    rate_tol: float = 0.5,
+) -> float:
     """The converged fraction of the box's corners and ``n_random`` starts in the numba twin:
-    at the end, |q1 − qd1| and |q2 − π| under 3°, both rates under 0.5 rad/s."""
+    at the end, |q1 − qd1| and |q2 − π| under ``angle_tol`` [rad], both rates under ``rate_tol``
+    [rad/s] (the design's own tolerance, which it reports)."""
     import idapbc_jax as ij
     from benchmarks.numba_model import pack, rollout_batch
 
@@ -110,8 +120,8 @@ def independent_fraction(case: dict, gains: dict, box: dict, duration: float, qd
     dq1 = (a2 * final[:, 2] - m12 * final[:, 3]) / det
     dq2 = (-m12 * final[:, 2] + m11 * final[:, 3]) / det
     e2 = np.remainder(q2, 2 * math.pi) - math.pi
-    ok = (np.abs(final[:, 0] - qd1) < math.radians(3)) & (np.abs(e2) < math.radians(3))
-    ok &= (np.abs(dq1) < 0.5) & (np.abs(dq2) < 0.5) & np.all(np.isfinite(final), axis=1)
+    ok = (np.abs(final[:, 0] - qd1) < angle_tol) & (np.abs(e2) < angle_tol)
+    ok &= (np.abs(dq1) < rate_tol) & (np.abs(dq2) < rate_tol) & np.all(np.isfinite(final), axis=1)
     return float(np.mean(ok))
 
 
@@ -130,7 +140,10 @@ def run_case(case: dict) -> dict:
     t0 = time.perf_counter()
     d = design_gains(rig, exp, ij.System(rig=rig, friction=ij.Dahl(**case["friction"])))
     seconds = time.perf_counter() - t0
-    ind = independent_fraction(case, d.gains.as_dict(), d.box, d.duration + 4.0, float(exp.qd1))
+    tol = d.tolerance
+    ind = independent_fraction(
+        case, d.gains.as_dict(), d.box, d.duration + 4.0, float(exp.qd1), 24, tol.angle, tol.velocity
+    )
     return {
         "status": d.status,
         "fraction": d.converged_fraction,

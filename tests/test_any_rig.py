@@ -1,0 +1,142 @@
+"""Gains for a rig that is not the paper's: the design in the rig's natural units, checked in its
+sampled twin and by an independent one; the tool says where it cannot stabilise a rig, and doa
+counts the starts inside L_V(c*) that the sampled loop loses."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+import idapbc_jax as ij
+from benchmarks.design_rigs import draw_rigs, independent_fraction
+from idapbc_jax.cli import main
+from tuning import PAPER_SCALED, DesignSettings, design_gains, natural_units
+
+# the common desktop rig: arm 85 mm / 95 g, pendulum 129 mm / 24 g (rods), friction and torque at its scale
+DESKTOP = """[rig]
+l1 = 0.085
+m1 = 0.095
+lc1 = 0.0425
+I1 = 5.72e-5
+l2 = 0.129
+m2 = 0.024
+lc2 = 0.0645
+I2 = 3.33e-5
+[friction]
+sigma0 = 7.4
+fc = 0.002
+fv = 0.0015
+[experiment]
+sample_period = 0.005
+counts_arm = 2048
+counts_pendulum = 2048
+torque_limit = 0.1
+"""
+
+
+def test_natural_units_carry_the_paper_gains_exactly():
+    assert natural_units(ij.Rig()).unscaled(PAPER_SCALED) == ij.Gains()
+    # a rig c times heavier in every mass and inertia: a2 and a4 scale by c, tau stays; so do k3, kp, kv
+    c = 7.0
+    rig = ij.Rig()
+    heavy = rig.replace(m1=rig.m1 * c, m2=rig.m2 * c, I1=rig.I1 * c, I2=rig.I2 * c)
+    u, uh = natural_units(rig), natural_units(heavy)
+    assert uh.time == pytest.approx(u.time, rel=1e-12) and uh.torque == pytest.approx(c * u.torque, rel=1e-12)
+    g = uh.unscaled(PAPER_SCALED)
+    for k, scale in {"k1": 1, "k2": 1, "k3": c, "kp": c, "kv": c}.items():
+        assert float(getattr(g, k)) == pytest.approx(scale * float(getattr(ij.Gains(), k)), rel=1e-9), k
+
+
+@pytest.mark.slow
+def test_design_doa_and_simulate_on_the_desktop_rig(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "rig.toml").write_text(DESKTOP)
+    assert main(["design", "--config", "rig.toml", "--starts", "24", "--out", "design"]) == 0
+    out = capsys.readouterr().out
+    d = json.loads((tmp_path / "design" / "result.json").read_text())
+    assert d["status"] == "stabilised" and d["kind"] == "design"
+    assert ij.admissibility(ij.io.load_config("rig.toml")[0].rig, ij.Gains(**d["gains"]), d["delta"]).ok
+    # the doa command the design prints, on more starts than it checked
+    doa = out[out.index("idapbc doa ") :].split("\n")[0].split()[1:]
+    doa[doa.index("--samples") + 1] = "300"
+    assert main([*doa, "--out", "doa"]) == 0
+    s = json.loads((tmp_path / "doa" / "summary.json").read_text())
+    assert s["fraction_converged"] >= 0.9
+    assert s["converged_in_lyapunov_estimate"] + s["certificate_violations"] == s["starts_in_lyapunov_estimate"]
+    # and one start of the box in simulate: upright, no warning
+    assert (
+        main(
+            [
+                "simulate",
+                "--config",
+                "rig.toml",
+                "--gains",
+                "design/result.json",
+                "--x0",
+                "0,3.0,0,0",
+                "--duration",
+                "6",
+                "--out",
+                "run.csv",
+            ]
+        )
+        == 0
+    )
+    assert "warning" not in capsys.readouterr().err
+    assert json.loads((tmp_path / "run.meta.json").read_text())["verdict"]["ok"]
+
+
+@pytest.mark.slow
+def test_the_paper_gains_on_the_desktop_rig_fail_and_say_so(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "rig.toml").write_text(DESKTOP)
+    assert main(["simulate", "--config", "rig.toml", "--x0", "0,3.0,0,0", "--duration", "4", "--out", "run.csv"]) == 0
+    assert "idapbc: warning: the pendulum" in capsys.readouterr().err
+    assert not json.loads((tmp_path / "run.meta.json").read_text())["verdict"]["ok"]
+    argv = ["doa", "--config", "rig.toml", "--samples", "64", "--box", "q2=3.0:3.3", "dq2=-1:1", "--duration", "4"]
+    assert main([*argv, "--out", "doa"]) == 0
+    err = capsys.readouterr().err
+    s = json.loads((tmp_path / "doa" / "summary.json").read_text())
+    assert s["certificate_violations"] == s["starts_in_lyapunov_estimate"] - s["converged_in_lyapunov_estimate"]
+    if s["certificate_violations"]:
+        assert "the estimate certifies the continuous-time loop without saturation" in err
+        with np.load(tmp_path / "doa" / "result.npz") as z:
+            assert int(z["certificate_violation"].sum()) == s["certificate_violations"]
+            np.testing.assert_array_equal(z["certificate_violation"], z["in_lyapunov"] & ~z["converged"])
+
+
+@pytest.mark.slow
+def test_random_rigs_are_stabilised_or_reported(tmp_path):
+    """Rigs drawn by code that knows nothing of the package: each design is either stabilised in
+    its own twin and then in the independent numba twin too, or says that it is not."""
+    settings = DesignSettings(starts=16, factors=(1.0, 0.5, 2.0, 0.25))
+    for case in draw_rigs(4, 11):
+        rig = ij.Rig(**case["rig"])
+        exp = ij.Experiment(
+            sample_period=case["sample_period"],
+            counts_arm=case["counts"],
+            counts_pendulum=case["counts"],
+            torque_limit=case["torque_limit"],
+        )
+        d = design_gains(rig, exp, ij.System(rig=rig, friction=ij.Dahl(**case["friction"])), settings)
+        if d.ok:
+            tol = d.tolerance
+            ind = independent_fraction(
+                case, d.gains.as_dict(), d.box, d.duration + 4.0, float(exp.qd1), 12, tol.angle, tol.velocity
+            )
+            assert ind >= 0.8, (case, d.gains, ind)
+        else:
+            assert d.warnings and "no gains tried stabilise" in d.warnings[0]
+            assert d.status in ("partial", "failed") and d.converged_fraction < 1.0
+
+
+def test_a_design_that_fails_exits_3_and_says_so(tmp_path, capsys, monkeypatch):
+    """A rig whose torque limit cannot hold its pendulum: the design runs, says so, and exits 3."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "weak.toml").write_text(DESKTOP.replace("torque_limit = 0.1", "torque_limit = 0.0003"))
+    rc = main(["design", "--config", "weak.toml", "--starts", "4", "--required", "0.99", "--out", "d"])
+    err = capsys.readouterr().err
+    d = json.loads((tmp_path / "d" / "result.json").read_text())
+    assert rc == 3 and d["status"] in ("partial", "failed") and "no gains tried stabilise" in err, err
+    assert math.isfinite(d["converged_fraction"]) and d["converged_fraction"] < 0.99
