@@ -140,3 +140,32 @@ def test_a_design_that_fails_exits_3_and_says_so(tmp_path, capsys, monkeypatch):
     d = json.loads((tmp_path / "d" / "result.json").read_text())
     assert rc == 3 and d["status"] in ("partial", "failed") and "no gains tried stabilise" in err, err
     assert math.isfinite(d["converged_fraction"]) and d["converged_fraction"] < 0.99
+
+
+def test_a_design_result_reads_back_as_itself_and_refuses_others():
+    from idapbc_jax.doa import Tolerance
+    from idapbc_jax.io import ResultError
+    from tuning import GainDesign
+
+    d = GainDesign(
+        gains=ij.Gains(k3=0.3),
+        scaled={"k1": 0.7, "k2": 0.7, "k3": 20.0, "kp": 0.3, "kv": 150.0},
+        units=natural_units(ij.Rig()),
+        delta=0.15,
+        box={"q2": (3.0, 3.3), "dq2": (-1.0, 1.0)},
+        duration=10.0,
+        converged_fraction=0.75,
+        status="partial",
+        tried=({"kp_factor": 1.0, "kv_factor": 1.0, "converged_fraction": 0.75},),
+        tolerance=Tolerance(velocity=0.9),
+        warnings=("a warning",),
+    )
+    again = GainDesign.from_json(json.loads(json.dumps(d.to_json())))
+    assert again == d
+    for other in ({"kind": "identify"}, {"gains": {"initial": {}, "tuned": {}}}, {"rig": {"l1": 0.3}}):
+        with pytest.raises(ResultError, match="not a result of idapbc design"):
+            GainDesign.from_json(other, "x.json")
+    broken = d.to_json()
+    del broken["box"]
+    with pytest.raises(ResultError, match="without a valid 'box'"):
+        GainDesign.from_json(broken, "x.json")

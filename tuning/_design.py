@@ -24,8 +24,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from idapbc_jax import Experiment, Gains, ParameterError, Rig, System, admissibility, admissible_q2_halfwidth
+from idapbc_jax import (
+    GAIN_NAMES,
+    Experiment,
+    Gains,
+    ParameterError,
+    Rig,
+    System,
+    admissibility,
+    admissible_q2_halfwidth,
+)
 from idapbc_jax.doa import RandomStarts, SweepFidelity, Tolerance, sweep
+from idapbc_jax.io import ResultError, kind_text, result_kind
 
 __all__ = [
     "NaturalUnits",
@@ -145,10 +155,11 @@ class GainDesign:
     def ok(self) -> bool:
         return self.status == "stabilised"
 
-    def as_dict(self) -> dict:
-        """Plain values for a result file (units: gains SI; scaled pure numbers; angles rad)."""
+    def to_json(self) -> dict:
+        """design's result.json (units: gains SI; scaled gains pure numbers; angles rad, rates
+        rad/s); :meth:`from_json` reads it back."""
         return {
-            "kind": "design",
+            "kind": RESULT_KIND,
             "status": self.status,
             "gains": self.gains.as_dict(),
             "scaled_gains": dict(self.scaled),
@@ -161,6 +172,34 @@ class GainDesign:
             "tried": [dict(t) for t in self.tried],
             "warnings": list(self.warnings),
         }
+
+    @classmethod
+    def from_json(cls, doc, source: str = "result") -> GainDesign:
+        """A :class:`GainDesign` from its :meth:`to_json` (extra entries, such as the provenance
+        the command line adds, are ignored).
+
+        **Raises:** :class:`idapbc_jax.io.ResultError`, one line, for another kind of file or a
+        missing entry."""
+        kind = result_kind(doc)
+        if kind != RESULT_KIND:
+            raise ResultError(f"{source}: {kind_text(kind)}, not a result of idapbc design")
+        try:
+            nu = doc["natural_units"]
+            return cls(
+                gains=Gains(**{k: float(doc["gains"][k]) for k in GAIN_NAMES}),
+                scaled={k: float(v) for k, v in doc["scaled_gains"].items()},
+                units=NaturalUnits(float(nu["inertia"]), float(nu["torque"]), float(nu["time"])),
+                delta=float(doc["delta"]),
+                box={k: (float(v[0]), float(v[1])) for k, v in doc["box"].items()},
+                duration=float(doc["duration_s"]),
+                converged_fraction=float(doc["converged_fraction"]),
+                status=str(doc["status"]),
+                tried=tuple(dict(t) for t in doc["tried"]),
+                tolerance=Tolerance(**doc["tolerance"]),
+                warnings=tuple(doc.get("warnings", ())),
+            )
+        except (KeyError, TypeError, ValueError) as e:
+            raise ResultError(f"{source}: a result of idapbc design without a valid {e}") from None
 
 
 PAPER_TAU = natural_units(Rig()).time
@@ -195,6 +234,10 @@ def check_fidelity(experiment: Experiment, units: NaturalUnits) -> SweepFidelity
 
 PAPER_SWEEP_STEP = Experiment().sample_period / SweepFidelity().substeps
 """[s] The sweep's measured plant step on the paper's rig."""
+
+
+RESULT_KIND = "design"
+"""The ``kind`` entry of design's result.json."""
 
 
 def _delta(rig: Rig, gains: Gains, delta: float | None) -> float:

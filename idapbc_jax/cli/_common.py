@@ -27,6 +27,7 @@ from idapbc_jax import GAIN_NAMES, Dahl, Experiment, Gains, System, admissibilit
 from idapbc_jax.integrate import INTEGRATORS
 from idapbc_jax.io import ConfigError, ResultError, config_dict, load_config, read_config, resolve_config, result_kind
 from identification import FitResult
+from tuning import GainDesign
 
 from ._types import angle, encoder_counts, fraction, input_file, nonneg_float, positive_float, positive_int, warn
 
@@ -256,8 +257,11 @@ def _friction_file(path: Path, flag: str) -> Dahl:
 def _gains_file(path: Path) -> Gains:
     """The tuned gains of tune's result.json, design's gains, or the gains of a configuration."""
     doc = _json(path)
-    if doc is not None and doc.get("kind") == "design" and isinstance(doc.get("gains"), dict):
-        return Gains(**{k: float(doc["gains"][k]) for k in GAIN_NAMES})
+    if doc is not None and result_kind(doc) == "design":
+        try:
+            return GainDesign.from_json(doc, str(path)).gains
+        except ResultError as e:
+            raise CliError(f"--gains {e}") from None
     if doc is not None and "gains" in doc and isinstance(doc["gains"], dict) and "tuned" in doc["gains"]:
         return Gains(**{k: float(doc["gains"]["tuned"][k]) for k in GAIN_NAMES})
     try:

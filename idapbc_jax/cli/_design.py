@@ -72,7 +72,7 @@ def _run(args: argparse.Namespace) -> int:
         f"designing gains for the rig (a2 = {float(system.rig.a2):.4g} kg m^2, a4 = {float(system.rig.a4):.4g} N m) ..."
     )
     d = design_gains(system.rig, experiment, system, settings)
-    report = {**d.as_dict(), **provenance(args, system.replace(gains=d.gains), experiment, {"starts": args.seed})}
+    report = {**d.to_json(), **provenance(args, system.replace(gains=d.gains), experiment, {"starts": args.seed})}
     path = write_result(args.out / "result.json", report)
     u = d.units
     print(
