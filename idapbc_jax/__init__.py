@@ -36,6 +36,7 @@ from ._furuta_design import furuta_ida_pbc as furuta_ida_pbc
 from ._furuta_design import k3_lower_bound as k3_lower_bound
 from ._furuta_design import passive_output as passive_output
 from ._info import design_report as design_report
+from ._info import rig_proportions as rig_proportions
 from ._integrate import ContinuousRollout as ContinuousRollout
 from ._integrate import rollout_continuous as rollout_continuous
 from ._lyapunov import LyapunovEstimate as LyapunovEstimate

@@ -7,9 +7,71 @@ import math
 from typing import Any
 
 from ._furuta_design import admissibility, admissible_q2_halfwidth, k3_bound_at
-from ._params import Gains, Rig, is_paper_rig
+from ._params import Dahl, Experiment, Gains, Rig, is_paper_rig
 
-__all__ = ["design_report", "PRINTED_PAPER"]
+__all__ = ["design_report", "rig_proportions", "PRINTED_PAPER", "PROPORTION_FACTOR"]
+
+PROPORTION_FACTOR = 5.0
+"""A rig's dimensionless ratio this many times the paper's (or a fifth of it) is out of proportion."""
+
+
+def _units(rig: Rig) -> tuple[float, float, float]:
+    a2, a4 = float(rig.a2), float(rig.a4)
+    return a2, a4, math.sqrt(a2 / a4)
+
+
+def _ratios(rig: Rig, friction: Dahl, gains: Gains, experiment: Experiment) -> dict[str, float]:
+    a2, a4, tau = _units(rig)
+    return {
+        "torque limit / a4": float(experiment.torque_limit) / a4,
+        "fc / a4": float(friction.fc) / a4,
+        "fv / sqrt(a2 a4)": float(friction.fv) / math.sqrt(a2 * a4),
+        "Ts / tau": experiment.sample_period / tau,
+        "k3 / a2": float(gains.k3) / a2,
+        "kp / a4": float(gains.kp) / a4,
+        "kv / sqrt(a2 a4)": float(gains.kv) / math.sqrt(a2 * a4),
+    }
+
+
+def rig_proportions(rig: Rig, friction: Dahl, gains: Gains, experiment: Experiment) -> dict:
+    """The rig's scales (a2 [kg m²], a4 = m2 g lc2 [N m], τ = √(a2/a4) [s]) and the friction,
+    torque limit, sample period and gains in them, beside the paper's rig's; a ratio more than
+    :data:`PROPORTION_FACTOR` times off the paper's (the sample period and the friction: larger
+    only) is flagged,
+    with what it means.
+
+    **Returns:** {"inertia", "torque", "time": the scales, "ratios": [{what, value, paper, times,
+    out_of_proportion, meaning}]}.
+    """
+    a2, a4, tau = _units(rig)
+    mine = _ratios(rig, friction, gains, experiment)
+    paper = _ratios(Rig(), Dahl(), Gains(), Experiment())
+    meaning = {
+        "torque limit / a4": "the motor's limit against the torque that holds the pendulum",
+        "fc / a4": "the arm's Coulomb friction against the pendulum's gravity torque",
+        "fv / sqrt(a2 a4)": "the arm's viscous friction in the rig's units",
+        "Ts / tau": "samples per time constant of the pendulum: a coarser loop needs gentler gains",
+        "k3 / a2": "the gains are out of this rig's scale (idapbc design scales them)",
+        "kp / a4": "the gains are out of this rig's scale (idapbc design scales them)",
+        "kv / sqrt(a2 a4)": "the gains are out of this rig's scale (idapbc design scales them)",
+    }
+    rows = []
+    for what, v in mine.items():
+        times = v / paper[what]
+        larger_only = what in ("Ts / tau", "fc / a4", "fv / sqrt(a2 a4)")  # less friction, a finer Ts: no harm
+        off = times > PROPORTION_FACTOR or (not larger_only and times < 1 / PROPORTION_FACTOR)
+        rows.append(
+            {
+                "what": what,
+                "value": v,
+                "paper": paper[what],
+                "times": times,
+                "out_of_proportion": bool(off),
+                "meaning": meaning[what],
+            }
+        )
+    return {"inertia": a2, "torque": a4, "time": tau, "ratios": rows}
+
 
 # What the paper prints (Appendix and eq. 27), kept only to report the
 # discrepancies against the values computed from the parameters.

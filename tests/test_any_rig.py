@@ -169,3 +169,23 @@ def test_a_design_result_reads_back_as_itself_and_refuses_others():
     del broken["box"]
     with pytest.raises(ResultError, match="without a valid 'box'"):
         GainDesign.from_json(broken, "x.json")
+
+
+def test_info_says_what_is_out_of_proportion_with_the_rig(tmp_path, capsys):
+    """The paper's friction, torque limit and gains on the desktop rig are flagged; the desktop
+    rig's own friction and torque are not, nor is anything on the paper's rig."""
+    paper_defaults = tmp_path / "desk.toml"
+    paper_defaults.write_text(DESKTOP.split("[friction]")[0])
+    assert main(["info", "--config", str(paper_defaults)]) == 0
+    flagged = {ln.split(" is ")[0].split("warning: ")[1] for ln in capsys.readouterr().err.splitlines()}
+    assert flagged == {"torque limit / a4", "fc / a4", "fv / sqrt(a2 a4)", "k3 / a2", "kp / a4", "kv / sqrt(a2 a4)"}
+    own = tmp_path / "own.toml"
+    own.write_text(DESKTOP)
+    assert main(["info", "--config", str(own), "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    off = {r["what"] for r in rep["scales"]["ratios"] if r["out_of_proportion"]}
+    assert off == {"k3 / a2", "kp / a4", "kv / sqrt(a2 a4)"}  # only the paper's gains are left
+    u = natural_units(ij.io.load_config(own)[0].rig)
+    assert rep["scales"]["time"] == pytest.approx(u.time) and rep["scales"]["torque"] == pytest.approx(u.torque)
+    assert main(["info"]) == 0
+    assert "warning" not in capsys.readouterr().err

@@ -22,6 +22,7 @@ from idapbc_jax import (
     loop_verdict,
     momenta,
     reproduce_experiment,
+    rig_proportions,
     rollout_open_loop,
     sample_count,
     simulate,
@@ -42,13 +43,12 @@ from ._common import (
     build_system,
     check_memory,
     check_start,
-    configured,
-    gains_from,
     meta_path,
     noise_key,
     physical,
     progress,
     provenance,
+    resolved,
     warn,
     write_result,
 )
@@ -262,8 +262,10 @@ def _info_args(p: argparse.ArgumentParser) -> None:
 
 
 def _info(args: argparse.Namespace) -> int:
-    rig = configured(args)[0].rig
-    rep = design_report(rig, gains_from(args), args.delta)  # reports (A1)/(A3), holds or not
+    system, experiment = resolved(args)
+    rig = system.rig
+    rep = design_report(rig, system.gains, args.delta)  # reports (A1)/(A3), holds or not
+    rep["scales"] = rig_proportions(rig, system.friction, system.gains, experiment)
     if args.json:
         print(json.dumps(json_ready(rep), indent=2))
         return 0
@@ -285,6 +287,17 @@ def _info(args: argparse.Namespace) -> int:
     print("where the printed paper differs:")
     for d in rep["discrepancies"]:
         print(f"  - {d['what']}: printed {d['printed']}; used {d['used']} ({d['why']})")
+    sc = rep["scales"]
+    print(
+        f"the rig's scales: inertia a2 = {sc['inertia']:.4g} kg m^2, torque a4 = {sc['torque']:.4g} N m, "
+        f"time tau = sqrt(a2/a4) = {sc['time']:.4g} s; in them (the paper's rig in brackets):"
+    )
+    for r in sc["ratios"]:
+        flag = f"  <- {r['times']:.3g} x the paper's: {r['meaning']}" if r["out_of_proportion"] else ""
+        print(f"  {r['what']:>18} = {r['value']:.4g} ({r['paper']:.4g}){flag}")
+    for r in sc["ratios"]:
+        if r["out_of_proportion"]:
+            warn(f"{r['what']} is {r['times']:.3g} x the paper's rig's: {r['meaning']}")
     return 0
 
 
