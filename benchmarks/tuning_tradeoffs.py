@@ -13,7 +13,8 @@ judge on 16 held-out starts (seed 1) in the exact sampled twin (25 sub-steps), f
 3. **Sensors** (``--sensors``): gains tuned nominally and robustly over sensor draws (the encoders'
    position noise up to 5e-5 rad on the arm and 5e-4 rad on the pendulum, the sample-period jitter
    up to 20 % of Ts; three draws paired: none, none, the highest), each with Table I judged on 8
-   held-out sensor draws (seed 2, their noise of key 3) on the default encoders.
+   held-out sensor draws (the streams held_out_sensors and held_out_noise of seed 0,
+   :func:`tuning.stream_seed`) on the default encoders.
 4. **The sampled-reach term** (``--sampled-reach``): gains tuned with −w·log(S/S0), S the smooth
    converged fraction of 128 wide-box starts (seed 4, 4 s), 15 Adam steps, against accuracy-only
    tuning; each judged by the DoA sweep on the held-out wide box of part 5, by its certified area
@@ -82,7 +83,7 @@ def main(argv=None) -> dict:
     base = held_out(system.gains)
     for w in args.weights:
         t0 = time.perf_counter()
-        settings = tn.TuneSettings(steps=args.steps, horizon=5.0, reach_weight=w)
+        settings = _settings(args.steps, reach_weight=w)
         res = tn.tune(system, train_exp, train, settings, progress=lambda m: None)
         r0, r1 = certified_reach(system, exp), certified_reach(system.replace(gains=res.tuned), exp)
         row = {
@@ -104,11 +105,8 @@ def main(argv=None) -> dict:
         )
     gains = {"Table I": system.gains}
     for label, settings in (
-        ("nominal", tn.TuneSettings(steps=args.steps, horizon=5.0)),
-        (
-            "robust",
-            tn.TuneSettings(steps=args.steps, horizon=5.0, robust_spread=(0.2, 0.2, 0.2), robust_rig_spread=0.1),
-        ),
+        ("nominal", _settings(args.steps)),
+        ("robust", _settings(args.steps, tn.PlantSpread(friction=(0.2, 0.2, 0.2), rig=0.1))),
     ):
         gains[label] = tn.tune(system, train_exp, train, settings, progress=lambda m: None).tuned
     print(f"{'rig error':<44} " + " ".join(f"{k:>9}" for k in gains))
@@ -118,6 +116,15 @@ def main(argv=None) -> dict:
         out["rig_errors"][name] = costs
         print(f"{name:<44} " + " ".join(f"{c:9.4f}" for c in costs.values()), flush=True)
     return _written(out, args.json)
+
+
+def _settings(steps: int, spread: tn.PlantSpread | None = None, **objective) -> tn.TuneSettings:
+    """Adam for ``steps`` from Table I, 5 s horizons, over the plants of ``spread`` (None: nominal)."""
+    return tn.TuneSettings(
+        optimiser=tn.OptimiserSettings(steps=steps),
+        objective=tn.ObjectiveSettings(horizon=5.0, **objective),
+        robustness=tn.Robustness(spread),
+    )
 
 
 def _written(out: dict, json_out: str | None) -> dict:
@@ -139,24 +146,24 @@ SENSOR_LEVELS = ((5e-5, 5e-4), 0.2)
 def sensor_robustness(system, exp, steps, json_out=None) -> dict:
     train, test = _starts(system, exp, tn.TRAINING_RANGES, 8, 0), _starts(system, exp, tn.TRAINING_RANGES, 16, 1)
     n = ij.sample_count(5.0, exp.sample_period)
-    held = jax.tree_util.tree_map(lambda v: v[3:], tn.sensor_draws(exp, *SENSOR_LEVELS, 11, seed=2))
-    key = jax.random.PRNGKey(3)
+    spread = tn.PlantSpread(noise=SENSOR_LEVELS[0], jitter=SENSOR_LEVELS[1])
+    held = tn.draw_plants(0, system, exp, spread.replace(draws=8), held_out=True)  # the held_out_* streams of seed 0
+    key = tn.stream_key(0, "held_out_noise")
     sets = {"Table I": system.gains}
-    for name, kw in (
-        ("tuned nominally", {}),
-        ("tuned over sensor draws", {"robust_noise": SENSOR_LEVELS[0], "robust_jitter": SENSOR_LEVELS[1]}),
-    ):
+    for name, sp in (("tuned nominally", None), ("tuned over sensor draws", spread)):
         t0 = time.perf_counter()
-        res = tn.tune(
-            system, exp.replace(substeps=5), train, tn.TuneSettings(steps=steps, **kw), progress=lambda m: None
-        )
+        res = tn.tune(system, exp.replace(substeps=5), train, _settings(steps, sp), progress=lambda m: None)
         sets[name] = res.tuned
         print(f"{name}: {time.perf_counter() - t0:.0f} s", flush=True)
-    out: dict = {"levels": SENSOR_LEVELS, "held_out": {k: np.asarray(v).tolist() for k, v in held._asdict().items()}}
+    assert held.sensors is not None
+    out: dict = {
+        "levels": SENSOR_LEVELS,
+        "held_out": {k: np.asarray(v).tolist() for k, v in held.sensors._asdict().items()},
+    }
     for name, g in sets.items():
         s = system.replace(gains=g)
         nominal = tn.cost_report(s, exp, test, n, key=key)["mean_cost"]
-        per = np.asarray(tn.cost_report(s, exp, test, n, key=key, sensors=held)["costs"]).reshape(8, -1).mean(axis=1)
+        per = np.asarray(tn.cost_report(s, exp, test, n, ensemble=held, key=key)["costs"]).reshape(8, -1).mean(axis=1)
         out[name] = {"gains": g.as_dict(), "nominal": nominal, "per_draw": per.tolist()}
         print(
             f"{name:<24} nominal {nominal:.4f}  held-out draws mean {per.mean():.4f} worst {per.max():.4f} "
@@ -183,7 +190,9 @@ def sampled_reach_term(system, exp, weights, json_out=None, steps=15) -> dict:
     sets = {"Table I": (system.gains, 0.0)}
     for w in (0.0, *weights):
         t0 = time.perf_counter()
-        settings = tn.TuneSettings(steps=steps, sampled_reach_weight=w)
+        settings = tn.TuneSettings(
+            optimiser=tn.OptimiserSettings(steps=steps), objective=tn.ObjectiveSettings(sampled_reach_weight=w)
+        )
         res = tn.tune(system, exp.replace(substeps=5), train, settings, progress=lambda m: None, reach_starts=reach)
         sets[f"w = {w:g}"] = (res.tuned, time.perf_counter() - t0)
     out = {}

@@ -68,7 +68,12 @@ def test_every_iterate_admissible_from_the_boundary(fixed):
     exp = ij.Experiment(substeps=2, counts_arm=None, counts_pendulum=None)
     starts = starts_in_box(system, exp, 2, 3)
     # a short horizon keeps iterations cheap; a large learning rate pushes at the boundary
-    settings = tn.TuneSettings(steps=15, learning_rate=0.5, horizon=0.05, fixed=fixed, constraints=c)
+    settings = tn.TuneSettings(
+        optimiser=tn.OptimiserSettings(steps=15, learning_rate=0.5),
+        objective=tn.ObjectiveSettings(horizon=0.05),
+        fixed=fixed,
+        constraints=c,
+    )
     res = tn.tune(system, exp, starts, settings, progress=lambda m: None)
     assert len(res.history) == 16
     for h in res.history:
@@ -129,7 +134,7 @@ def test_costs_over_rig_draws_keep_the_starts_velocities_and_the_controllers_mod
     starts = starts_in_box(SYS, exp, 3, 6)
     rigs = tn.rig_draws(RIG, 0.1, 4, seed=3)
     frictions = tn.friction_draws(SYS.friction, (0.2, 0.2, 0.2), 4, seed=3)
-    per_draw, _ = tn.rollout_costs(SYS, exp, starts, 100, rigs=rigs, frictions=frictions)
+    per_draw, _ = tn.rollout_costs(SYS, exp, starts, 100, ensemble=tn.PlantEnsemble(frictions, rigs))
     plain, _ = tn.rollout_costs(SYS, exp, starts, 100)
     np.testing.assert_allclose(np.asarray(per_draw)[0], np.asarray(plain), rtol=1e-10)
     i = 3
@@ -145,7 +150,7 @@ def test_costs_over_rig_draws_keep_the_starts_velocities_and_the_controllers_mod
         assert float(per_draw[i, b]) == pytest.approx(float(by_hand[0]), rel=1e-10)
     assert np.abs(np.asarray(per_draw)[i] - np.asarray(plain)).max() > 1e-4  # the draw matters
     with pytest.raises(ValueError, match="as many"):
-        tn.rollout_costs(SYS, exp, starts, 100, rigs=rigs, frictions=tn.friction_draws(SYS.friction, (0.2,) * 3, 3))
+        tn.PlantEnsemble(tn.friction_draws(SYS.friction, (0.2,) * 3, 3), rigs)
 
 
 def test_sensor_draws_span_the_levels_and_each_draw_is_that_experiment():
@@ -164,7 +169,9 @@ def test_sensor_draws_span_the_levels_and_each_draw_is_that_experiment():
             tn.sensor_draws(exp, noise, jitter, 3)
     starts = starts_in_box(SYS, exp, 3, 7)
     key, w = jax.random.PRNGKey(8), tn.CostWeights(failure=0.0)  # 1 s: the accuracy and effort terms
-    per_draw, _ = tn.rollout_costs(SYS, exp, starts, 400, w, key=key, sensors=d)
+    nominal = tn.draw_plants(0, SYS, exp, tn.PlantSpread(draws=12))  # friction and rig nominal
+    ens = tn.PlantEnsemble(nominal.frictions, nominal.rigs, d)
+    per_draw, _ = tn.rollout_costs(SYS, exp, starts, 400, w, ensemble=ens, key=key)
     plain, _ = tn.rollout_costs(SYS, exp, starts, 400, w, key=key)
     np.testing.assert_allclose(np.asarray(per_draw)[0], np.asarray(plain), rtol=1e-8)
     for i in (2, 5):
@@ -172,9 +179,9 @@ def test_sensor_draws_span_the_levels_and_each_draw_is_that_experiment():
         np.testing.assert_allclose(np.asarray(per_draw)[i], np.asarray(by_hand), rtol=1e-8)
     assert float(np.mean(per_draw[2])) > 1.05 * float(np.mean(plain))
     with pytest.raises(ValueError, match="PRNG key"):
-        tn.rollout_costs(SYS, exp, starts, 10, sensors=d)
+        tn.rollout_costs(SYS, exp, starts, 10, ensemble=ens)
     with pytest.raises(ValueError, match="as many"):
-        tn.rollout_costs(SYS, exp, starts, 10, key=key, sensors=d, rigs=tn.rig_draws(RIG, 0.1, 3))
+        tn.PlantEnsemble(nominal.frictions, tn.rig_draws(RIG, 0.1, 3), d)
 
 
 def test_sampled_reach_is_a_smooth_converged_fraction_with_exact_gradients():
@@ -227,37 +234,40 @@ def test_velocity_filter_corner_is_tuned_inside_its_range_by_its_gradient():
     grad = float(jax.jit(jax.grad(cost))(jnp.asarray(c0)))
     fd = (float(jax.jit(cost)(jnp.asarray(c0 + h))) - float(jax.jit(cost)(jnp.asarray(c0 - h)))) / (2 * h)
     assert grad == pytest.approx(fd, rel=1e-4, abs=1e-10) and abs(grad) > 0
-    settings = tn.TuneSettings(steps=3, horizon=0.5, tune_cutoff=True, learning_rate=0.5)
+    settings = tn.TuneSettings(
+        optimiser=tn.OptimiserSettings(steps=3, learning_rate=0.5),
+        objective=tn.ObjectiveSettings(horizon=0.5, tune_cutoff=True),
+    )
     res = tn.tune(SYS, exp.replace(quantization="round"), starts, settings, progress=lambda m: None)
     cuts = [h["velocity_cutoff"] for h in res.history]
     hi = tn.CUTOFF_RANGE[1] * math.pi / exp.sample_period
     assert cuts[0] == pytest.approx(150.0) and len(set(np.round(cuts, 9))) > 1
     assert all(tn.CUTOFF_RANGE[0] < c < hi for c in cuts)
     assert res.initial_velocity_cutoff == 150.0 and res.velocity_cutoff == pytest.approx(cuts[res.best_step])
-    with pytest.raises(ValueError, match="filtered"):
-        tn.tune(SYS, ij.Experiment(), starts, tn.TuneSettings(tune_cutoff=True))
+    with pytest.raises(ij.ParameterError, match="filtered"):
+        tn.tune(SYS, ij.Experiment(), starts, tn.TuneSettings(objective=tn.ObjectiveSettings(tune_cutoff=True)))
 
 
 def test_worst_draw_aggregate_is_at_least_the_mean():
     exp = ij.Experiment(substeps=5)
     starts = starts_in_box(SYS, exp, 3, 4)
-    draws = tn.friction_draws(SYS.friction, (0.3, 0.3, 0.3), 3)
-    mean = float(tn.batch_cost(SYS, exp, starts, 100, frictions=draws, aggregate="mean"))
-    worst = float(tn.batch_cost(SYS, exp, starts, 100, frictions=draws, aggregate="max"))
-    per_draw, _ = tn.rollout_costs(SYS, exp, starts, 100, frictions=draws)
+    draws = tn.draw_plants(0, SYS, exp, tn.PlantSpread(friction=(0.3, 0.3, 0.3)))
+    mean = float(tn.batch_cost(SYS, exp, starts, 100, ensemble=draws, aggregate=tn.Mean()))
+    worst = float(tn.batch_cost(SYS, exp, starts, 100, ensemble=draws, aggregate=tn.Worst()))
+    per_draw, _ = tn.rollout_costs(SYS, exp, starts, 100, ensemble=draws)
     means = np.mean(np.asarray(per_draw), axis=1)
     assert worst == pytest.approx(float(means.max()), rel=1e-12) and mean == pytest.approx(float(means.mean()))
     assert means.min() < mean < worst
     # CVaR: the mean of the worst ceil(alpha K) draws; alpha = 1 is the mean, a small alpha the worst
-    cvar = float(tn.batch_cost(SYS, exp, starts, 100, frictions=draws, aggregate="cvar", cvar_alpha=0.5))
+    cvar = float(tn.batch_cost(SYS, exp, starts, 100, ensemble=draws, aggregate=tn.CVaR(0.5)))
     assert cvar == pytest.approx(float(np.sort(means)[-2:].mean()), rel=1e-12) and mean < cvar < worst
     for alpha, expect in ((1.0, means.mean()), (0.1, means.max())):
-        got = float(tn.batch_cost(SYS, exp, starts, 100, frictions=draws, aggregate="cvar", cvar_alpha=alpha))
+        got = float(tn.batch_cost(SYS, exp, starts, 100, ensemble=draws, aggregate=tn.CVaR(alpha)))
         assert got == pytest.approx(float(expect), rel=1e-12)
-    with pytest.raises(ValueError, match="aggregate"):
-        tn.batch_cost(SYS, exp, starts, 100, frictions=draws, aggregate="median")
-    with pytest.raises(ValueError, match="cvar_alpha"):
-        tn.batch_cost(SYS, exp, starts, 100, frictions=draws, aggregate="cvar", cvar_alpha=0.0)
+    with pytest.raises(TypeError, match="aggregate"):
+        tn.batch_cost(SYS, exp, starts, 100, ensemble=draws, aggregate="max")
+    with pytest.raises(ij.ParameterError, match="alpha must be in"):
+        tn.CVaR(0.0)
 
 
 def test_reach_weight_enlarges_the_certified_estimate():
@@ -267,9 +277,98 @@ def test_reach_weight_enlarges_the_certified_estimate():
 
     exp = ij.Experiment(substeps=2)
     starts = starts_in_box(SYS, exp, 1, 0)
-    res = tn.tune(SYS, exp, starts, tn.TuneSettings(steps=3, horizon=0.5, reach_weight=5.0), progress=lambda m: None)
+    settings = tn.TuneSettings(
+        optimiser=tn.OptimiserSettings(steps=3), objective=tn.ObjectiveSettings(horizon=0.5, reach_weight=5.0)
+    )
+    res = tn.tune(SYS, exp, starts, settings, progress=lambda m: None)
     areas = [h["certified_area"] for h in res.history]
     assert areas[0] == pytest.approx(float(certified_reach(SYS, exp).area))
     assert np.all(np.diff(areas) > 0) and areas[-1] > 1.02 * areas[0], areas
-    with pytest.raises(ValueError, match="reach_weight"):
-        tn.tune(SYS, exp, starts, tn.TuneSettings(reach_weight=-1))
+    with pytest.raises(ij.ParameterError, match="reach_weight"):
+        tn.ObjectiveSettings(reach_weight=-1)
+
+
+def test_random_streams_are_independent_named_and_reproducible():
+    """Each factor of the plant draws comes from its own stream: over 1000 draws no two of the
+    friction (σ0, fc, fv), rig (m1, I1, m2, I2) and sensor (noise arm, pendulum, jitter) factors
+    correlate by 0.1 (one seed given to each draw function, as before, correlates them fully); the
+    held-out plants cover each factor's range and are none of the corners; a stream is named, not
+    numbered: the same seed gives the same draws, another name another stream."""
+    exp = ij.Experiment(noise_arm=1e-5)
+    spread = tn.PlantSpread(friction=(0.2, 0.2, 0.2), rig=0.1, noise=(1e-4, 5e-4), jitter=0.2, draws=1000)
+
+    def factors(ens):
+        fr = [np.asarray(getattr(ens.frictions, k)) / float(getattr(SYS.friction, k)) for k in ("sigma0", "fc", "fv")]
+        rg = [np.asarray(getattr(ens.rigs, k)) / float(getattr(RIG, k)) for k in tn.RIG_DRAWN]
+        return np.stack([*fr, *rg, *(np.asarray(v) for v in ens.sensors)], axis=1)
+
+    f = factors(tn.draw_plants(0, SYS, exp, spread))
+    r = np.corrcoef(f.T)
+    assert np.abs(r[~np.eye(10, dtype=bool)]).max() < 0.1
+    old = tn.friction_draws(SYS.friction, (0.2,) * 3, 1000, 7), tn.sensor_draws(exp, 1e-4, 0.2, 1000, 7)
+    assert np.corrcoef(np.asarray(old[0].fc)[3:], np.asarray(old[1].noise_pendulum)[3:])[0, 1] > 0.99  # one seed
+    held = factors(tn.draw_plants(0, SYS, exp, spread, held_out=True))
+    lo = np.array([0.8] * 3 + [0.9] * 4 + [1e-5, 0.0, 0.0])
+    hi = np.array([1.2] * 3 + [1.1] * 4 + [1e-4, 5e-4, 0.2])
+    assert held.shape == (1000, 10) and np.all(held >= lo - 1e-9) and np.all(held <= hi + 1e-9)
+    np.testing.assert_allclose(held.min(axis=0), lo, atol=0.01 * (hi - lo).max(), rtol=0.01)
+    np.testing.assert_allclose(held.max(axis=0), hi, rtol=0.01)
+    corners = f[:3]
+    assert not np.any(np.all(np.isclose(held[:, None, :], corners[None]), axis=2))
+    assert not np.isclose(held, f).all(axis=1).any()  # held-out plants are not training's
+    again = factors(tn.draw_plants(0, SYS, exp, spread))
+    np.testing.assert_array_equal(again, f)
+    assert not np.allclose(factors(tn.draw_plants(1, SYS, exp, spread)), f)
+    s = tn.streams(3)
+    assert tn.streams(3, ("dither", "something new"))["dither"] == s["dither"] == tn.stream_seed(3, "dither")
+    assert len(set(s.values())) == len(s)
+    train, held_out = (
+        RandomStarts(tn.TRAINING_RANGES, n=8, seed=s[k], relative=True).points(exp)
+        for k in ("training_starts", "held_out_starts")
+    )
+    assert not np.isclose(train[:, None, :4], held_out[None, :, :4]).all(axis=2).any()
+    with pytest.raises(ij.ParameterError, match="seed"):
+        tn.stream_seed(-1, "dither")
+    with pytest.raises(ij.ParameterError, match="friction"):
+        tn.PlantSpread(friction=(0.2, 1.0, 0.2))
+
+
+def test_tune_result_owns_its_file(tmp_path):
+    """to_json/from_json round-trip a result; a file of another kind is refused in one line."""
+    import json
+
+    res = tn.TuneResult(
+        initial=ij.Gains(),
+        tuned=ij.Gains(k1=0.6),
+        history=({"iteration": 0, "cost": 1.5},),
+        best_step=0,
+        velocity_cutoff=120.0,
+        initial_velocity_cutoff=150.0,
+        seed=4,
+        streams=("training_starts", "dither"),
+        evaluation={"cost": {"held_out": {"initial": 2.0, "tuned": 1.0}}},
+    )
+    path = tmp_path / "result.json"
+    path.write_text(json.dumps(res.to_json()))
+    back = tn.TuneResult.from_json(path)
+    assert back == res.replace(history=({"iteration": 0, "cost": 1.5},))
+    assert back.tuned.k1 == 0.6 and back.experiment(ij.Experiment()).velocity_cutoff == 120.0
+    for doc, words in (
+        ({"params": {"fc": {"value": 0.5}}, "provenance": {"command": "identify"}}, "identify"),
+        ({"config": {}}, "not a tune result"),
+        ({"result": "tune", "gains": {"initial": ij.Gains().as_dict(), "tuned": {"k1": 1.0}}}, "gains.tuned"),
+    ):
+        with pytest.raises(ij.ParameterError, match=words) as e:
+            tn.TuneResult.from_json(doc)
+        assert "\n" not in str(e.value)
+
+
+def test_cost_history_axis_shows_negative_objectives():
+    """A reach term takes the objective below zero: the axis is then symlog, so every iterate shows;
+    positive costs keep the log axis."""
+    neg = [{"iteration": i, "cost": c, **ij.Gains().as_dict()} for i, c in enumerate((0.5, -0.3, -1.2))]
+    assert tn.plot_cost_history(neg).axes[0].get_yscale() == "symlog"
+    pos = [dict(h, cost=abs(h["cost"]) + 0.1) for h in neg]
+    assert tn.plot_cost_history(pos).axes[0].get_yscale() == "log"
+    fig = tn.plot_cost_distribution([1.0, 2.0], [0.5, 1.0])
+    assert fig.axes[0].get_legend().get_texts()[0].get_text().startswith("initial gains")

@@ -4,7 +4,6 @@ import csv
 import json
 import math
 
-import jax
 import numpy as np
 import pytest
 from test_tuning import RIG, SYS
@@ -50,7 +49,8 @@ def test_tune_cli_pareto_front_in_one_vmapped_run(tmp_path, capsys):
     front = r["pareto"]
     assert len(front["points"]) == 3 and (tmp_path / "pareto.png").stat().st_size > 10_000
     exp = ij.Experiment()
-    test = initial_states(SYS, RandomStarts(tn.TRAINING_RANGES, n=2, seed=1, relative=True).points(exp))
+    seed = tn.stream_seed(0, "held_out_starts")
+    test = initial_states(SYS, RandomStarts(tn.TRAINING_RANGES, n=2, seed=seed, relative=True).points(exp))
     n = ij.sample_count(1.0, exp.sample_period)
     for pt in front["points"]:
         assert sum(pt["weights"].values()) == pytest.approx(1.0)
@@ -88,15 +88,21 @@ def test_tune_cli_pareto_front_in_one_vmapped_run(tmp_path, capsys):
             ["tune", "--robust", "--draw-noise", "1e-3", "--noise-arm", "2e-3", "--out", "o"],
             "below the experiment's own",
         ),
-        (["tune", "--aggregate", "cvar", "--cvar-alpha", "2", "--out", "o"], "--cvar-alpha must be in (0, 1]"),
-        (["tune", "--tune-cutoff", "--out", "o"], "--tune-cutoff needs --velocity filtered"),
+        (["tune", "--aggregate", "cvar", "--cvar-alpha", "2", "--out", "o"], "alpha must be in (0, 1]"),
+        (["tune", "--tune-cutoff", "--out", "o"], "tune_cutoff needs the sampled twin with the 'filtered'"),
+        (["tune", "--robust", "--spread", "1.5", "--out", "o"], "must be in [0, 1)"),
+        (["tune", "--friction", "negative.json", "--out", "o"], "Dahl.fc must be > 0"),
     ],
 )
 def test_tune_cli_bad_input(argv, words, capsys, tmp_path, monkeypatch):
+    """Each refused in one line, and before the output folder is made."""
     monkeypatch.chdir(tmp_path)
+    fit = {"params": {k: {"value": v} for k, v in (("sigma0", 2000.0), ("fc", -0.5), ("fv", 0.1))}}
+    (tmp_path / "negative.json").write_text(json.dumps(fit))
     rc = main(argv)
     err = capsys.readouterr().err
     assert rc != 0 and words in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "o").exists()
 
 
 @pytest.mark.slow
@@ -112,18 +118,21 @@ def test_tune_cli_robust_worst_case_continuous_with_halfwidth(tmp_path, capsys):
     argv += ["--aggregate", "max", "--mode", "continuous", "--halfwidth", "25deg", "--out", str(tmp_path)]
     assert main(argv) == 0, capsys.readouterr().err
     r = json.loads((tmp_path / "result.json").read_text())
-    assert r["settings"]["aggregate"] == "max" and r["settings"]["mode"] == "continuous"
-    assert r["settings"]["halfwidth"] == pytest.approx(math.radians(25))
+    assert r["settings"]["robustness"]["aggregate"] == "max" and r["settings"]["objective"]["mode"] == "continuous"
+    assert r["settings"]["constraints"]["halfwidth"] == pytest.approx(math.radians(25))
     tuned = ij.Gains(**r["gains"]["tuned"])
     assert ij.admissible_q2_halfwidth(RIG, tuned) >= math.radians(25)  # Md > 0 on the asked half-width
     hp = r["cost"]["held_out_plants"]
-    assert hp["draws"] == len(hp["tuned"]["per_draw"]) == 8 and hp["rig_spread"] == 0.1
+    assert hp["draws"] == len(hp["tuned"]["per_draw"]) == 8 and hp["spread"]["rig"] == 0.1
     for label in ("initial", "tuned"):
         assert hp[label]["worst"] == pytest.approx(max(hp[label]["per_draw"]))
         assert hp[label]["worst_over_nominal"] == pytest.approx(hp[label]["worst"] / hp[label]["nominal"])
     # the held-out plants are not the training draws (nominal, all -spread, all +spread) ...
-    fr = tn.friction_draws(ij.Dahl(), (0.2,) * 3, 11, seed=2)
-    assert not np.isin(np.asarray(fr.fc)[3:], [0.745, 0.745 * 0.8, 0.745 * 1.2]).any()
+    spread = tn.PlantSpread(friction=(0.2,) * 3, rig=0.1, draws=8)
+    held = tn.draw_plants(0, SYS, ij.Experiment(), spread, held_out=True)
+    np.testing.assert_allclose(hp["friction"]["fc"], np.asarray(held.frictions.fc), rtol=1e-12)
+    np.testing.assert_allclose(hp["rig"]["m2"], np.asarray(held.rigs.m2), rtol=1e-12)
+    assert not np.isclose(np.asarray(hp["friction"]["fc"])[:, None], [0.745, 0.745 * 0.8, 0.745 * 1.2]).any()
     # ... and each is a plant other than the nominal: the initial gains' costs differ from draw to draw
     assert np.ptp(hp["initial"]["per_draw"]) > 1e-6
     out = capsys.readouterr().out
@@ -134,7 +143,7 @@ def test_tune_cli_robust_worst_case_continuous_with_halfwidth(tmp_path, capsys):
         assert c[label]["level"] == pytest.approx(est.level, rel=1e-9)
     with open(tmp_path / "history.csv") as f:
         areas = [float(row["certified_area"]) for row in csv.DictReader(f)]
-    assert areas[0] == pytest.approx(c["initial"]["area"]) and r["settings"]["reach_weight"] == 2.0
+    assert areas[0] == pytest.approx(c["initial"]["area"]) and r["settings"]["objective"]["reach_weight"] == 2.0
 
 
 def test_tune_cli_robust_over_sensor_noise_and_jitter(tmp_path, capsys):
@@ -147,19 +156,24 @@ def test_tune_cli_robust_over_sensor_noise_and_jitter(tmp_path, capsys):
     argv += ["--w-failure", "0"]  # 1 s: the accuracy and effort terms, which the noise raises
     assert main([*argv, "--out", str(tmp_path)]) == 0, capsys.readouterr().err
     r = json.loads((tmp_path / "result.json").read_text())
-    assert r["settings"]["draw_noise"] == [3e-4, 6e-4] and r["settings"]["draw_jitter"] == 0.2
+    spread = r["settings"]["robustness"]["spread"]
+    assert spread["noise"] == [3e-4, 6e-4] and spread["jitter"] == 0.2 and spread["friction"] is None
     assert any("--horizon 1 s is shorter" in w for w in r["warnings"])  # in the file as on stderr
     hp = r["cost"]["held_out_plants"]
     lv = np.array([hp["sensors"][k] for k in ("noise_arm", "noise_pendulum", "sample_jitter")]).T
     assert lv.shape == (8, 3) and np.all(lv >= 0) and np.all(lv <= [3e-4, 6e-4, 0.2])
     assert not np.isclose(lv, [3e-4, 6e-4, 0.2]).all(axis=1).any()  # not the training's heavy corner
-    assert hp["noise_seed"] == r["provenance"]["seeds"]["held_out_noise"] == 3
+    seeds = r["provenance"]["seeds"]
+    assert seeds["seed"] == 0 and {"plant_sensors", "noise", "held_out_sensors", "held_out_noise"} <= set(
+        seeds["streams"]
+    )
     exp = ij.Experiment(counts_arm=None, counts_pendulum=None)
-    test = initial_states(SYS, RandomStarts(tn.TRAINING_RANGES, n=3, seed=1, relative=True).points(exp))
+    seed = tn.stream_seed(0, "held_out_starts")
+    test = initial_states(SYS, RandomStarts(tn.TRAINING_RANGES, n=3, seed=seed, relative=True).points(exp))
     for i in (0, 5):
         e = exp.replace(noise_arm=lv[i, 0], noise_pendulum=lv[i, 1], sample_jitter=lv[i, 2])
         w = tn.CostWeights(failure=0.0)
-        by_hand = tn.cost_report(SYS, e, test, 400, w, key=jax.random.PRNGKey(3))["mean_cost"]
+        by_hand = tn.cost_report(SYS, e, test, 400, w, key=tn.stream_key(0, "held_out_noise"))["mean_cost"]
         assert hp["initial"]["per_draw"][i] == pytest.approx(by_hand, rel=1e-8)
     # every draw moves the cost (either way: a little noise dithers the friction, and lowers it here)
     assert np.abs(np.array(hp["initial"]["per_draw"]) / hp["initial"]["nominal"] - 1).min() > 1e-3
@@ -169,8 +183,9 @@ def test_tune_cli_robust_over_sensor_noise_and_jitter(tmp_path, capsys):
 def test_tune_cli_sampled_reach_term_and_its_held_out_sweep(tmp_path, capsys):
     """--sampled-reach-weight: history.csv carries the smooth reach S of every iterate, the first
     the library's sampled_reach at the initial gains on the training twin (5 sub-steps, dithered
-    encoders of key seed folded with 2, reach starts of seed + 4); result.json's held-out converged
-    fractions are the DoA sweep's on the reach box's starts of seed + 5."""
+    encoders of the stream reach_dither, reach starts of the stream reach_starts); result.json's
+    held-out converged fractions are the DoA sweep's on the starts of the stream
+    held_out_reach_starts; the summary prints the smooth fraction tuned for beside them."""
     from idapbc_jax.doa import SweepFidelity, sweep
 
     argv = ["tune", "--steps", "1", "--ics", "2", "--test-ics", "2", "--horizon", "1", "--w-failure", "0"]
@@ -180,17 +195,23 @@ def test_tune_cli_sampled_reach_term_and_its_held_out_sweep(tmp_path, capsys):
     with open(tmp_path / "history.csv") as f:
         smooth = [float(row["sampled_reach"]) for row in csv.DictReader(f)]
     exp = ij.Experiment()
-    reach = initial_states(SYS, RandomStarts(tn.REACH_RANGES, n=4, seed=4, relative=True).points(exp))
+    box = RandomStarts(tn.REACH_RANGES, n=4, seed=tn.stream_seed(0, "reach_starts"), relative=True)
+    reach = initial_states(SYS, box.points(exp))
     train = exp.replace(substeps=5, quantization="dither")
-    s0, _ = tn.sampled_reach(SYS, train, reach, 600, key=jax.random.fold_in(jax.random.PRNGKey(0), 2))
+    s0, _ = tn.sampled_reach(SYS, train, reach, 600, key=tn.stream_key(0, "reach_dither"))
     assert len(smooth) == 2 and smooth[0] == pytest.approx(float(s0), rel=1e-9) and 0 < smooth[0] < 1
     sr = r["sampled_reach"]
-    held = RandomStarts(tn.REACH_RANGES, n=16, seed=5, relative=True).points(exp)
+    seed = tn.stream_seed(0, "held_out_reach_starts")
+    held = RandomStarts(tn.REACH_RANGES, n=16, seed=seed, relative=True).points(exp)
     for label in ("initial", "tuned"):
         v = sweep(SYS.replace(gains=ij.Gains(**r["gains"][label])), SweepFidelity().apply(exp), held, 8.0)
         assert sr[label]["converged_fraction"] == pytest.approx(float(np.mean(v.converged)))
         lo, hi = sr[label]["ci95"]
         assert lo <= sr[label]["converged_fraction"] <= hi
-    assert r["provenance"]["seeds"]["reach_starts"] == 4 and r["provenance"]["seeds"]["held_out_reach_starts"] == 5
+    assert {"reach_starts", "held_out_reach_starts", "reach_dither"} <= set(r["provenance"]["seeds"]["streams"])
     assert r["settings"]["reach_box"] == {k: list(v) for k, v in tn.REACH_RANGES.items()}
-    assert "held-out starts of the reach box" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    best = smooth[r["best_iteration"]]
+    assert "held-out starts of the reach box" in out
+    assert f"smooth sampled reach of the training reach starts {100 * smooth[0]:.1f} % -> {100 * best:.1f} %" in out
+    assert tn.TuneResult.from_json(tmp_path / "result.json").tuned == ij.Gains(**r["gains"]["tuned"])

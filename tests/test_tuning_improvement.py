@@ -23,7 +23,9 @@ def test_robust_tuning_lowers_held_out_cost_and_survives_friction_and_rig_errors
     train = starts_in_box(SYS, exp, 8, 0)
     test = starts_in_box(SYS, exp, 16, 1)
     settings = tn.TuneSettings(
-        steps=8, learning_rate=0.05, horizon=5.0, robust_spread=(0.2, 0.2, 0.2), robust_rig_spread=0.1
+        optimiser=tn.OptimiserSettings(steps=8, learning_rate=0.05),
+        objective=tn.ObjectiveSettings(horizon=5.0),
+        robustness=tn.Robustness(tn.PlantSpread(friction=(0.2, 0.2, 0.2), rig=0.1)),
     )
     res = tn.tune(SYS, exp.replace(substeps=5), train, settings, progress=lambda m: None)
     n = 2000
@@ -57,7 +59,9 @@ def test_sampled_reach_term_enlarges_the_held_out_domain_of_attraction():
     exp = ij.Experiment()
     train = starts_in_box(SYS, exp, 8, 0)
     reach = initial_states(SYS, RandomStarts(tn.REACH_RANGES, n=128, seed=4, relative=True).points(exp))
-    settings = tn.TuneSettings(steps=10, sampled_reach_weight=5.0)
+    settings = tn.TuneSettings(
+        optimiser=tn.OptimiserSettings(steps=10), objective=tn.ObjectiveSettings(sampled_reach_weight=5.0)
+    )
     res = tn.tune(SYS, exp.replace(substeps=5), train, settings, progress=lambda m: None, reach_starts=reach)
     assert all(0 < h["sampled_reach"] < 1 for h in res.history)
     held = RandomStarts(tn.REACH_RANGES, n=512, seed=9, relative=True).points(exp)

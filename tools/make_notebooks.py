@@ -133,13 +133,18 @@ import tuning as tn
 FAST = bool(os.environ.get("IDAPBC_NOTEBOOK_FAST"))
 STEPS, ICS, TEST, HORIZON = (2, 2, 4, 1.0) if FAST else (8, 8, 32, 5.0)
 system, exp = ij.System(), ij.Experiment()
-def starts(n, seed):  # the default training box, as deviations from the equilibrium
-    return initial_states(system, RandomStarts(tn.TRAINING_RANGES, n=n, seed=seed, relative=True).points(exp))
-train, test = starts(ICS, 0), starts(TEST, 1)""",
+def starts(n, stream):  # the default training box, as deviations from the equilibrium; one named stream each
+    box = RandomStarts(tn.TRAINING_RANGES, n=n, seed=tn.stream_seed(0, stream), relative=True)
+    return initial_states(system, box.points(exp))
+train, test = starts(ICS, "training_starts"), starts(TEST, "held_out_starts")""",
     ),
     (
         "code",
-        """settings = tn.TuneSettings(steps=STEPS, learning_rate=0.05, horizon=HORIZON, robust_spread=(0.2, 0.2, 0.2))
+        """settings = tn.TuneSettings(
+    optimiser=tn.OptimiserSettings(steps=STEPS, learning_rate=0.05),
+    objective=tn.ObjectiveSettings(horizon=HORIZON),
+    robustness=tn.Robustness(tn.PlantSpread(friction=(0.2, 0.2, 0.2))),  # nominal, all -20 %, all +20 %
+)
 res = tn.tune(system, exp.replace(substeps=5), train, settings, progress=lambda m: None)
 print("tuned:", {k: round(v, 4) for k, v in res.tuned.as_dict().items()})
 margins = tn.constraint_margins(system.rig, res.tuned, settings.constraints)
@@ -177,7 +182,8 @@ over the weight vectors. Each point is then judged on the held-out starts; the p
         """from idapbc_jax.doa import GridStarts, domain_of_attraction
 POINTS, PSTEPS = (3, 2) if FAST else (8, 15)
 front = tn.pareto_tune(system, exp.replace(substeps=5), train, test, ("accuracy", "reach"), POINTS,
-                       tn.ParetoSettings(steps=PSTEPS, horizon=HORIZON), progress=lambda m: None, evaluation=exp)
+                       tn.ParetoSettings(tn.OptimiserSettings(steps=PSTEPS), tn.ObjectiveSettings(horizon=HORIZON)),
+                       progress=lambda m: None, evaluation=exp)
 print(f"{POINTS} points in {front.seconds:.0f} s; Table I: accuracy {front.initial['accuracy']:.4f}, reach {front.initial['reach']:.3f}")
 for i, (w, v) in enumerate(zip(front.weights, front.values)):
     print(f"point {i}: weights {np.round(w, 2)}  accuracy {v[0]:.4f}  reach {v[1]:.3f} rad^2/s")

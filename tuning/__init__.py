@@ -1,6 +1,7 @@
 """Batch tuning of the IDA-PBC gains k1, k2, k3, kp, kv inside the admissible set.
 
-objective -> constraint parametrisation -> optimise (optax) -> report
+streams and plant draws -> objective -> constraint parametrisation -> one optimiser (optax) ->
+result -> held-out evaluation -> report
 """
 
 from ._constraints import GainConstraints as GainConstraints
@@ -8,21 +9,28 @@ from ._constraints import GainMap as GainMap
 from ._constraints import constraint_margins as constraint_margins
 from ._constraints import k3_bound as k3_bound
 from ._constraints import satisfies as satisfies
-from ._objective import AGGREGATES as AGGREGATES
+from ._descent import Descent as Descent
+from ._descent import OptimiserSettings as OptimiserSettings
+from ._descent import admissible_step as admissible_step
+from ._descent import descend as descend
+from ._evaluate import HELD_OUT_PLANTS as HELD_OUT_PLANTS
+from ._evaluate import REACH_DURATION as REACH_DURATION
+from ._evaluate import HeldOut as HeldOut
+from ._evaluate import evaluate as evaluate
+from ._evaluate import evaluation_warnings as evaluation_warnings
+from ._evaluate import responses as responses
+from ._evaluate import tune_figures as tune_figures
 from ._objective import REACH_RANGES as REACH_RANGES
-from ._objective import RIG_DRAWN as RIG_DRAWN
 from ._objective import TRAINING_RANGES as TRAINING_RANGES
 from ._objective import CostWeights as CostWeights
 from ._objective import ReachTolerance as ReachTolerance
-from ._objective import SensorDraws as SensorDraws
 from ._objective import batch_cost as batch_cost
 from ._objective import cost_report as cost_report
-from ._objective import friction_draws as friction_draws
-from ._objective import rig_draws as rig_draws
 from ._objective import rollout_costs as rollout_costs
 from ._objective import sampled_reach as sampled_reach
-from ._objective import sensor_draws as sensor_draws
 from ._optimise import CUTOFF_RANGE as CUTOFF_RANGE
+from ._optimise import ObjectiveSettings as ObjectiveSettings
+from ._optimise import Robustness as Robustness
 from ._optimise import TuneResult as TuneResult
 from ._optimise import TuneSettings as TuneSettings
 from ._optimise import tune as tune
@@ -31,8 +39,24 @@ from ._pareto import ParetoFront as ParetoFront
 from ._pareto import ParetoSettings as ParetoSettings
 from ._pareto import pareto_tune as pareto_tune
 from ._pareto import pareto_weights as pareto_weights
+from ._plants import RIG_DRAWN as RIG_DRAWN
+from ._plants import STREAM_NAMES as STREAM_NAMES
+from ._plants import CVaR as CVaR
+from ._plants import Mean as Mean
+from ._plants import PlantEnsemble as PlantEnsemble
+from ._plants import PlantSpread as PlantSpread
+from ._plants import SensorDraws as SensorDraws
+from ._plants import Worst as Worst
+from ._plants import draw_plants as draw_plants
+from ._plants import friction_draws as friction_draws
+from ._plants import rig_draws as rig_draws
+from ._plants import sensor_draws as sensor_draws
+from ._plants import stream_key as stream_key
+from ._plants import stream_seed as stream_seed
+from ._plants import streams as streams
 from ._report import plot_cost_distribution as plot_cost_distribution
 from ._report import plot_cost_history as plot_cost_history
 from ._report import plot_pareto_front as plot_pareto_front
 from ._report import plot_responses as plot_responses
+from ._report import summary_lines as summary_lines
 from ._report import write_history_csv as write_history_csv

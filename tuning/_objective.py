@@ -19,7 +19,6 @@ any step whose gradient is not finite.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from typing import NamedTuple
 
@@ -28,16 +27,13 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from idapbc_jax import Dahl, Experiment, Rig, System, momenta, rollout, velocities
+from idapbc_jax import Experiment, System, momenta, rollout, velocities
+
+from ._plants import Aggregate, Mean, PlantEnsemble
 
 __all__ = [
     "CostWeights",
     "TRAINING_RANGES",
-    "AGGREGATES",
-    "friction_draws",
-    "rig_draws",
-    "SensorDraws",
-    "sensor_draws",
     "rollout_costs",
     "REACH_RANGES",
     "ReachTolerance",
@@ -62,113 +58,6 @@ class CostWeights(NamedTuple):
 TRAINING_RANGES = {"q1": (-0.5, 0.5), "q2": (-0.15, 0.15), "dq1": (-0.5, 0.5), "dq2": (-0.5, 0.5)}
 """The default box of training starts, as deviations from the equilibrium: q1 − qd1, q2 − π [rad],
 q̇1, q̇2 [rad/s] (use with ``RandomStarts(..., relative=True)`` of :mod:`idapbc_jax.doa`)."""
-
-
-def friction_draws(nominal: Dahl, spread: tuple[float, float, float], n: int, seed: int = 0) -> Dahl:
-    """n plant frictions around ``nominal`` (a Dahl of (n,) leaves).
-
-    The first three are the nominal values and all three parameters scaled by (1 − spread) and by
-    (1 + spread) (the corners that matter most); further draws are uniform in nominal·(1 ± spread).
-    """
-    if n < 1:
-        raise ValueError(f"the number of friction draws must be >= 1, got {n}")
-    rng = np.random.default_rng(seed)
-    s = np.asarray(spread, dtype=float)
-    if s.shape != (3,) or np.any(s < 0) or np.any(s >= 1):
-        raise ValueError(f"spread must be three numbers in [0, 1), got {spread}")
-    scale = np.concatenate([np.ones((1, 3)), 1 - s[None], 1 + s[None], 1 + s * rng.uniform(-1, 1, (max(0, n - 3), 3))])[
-        :n
-    ]
-    nom = np.array([float(nominal.sigma0), float(nominal.fc), float(nominal.fv)])
-    f = nom * scale
-    return Dahl(sigma0=jnp.asarray(f[:, 0]), fc=jnp.asarray(f[:, 1]), fv=jnp.asarray(f[:, 2]))
-
-
-RIG_DRAWN = ("m1", "I1", "m2", "I2")
-"""The rig parameters :func:`rig_draws` scales: the masses and inertias (lengths are measured with a
-ruler; masses and inertias come from scales, CAD or a fit). Every inertia constant a1..a4 of eq. (28)
-is a positive sum of terms each proportional to one of them, so each a_i stays within the spread."""
-
-
-def rig_draws(nominal: Rig, spread: float, n: int, seed: int = 0) -> Rig:
-    """n plant rigs around ``nominal`` (a Rig of (n,) leaves): m1, I1, m2, I2 scaled (``RIG_DRAWN``).
-
-    The first three are the nominal rig and all four scaled by (1 − spread) and by (1 + spread)
-    (every a_i off by −spread, +spread: the controller's whole model too light, too heavy); further
-    draws scale each of the four on its own, uniform in (1 ± spread).
-    """
-    if n < 1:
-        raise ValueError(f"the number of rig draws must be >= 1, got {n}")
-    if not 0 <= spread < 1:
-        raise ValueError(f"the rig spread must be in [0, 1), got {spread}")
-    rng = np.random.default_rng(seed)
-    k = len(RIG_DRAWN)
-    scale = np.concatenate(
-        [
-            np.ones((1, k)),
-            np.full((1, k), 1 - spread),
-            np.full((1, k), 1 + spread),
-            1 + spread * rng.uniform(-1, 1, (max(0, n - 3), k)),
-        ]
-    )[:n]
-    leaves = {f.name: np.full(n, float(getattr(nominal, f.name))) for f in dataclasses.fields(nominal)}
-    for j, name in enumerate(RIG_DRAWN):
-        leaves[name] = leaves[name] * scale[:, j]
-    return Rig(**{name: jnp.asarray(v) for name, v in leaves.items()})
-
-
-class SensorDraws(NamedTuple):
-    """K draws of the sensors: the encoders' position-noise std ``noise_arm``, ``noise_pendulum``
-    (K,) [rad] and the sample-period jitter ``sample_jitter`` (K,) [fraction of Ts]
-    (see :class:`idapbc_jax.Experiment`)."""
-
-    noise_arm: Array
-    noise_pendulum: Array
-    sample_jitter: Array
-
-    def apply(self, experiment: Experiment) -> Experiment:
-        """``experiment`` with this draw's levels (inside a vmap over the draws)."""
-        return experiment.replace(
-            noise_arm=self.noise_arm, noise_pendulum=self.noise_pendulum, sample_jitter=self.sample_jitter
-        )
-
-
-def sensor_draws(
-    experiment: Experiment,
-    noise: tuple[float, float] | float | None,
-    jitter: float | None,
-    n: int,
-    seed: int = 0,
-) -> SensorDraws:
-    """n sensor draws from the experiment's own levels up to ``noise`` (std of the arm's and the
-    pendulum's position noise [rad]; one number for both) and ``jitter`` (fraction of Ts); None
-    keeps that level at the experiment's own.
-
-    Paired with :func:`friction_draws` and :func:`rig_draws`: the first two are the experiment's own
-    levels (the nominal plant and the light corner), the third the highest of each (the heavy
-    corner); further draws are uniform between the two, each level on its own.
-    """
-    if n < 1:
-        raise ValueError(f"the number of sensor draws must be >= 1, got {n}")
-    lo = np.array([float(experiment.noise_arm), float(experiment.noise_pendulum), float(experiment.sample_jitter)])
-    top = lo[:2] if noise is None else np.broadcast_to(np.asarray(noise, dtype=float), (2,))
-    hi = np.array([top[0], top[1], lo[2] if jitter is None else float(jitter)])
-    for name, a, b in zip(("arm noise", "pendulum noise", "jitter"), lo, hi):
-        if not (math.isfinite(b) and b >= a):
-            raise ValueError(f"the drawn {name} must be at least the experiment's own {a:g}, got {b:g}")
-    if not hi[2] < 1:
-        raise ValueError(f"the drawn jitter must be < 1 (a fraction of Ts), got {hi[2]:g}")
-    rng = np.random.default_rng(seed)
-    u = np.concatenate([np.zeros((2, 3)), np.ones((1, 3)), rng.uniform(0, 1, (max(0, n - 3), 3))])[:n]
-    levels = lo + (hi - lo) * u
-    return SensorDraws(*(jnp.asarray(levels[:, j]) for j in range(3)))
-
-
-def _draw_count(frictions: Dahl | None, rigs: Rig | None, sensors: SensorDraws | None = None) -> int:
-    sizes = {int(np.shape(leaf)[0]) for leaf in jax.tree_util.tree_leaves((frictions, rigs, sensors))}
-    if len(sizes) != 1:
-        raise ValueError(f"the friction, rig and sensor draws must be as many, got {sorted(sizes)}")
-    return sizes.pop()
 
 
 def _over_starts(one, starts: Array, key: Array | None) -> Array:
@@ -211,35 +100,28 @@ def rollout_costs(
     n_samples: int,
     weights: CostWeights = CostWeights(),
     mode: str = "sampled",
-    frictions: Dahl | None = None,
+    ensemble: PlantEnsemble | None = None,
     remat: bool = False,
     key: Array | None = None,
-    rigs: Rig | None = None,
-    sensors: SensorDraws | None = None,
 ):
-    """Per-start costs (and metrics), vmapped; with plant draws shape (K, B).
+    """Per-start costs (and metrics), vmapped: shape (B,), or (K, B) over a plant ensemble.
 
-    **Arguments:** ``frictions``: the plant's friction in K draws (a Dahl of (K,) leaves);
-    ``rigs``: the plant's rig in K draws (a Rig of (K,) leaves, :func:`rig_draws`); ``sensors``:
-    the encoders' noise and the sample-period jitter in K draws (:func:`sensor_draws`; needs
-    ``key``); all paired where several are given. The controller keeps ``system``'s friction model
-    and rig. A start is a physical state: its velocities are kept, and its momenta are those of
-    each drawn rig. ``key`` drives the measurement noise, jitter and dither of the twin (one
-    sub-key per start, the same for every draw and every call: common random numbers).
+    **Arguments:** ``starts`` (B, 6); ``n_samples`` N samples of Ts; ``ensemble`` K plant draws
+    (:func:`tuning.draw_plants`: friction, rig and sensors paired; sensor draws need ``key``). The
+    controller keeps ``system``'s friction model and rig. A start is a physical state: its
+    velocities are kept, and its momenta are those of each drawn rig. ``key`` drives the
+    measurement noise, jitter and dither of the twin (one sub-key per start, the same for every
+    draw and every call: common random numbers).
+    **Returns:** (costs, metrics), each (B,) or (K, B).
     """
-    if sensors is not None and key is None:
+    if ensemble is not None and ensemble.sensors is not None and key is None:
         raise ValueError("sensor draws (noise, jitter) need a PRNG key")
 
     def over_starts(sys_, exp_, xs):
         return _over_starts(lambda x0, k: _single_cost(sys_, exp_, x0, k, n_samples, weights, mode, remat), xs, key)
 
-    if frictions is None and rigs is None and sensors is None:
+    if ensemble is None:
         return over_starts(system, experiment, starts)
-    k = _draw_count(frictions, rigs, sensors)
-    if frictions is None:
-        frictions = jax.tree_util.tree_map(lambda v: jnp.full(k, v), system.friction)
-    if rigs is None:
-        rigs = jax.tree_util.tree_map(lambda v: jnp.full(k, v), system.rig)
     nominal = System(
         rig=system.rig,
         friction=system.friction,
@@ -256,39 +138,30 @@ def rollout_costs(
         exp_ = experiment if sd is None else sd.apply(experiment)
         return over_starts(nominal.replace(rig=rg, friction=fr), exp_, xs)
 
-    return jax.vmap(one)(frictions, rigs, sensors)
+    return jax.vmap(one)(ensemble.frictions, ensemble.rigs, ensemble.sensors)
 
 
 def batch_cost(
-    system,
-    experiment,
-    starts,
-    n_samples,
-    weights=CostWeights(),
-    mode="sampled",
-    frictions=None,
-    remat=True,
-    key=None,
-    aggregate="mean",
-    rigs=None,
-    cvar_alpha=0.5,
-    sensors=None,
-):
-    """The scalar that is minimised: the mean of J over the starts, and over the plant draws
-    (``frictions``, ``rigs``, ``sensors``) their mean (``aggregate="mean"``), the worst draw's mean (``"max"``),
-    or the conditional value at risk (``"cvar"``): the mean of the worst ⌈cvar_alpha·K⌉ draws' means."""
-    if aggregate not in AGGREGATES:
-        raise ValueError(f"aggregate must be one of {', '.join(map(repr, AGGREGATES))}, got {aggregate!r}")
-    if not 0 < cvar_alpha <= 1:
-        raise ValueError(f"cvar_alpha must be in (0, 1], got {cvar_alpha}")
-    costs, _ = rollout_costs(system, experiment, starts, n_samples, weights, mode, frictions, remat, key, rigs, sensors)
-    if (frictions is None and rigs is None and sensors is None) or aggregate == "mean":
+    system: System,
+    experiment: Experiment,
+    starts: Array,
+    n_samples: int,
+    weights: CostWeights = CostWeights(),
+    mode: str = "sampled",
+    ensemble: PlantEnsemble | None = None,
+    remat: bool = True,
+    key: Array | None = None,
+    aggregate: Aggregate = Mean(),
+) -> Array:
+    """The scalar that is minimised: the mean of J over the starts (B, 6) and, over the K plants of
+    ``ensemble``, the ``aggregate`` (:class:`tuning.Mean`, :class:`tuning.Worst`,
+    :class:`tuning.CVaR`) of the draws' means."""
+    if not isinstance(aggregate, Aggregate):
+        raise TypeError(f"aggregate must be a tuning.Mean(), Worst() or CVaR(alpha), got {aggregate!r}")
+    costs, _ = rollout_costs(system, experiment, starts, n_samples, weights, mode, ensemble, remat, key)
+    if ensemble is None:
         return jnp.mean(costs)
-    per_draw = jnp.mean(costs, axis=1)
-    if aggregate == "max":
-        return jnp.max(per_draw)
-    worst = max(1, math.ceil(cvar_alpha * per_draw.shape[0]))
-    return jnp.mean(jnp.sort(per_draw)[-worst:])
+    return aggregate(jnp.mean(costs, axis=1))
 
 
 REACH_RANGES = {"q1": (-1.0, 1.0), "q2": (-0.6, 0.6), "dq1": (-2.0, 2.0), "dq2": (-4.0, 4.0)}
@@ -360,26 +233,20 @@ def sampled_reach(
     return jnp.mean(s), s
 
 
-AGGREGATES = ("mean", "max", "cvar")
-"""How :func:`batch_cost` combines the plant draws: their mean, the worst, or a CVaR."""
-
-
 def cost_report(
-    system,
-    experiment,
-    starts,
-    n_samples,
-    weights=CostWeights(),
-    mode="sampled",
-    frictions=None,
-    key=None,
-    rigs=None,
-    sensors=None,
+    system: System,
+    experiment: Experiment,
+    starts: Array,
+    n_samples: int,
+    weights: CostWeights = CostWeights(),
+    mode: str = "sampled",
+    ensemble: PlantEnsemble | None = None,
+    key: Array | None = None,
 ) -> dict:
     """Plain numbers: mean cost over finite rollouts, the per-start costs, converged fraction, ...
-    (over the plant draws too, where ``frictions``, ``rigs`` or ``sensors`` are given)."""
+    (over the K plants of ``ensemble`` too, the costs then in draw-major order, K·B of them)."""
     costs, m = jax.jit(rollout_costs, static_argnums=(3, 4, 5, 7))(
-        system, experiment, starts, n_samples, weights, mode, frictions, False, key, rigs, sensors
+        system, experiment, starts, n_samples, weights, mode, ensemble, False, key
     )
     c = np.asarray(costs).ravel()
     finite = np.isfinite(c)

@@ -1,115 +1,181 @@
-"""Gain tuning with optax through the batched, checkpointed rollout."""
+"""Gain tuning as problem, solver and result: :class:`TuneSettings` (what is minimised, over which
+plants, by which optimiser), :func:`tune` (Adam through the batched, checkpointed rollout, the one
+driver of :mod:`tuning._descent`) and :class:`TuneResult` (the gains, the history and, once judged
+by :func:`tuning.evaluate`, the held-out numbers; ``to_json``/``from_json`` are the schema of
+``idapbc tune``'s result.json)."""
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import math
 import sys
-import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import jax
 import jax.numpy as jnp
-import optax
 
-from idapbc_jax import GAIN_NAMES, Dahl, Experiment, Gains, Rig, System, sample_count
+from idapbc_jax import GAIN_NAMES, Experiment, Gains, ParameterError, System, sample_count
 from idapbc_jax.certificate import certified_reach
 from idapbc_jax.programs import cached_jit
 from idapbc_jax.twin import check_mode
 
 from ._constraints import GainConstraints, GainMap, constraint_margins, satisfies
-from ._objective import (
-    CostWeights,
-    ReachTolerance,
-    SensorDraws,
-    batch_cost,
-    friction_draws,
-    rig_draws,
-    sampled_reach,
-    sensor_draws,
-)
+from ._descent import OptimiserSettings, descend
+from ._objective import CostWeights, ReachTolerance, batch_cost, sampled_reach
+from ._plants import Aggregate, Mean, PlantEnsemble, PlantSpread, draw_plants, stream_key
 
-__all__ = ["CUTOFF_RANGE", "TuneSettings", "TuneResult", "tune"]
-
-
-@dataclass(frozen=True)
-class TuneSettings:
-    """Options of :func:`tune`.
-
-    steps: optimiser iterations; learning_rate: Adam's step on θ (log-gains, logits);
-    horizon: seconds per rollout; mode: "sampled" or "continuous"; fixed: gains kept as they are;
-    constraints: δ / half-width and margin (see :mod:`tuning._constraints`); weights: cost terms;
-    robust_spread: relative spread (σ0, fc, fv) of plant friction draws, or None; robust_rig_spread:
-    relative spread of the plant rig's masses and inertias (each a_i within it, :func:`rig_draws`),
-    or None; robust_noise: the highest position-noise std of the drawn encoders [rad] (arm,
-    pendulum; one number for both), or None; robust_jitter: the highest drawn sample-period
-    jitter [fraction of Ts], or None (sensor draws, :func:`sensor_draws`: from the experiment's own
-    levels up to these); robust_draws: how many plant draws (friction, rig and sensors paired); robust_aggregate: "mean"
-    over the draws, the worst draw ("max") or the mean of the worst ⌈robust_cvar_alpha·K⌉ ("cvar"); seed: of the plant draws and the dither; dither: train
-    on the twin with the encoders'
-    rounding replaced by one count of uniform noise (the gradient of rounding is zero, so the
-    cost of quantisation noise, which grows with kv, would be invisible; the result is always
-    evaluated on the exact twin); reach_weight: w of the certified-reach term −w·log(A/A0), A the
-    (q2, q̇2) area of the Lyapunov estimate L_V(c*) (:func:`idapbc_jax.certificate.certified_reach`)
-    and A0 its value at the initial gains (0: accuracy alone); sampled_reach_weight: w of the
-    sampled-reach term −w·log(S/S0), S the smooth converged fraction of the wide-box ``reach_starts``
-    of :func:`tune` over ``sampled_reach_horizon`` [s] (:func:`sampled_reach`, its tolerance
-    ``reach_tolerance``) and S0 its value at the initial gains (0: off; on the nominal plant,
-    not over the robust draws); tune_cutoff: also tune the corner of
-    the ``"filtered"`` velocity estimator, within (CUTOFF_RANGE[0], CUTOFF_RANGE[1]·π/Ts), by a
-    logistic of a free parameter; max_backtracks: halvings of a step that would leave the
-    admissible set (only needed when k3 is fixed).
-    """
-
-    steps: int = 15
-    learning_rate: float = 0.05
-    horizon: float = 5.0
-    mode: str = "sampled"
-    fixed: tuple[str, ...] = ()
-    constraints: GainConstraints = GainConstraints()
-    weights: CostWeights = CostWeights()
-    robust_spread: tuple[float, float, float] | None = None
-    robust_rig_spread: float | None = None
-    robust_noise: tuple[float, float] | float | None = None
-    robust_jitter: float | None = None
-    robust_draws: int = 3
-    robust_aggregate: str = "mean"
-    robust_cvar_alpha: float = 0.5
-    reach_weight: float = 0.0
-    sampled_reach_weight: float = 0.0
-    sampled_reach_horizon: float = 4.0
-    reach_tolerance: ReachTolerance = ReachTolerance()
-    tune_cutoff: bool = False
-    seed: int = 0
-    dither: bool = True
-    max_backtracks: int = 30
-
+__all__ = [
+    "CUTOFF_RANGE",
+    "ObjectiveSettings",
+    "Robustness",
+    "TuneSettings",
+    "TuneResult",
+    "training_twin",
+    "tune",
+]
 
 CUTOFF_RANGE = (1.0, 0.9)
 """The tunable velocity-filter corner: from 1 rad/s to 0.9 of the Nyquist frequency π/Ts [rad/s]."""
 
 
-@dataclass
-class TuneResult:
-    """``initial``/``tuned`` gains (and, with ``tune_cutoff``, the velocity filter's corner [rad/s]),
-    the history of every iteration and the step of the tuned iterate."""
+@dataclass(frozen=True)
+class ObjectiveSettings:
+    """What is minimised (see :mod:`tuning._objective`).
 
-    initial: Gains
-    tuned: Gains
-    history: list[dict] = field(default_factory=list)
-    best_step: int = 0
-    initial_velocity_cutoff: float | None = None
-    velocity_cutoff: float | None = None
+    **Fields:** ``horizon`` [s] per rollout; ``mode`` "sampled" or "continuous"; ``weights`` the
+    cost terms; ``dither``: train on the twin with the encoders' rounding replaced by one count of
+    uniform noise (the gradient of rounding is zero, so the cost of quantisation noise, which grows
+    with kv, would be invisible; results are judged on the exact twin); ``reach_weight`` w of the
+    certified-reach term −w·log(A/A0), A the (q2, q̇2) area of L_V(c*)
+    (:func:`idapbc_jax.certificate.certified_reach`) and A0 its value at the initial gains;
+    ``sampled_reach_weight`` w of the sampled-reach term −w·log(S/S0), S the smooth converged
+    fraction of the wide-box reach starts over ``sampled_reach_horizon`` [s]
+    (:func:`tuning.sampled_reach`, its tolerance ``reach_tolerance``), on the nominal plant;
+    ``tune_cutoff``: also tune the corner of the ``"filtered"`` velocity estimator within
+    (CUTOFF_RANGE[0], CUTOFF_RANGE[1]·π/Ts), by a logistic of a free parameter.
+    """
+
+    horizon: float = 5.0
+    mode: str = "sampled"
+    weights: CostWeights = CostWeights()
+    dither: bool = True
+    reach_weight: float = 0.0
+    sampled_reach_weight: float = 0.0
+    sampled_reach_horizon: float = 4.0
+    reach_tolerance: ReachTolerance = ReachTolerance()
+    tune_cutoff: bool = False
+
+    def __post_init__(self) -> None:
+        check_mode(self.mode)
+        for name in ("horizon", "sampled_reach_horizon"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ParameterError(f"{name} must be > 0 [s], got {v}")
+        for name in ("reach_weight", "sampled_reach_weight"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ParameterError(f"{name} must be >= 0, got {v}")
+        if self.sampled_reach_weight > 0 and self.mode != "sampled":
+            raise ParameterError("the sampled-reach term needs the sampled twin (mode 'sampled')")
+        if self.tune_cutoff and self.mode != "sampled":
+            raise ParameterError("tune_cutoff needs the sampled twin with the 'filtered' velocity estimator")
+
+    def describe(self) -> dict:
+        return {
+            "horizon_s": self.horizon,
+            "mode": self.mode,
+            "weights": self.weights._asdict(),
+            "dither": self.dither,
+            "reach_weight": self.reach_weight,
+            "sampled_reach_weight": self.sampled_reach_weight,
+            "sampled_reach_horizon_s": self.sampled_reach_horizon,
+            "reach_tolerance": self.reach_tolerance._asdict(),
+            "tune_cutoff": self.tune_cutoff,
+        }
+
+
+@dataclass(frozen=True)
+class Robustness:
+    """Over which plants the tracking cost is taken: ``spread`` (a :class:`tuning.PlantSpread`, or
+    None: the nominal plant only) and how its K draws are combined, ``aggregate``
+    (:class:`tuning.Mean`, :class:`tuning.Worst` or :class:`tuning.CVaR`)."""
+
+    spread: PlantSpread | None = None
+    aggregate: Aggregate = Mean()
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.aggregate, Aggregate):
+            raise ParameterError(f"aggregate must be a tuning.Mean(), Worst() or CVaR(alpha), got {self.aggregate!r}")
+
+    def describe(self) -> dict:
+        return {"spread": None if self.spread is None else self.spread.describe(), **self.aggregate.describe()}
+
+
+@dataclass(frozen=True)
+class TuneSettings:
+    """Options of :func:`tune`: ``optimiser`` (:class:`tuning.OptimiserSettings`), ``objective``
+    (:class:`tuning.ObjectiveSettings`), ``robustness`` (:class:`tuning.Robustness`),
+    ``constraints`` the admissible set (δ or a half-width, margin: :mod:`tuning._constraints`),
+    ``fixed`` gains kept as they are, ``seed`` the one seed of every random stream (the plant
+    draws, the dither, the noise: :func:`tuning.stream_seed`)."""
+
+    optimiser: OptimiserSettings = OptimiserSettings()
+    objective: ObjectiveSettings = ObjectiveSettings()
+    robustness: Robustness = Robustness()
+    constraints: GainConstraints = GainConstraints()
+    fixed: tuple[str, ...] = ()
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "fixed", tuple(self.fixed))
+        for name in self.fixed:
+            if name not in GAIN_NAMES:
+                raise ParameterError(f"unknown gain {name!r} to fix; the gains are {', '.join(GAIN_NAMES)}")
+        spread = self.robustness.spread
+        if spread is not None and spread.sensors and self.objective.mode != "sampled":
+            raise ParameterError("sensor draws (noise, jitter) need the sampled twin (mode 'sampled')")
+
+    def check(self, system: System, experiment: Experiment) -> None:
+        """Refuse (:class:`ParameterError`, one line) what cannot be tuned from ``system``'s gains on
+        ``experiment``: initial gains outside the admissible set (or within its margin), a tuned corner
+        without the filtered estimator or outside CUTOFF_RANGE, sensor ceilings below its own levels."""
+        try:
+            GainMap(system.rig, system.gains, self.constraints, self.fixed)
+        except ParameterError:
+            raise
+        except ValueError as e:
+            raise ParameterError(str(e)) from None
+        if self.objective.tune_cutoff:
+            _CutoffMap(experiment)
+        if self.robustness.spread is not None:
+            self.robustness.spread.check(experiment, self.objective.mode)
+
+    def describe(self) -> dict:
+        """The settings as plain values, for result.json."""
+        return {
+            "optimiser": self.optimiser.describe(),
+            "objective": self.objective.describe(),
+            "robustness": self.robustness.describe(),
+            "constraints": self.constraints._asdict(),
+            "fixed": list(self.fixed),
+            "seed": self.seed,
+        }
 
 
 class _CutoffMap:
     """c = lo + (hi − lo)·σ(φ): the velocity filter's corner from a free parameter, inside (lo, hi)."""
 
     def __init__(self, experiment: Experiment):
+        if experiment.velocity_estimator != "filtered":
+            raise ParameterError("tune_cutoff needs the sampled twin with the 'filtered' velocity estimator")
         self.lo, self.hi = CUTOFF_RANGE[0], CUTOFF_RANGE[1] * math.pi / experiment.sample_period
         c0 = float(experiment.velocity_cutoff)
         if not self.lo < c0 < self.hi:
-            raise ValueError(f"velocity_cutoff {c0:g} rad/s must lie in ({self.lo:g}, {self.hi:g}) to be tuned")
+            raise ParameterError(f"velocity_cutoff {c0:g} rad/s must lie in ({self.lo:g}, {self.hi:g}) to be tuned")
         r = (c0 - self.lo) / (self.hi - self.lo)
         self.phi0 = math.log(r / (1 - r))
 
@@ -119,21 +185,132 @@ class _CutoffMap:
 
 def training_twin(experiment: Experiment, mode: str, dither: bool, seed: int):
     """(experiment, key) to train on: in the sampled twin with encoders and ``dither``, their rounding
-    replaced by one count of uniform noise driven by PRNGKey(seed); else the experiment itself, no key."""
+    replaced by one count of uniform noise driven by the ``dither`` stream of ``seed``; else the
+    experiment itself, no key."""
     if mode == "sampled" and dither and (experiment.counts_arm or experiment.counts_pendulum):
-        return experiment.replace(quantization="dither"), jax.random.PRNGKey(seed)
+        return experiment.replace(quantization="dither"), stream_key(seed, "dither")
     return experiment, None
 
 
-def admissible_step(theta, updates, admissible: Callable[..., bool], max_backtracks: int):
-    """theta + updates, the step halved until ``admissible`` holds (at most ``max_backtracks`` times);
-    theta itself if no shortened step is admissible."""
-    for _ in range(max_backtracks):
-        new = theta + updates
-        if admissible(new):
-            return new
-        updates = 0.5 * updates
-    return theta
+# ---------------------------------------------------------------------------------------------
+# the result and its file
+
+RESULT_KIND = "tune"
+"""The ``result`` field of a tune result file (result.json of ``idapbc tune``)."""
+
+
+def _gains(doc: Any, where: str) -> Gains:
+    if not isinstance(doc, Mapping) or any(k not in doc for k in GAIN_NAMES):
+        raise ParameterError(f"{where} must give the gains {', '.join(GAIN_NAMES)}")
+    return Gains(**{k: float(doc[k]) for k in GAIN_NAMES})
+
+
+@dataclass(frozen=True)
+class TuneResult:
+    """What :func:`tune` found, and (after :func:`tuning.evaluate`) how it did on held-out data.
+
+    **Fields:** ``initial``/``tuned`` gains; ``history`` one dict per iteration (cost, gains,
+    constraint margins, the certified area or smooth reach where they are terms, seconds);
+    ``best_step`` the iteration of ``tuned``; ``initial_velocity_cutoff``/``velocity_cutoff`` the
+    velocity filter's corner [rad/s] with ``tune_cutoff`` (else None); ``seed`` the one seed and
+    ``streams`` the names of the random streams drawn from it; ``settings`` the settings as plain
+    values; ``evaluation`` the held-out numbers of :func:`tuning.evaluate` (``cost``,
+    ``held_out_plants``, ``sampled_reach``, ``certified``, ``margins``), or None.
+    """
+
+    initial: Gains
+    tuned: Gains
+    history: tuple[Mapping[str, Any], ...] = ()
+    best_step: int = 0
+    initial_velocity_cutoff: float | None = None
+    velocity_cutoff: float | None = None
+    seed: int = 0
+    streams: tuple[str, ...] = ()
+    settings: Mapping[str, Any] | None = None
+    evaluation: Mapping[str, Any] | None = None
+
+    def replace(self, **changes) -> TuneResult:
+        return dataclasses.replace(self, **changes)
+
+    def experiment(self, experiment: Experiment, label: str = "tuned") -> Experiment:
+        """``experiment`` as the ``label`` ("initial" or "tuned") gains run on it: with the tuned
+        velocity filter corner, where one was tuned."""
+        if label == "tuned" and self.velocity_cutoff is not None:
+            return experiment.replace(velocity_cutoff=self.velocity_cutoff)
+        return experiment
+
+    def gain_sets(self) -> tuple[tuple[str, Gains], tuple[str, Gains]]:
+        return (("initial", self.initial), ("tuned", self.tuned))
+
+    def to_json(self) -> dict:
+        """The result as result.json holds it (plain JSON values; the file's other keys, ``config``,
+        ``provenance``, ``warnings``, ``units``, are the command line's)."""
+        out: dict[str, Any] = {
+            "result": RESULT_KIND,
+            "gains": {"initial": self.initial.as_dict(), "tuned": self.tuned.as_dict()},
+            "best_iteration": int(self.best_step),
+            "seeds": {"seed": self.seed, "streams": list(self.streams)},
+        }
+        if self.velocity_cutoff is not None:
+            out["velocity_cutoff"] = {"initial": self.initial_velocity_cutoff, "tuned": self.velocity_cutoff}
+        out.update(self.evaluation or {})
+        if self.settings is not None:
+            out["settings"] = dict(self.settings)
+        out["history"] = [dict(h) for h in self.history]
+        return out
+
+    @classmethod
+    def from_json(cls, source: Mapping[str, Any] | str | Path) -> TuneResult:
+        """The result of a result.json of ``idapbc tune`` (a path, or the parsed dict); anything else
+        (an identify result, a config, another command's file) is refused in one line
+        (:class:`ParameterError`)."""
+        where = "the tune result"
+        if isinstance(source, (str, Path)):
+            where = str(source)
+            try:
+                doc = json.loads(Path(source).read_text())
+            except (OSError, json.JSONDecodeError) as e:
+                raise ParameterError(f"{where}: cannot read as JSON ({e})") from None
+        else:
+            doc = source
+        if not isinstance(doc, Mapping):
+            raise ParameterError(f"{where}: not a tune result (not a JSON object)")
+        kind = doc.get("result")
+        command = (doc.get("provenance") or {}).get("command") if isinstance(doc.get("provenance"), Mapping) else None
+        gains = doc.get("gains")
+        if "params" in doc:
+            raise ParameterError(f"{where}: an identify result (friction params), not a tune result: no tuned gains")
+        if kind not in (None, RESULT_KIND) or (command not in (None, "tune")):
+            raise ParameterError(f"{where}: a result of {kind or command}, not of tune: no tuned gains")
+        if not (isinstance(gains, Mapping) and "tuned" in gains and "initial" in gains):
+            raise ParameterError(f"{where}: not a tune result: no gains.initial and gains.tuned")
+        vc = doc.get("velocity_cutoff") or {}
+        seeds = doc.get("seeds") or {}
+        evaluation = {k: doc[k] for k in _EVALUATION_KEYS if k in doc}
+        return cls(
+            initial=_gains(gains["initial"], f"{where}: gains.initial"),
+            tuned=_gains(gains["tuned"], f"{where}: gains.tuned"),
+            history=tuple(doc.get("history", ())),
+            best_step=int(doc.get("best_iteration", 0)),
+            initial_velocity_cutoff=vc.get("initial"),
+            velocity_cutoff=vc.get("tuned"),
+            seed=int(seeds.get("seed", 0)),
+            streams=tuple(seeds.get("streams", ())),
+            settings=doc.get("settings"),
+            evaluation=evaluation or None,
+        )
+
+
+_EVALUATION_KEYS = ("cost", "held_out_plants", "sampled_reach", "certified", "margins")
+
+
+# ---------------------------------------------------------------------------------------------
+# the problem and its solution
+
+
+def _robust_plants(system, experiment, settings: TuneSettings) -> PlantEnsemble | None:
+    spread = settings.robustness.spread
+    return None if spread is None else draw_plants(settings.seed, system, experiment, spread)
 
 
 def tune(
@@ -146,72 +323,56 @@ def tune(
 ) -> TuneResult:
     """Minimise the batch cost over the free gains; every iterate is admissible.
 
-    **Arguments:** ``starts`` (B, 6) the training starts of the tracking cost; ``reach_starts``
+    **Arguments:** ``system`` the nominal closed loop and its initial gains; ``experiment`` the
+    twin to train on; ``starts`` (B, 6) the training starts of the tracking cost; ``reach_starts``
     (R, 6) those of the sampled-reach term (a wide box, e.g. :data:`REACH_RANGES`; needed when
-    ``settings.sampled_reach_weight`` > 0).
-
-    Returns the initial gains, the gains of the iterate with the lowest training cost, and the
-    history (cost, gains, constraint margins, the smooth sampled reach where it is a term, seconds
-    per iteration).
+    ``settings.objective.sampled_reach_weight`` > 0); ``progress`` one line per iteration (stderr
+    by default).
+    **Returns:** a :class:`TuneResult`: the initial gains, the gains of the iterate with the lowest
+    training cost, the history (cost, gains, constraint margins, the smooth sampled reach where it
+    is a term, seconds per iteration); not yet evaluated (:func:`tuning.evaluate`).
     """
-    check_mode(settings.mode)
-    if not settings.steps >= 1:
-        raise ValueError(f"steps must be >= 1, got {settings.steps}")
+    obj, opt = settings.objective, settings.optimiser
+    settings.check(system, experiment)
     if progress is None:
 
         def progress(msg):
             print(msg, file=sys.stderr, flush=True)
 
     gmap = GainMap(system.rig, system.gains, settings.constraints, settings.fixed)
-    n = sample_count(settings.horizon, experiment.sample_period)
-    frictions: Dahl | None = None
-    rigs: Rig | None = None
-    if settings.robust_spread is not None:
-        frictions = friction_draws(system.friction, settings.robust_spread, settings.robust_draws, settings.seed)
-    if settings.robust_rig_spread is not None:
-        rigs = rig_draws(system.rig, settings.robust_rig_spread, settings.robust_draws, settings.seed)
-
-    train_exp, key = training_twin(experiment, settings.mode, settings.dither, settings.seed)
-    sensors: SensorDraws | None = None
-    if settings.robust_noise is not None or settings.robust_jitter is not None:
-        if settings.mode != "sampled":
-            raise ValueError("sensor draws (noise, jitter) need the sampled twin (mode='sampled')")
-        sensors = sensor_draws(
-            experiment, settings.robust_noise, settings.robust_jitter, settings.robust_draws, settings.seed
-        )
-        key = jax.random.PRNGKey(settings.seed) if key is None else key
-
-    cmap = None
-    if settings.tune_cutoff:
-        if settings.mode != "sampled" or experiment.velocity_estimator != "filtered":
-            raise ValueError("tune_cutoff needs the sampled twin with the 'filtered' velocity estimator")
-        cmap = _CutoffMap(experiment)
+    n = sample_count(obj.horizon, experiment.sample_period)
+    used = []
+    ensemble = _robust_plants(system, experiment, settings)
+    if ensemble is not None:
+        spread = settings.robustness.spread
+        assert spread is not None
+        used += ["plant_friction", "plant_rig"] + (["plant_sensors"] if spread.sensors else [])
+    train_exp, key = training_twin(experiment, obj.mode, obj.dither, settings.seed)
+    used += [] if key is None else ["dither"]
+    if ensemble is not None and ensemble.sensors is not None and key is None:
+        key, used = stream_key(settings.seed, "noise"), [*used, "noise"]
+    cmap = _CutoffMap(experiment) if obj.tune_cutoff else None
 
     def split(theta):
         if cmap is None:
             return gmap.gains(theta), train_exp
         return gmap.gains(theta[:-1]), train_exp.replace(velocity_cutoff=cmap.cutoff(theta[-1]))
 
-    if not settings.reach_weight >= 0:
-        raise ValueError(f"reach_weight must be >= 0, got {settings.reach_weight}")
-    area0 = float(certified_reach(system, experiment).area) if settings.reach_weight > 0 else 1.0
-    if not settings.sampled_reach_weight >= 0:
-        raise ValueError(f"sampled_reach_weight must be >= 0, got {settings.sampled_reach_weight}")
+    area0 = float(certified_reach(system, experiment).area) if obj.reach_weight > 0 else 1.0
     smooth_reach = None
-    if settings.sampled_reach_weight > 0:
+    if obj.sampled_reach_weight > 0:
         if reach_starts is None:
-            raise ValueError("sampled_reach_weight > 0 needs the wide-box reach_starts")
-        if settings.mode != "sampled":
-            raise ValueError("the sampled-reach term needs the sampled twin (mode='sampled')")
-        n_reach = sample_count(settings.sampled_reach_horizon, experiment.sample_period)
-        reach_key = None if key is None else jax.random.fold_in(key, 2)
+            raise ParameterError("sampled_reach_weight > 0 needs the wide-box reach_starts")
+        n_reach = sample_count(obj.sampled_reach_horizon, experiment.sample_period)
+        reach_key = None if key is None else stream_key(settings.seed, "reach_dither")
+        used += [] if key is None else ["reach_dither"]
 
         def smooth_reach(s, e):
-            return sampled_reach(s, e, reach_starts, n_reach, settings.reach_tolerance, key=reach_key, remat=True)[0]
+            return sampled_reach(s, e, reach_starts, n_reach, obj.reach_tolerance, key=reach_key, remat=True)[0]
 
         reach_s0 = float(jax.jit(smooth_reach)(system, train_exp))
         if not reach_s0 > 0:
-            raise ValueError(
+            raise ParameterError(
                 "no reach start comes near the equilibrium with the initial gains: the reach box is too wide"
             )
 
@@ -219,81 +380,73 @@ def tune(
         g, e = split(theta)
         s = system.replace(gains=g)
         reach = 0.0
-        if settings.reach_weight > 0:
-            reach = -settings.reach_weight * jnp.log(certified_reach(s, experiment).area / area0)
+        if obj.reach_weight > 0:
+            reach = -obj.reach_weight * jnp.log(certified_reach(s, experiment).area / area0)
         smooth = jnp.nan
         if smooth_reach is not None:
             smooth = smooth_reach(s, e)
-            reach = reach - settings.sampled_reach_weight * jnp.log(smooth / reach_s0)
-        return reach + batch_cost(
-            s,
-            e,
-            starts,
-            n,
-            settings.weights,
-            settings.mode,
-            frictions,
-            remat=True,
-            key=key,
-            aggregate=settings.robust_aggregate,
-            rigs=rigs,
-            cvar_alpha=settings.robust_cvar_alpha,
-            sensors=sensors,
-        ), smooth
+            reach = reach - obj.sampled_reach_weight * jnp.log(smooth / reach_s0)
+        cost = batch_cost(s, e, starts, n, obj.weights, obj.mode, ensemble, True, key, settings.robustness.aggregate)
+        return reach + cost, smooth
 
     area = jax.jit(lambda g: certified_reach(system.replace(gains=g), experiment).area)
-
     # everything the objective closes over is computed from these
     value_and_grad = cached_jit(
         "tune-objective",
         jax.value_and_grad(objective, has_aux=True),
         key=(system, experiment, starts, settings, reach_starts),
     )
-    opt = optax.apply_if_finite(optax.adam(settings.learning_rate), max_consecutive_errors=1000)
-    theta = jnp.asarray(gmap.initial_theta())
+
+    def stacked(theta):  # the driver's (N, P) with N = 1
+        (cost, smooth), grad = value_and_grad(theta[0])
+        return (cost[None], smooth), grad[None]
+
+    theta0 = jnp.asarray(gmap.initial_theta())
     if cmap is not None:
-        theta = jnp.append(theta, cmap.phi0)
-    with jax.numpy_dtype_promotion("standard"):  # optax mixes int32 counters and floats
-        state = opt.init(theta)
-    c0 = None if cmap is None else float(experiment.velocity_cutoff)
-    result = TuneResult(initial=system.gains, tuned=system.gains, initial_velocity_cutoff=c0, velocity_cutoff=c0)
-    best = math.inf
-    for it in range(settings.steps + 1):
-        t0 = time.perf_counter()
-        (cost, smooth), grad = value_and_grad(theta)
-        cost = float(cost)
-        gains, e = split(theta)
-        entry = {"iteration": it, "cost": cost, **gains.as_dict()}
+        theta0 = jnp.append(theta0, cmap.phi0)
+    history: list[dict] = []
+
+    def record(it, theta, cost, smooth, seconds):
+        gains, e = split(jnp.asarray(theta[0]))
+        entry = {"iteration": it, "cost": float(cost[0]), **gains.as_dict()}
         if cmap is not None:
             entry["velocity_cutoff"] = float(e.velocity_cutoff)
-        if settings.reach_weight > 0:
+        if obj.reach_weight > 0:
             entry["certified_area"] = float(area(gains))
         if smooth_reach is not None:
             entry["sampled_reach"] = float(smooth)
         entry.update({f"margin_{k}": v for k, v in constraint_margins(system.rig, gains, settings.constraints).items()})
-        if math.isfinite(cost) and cost < best:
-            best, result.tuned, result.best_step = cost, gains, it
-            if cmap is not None:
-                result.velocity_cutoff = entry["velocity_cutoff"]
-        if it < settings.steps:
-            with jax.numpy_dtype_promotion("standard"):
-                updates, state = opt.update(grad, state, theta)
-            theta = admissible_step(
-                theta,
-                updates,
-                lambda th: satisfies(system.rig, split(th)[0], settings.constraints),
-                settings.max_backtracks,
-            )
-        entry["seconds"] = time.perf_counter() - t0
-        result.history.append(entry)
+        entry["seconds"] = seconds
+        history.append(entry)
         # the first iteration compiles: the time left is estimated from the later ones
-        later = [h["seconds"] for h in result.history[1:]] or [entry["seconds"]]
-        left = (settings.steps - it) * sum(later) / len(later)
+        later = [h["seconds"] for h in history[1:]] or [seconds]
+        left = (opt.steps - it) * sum(later) / len(later)
         progress(
-            f"iter {it:4d}/{settings.steps}  cost {cost:.6g}  "
+            f"iter {it:4d}/{opt.steps}  cost {entry['cost']:.6g}  "
             + " ".join(f"{k}={entry[k]:.4g}" for k in GAIN_NAMES)
-            + f"  ({entry['seconds']:.1f} s, ~{left:.0f} s left)"
+            + f"  ({seconds:.1f} s, ~{left:.0f} s left)"
         )
-    # make the returned gains plain floats
-    result.tuned = Gains(**result.tuned.as_dict())
-    return result
+
+    found = descend(
+        stacked,
+        theta0[None],
+        lambda th: satisfies(system.rig, split(th)[0], settings.constraints),
+        opt,
+        record,
+    )
+    best = int(found.step[0])
+    tuned = system.gains
+    if math.isfinite(found.cost[0]):
+        tuned = Gains(**{k: history[best][k] for k in GAIN_NAMES})
+    c0 = None if cmap is None else float(experiment.velocity_cutoff)
+    return TuneResult(
+        initial=system.gains,
+        tuned=Gains(**tuned.as_dict()),
+        history=tuple(history),
+        best_step=best,
+        initial_velocity_cutoff=c0,
+        velocity_cutoff=None if cmap is None else float(history[best]["velocity_cutoff"]),
+        seed=settings.seed,
+        streams=tuple(used),
+        settings=settings.describe(),
+    )

@@ -11,7 +11,7 @@ error, saturation, failure), E the mean control effort ∫u² dt [N² m² s], R 
 value at the initial gains so that the weights are comparable. All points step together: one
 ``value_and_grad`` vmapped over (θ, w), one Adam over the stacked parameters (elementwise, so each
 point has its own moments), each point's step shortened on the host until it stays admissible. A
-point whose gradient is not finite skips that step. The front is then judged on held-out starts in
+point whose gradient is not finite skips that step (the driver of :mod:`tuning._descent`, as single-objective tuning). The front is then judged on held-out starts in
 the exact twin.
 """
 
@@ -25,15 +25,15 @@ from dataclasses import dataclass, field
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
-from idapbc_jax import Experiment, Gains, System, sample_count
+from idapbc_jax import Experiment, Gains, ParameterError, System, sample_count
 from idapbc_jax.certificate import certified_reach
-from idapbc_jax.twin import check_mode
 
 from ._constraints import GainConstraints, GainMap, satisfies
+from ._descent import OptimiserSettings, descend
 from ._objective import CostWeights, rollout_costs
-from ._optimise import admissible_step, training_twin
+from ._optimise import ObjectiveSettings, training_twin
+from ._plants import stream_seed
 
 __all__ = ["PARETO_OBJECTIVES", "ParetoSettings", "ParetoFront", "pareto_weights", "objective_values", "pareto_tune"]
 
@@ -44,19 +44,23 @@ as −log(R/R_0)), control effort (lower is better)."""
 
 @dataclass(frozen=True)
 class ParetoSettings:
-    """Options of :func:`pareto_tune` (as :class:`tuning.TuneSettings`: steps, Adam's learning rate,
-    horizon [s], mode, constraints, the tracking cost's weights (its ``u`` weight is set to 0: effort is
-    an objective of its own), seed of the dither, dither, max_backtracks)."""
+    """Options of :func:`pareto_tune`, those of :class:`tuning.TuneSettings` a front uses:
+    ``optimiser`` (steps, Adam's learning rate, max_backtracks), ``objective`` (horizon [s], mode,
+    the tracking cost's weights, whose ``u`` weight is set to 0: effort is an objective of its own,
+    dither; the reach terms and a tuned velocity corner are not a front's), ``constraints``, and
+    ``seed`` of the random streams (``dither``, ``pareto_weights``)."""
 
-    steps: int = 15
-    learning_rate: float = 0.05
-    horizon: float = 5.0
-    mode: str = "sampled"
+    optimiser: OptimiserSettings = OptimiserSettings()
+    objective: ObjectiveSettings = ObjectiveSettings()
     constraints: GainConstraints = GainConstraints()
-    weights: CostWeights = CostWeights()
     seed: int = 0
-    dither: bool = True
-    max_backtracks: int = 30
+
+    def __post_init__(self) -> None:
+        o = self.objective
+        if o.reach_weight > 0 or o.sampled_reach_weight > 0 or o.tune_cutoff:
+            raise ParameterError(
+                "a Pareto front weighs reach itself: its objective settings take no reach weights and no tune_cutoff"
+            )
 
 
 @dataclass
@@ -76,6 +80,19 @@ class ParetoFront:
     dominating: list[int]
     seconds: float
     history: list[list[float]] = field(default_factory=list)
+
+    def lines(self) -> list[str]:
+        """The front as text: a header, the initial gains' objectives, one line per point (its
+        objectives and gains), and whether the initial gains are dominated."""
+        paper = "Table I" if self.initial_gains == Gains() else "initial"
+        out = [f"point {' '.join(f'{o:>12}' for o in self.objectives)}   gains"]
+        out.append(f"{paper:>7} {' '.join(f'{self.initial[o]:12.5g}' for o in self.objectives)}")
+        for i, (g, v) in enumerate(zip(self.gains, self.values)):
+            gains = ", ".join(f"{k}={x:.4g}" for k, x in g.as_dict().items())
+            out.append(f"{i:>5} {' '.join(f'{x:12.5g}' for x in v)}   {gains}")
+        by = "yes, by points " + ", ".join(map(str, self.dominating)) if self.dominated else "no"
+        out.append(f"{paper} gains dominated: {by}; {len(self.gains)} points in {self.seconds:.0f} s")
+        return out
 
     def as_dict(self) -> dict:
         return {
@@ -155,7 +172,7 @@ def pareto_tune(
     **Returns:** a :class:`ParetoFront`.
     """
     objectives = _check_objectives(objectives)
-    check_mode(settings.mode)
+    obj = settings.objective
     if progress is None:
 
         def progress(msg):
@@ -163,21 +180,21 @@ def pareto_tune(
 
     t_start = time.perf_counter()
     w = (
-        pareto_weights(objectives, points, settings.seed)
+        pareto_weights(objectives, points, stream_seed(settings.seed, "pareto_weights"))
         if weight_vectors is None
         else np.asarray(weight_vectors, float)
     )
     if w.ndim != 2 or w.shape[1] != len(objectives) or np.any(w < 0):
         raise ValueError(f"weight vectors must be (N, {len(objectives)}) and non-negative, got shape {w.shape}")
-    n = sample_count(settings.horizon, experiment.sample_period)
+    n = sample_count(obj.horizon, experiment.sample_period)
     gmap = GainMap(system.rig, system.gains, settings.constraints, ())
-    train_exp, key = training_twin(experiment, settings.mode, settings.dither, settings.seed)
-    raw0 = jax.jit(lambda: objective_values(system, train_exp, starts, n, settings.weights, settings.mode, key))()
+    train_exp, key = training_twin(experiment, obj.mode, obj.dither, settings.seed)
+    raw0 = jax.jit(lambda: objective_values(system, train_exp, starts, n, obj.weights, obj.mode, key))()
     ref = {k: float(v) for k, v in raw0.items()}
 
     def scalar(theta, wv):
         raw = objective_values(
-            system.replace(gains=gmap.gains(theta)), train_exp, starts, n, settings.weights, settings.mode, key
+            system.replace(gains=gmap.gains(theta)), train_exp, starts, n, obj.weights, obj.mode, key
         )
         terms = {
             "accuracy": raw["accuracy"] / ref["accuracy"],
@@ -186,41 +203,27 @@ def pareto_tune(
         }
         return sum(wv[i] * terms[o] for i, o in enumerate(objectives))
 
-    step = jax.jit(jax.vmap(jax.value_and_grad(scalar)))
-    theta = jnp.tile(jnp.asarray(gmap.initial_theta())[None], (w.shape[0], 1))
     wj = jnp.asarray(w)
-    opt = optax.adam(settings.learning_rate)
-    with jax.numpy_dtype_promotion("standard"):
-        state = opt.init(theta)
-    best = np.full(w.shape[0], np.inf)
-    best_theta = np.asarray(theta).copy()
-    history: list[list[float]] = []
-    for it in range(settings.steps + 1):
-        t0 = time.perf_counter()
+    step = jax.jit(jax.vmap(jax.value_and_grad(scalar)))
+
+    def value_and_grad(theta):
         cost, grad = step(theta, wj)
-        cost, grad = np.asarray(cost), np.asarray(grad)
-        history.append(cost.tolist())
-        better = np.isfinite(cost) & (cost < best)
-        best[better], best_theta[better] = cost[better], np.asarray(theta)[better]
-        if it < settings.steps:
-            grad = np.where(np.isfinite(grad).all(axis=1, keepdims=True), grad, 0.0)
-            with jax.numpy_dtype_promotion("standard"):
-                updates, state = opt.update(jnp.asarray(grad), state, theta)
-            upd, th = np.asarray(updates), np.asarray(theta)
-            ok = lambda t: satisfies(system.rig, gmap.gains(t), settings.constraints)  # noqa: E731
-            theta = jnp.asarray(
-                np.stack([admissible_step(th[i], upd[i], ok, settings.max_backtracks) for i in range(th.shape[0])])
-            )
+        return (cost, None), grad
+
+    def report(it, theta, cost, aux, seconds):
         progress(
-            f"pareto iter {it:3d}/{settings.steps}  costs {np.array2string(cost, precision=4)}  "
-            f"({time.perf_counter() - t0:.1f} s)"
+            f"pareto iter {it:3d}/{settings.optimiser.steps}  costs {np.array2string(cost, precision=4)}  "
+            f"({seconds:.1f} s)"
         )
+
+    theta0 = np.tile(gmap.initial_theta()[None], (w.shape[0], 1))
+    ok = lambda t: satisfies(system.rig, gmap.gains(t), settings.constraints)  # noqa: E731
+    found = descend(value_and_grad, theta0, ok, settings.optimiser, report)
+    best_theta, history = found.theta, found.history
     gains = [Gains(**gmap.gains(jnp.asarray(b)).as_dict()) for b in best_theta]
     ev = experiment if evaluation is None else evaluation
-    n_eval = sample_count(settings.horizon, ev.sample_period)
-    judge = jax.jit(
-        lambda g: objective_values(system.replace(gains=g), ev, held_out, n_eval, settings.weights, settings.mode)
-    )
+    n_eval = sample_count(obj.horizon, ev.sample_period)
+    judge = jax.jit(lambda g: objective_values(system.replace(gains=g), ev, held_out, n_eval, obj.weights, obj.mode))
     initial = {k: float(v) for k, v in judge(system.gains).items()}
     values = np.array([[float(judge(g)[o]) for o in objectives] for g in gains])
     sign = np.array([-1.0 if o == "reach" else 1.0 for o in objectives])  # all as "lower is better"

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import math
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -21,10 +22,17 @@ if TYPE_CHECKING:  # matplotlib is imported when a figure is drawn, not with the
     from matplotlib.figure import Figure
 
 
-__all__ = ["write_history_csv", "plot_cost_history", "plot_responses", "plot_cost_distribution", "plot_pareto_front"]
+__all__ = [
+    "write_history_csv",
+    "plot_cost_history",
+    "plot_responses",
+    "plot_cost_distribution",
+    "summary_lines",
+    "plot_pareto_front",
+]
 
 
-def write_history_csv(path: Path, history: list[dict]) -> None:
+def write_history_csv(path: Path, history: Sequence[Mapping]) -> None:
     """One row per iteration: cost, gains, constraint margins, seconds."""
     keys = list(history[0].keys())
     with open(path, "w", newline="") as fh:
@@ -34,15 +42,21 @@ def write_history_csv(path: Path, history: list[dict]) -> None:
             w.writerow({k: row[k] for k in keys})
 
 
-def plot_cost_history(history: list[dict], fig: Figure | None = None) -> Figure:
-    """The training cost and every gain relative to its initial value, per iteration."""
+def plot_cost_history(history: Sequence[Mapping], fig: Figure | None = None) -> Figure:
+    """The training cost and every gain relative to its initial value, per iteration (the cost on
+    a log axis, or a symmetric-log one where a value is <= 0, as with a reach term)."""
     fig = new_figure(figsize=(11, 3.8), layout="tight") if fig is None else fig
     ax = fig.subplots(1, 2)
     it = [h["iteration"] for h in history]
     ax[0].plot(it, [h["cost"] for h in history], "o-")
     ax[0].set_xlabel("iteration")
     ax[0].set_ylabel("training cost")
-    ax[0].set_yscale("log")
+    costs = np.array([h["cost"] for h in history], dtype=float)
+    finite = costs[np.isfinite(costs)]
+    if finite.size and finite.min() > 0:
+        ax[0].set_yscale("log")
+    elif finite.size:  # a reach term can take the objective below zero: log would show only the positive ones
+        ax[0].set_yscale("symlog", linthresh=max(1e-3, float(np.min(np.abs(finite[finite != 0]), initial=1.0))))
     for k in GAIN_NAMES:
         v = np.array([h[k] for h in history])
         ax[1].plot(it, v / v[0], label=k)
@@ -78,18 +92,64 @@ def plot_responses(t: np.ndarray, runs: dict[str, np.ndarray], qd1: float, fig: 
     return fig
 
 
-def plot_cost_distribution(initial: list[float], tuned: list[float], ax: Axes | None = None) -> Figure:
-    """Histograms of the per-start held-out costs of the initial and the tuned gains."""
+def plot_cost_distribution(
+    initial: list[float], tuned: list[float], ax: Axes | None = None, initial_label: str = "initial gains"
+) -> Figure:
+    """Histograms of the per-start held-out costs of the initial and the tuned gains
+    (``initial_label``: "Table I gains" where the initial gains are the paper's)."""
     fig, ax = new_axes(ax, (7, 4))
     hi = max(max(initial), max(tuned))
     bins = np.linspace(0, hi * 1.01, 25).tolist()
-    ax.hist(initial, bins=bins, alpha=0.6, label=f"Table I gains (mean {np.mean(initial):.3g})")
+    ax.hist(initial, bins=bins, alpha=0.6, label=f"{initial_label} (mean {np.mean(initial):.3g})")
     ax.hist(tuned, bins=bins, alpha=0.6, label=f"tuned gains (mean {np.mean(tuned):.3g})")
     ax.set_xlabel("cost per held-out start")
     ax.set_ylabel("starts")
     ax.legend()
     ax.grid(alpha=0.3)
     return fig
+
+
+def summary_lines(result: dict) -> list[str]:
+    """What a tune result.json (``TuneResult.to_json()``, evaluated) says, one line each: the
+    held-out cost, both gain sets, the held-out converged fraction, the held-out plants (robust),
+    the held-out reach box's converged fraction beside the one tuning was tuned for (the smooth
+    sampled reach of the training reach starts, first and best iterate), the certified L_V(c*)."""
+    ho = result["cost"]["held_out"]
+    lines = [
+        f"held-out cost: initial {ho['initial']:.4g} -> tuned {ho['tuned']:.4g} "
+        f"({100 * ho['relative_reduction']:.1f} % lower)",
+        "initial gains: " + ", ".join(f"{k} = {v:.4g}" for k, v in result["gains"]["initial"].items()),
+        "tuned gains:   " + ", ".join(f"{k} = {v:.4g}" for k, v in result["gains"]["tuned"].items()),
+        f"converged held-out starts: {100 * ho['initial_converged_fraction']:.0f} % -> "
+        f"{100 * ho['tuned_converged_fraction']:.0f} %",
+    ]
+    hp = result["cost"].get("held_out_plants")
+    if hp is not None:
+        lines.append(
+            f"held-out cost over {hp['draws']} plants not trained on: mean initial {hp['initial']['mean']:.4g} -> "
+            f"tuned {hp['tuned']['mean']:.4g}; worst / nominal initial {hp['initial']['worst_over_nominal']:.3f}, "
+            f"tuned {hp['tuned']['worst_over_nominal']:.3f}"
+        )
+    sr = result.get("sampled_reach")
+    if sr is not None:
+        lines.append(
+            f"converged on {sr['starts']} held-out starts of the reach box (DoA sweep, {sr['duration_s']:g} s): "
+            f"{100 * sr['initial']['converged_fraction']:.1f} % -> {100 * sr['tuned']['converged_fraction']:.1f} %"
+            + ("" if sr["relative_change"] is None else f" ({100 * sr['relative_change']:+.1f} %)")
+        )
+    history = result.get("history") or []
+    if history and "sampled_reach" in history[0]:
+        best = history[min(int(result.get("best_iteration", 0)), len(history) - 1)]
+        lines.append(
+            f"tuned for: the smooth sampled reach of the training reach starts {100 * history[0]['sampled_reach']:.1f} % "
+            f"-> {100 * best['sampled_reach']:.1f} %"
+        )
+    ci, ct = result["certified"]["initial"], result["certified"]["tuned"]
+    lines.append(
+        f"certified L_V(c*): c* {ci['level']:.4g} -> {ct['level']:.4g} J, (q2, dq2) area {ci['area']:.4g} -> "
+        f"{ct['area']:.4g} rad^2/s ({100 * (ct['area'] / ci['area'] - 1):+.1f} %)"
+    )
+    return lines
 
 
 _UNITS = {
