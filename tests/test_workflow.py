@@ -145,9 +145,14 @@ def test_friction_and_gains_files_are_checked(tmp_path, capsys):
     rc = main(["simulate", "--friction", str(fit), "--x0", "0,3,0,0", "--duration", "0.1", "--out", "x.csv"])
     assert rc == 2 and "no sigma0" in capsys.readouterr().err
     tuned = tmp_path / "tuned.json"
-    tuned.write_text(json.dumps({"gains": {"tuned": {"k1": 1.2, "k2": 1.0, "k3": 0.2, "kp": 0.2, "kv": 15}}}))
+    bad = {"k1": 1.2, "k2": 1.0, "k3": 0.2, "kp": 0.2, "kv": 15}
+    tuned.write_text(json.dumps({"result": "tune", "gains": {"initial": ij.Gains().as_dict(), "tuned": bad}}))
     rc = main(["simulate", "--gains", str(tuned), "--x0", "0,3,0,0", "--duration", "0.1", "--out", "x.csv"])
     assert rc == 2 and "(A1)" in capsys.readouterr().err
+    # identify's result.json has friction parameters, no tuned gains: refused in one line
+    rc = main(["simulate", "--gains", str(fit), "--x0", "0,3,0,0", "--duration", "0.1", "--out", "x.csv"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "an identify result" in err and len(err.strip().splitlines()) == 1
 
 
 def test_checks_before_work(tmp_path, capsys):

@@ -211,10 +211,15 @@ def _friction_file(path: Path, flag: str) -> Dahl:
 
 
 def _gains_file(path: Path) -> Gains:
-    """The tuned gains of tune's result.json, or the gains of a configuration."""
-    doc = _json(path)
-    if doc is not None and "gains" in doc and isinstance(doc["gains"], dict) and "tuned" in doc["gains"]:
-        return Gains(**{k: float(doc["gains"]["tuned"][k]) for k in GAIN_NAMES})
+    """The tuned gains of tune's result.json (:meth:`tuning.TuneResult.from_json`), or the gains of a
+    TOML configuration; any other JSON (identify's result.json, another command's file) is refused."""
+    if path.suffix.lower() == ".json":
+        from tuning import TuneResult
+
+        try:
+            return TuneResult.from_json(path).tuned
+        except ValueError as e:
+            raise CliError(f"--gains {e}") from None
     try:
         return load_config(path)[0].gains
     except ConfigError as e:
