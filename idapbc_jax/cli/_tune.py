@@ -50,7 +50,8 @@ _OPTIONS = (  # flag, type, default, help (the defaults are the library's)
 
 def _args(p: argparse.ArgumentParser) -> None:
     for flag, kind, default, text in _OPTIONS:
-        p.add_argument(flag, type=kind, default=default, help=f"{text} (default {default})")
+        meta = "ARM[,PENDULUM]" if flag == "--draw-noise" else None
+        p.add_argument(flag, type=kind, default=default, metavar=meta, help=f"{text} (default {default})")
     for flag, default in (("--box", _BOXES[0]), ("--reach-box", _BOXES[1])):
         p.add_argument(flag, nargs="+", type=_box, metavar="NAME=LO:HI", default=None, help=f"default {default}")
     p.add_argument("--robust", action="store_true", help="average the cost over plant draws (friction, rig)")
