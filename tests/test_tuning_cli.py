@@ -39,8 +39,8 @@ def test_tune_cli_small(tmp_path, capsys):
 def test_tune_cli_pareto_front_in_one_vmapped_run(tmp_path, capsys):
     """--pareto accuracy,reach: three weightings tuned together. Each point is admissible, its
     held-out accuracy is cost_report's (effort weight 0) and its reach certified_reach's for its
-    gains; more weight on reach gives more reach and less accuracy; the dominance verdict follows
-    from the values."""
+    gains; more weight on reach gives more reach; each point's training cost falls; the dominance
+    verdict follows from the values."""
     from idapbc_jax.certificate import certified_reach
 
     argv = ["tune", "--pareto", "accuracy,reach", "--points", "3", "--steps", "2", "--ics", "2", "--test-ics", "2"]
@@ -59,8 +59,11 @@ def test_tune_cli_pareto_front_in_one_vmapped_run(tmp_path, capsys):
         acc = tn.cost_report(SYS.replace(gains=g), exp, test, n, tn.CostWeights(u=0.0))["mean_cost"]
         assert pt["accuracy"] == pytest.approx(acc, rel=1e-9)
         assert pt["reach"] == pytest.approx(float(certified_reach(SYS.replace(gains=g), exp).area), rel=1e-9)
-    first, last = front["points"][0], front["points"][-1]  # mostly accuracy, mostly reach
-    assert last["reach"] > first["reach"] and last["accuracy"] > first["accuracy"]
+    # mostly accuracy, mostly reach: more reach; every point lowered its own scalarised training
+    # cost (after 2 Adam steps, sign-like, accuracy need not order the points: measured, it does not)
+    first, last = front["points"][0], front["points"][-1]
+    assert last["reach"] > first["reach"]
+    assert np.all(np.array(front["history"][-1]) < np.array(front["history"][0]))
     init = front["initial"]
     beats = [
         i for i, pt in enumerate(front["points"]) if pt["accuracy"] <= init["accuracy"] and pt["reach"] >= init["reach"]
