@@ -255,15 +255,19 @@ def _friction_file(path: Path, flag: str) -> Dahl:
 
 
 def _gains_file(path: Path) -> Gains:
-    """The tuned gains of tune's result.json, design's gains, or the gains of a configuration."""
-    doc = _json(path)
-    if doc is not None and result_kind(doc) == "design":
+    """The gains of tune's result.json (:meth:`tuning.TuneResult.from_json`), of design's
+    (:meth:`tuning.GainDesign.from_json`), or of a TOML configuration; any other JSON (identify's
+    result.json, another command's file) is refused."""
+    if path.suffix.lower() == ".json":
+        from tuning import TuneResult
+
+        doc = _json(path)
         try:
-            return GainDesign.from_json(doc, str(path)).gains
-        except ResultError as e:
+            if doc is not None and result_kind(doc) == "design":
+                return GainDesign.from_json(doc, str(path)).gains
+            return TuneResult.from_json(path).tuned
+        except ValueError as e:
             raise CliError(f"--gains {e}") from None
-    if doc is not None and "gains" in doc and isinstance(doc["gains"], dict) and "tuned" in doc["gains"]:
-        return Gains(**{k: float(doc["gains"]["tuned"][k]) for k in GAIN_NAMES})
     try:
         return load_config(path)[0].gains
     except ConfigError as e:
