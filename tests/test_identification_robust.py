@@ -71,7 +71,9 @@ def test_the_noisy_rotary_log_of_the_issue_is_fitted_to_the_noise():
     for k in r.names:
         assert r.identifiable[k] and r.std[k] > 0
         assert abs(r.values[k] - getattr(ROTARY, k)) <= 3 * r.std[k], (k, r.values[k], r.std[k])
-    assert not r.warnings
+    # nothing is wrong but the windows' tiling, which leaves the last half second out and says so
+    assert [w for w in r.warnings if "are not fitted" not in w] == []
+    assert r.windows["dropped_tail_s"] == pytest.approx(0.499, abs=1e-3)
 
 
 def test_a_capped_fit_says_so_and_a_zero_std_is_flagged():

@@ -9,6 +9,7 @@ speeds a result reports (starts per second, seconds) are the one thing allowed t
 import json
 import shutil
 
+import numpy as np
 import pytest
 
 from idapbc_jax.cli import main
@@ -29,19 +30,51 @@ def _files(folder):
     return {p.relative_to(folder).as_posix(): p for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
+def _json_same(x, y, strict: bool) -> bool:
+    jx, jy = (_strip(json.loads(v)) for v in (x, y))
+    if not strict:
+        jx.pop("provenance", None), jy.pop("provenance", None)
+    return jx == jy
+
+
+def _npz_same(x, y, strict: bool) -> bool:
+    """The same arrays, and the same metadata but for the volatile keys (and the provenance)."""
+    with np.load(x) as zx, np.load(y) as zy:
+        if set(zx.files) != set(zy.files):
+            return False
+        for k in zx.files:
+            if k == "metadata":
+                if not _json_same(str(zx[k]).encode(), str(zy[k]).encode(), strict):
+                    return False
+            elif not np.array_equal(zx[k], zy[k], equal_nan=True):
+                return False
+    return True
+
+
+def _csv_same(x, y) -> bool:
+    """The same table but for columns of wall time (seconds)."""
+    rx, ry = (v.decode().splitlines() for v in (x, y))
+    head = rx[0].split(",")
+    keep = [i for i, h in enumerate(head) if h.strip() not in VOLATILE]
+    return rx[0] == ry[0] and [[r.split(",")[i] for i in keep] for r in rx] == [
+        [r.split(",")[i] for i in keep] for r in ry
+    ]
+
+
 def _same(a, b, names, json_strict=True):
-    """Byte-identical files, JSON compared without the volatile keys where they differ."""
+    """Byte-identical files; where they differ, JSON and NPZ compared without the volatile keys,
+    CSV without the columns of wall time."""
     diff = []
     for name in names:
         x, y = a[name].read_bytes(), b[name].read_bytes()
         if x == y:
             continue
-        if name.endswith(".json"):
-            jx, jy = (_strip(json.loads(v)) for v in (x, y))
-            if not json_strict:
-                jx.pop("provenance", None), jy.pop("provenance", None)
-            if jx == jy:
-                continue
+        if name.endswith(".json") and _json_same(x, y, json_strict):
+            continue
+        if name.endswith(".npz") and _npz_same(a[name], b[name], json_strict):
+            continue
+        if name.endswith(".csv") and _csv_same(x, y):
+            continue
         diff.append(name)
     return diff
 

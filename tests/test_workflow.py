@@ -148,9 +148,10 @@ def test_bad_config_is_one_line_naming_the_key(tmp_path, capsys, content, words)
 
 def test_friction_and_gains_files_are_checked(tmp_path, capsys):
     fit = tmp_path / "fit.json"
-    fit.write_text(json.dumps({"params": {"fc": {"value": 0.5}}, "fixed": {"fv": 0.1}}))
+    fit.write_text(json.dumps({"kind": "identify", "params": {"fc": {"value": 0.5}}, "fixed": {"fv": 0.1}}))
     rc = main(["simulate", "--friction", str(fit), "--x0", "0,3,0,0", "--duration", "0.1", "--out", "x.csv"])
-    assert rc == 2 and "no sigma0" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert rc == 2 and "a result of idapbc identify without" in err and len(err.splitlines()) == 1, err
     tuned = tmp_path / "tuned.json"
     bad = {"k1": 1.2, "k2": 1.0, "k3": 0.2, "kp": 0.2, "kv": 15}
     tuned.write_text(json.dumps({"result": "tune", "gains": {"initial": ij.Gains().as_dict(), "tuned": bad}}))

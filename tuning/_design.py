@@ -11,7 +11,7 @@ torque a4 = m2 g lc2 [N m] and the time τ = √(a2/a4) [s] (eq. 28). In them th
 and a rig a hundred times lighter gets gains a hundred times smaller, not the paper's. The design
 keeps (A1)'s margin of the paper (k1 k2 = 0.476 a3/a2), raises k3 above (A3)'s bound where the rig
 needs it, and then checks the sampled loop (the rig's Ts, encoders, torque limit and friction) from
-a start box scaled to the rig. Where the scaled gains do not stabilise every start of the box, it
+a start box scaled to the rig. Where the scaled gains do not stabilise 90 % of the box (``required``), it
 searches kp' and kv' over factors of 2 around them (closest first) and keeps the first that does,
 or the best; a design that stabilises nothing, or only part of the box, says so.
 """
@@ -97,7 +97,8 @@ class DesignSettings:
     [s] of each check rollout, in units of the rig's τ (``duration_tau``, at least 10 s, doa's default);
     box_fraction: the box's q2 half-width w as a fraction of the strip where Md ≻ 0; box_rate: its q̇2
     half-width in units of w/τ (the paper's box is then ±13° and ±1.5 rad/s); tolerance: when a
-    start has converged (None: :func:`rig_tolerance`); required: the converged fraction that counts as stabilised;
+    start has converged (None: :func:`rig_tolerance`); required: the converged fraction of the box that
+    counts as stabilised (0.9: the share a doa of the box is asked to converge on);
     factors: the multipliers of kp' and kv' searched (closest to 1 first); k3_margin: k3 at least
     this times (A3)'s bound; delta: δ of (A3) (None: 0.15 rad, or a third of ε where ε is small).
     """
@@ -107,7 +108,7 @@ class DesignSettings:
     duration_tau: float = 100.0
     box_fraction: float = 0.5
     box_rate: float = 1.0
-    required: float = 1.0
+    required: float = 0.9
     factors: tuple[float, ...] = (1.0, 0.5, 2.0, 0.25, 4.0, 0.125, 8.0)
     k3_margin: float = 1.5
     delta: float | None = None
@@ -322,8 +323,8 @@ def design_gains(
     warns = []
     if status != "stabilised":
         warns.append(
-            f"no gains tried stabilise the whole check box: the best converges from {100 * frac:.0f} % of its "
-            f"{starts.shape[0]} starts ({len(tried)} candidates; kp and kv x {min(settings.factors):g} .. "
+            f"no gains tried stabilise the check box: the best converges from {100 * frac:.0f} % of its "
+            f"{starts.shape[0]} starts (asked: {100 * settings.required:.0f} %) ({len(tried)} candidates; kp and kv x {min(settings.factors):g} .. "
             f"{max(settings.factors):g} of the scaled paper's); check the torque limit, friction and sample period "
             "against the rig's scales (idapbc info)"
         )

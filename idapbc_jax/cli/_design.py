@@ -47,7 +47,7 @@ def _args(p: argparse.ArgumentParser) -> None:
         "--required",
         type=fraction,
         default=None,
-        help="the converged fraction that counts as stabilised (default: every start)",
+        help="the converged fraction of the check box that counts as stabilised (default 0.9)",
     )
     p.add_argument("--out", type=output_dir, required=True, help="folder for result.json")
     add_qd1_option(p)
@@ -66,7 +66,7 @@ def _run(args: argparse.Namespace) -> int:
         seed=args.seed,
         box_fraction=args.box_fraction,
         box_rate=args.box_rate,
-        required=1.0 if args.required is None or args.required == 0 else args.required,
+        required=0.9 if args.required is None or args.required == 0 else args.required,
     )
     progress(
         f"designing gains for the rig (a2 = {float(system.rig.a2):.4g} kg m^2, a4 = {float(system.rig.a4):.4g} N m) ..."
