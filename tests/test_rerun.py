@@ -46,7 +46,7 @@ def _npz_same(x, y, strict: bool) -> bool:
             if k == "metadata":
                 if not _json_same(str(zx[k]).encode(), str(zy[k]).encode(), strict):
                     return False
-            elif not np.array_equal(zx[k], zy[k], equal_nan=True):
+            elif not np.array_equal(zx[k], zy[k], equal_nan=zx[k].dtype.kind == "f"):
                 return False
     return True
 

@@ -171,11 +171,14 @@ def test_checks_before_work(tmp_path, capsys):
     rc = main(["excite", "--duration", "20", "--fc", "10", "--out", str(tmp_path / "p.csv")])
     assert rc == 0 and "cannot make the joint slide" in capsys.readouterr().err
     tune = ["tune", "--horizon", "0.5", "--steps", "1", "--ics", "2", "--test-ics", "4", "--out", str(tmp_path / "t")]
-    assert main([*tune, "--box", "q2=-0.7:0.7"]) == 0
+    assert main([*tune, "--box", "q2=-0.7:0.7", "--allow-unstable"]) == 0
     err = capsys.readouterr().err
     assert "shorter than the closed loop's settling" in err and "beyond the interval where Md > 0" in err
-    assert main([*tune, "--box", "q1=2:2.5"]) == 0  # every start 2 rad off: none can settle in 0.5 s
-    assert "no held-out start converged" in capsys.readouterr().err
+    # every start 2 rad off: none can settle in 0.5 s, and a lower cost is not reported as success
+    assert main([*tune, "--box", "q1=2:2.5"]) == 3
+    err = capsys.readouterr().err
+    assert "no held-out start converged" in err and "a lower cost is not a working controller" in err
+    assert json.loads((tmp_path / "t" / "result.json").read_text())["stabilised"] is False
 
 
 @pytest.mark.slow

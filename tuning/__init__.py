@@ -25,6 +25,8 @@ from ._evaluate import HeldOut as HeldOut
 from ._evaluate import evaluate as evaluate
 from ._evaluate import evaluation_warnings as evaluation_warnings
 from ._evaluate import responses as responses
+from ._evaluate import setup_warnings as setup_warnings
+from ._evaluate import stabilised as stabilised
 from ._evaluate import tune_figures as tune_figures
 from ._objective import REACH_RANGES as REACH_RANGES
 from ._objective import TRAINING_RANGES as TRAINING_RANGES

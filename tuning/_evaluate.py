@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import jax
 import numpy as np
 
-from idapbc_jax import Experiment, ParameterError, System, rollout, sample_count
+from idapbc_jax import Experiment, ParameterError, System, admissible_q2_halfwidth, rollout, sample_count
 from idapbc_jax.certificate import certified_reach
 from idapbc_jax.doa import SweepFidelity, Tolerance, sweep, wilson_interval
 
@@ -198,11 +198,45 @@ def tune_figures(result: TuneResult, spec: HeldOut) -> dict:
     }
 
 
+MIN_HORIZON = 2.0
+"""[s] Below this a rollout from the training box's edge has not settled with the Table I gains."""
+
+
+def setup_warnings(system: System, box: dict, horizon: float) -> list[str]:
+    """What makes a tuning set-up say little before it runs: a horizon shorter than the loop's
+    settling, a training box (deviations [rad], {name: (lo, hi)}) beyond the interval where Md ≻ 0."""
+    out = []
+    if horizon < MIN_HORIZON:
+        out.append(
+            f"--horizon {horizon:g} s is shorter than the closed loop's settling (about {MIN_HORIZON:g} s or more "
+            "from the box's edge): the failure term cannot tell a converging start from a failing one"
+        )
+    half, (q2_lo, q2_hi) = admissible_q2_halfwidth(system.rig, system.gains), box.get("q2", (0.0, 0.0))
+    if max(abs(q2_lo), abs(q2_hi)) >= half:
+        out.append(
+            f"the --box q2 range {q2_lo:g}:{q2_hi:g} rad reaches beyond the interval where Md > 0 "
+            f"(|q2 - pi| < {half:.4f} rad): the controller is not defined there"
+        )
+    return out
+
+
+def stabilised(result: TuneResult) -> bool:
+    """Whether the tuned gains of an evaluated result bring any held-out start to the equilibrium
+    (a tune whose cost fell while none converges has not made a controller)."""
+    ev = result.evaluation or {}
+    return bool(ev.get("cost", {}).get("held_out", {}).get("tuned_converged_fraction", 0) > 0)
+
+
 def evaluation_warnings(result: TuneResult, spec: HeldOut) -> list[str]:
     """What makes the held-out numbers of an evaluated result say little: no held-out start (or no
     start of the reach box) converged with either gain set."""
     ev = result.evaluation or {}
     ho, sr, out = ev["cost"]["held_out"], ev.get("sampled_reach"), []
+    if not stabilised(result):
+        out.append(
+            f"the tuned gains bring none of the {np.asarray(spec.starts).shape[0]} held-out starts to the equilibrium "
+            f"within {spec.horizon:g} s: a lower cost is not a working controller (result.json: stabilised false)"
+        )
     if ho["initial_converged_fraction"] == 0 and ho["tuned_converged_fraction"] == 0:
         out.append(
             f"no held-out start converged within --horizon {spec.horizon:g} s, with either gain set: "

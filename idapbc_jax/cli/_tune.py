@@ -8,20 +8,19 @@ import math
 from pathlib import Path
 
 import tuning as tn
-from idapbc_jax import GAIN_NAMES, MODES, admissible_q2_halfwidth
+from idapbc_jax import GAIN_NAMES, MODES
 from idapbc_jax.doa import START_NAMES, RandomStarts, initial_states
 from idapbc_jax.io import save_figure
 from idapbc_jax.plots import summary_page
 
 from . import _common as c
 from . import _types as ty
+from ._design import UNSTABLE_EXIT
 
 __all__ = ["TUNE"]
 
 AGGREGATES = {"mean": lambda alpha: tn.Mean(), "max": lambda alpha: tn.Worst(), "cvar": tn.CVaR}
 """The one mapping of --aggregate's names to the library's aggregates."""
-MIN_HORIZON = 2.0
-"""[s] Below this a rollout from the box's edge has not settled with the Table I gains."""
 _box = ty.named_range(START_NAMES, "start component", points=False, value=ty.component_value(math.pi))
 _BOXES = "q1=-0.5:0.5 q2=-0.15:0.15 dq1=-0.5:0.5 dq2=-0.5:0.5", "q1=-1:1 q2=-0.6:0.6 dq1=-2:2 dq2=-4:4"
 _WEIGHTS = ("q1", "q2", "u", "saturation", "failure")
@@ -58,6 +57,7 @@ def _args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--aggregate", choices=tuple(AGGREGATES), default="mean", help="--robust: over the draws")
     p.add_argument("--pareto", type=ty.names_list(tn.PARETO_OBJECTIVES, "objective"), default=None, metavar="OBJ,OBJ")
     p.add_argument("--tune-cutoff", action="store_true", help="also tune the velocity filter's corner")
+    p.add_argument("--allow-unstable", action="store_true", help="exit 0 even when no held-out start converges")
     p.add_argument("--mode", choices=MODES, default="sampled")
     p.add_argument("--fix", type=ty.names_list(GAIN_NAMES, "gain"), default=(), help="gains to keep fixed, e.g. k1,k2")
     p.add_argument("--halfwidth", type=ty.angle(1.0, "--halfwidth"), default=None, help="Md > 0 on |q2 - pi| <= this")
@@ -116,19 +116,10 @@ def _run(args: argparse.Namespace) -> int:
         warned.append(msg)
         c.warn(msg)
 
-    if args.horizon < MIN_HORIZON:
-        warn(
-            f"--horizon {args.horizon:g} s is shorter than the closed loop's settling (about {MIN_HORIZON:g} s or more "
-            "from the box's edge): the failure term cannot tell a converging start from a failing one"
-        )
     box = dict(tn.TRAINING_RANGES) if args.box is None else c.unique_names(args.box, "--box")
     reach_box = dict(tn.REACH_RANGES) if args.reach_box is None else c.unique_names(args.reach_box, "--reach-box")
-    half, (q2_lo, q2_hi) = admissible_q2_halfwidth(system.rig, system.gains), box.get("q2", (0.0, 0.0))
-    if max(abs(q2_lo), abs(q2_hi)) >= half:
-        warn(
-            f"the --box q2 range {q2_lo:g}:{q2_hi:g} rad reaches beyond the interval where Md > 0 "
-            f"(|q2 - pi| < {half:.4f} rad): the controller is not defined there"
-        )
+    for msg in tn.setup_warnings(system, box, args.horizon):
+        warn(msg)
     reach = args.reach_weight > 0 or args.sampled_reach_weight > 0
     sizes = {"training_starts": (box, args.ics), "held_out_starts": (box, args.test_ics)}
     sizes.update({"reach_starts": (reach_box, args.reach_ics)} if args.sampled_reach_weight > 0 else {})
@@ -160,9 +151,10 @@ def _run(args: argparse.Namespace) -> int:
     res = res.replace(settings={**(res.settings or {}), **recorded}, streams=(*drawn, *res.streams))
     for msg in tn.evaluation_warnings(res, spec):
         warn(msg)
-    report = res.to_json()
-    report["units"] = {"cost": "J-like (see tuning._objective)", "box": "rad, rad/s (deviations)"}
-    report.update(c.provenance(args, system, experiment, report["seeds"]), warnings=warned)
+    report = {**res.to_json(), "units": {"cost": "J-like (see tuning._objective)", "box": "rad, rad/s (deviations)"}}
+    report.update(
+        c.provenance(args, system, experiment, report["seeds"]), warnings=warned, stabilised=tn.stabilised(res)
+    )
     c.write_result(out / "result.json", report)
     tn.write_history_csv(out / "history.csv", res.history)
     figures = tn.tune_figures(res, spec)
@@ -173,7 +165,7 @@ def _run(args: argparse.Namespace) -> int:
     print("\n".join(line for line in lines if not line.startswith(("initial gains", "tuned gains"))))
     print("tuned gains: " + ", ".join(f"{k} = {v:.4g}" for k, v in res.tuned.as_dict().items()))
     print(f"wrote {out}/result.json, history.csv, cost_history.png, responses.png, held_out_costs.png, summary.png")
-    return 0
+    return 0 if report["stabilised"] or args.allow_unstable else UNSTABLE_EXIT
 
 
 def _run_pareto(args, system, experiment, train_exp, train, test, settings, recorded, warned) -> int:
