@@ -133,7 +133,20 @@ COMMANDS = {
         "out/result.json",
     ),
     "tune": (
-        ["tune", "--steps", "1", "--ics", "2", "--test-ics", "2", "--horizon", "0.5", "--out", "out"],
+        [
+            "tune",
+            "--steps",
+            "1",
+            "--ics",
+            "2",
+            "--test-ics",
+            "2",
+            "--horizon",
+            "0.5",
+            "--allow-unstable",
+            "--out",
+            "out",
+        ],
         "out/result.json",
     ),
     "doa": (

@@ -16,7 +16,7 @@ from idapbc_jax.doa import RandomStarts, initial_states
 
 def test_tune_cli_small(tmp_path, capsys):
     argv = ["tune", "--steps", "1", "--ics", "2", "--test-ics", "2", "--horizon", "0.25", "--velocity", "filtered"]
-    rc = main([*argv, "--tune-cutoff", "--out", str(tmp_path)])
+    rc = main([*argv, "--tune-cutoff", "--allow-unstable", "--out", str(tmp_path)])  # 0.25 s: nothing settles
     out, err = capsys.readouterr()
     assert rc == 0, err
     r = json.loads((tmp_path / "result.json").read_text())
@@ -120,7 +120,8 @@ def test_tune_cli_robust_worst_case_continuous_with_halfwidth(tmp_path, capsys):
 
     argv = ["tune", "--steps", "2", "--ics", "2", "--test-ics", "2", "--horizon", "0.5", "--robust", "--draws", "3"]
     argv += ["--rig-spread", "0.1", "--reach-weight", "2"]
-    argv += ["--aggregate", "max", "--mode", "continuous", "--halfwidth", "25deg", "--out", str(tmp_path)]
+    argv += ["--aggregate", "max", "--mode", "continuous", "--halfwidth", "25deg", "--allow-unstable"]
+    argv += ["--out", str(tmp_path)]
     assert main(argv) == 0, capsys.readouterr().err
     r = json.loads((tmp_path / "result.json").read_text())
     assert r["settings"]["robustness"]["aggregate"] == "max" and r["settings"]["objective"]["mode"] == "continuous"
