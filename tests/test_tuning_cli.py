@@ -94,7 +94,7 @@ def test_tune_cli_pareto_front_in_one_vmapped_run(tmp_path, capsys):
         (["tune", "--aggregate", "cvar", "--cvar-alpha", "2", "--out", "o"], "alpha must be in (0, 1]"),
         (["tune", "--tune-cutoff", "--out", "o"], "tune_cutoff needs the sampled twin with the 'filtered'"),
         (["tune", "--robust", "--spread", "1.5", "--out", "o"], "must be in [0, 1)"),
-        (["tune", "--friction", "negative.json", "--out", "o"], "Dahl.fc must be > 0"),
+        (["tune", "--friction", "negative.toml", "--out", "o"], "Dahl.fc must be > 0"),
         (["tune", "--gains", "fit.json", "--out", "o"], "an identify result"),
     ],
 )
@@ -102,7 +102,7 @@ def test_tune_cli_bad_input(argv, words, capsys, tmp_path, monkeypatch):
     """Each refused in one line, and before the output folder is made."""
     monkeypatch.chdir(tmp_path)
     fit = {"params": {k: {"value": v} for k, v in (("sigma0", 2000.0), ("fc", -0.5), ("fv", 0.1))}}
-    (tmp_path / "negative.json").write_text(json.dumps(fit))
+    (tmp_path / "negative.toml").write_text("[friction]\nsigma0 = 2000.0\nfc = -0.5\nfv = 0.1\n")
     (tmp_path / "fit.json").write_text(json.dumps({**fit, "provenance": {"command": "identify"}}))
     rc = main(argv)
     err = capsys.readouterr().err
