@@ -206,18 +206,25 @@ def configured(args: argparse.Namespace) -> tuple[System, Experiment]:
     cached = getattr(args, "configured_", None)
     if cached is not None:
         return cached
-    path = getattr(args, "config", None)
-    conf = getattr(args, "config_file_", None)
+    conf = _config_file(args)
     try:
-        if path is None:
-            pair = (System(), Experiment())
-        else:
-            conf = read_config(path) if conf is None else conf
-            pair = resolve_config((str(path), conf.physical))
+        pair = (System(), Experiment()) if conf is None else resolve_config((str(conf.path), conf.physical))
     except ConfigError as e:
         raise CliError(str(e)) from None
     args.configured_ = pair
     return pair
+
+
+def _config_file(args: argparse.Namespace):
+    """The ``--config`` file as read (once: the command line reads it before parsing), or None."""
+    if getattr(args, "config", None) is None:
+        return None
+    if getattr(args, "config_file_", None) is None:
+        try:
+            args.config_file_ = read_config(args.config)
+        except ConfigError as e:
+            raise CliError(str(e)) from None
+    return args.config_file_
 
 
 def _json(path: Path) -> dict | None:
@@ -293,15 +300,9 @@ def resolved(args: argparse.Namespace) -> tuple[System, Experiment]:
     if cached is not None:
         return cached
     layers: list[tuple[str, Any]] = []
-    path = getattr(args, "config", None)
-    conf = getattr(args, "config_file_", None)
-    if path is not None:
-        if conf is None:
-            try:
-                conf = read_config(path)
-            except ConfigError as e:
-                raise CliError(str(e)) from None
-        layers.append((str(path), conf.physical))
+    conf = _config_file(args)
+    if conf is not None:
+        layers.append((str(conf.path), conf.physical))
     if getattr(args, "friction", None) is not None:
         fr = _friction_file(args.friction, "--friction")
         layers.append((f"--friction {args.friction}", {"friction": _as_table(fr)}))

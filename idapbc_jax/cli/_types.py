@@ -160,10 +160,12 @@ def parse_angle(text: str, unit: str = ANGLE_UNIT, limit: float = 2 * math.pi, w
     with a warning."""
     suffixed = text.strip().lower().endswith(("deg", "rad"))
     try:
-        v = parse_angle_text(text if suffixed else f"{text}{unit}")
+        v = parse_angle_text(text)  # a bare number in rad
     except ValueError as e:
-        raise Bad(str(e).replace(f"{text}{unit}", text)) from None
-    if not suffixed and unit == "rad" and abs(v) > limit:
+        raise Bad(str(e)) from None
+    if not suffixed and unit == "deg":
+        return math.radians(v)
+    if not suffixed and abs(v) > limit:
         warn_after_parsing(f"{what} {text} is read as {v:g} rad, which looks like degrees: write {text}deg for degrees")
     return v
 
