@@ -1,9 +1,9 @@
 """Identification of the Dahl friction (and inertia, offset) from recorded trajectories.
 
 logs -> noise -> start -> models (Dahl, LuGre; symmetric or asymmetric Coulomb) -> closed loop (the
-controller a log was recorded under) -> multiple-shooting
-fit (optax L-BFGS through the simulator) -> output error -> uncertainty -> free run -> model
-comparison (AIC/BIC) -> report
+controller a log was recorded under) -> problem (the windows as data, pure jitted functions) ->
+solvers (L-BFGS, Levenberg–Marquardt, the window-state profile) -> stages (the plan) -> fit ->
+uncertainty -> result -> free run -> model comparison (AIC/BIC) -> report
 """
 
 from ._compare import ModelComparison as ModelComparison
@@ -13,17 +13,11 @@ from ._compare import plot_comparison as plot_comparison
 from ._excite import excitation_profile as excitation_profile
 from ._excite import excitation_warnings as excitation_warnings
 from ._fit import MISFIT_LOSS as MISFIT_LOSS
-from ._fit import OBJECTIVES as OBJECTIVES
-from ._fit import REPROFILE_CLOSED_LOOP as REPROFILE_CLOSED_LOOP
-from ._fit import RESULT_KIND as RESULT_KIND
-from ._fit import FitResult as FitResult
-from ._fit import FitSettings as FitSettings
 from ._fit import FreeRun as FreeRun
 from ._fit import evaluate_free_run as evaluate_free_run
 from ._fit import fit as fit
 from ._fit import fit_quality as fit_quality
 from ._fit import free_run as free_run
-from ._fit import noise_of as noise_of
 from ._logs import Log as Log
 from ._logs import LogError as LogError
 from ._logs import load_log as load_log
@@ -51,11 +45,35 @@ from ._models import joint_model as joint_model
 from ._noise import NOISE_KINDS as NOISE_KINDS
 from ._noise import MeasurementNoise as MeasurementNoise
 from ._noise import measurement_noise as measurement_noise
+from ._problem import WindowedLog as WindowedLog
+from ._problem import Windows as Windows
+from ._problem import noise_of as noise_of
 from ._report import plot_fit as plot_fit
 from ._report import plot_free_run as plot_free_run
 from ._report import write_report as write_report
+from ._result import OBJECTIVES as OBJECTIVES
+from ._result import REPROFILE_CLOSED_LOOP as REPROFILE_CLOSED_LOOP
+from ._result import RESULT_KIND as RESULT_KIND
+from ._result import FitResult as FitResult
+from ._result import FitSettings as FitSettings
+from ._solvers import LBFGS as LBFGS
+from ._solvers import RESULTS as RESULTS
+from ._solvers import LevenbergMarquardt as LevenbergMarquardt
+from ._solvers import Solution as Solution
+from ._solvers import WindowStates as WindowStates
+from ._solvers import iterate as iterate
+from ._stages import CompareSigma0 as CompareSigma0
+from ._stages import MultipleShooting as MultipleShooting
+from ._stages import OutputError as OutputError
+from ._stages import Plan as Plan
+from ._stages import Prefit as Prefit
+from ._stages import Stage as Stage
+from ._stages import plan as plan
 from ._start import SIGMA0_DECADES as SIGMA0_DECADES
 from ._start import SIGMA0_DECADES_PRESLIDING as SIGMA0_DECADES_PRESLIDING
 from ._start import Start as Start
 from ._start import initial_guess as initial_guess
 from ._start import position_resolution as position_resolution
+from ._uncertainty import Uncertainty as Uncertainty
+from ._uncertainty import covariance as covariance
+from ._uncertainty import identifiability as identifiability

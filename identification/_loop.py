@@ -31,7 +31,7 @@ u_es + u_di + u_fric nearer the logged torque.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import jax
@@ -43,6 +43,7 @@ from idapbc_jax import Experiment, System, control_torque, momenta, velocities
 from idapbc_jax.twin import plant_sample_step, replay_controller
 
 from ._logs import Log
+from ._models import _pytree
 from ._noise import measurement_noise
 from ._start import SMOOTHING_S, local_velocity
 
@@ -119,6 +120,7 @@ class LoopData:
         }
 
 
+@_pytree
 @dataclass(frozen=True)
 class ClosedLoop:
     """The controller a log was recorded under: its gains, qd1, encoders, velocity estimator,
@@ -139,8 +141,8 @@ class ClosedLoop:
 
     system: System
     experiment: Experiment
-    feedback: float = FEEDBACK
-    velocity_feedback: bool = False
+    feedback: float = field(default=FEEDBACK, metadata={"static": True})
+    velocity_feedback: bool = field(default=False, metadata={"static": True})
 
     def for_log(self, log: Log) -> ClosedLoop:
         """This loop with the controller's Ts set to the log's sample period."""

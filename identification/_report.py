@@ -33,13 +33,21 @@ def _stages_text(res: FitResult) -> str:
     parts = []
     windows = res.stages.get("windows")
     if windows is not None:
-        stopped = str(windows.get("stopped", ""))
-        if "no L-BFGS" not in stopped:
-            parts.append("L-BFGS")
-        if "gauss-newton" in stopped:
-            parts.append("Levenberg-Marquardt")
-    if "simulation" in res.stages:
-        parts.append("output error (Levenberg-Marquardt)")
+        solvers = windows.get("solvers")
+        if solvers is not None:  # the solvers that made steps, by name
+            parts += [s["solver"] for s in solvers if s.get("steps", 0) > 0]
+        else:  # a result of an earlier version: its "stopped" string
+            stopped = str(windows.get("stopped", ""))
+            if "no L-BFGS" not in stopped:
+                parts.append("L-BFGS")
+            if "gauss-newton" in stopped:
+                parts.append("Levenberg-Marquardt")
+    simulation = res.stages.get("simulation")
+    if simulation is not None:
+        merged = simulation.get("continuation") or []
+        what = "output error (Levenberg-Marquardt"
+        what += f", windows merged {len(merged)} times to the whole log)" if merged else ")"
+        parts.append(what)
     if not parts:
         return "loss"
     return parts[0] if len(parts) == 1 else ", ".join(parts[:-1]) + ", then " + parts[-1]
@@ -169,6 +177,9 @@ def write_report(
     lines = [f"{k:>8} = {fmt(res.values[k], 6)} ± {fmt(res.std[k], 3)}" for k in res.names]
     lines.append(f"RMS error {res.rms:.4g}, R² {res.r2:.6f}, {len(res.history) - 1} iterations ({res.stopped})")
     lines += [f"{k} stage: RMS error {q['rms']:.4g}, R² {q['r2']:.6f}" for k, q in res.stages.items()]
+    if res.training_free_run is not None:
+        tr = res.training_free_run
+        lines.append(f"free run of the fitted log: RMSE {tr['rmse']:.4g}, fit {tr['fit_percent']:.2f} %")
     lines += [f"reading error {j + 1}: {n.kind}, std {n.std:.3g}" for j, n in enumerate(res.noise)]
     if res.loop.get("loop") == "closed":
         lines.append(

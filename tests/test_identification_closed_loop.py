@@ -113,7 +113,7 @@ def test_the_closed_loop_jacobian_is_the_dense_one_and_matches_central_differenc
     """The fit's Jacobian of the closed-loop residuals (the plant's ETDRK4 stages in a scan, one
     tangent per window-state component) against the dense forward-mode Jacobian of the stages
     written out, and its parameter columns against central differences of the residuals."""
-    from identification._fit import _Problem
+    from identification._problem import WindowedLog as _Problem
 
     log = closed_loop_log(1.0, 0.5, seed=1)
     model = idn.FurutaModel()
@@ -128,7 +128,7 @@ def test_the_closed_loop_jacobian_is_the_dense_one_and_matches_central_differenc
     )
     assert prob.nwin == 3 and not idn.FurutaModel.tangent_unroll
     th = prob.theta0() + 0.01
-    J = np.asarray(prob.jitted("jacobian")(th))
+    J = np.asarray(prob.jacobian(th))
     np.testing.assert_allclose(J, jax.jacfwd(prob.residuals)(th), rtol=1e-9, atol=1e-9 * np.abs(J).max())
     res = jax.jit(prob.residuals)
     for i in range(len(names)):
@@ -171,7 +171,7 @@ def test_the_deviation_feedback_on_positions_alone_keeps_the_true_plant_on_its_l
     as closely as the logged torque alone does (the integrator's own error at 4 sub-steps), while
     the readings' velocity as reference feeds their noise into the plant and strays tens of times
     further (measured 185 against 10 463 squared reading errors on the arm, open loop 131)."""
-    from identification._fit import _Problem
+    from identification._problem import WindowedLog as _Problem
 
     log, states = closed_loop_run(8.0, 4.0, seed=0)
     model = idn.FurutaModel().with_parameters(sigma0=TRUTH.sigma0, fc=TRUTH.fc, fv=TRUTH.fv)

@@ -13,7 +13,8 @@ from independent_joint import Truth, read, simulate_open_loop
 import idapbc_jax as ij
 import identification as idn
 from idapbc_jax.cli import main
-from identification._fit import FitSettings, _Problem
+from identification._fit import FitSettings
+from identification._problem import WindowedLog as _Problem
 
 TRUTH = ij.Dahl(sigma0=2000.0, fc=0.6, fv=0.2)  # not the paper's values: the fit starts from those
 
@@ -79,10 +80,13 @@ def test_sigma0_the_data_cannot_see_is_flagged_by_its_standard_error(caplog):
         m.group(1)
         for rec in caplog.records
         if (
-            m := re.match(r"Compiling (jit\((?:step|loss|residuals|jacobian|simulate_all)\) with .*)", rec.getMessage())
+            m := re.match(
+                r"Compiling (jit\((?:_lbfgs_step|_lbfgs_init|_lm_step|_lm_init|loss|residuals|jacobian|simulated|profile_states|_sigma0_scores)\) with .*)",
+                rec.getMessage(),
+            )
         )
     ]
-    assert any(c.startswith("jit(step)") for c in compiled), compiled
+    assert any(c.startswith("jit(_lbfgs_step)") for c in compiled), compiled
     assert len(compiled) == len(set(compiled)), [c[:60] for c in compiled if compiled.count(c) > 1]
     assert r.values["fc"] / r.values["sigma0"] > 2 * step  # the fixed rule does not decide ...
     assert not r.identifiable["sigma0"]  # ... the standard error does
@@ -158,7 +162,7 @@ def test_fit_loss_gradient_matches_central_differences():
     # ETDRK4 stages in a scan, against the dense one of the stages written out)
     np.testing.assert_allclose(jax.jit(prob.jacobian)(th), jax.jacfwd(prob.residuals)(th), rtol=1e-10, atol=1e-12)
     # L-BFGS starts from the gradient 2 Jᵀr / M of that Jacobian (the reverse-mode one, above, is not compiled)
-    r, jac = prob.jitted("residuals")(th), prob.jitted("jacobian")(th)
+    r, jac = prob.residuals(th), prob.jacobian(th)
     np.testing.assert_allclose(2 * np.asarray(jac.T @ r) / r.size, g, rtol=1e-9, atol=1e-12 * np.abs(g).max())
     log2 = idn.Log(t=t, q=np.stack([log.q[:, 0], np.pi + 0.01 * np.sin(9 * t)], axis=1), u=u, dt=2.5e-3, source="s")
     fur = _Problem(log2, idn.FurutaModel(), ("fc", "inertia"), idn.FurutaModel().start_values(log2), FitSettings(0.1))

@@ -15,7 +15,7 @@ import identification as idn
 from idapbc_jax.cli import main
 from idapbc_jax.doa import DoaReport, DoaResult
 from idapbc_jax.io import ResultError, load_config, result_kind
-from identification._fit import _Problem
+from identification._problem import WindowedLog as _Problem
 from identification._report import _stages_text
 
 

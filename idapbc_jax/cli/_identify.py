@@ -255,6 +255,12 @@ def _identify(args: argparse.Namespace) -> int:
         print(f"{k:>8} = {res.values[k]:.6g} ± {res.std[k]:.3g}")
     for stage, q in res.stages.items():
         print(f"{stage:>10} stage: RMS error {q['rms']:.4g}, R² {q['r2']:.6f} ({q['stopped']})")
+    if res.training_free_run is not None:
+        tr = res.training_free_run
+        print(
+            f"free run of the fitted log (state from its first {tr['state_samples']} samples): RMSE {tr['rmse']:.4g}, "
+            f"fit {tr['fit_percent']:.2f} %"
+        )
     if res.validation and val_log is not None:
         v = res.validation
         print(f"validation on {val_log.source}: windows RMS {v['rms']:.4g}, R² {v['r2']:.6f}")

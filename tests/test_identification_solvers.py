@@ -1,0 +1,252 @@
+"""The fast tier of identification: each solver on small problems with known minima, the stage
+plan, and the uncertainty on linear problems with closed-form covariances. Seconds in all."""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import identification as idn
+
+
+# --- small problems with known minima (args carry the data, as the fit's do) -------------------
+@jax.jit
+def rosenbrock(y, args):
+    """Residuals of Rosenbrock's function (a·(y1 − y0²), 1 − y0): minimum 0 at (1, 1)."""
+    return jnp.stack([args["a"] * (y[1] - y[0] ** 2), 1.0 - y[0]])
+
+
+@jax.jit
+def rosenbrock_jacobian(y, args):
+    return jax.jacfwd(rosenbrock)(y, args)
+
+
+@jax.jit
+def rosenbrock_loss(y, args):
+    return jnp.mean(rosenbrock(y, args) ** 2)
+
+
+@jax.jit
+def decay(y, args):
+    """Residuals of an exponential decay c·exp(−k t) against data: minimum at the data's (c, k)."""
+    return y[0] * jnp.exp(-y[1] * args["t"]) - args["data"]
+
+
+@jax.jit
+def decay_jacobian(y, args):
+    return jax.jacfwd(decay)(y, args)
+
+
+ARGS = {"a": jnp.asarray(10.0)}
+
+
+def test_levenberg_marquardt_finds_rosenbrocks_minimum_and_says_it_converged():
+    lm = idn.LevenbergMarquardt(rosenbrock, rosenbrock_jacobian, rtol=1e-14)
+    sol = idn.iterate(lm, jnp.asarray([-1.2, 1.0]), ARGS, 200)
+    np.testing.assert_allclose(np.asarray(sol.value), [1.0, 1.0], atol=1e-6)
+    assert sol.result.converged and sol.result in (idn.RESULTS.predicted, idn.RESULTS.rtol, idn.RESULTS.no_decrease)
+    assert sol.loss < 1e-12 and 0 < sol.steps < 200 and len(sol.history) == sol.steps
+    assert all(b <= a for a, b in zip(sol.history, sol.history[1:]))  # a step is taken only when it lowers the loss
+
+
+def test_levenberg_marquardt_recovers_a_decay_from_exact_data():
+    t = jnp.linspace(0.0, 3.0, 40)
+    args = {"t": t, "data": 2.5 * jnp.exp(-1.7 * t)}
+    sol = idn.iterate(idn.LevenbergMarquardt(decay, decay_jacobian), jnp.asarray([1.0, 0.5]), args, 100)
+    np.testing.assert_allclose(np.asarray(sol.value), [2.5, 1.7], rtol=1e-6)
+    assert sol.result.converged
+
+
+def test_a_step_cap_is_reported_as_not_converged():
+    lm = idn.LevenbergMarquardt(rosenbrock, rosenbrock_jacobian, rtol=1e-14)
+    sol = idn.iterate(lm, jnp.asarray([-1.2, 1.0]), ARGS, 2)
+    assert sol.result is idn.RESULTS.max_steps and not sol.result.converged and sol.steps == 2
+
+
+def test_a_start_where_the_residuals_are_not_finite_is_reported_as_such():
+    args = {"t": jnp.linspace(0.0, 1.0, 5), "data": jnp.full(5, jnp.nan)}
+    sol = idn.iterate(idn.LevenbergMarquardt(decay, decay_jacobian), jnp.asarray([1.0, 1.0]), args, 10)
+    assert sol.result is idn.RESULTS.nonfinite and not sol.result.converged
+
+
+def test_lbfgs_finds_rosenbrocks_minimum():
+    solver = idn.LBFGS(rosenbrock_loss, rosenbrock, rosenbrock_jacobian, rtol=1e-16, gtol=1e-10)
+    sol = idn.iterate(solver, jnp.asarray([-1.2, 1.0]), ARGS, 300)
+    np.testing.assert_allclose(np.asarray(sol.value), [1.0, 1.0], atol=1e-4)
+    assert sol.result in (idn.RESULTS.gtol, idn.RESULTS.rtol) and sol.steps < 300
+
+
+def test_lbfgs_stops_on_rtol_after_patience_calm_steps():
+    solver = idn.LBFGS(rosenbrock_loss, rosenbrock, rosenbrock_jacobian, rtol=1e-2, gtol=0.0, patience=3)
+    sol = idn.iterate(solver, jnp.asarray([1.0, 1.0 + 1e-9]), ARGS, 50)  # at the minimum: every step is calm
+    assert sol.result is idn.RESULTS.rtol and 3 <= sol.steps < 50
+
+
+def test_solvers_compile_once_for_the_same_shapes(caplog):
+    """A second run of a solver on other data of the same shapes compiles nothing."""
+    import logging
+    import re
+
+    lm = idn.LevenbergMarquardt(decay, decay_jacobian)
+    t = jnp.linspace(0.0, 2.0, 17)
+    idn.iterate(lm, jnp.asarray([1.0, 0.5]), {"t": t, "data": 2.0 * jnp.exp(-1.0 * t)}, 20)
+    with jax.log_compiles(True), caplog.at_level(logging.WARNING):
+        idn.iterate(lm, jnp.asarray([1.5, 0.2]), {"t": t + 1.0, "data": 3.0 * jnp.exp(-0.3 * t)}, 20)
+    compiled = [r.getMessage() for r in caplog.records if re.match(r"Compiling jit\(_lm_", r.getMessage())]
+    assert compiled == []
+
+
+# --- the window-state profile on a real (small) problem -----------------------------------------
+def _joint_log(seed=0, n=401, dt=1e-3):
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * dt
+    u = 0.9 * np.sin(2 * np.pi * 2 * t) + 0.3 * np.sin(2 * np.pi * 7 * t + rng.uniform(0, 6))
+    model = idn.JointModel(sigma0=3000.0, fc=0.4, fv=0.1, inertia=0.02)
+    x = model.initial_state(jnp.zeros(1), jnp.zeros(1), jnp.asarray(0.0))
+    qs = [0.0]
+    step = jax.jit(lambda x, u: model.sample_step(x, u, dt, 4))
+    for k in range(n - 1):
+        x = step(x, u[k])
+        qs.append(float(x[0]))
+    return idn.Log.from_arrays(t, np.asarray(qs), u), model
+
+
+def test_the_window_state_profile_brings_the_states_to_the_data_at_the_true_parameters():
+    log, model = _joint_log()
+    settings = idn.FitSettings(window=0.1)
+    prob = idn.WindowedLog(log, model, ("fc",), model.parameters(), settings, idn.noise_of(log, 1e-6))
+    theta = prob.theta0()
+    before = float(idn._problem.loss(theta, prob.args))
+    after_theta = idn._problem.profile_states(theta, prob.args, steps=8)
+    after = float(idn._problem.loss(after_theta, prob.args))
+    assert after < 0.05 * before, (before, after)  # measured 0.018
+    np.testing.assert_array_equal(np.asarray(after_theta[:1]), np.asarray(theta[:1]))  # the parameters held
+    # the solver object makes the same steps one at a time
+    sol = idn.iterate(idn.WindowStates(steps=8), theta, prob.args, 100)
+    assert sol.result is idn.RESULTS.steps and sol.steps == 8
+    np.testing.assert_allclose(np.asarray(sol.value), np.asarray(after_theta), rtol=1e-9, atol=1e-12)
+
+
+def test_the_free_run_problem_is_the_protocols_criterion_and_its_jacobian_goes_through_the_state_fit():
+    """At the true parameters the whole log's free run from the state fitted on 20 samples is the
+    log (a noise-free log of the same model); the Jacobian in the global parameters matches central
+    differences of the residuals, the state fit included."""
+    from identification._problem import free_run_jacobian, free_run_problem, free_run_residuals
+
+    log, model = _joint_log(n=301)
+    names = ("fc", "fv", "offset")
+    start = {**{k: float(v) for k, v in model.parameters().items()}}
+    problem, whole = free_run_problem(log, model, names, start, idn.FitSettings(), idn.noise_of(log, 1e-6))
+    g = whole.theta0()[:3]
+    r = np.asarray(free_run_residuals(g, problem))
+    assert np.sqrt(np.mean(r**2)) < 50, np.sqrt(np.mean(r**2))  # residuals in units of 1e-6 rad
+    J = np.asarray(free_run_jacobian(g, problem))
+    h = 1e-6
+    for i in range(3):
+        e = jnp.zeros(3).at[i].set(h)
+        fd = (np.asarray(free_run_residuals(g + e, problem)) - np.asarray(free_run_residuals(g - e, problem))) / (2 * h)
+        np.testing.assert_allclose(J[:, i], fd, rtol=1e-4, atol=1e-4 * np.abs(fd).max())
+
+
+# --- the stage plan -------------------------------------------------------------------------------
+class _M:
+    def __init__(self, stable: bool, name: str = "joint"):
+        self.open_loop_stable, self.name = stable, name
+
+
+def _kinds(p):
+    return tuple(type(s).__name__ for s in p.stages)
+
+
+@pytest.mark.parametrize(
+    "stable, closed, objective, sigma0_from, given, expected",
+    [
+        (True, False, "both", "presliding", (), ("CompareSigma0", "MultipleShooting", "OutputError")),
+        (True, False, "both", "model", (), ("MultipleShooting", "OutputError")),
+        (True, False, "windows", "bounded guess", (), ("CompareSigma0", "MultipleShooting")),
+        (True, False, "both", "presliding", ("sigma0",), ("MultipleShooting", "OutputError")),
+        (True, False, "simulation", "presliding", (), ("OutputError",)),
+        (False, False, "both", "model", (), ("MultipleShooting",)),
+        (False, False, "simulation", "model", (), ("MultipleShooting",)),
+        (False, True, "both", "model", (), ("Prefit", "CompareSigma0", "MultipleShooting")),
+        (False, True, "windows", "model", ("sigma0",), ("MultipleShooting",)),
+        (False, True, "simulation", "model", (), ("OutputError",)),
+    ],
+)
+def test_the_plan_of_each_kind_of_fit(stable, closed, objective, sigma0_from, given, expected):
+    settings = idn.FitSettings(objective=objective)
+    p = idn.plan(_M(stable), closed, settings, ("sigma0", "fc", "fv"), frozenset(given), sigma0_from)
+    assert _kinds(p) == expected
+    assert p.objective == ("windows" if "OutputError" not in expected else objective)
+    oe = p.first(idn.OutputError)
+    if oe is not None:  # σ0 is also started a decade either side, unless the user gave it
+        assert oe.sigma0_decades == (() if given else (-1.0, 1.0))
+    if not stable and not closed and objective == "simulation":
+        assert p.warnings and "unstable in open loop" in p.warnings[0]  # asked for by name: said in the result
+    if not stable and not closed and objective == "both":
+        assert p.notes and not p.warnings  # the default: said in the progress only
+
+
+def test_the_plan_carries_the_settings():
+    s = idn.FitSettings(max_iter=7, gn_iter=3, oe_iter=11, state_samples=30, multistart=False)
+    p = idn.plan(_M(True), False, s, ("fc",), frozenset(), "presliding")
+    ms, oe = p.stages
+    assert (ms.max_iter, ms.gn_iter, ms.reprofile) == (7, 3, 0)
+    assert oe == idn.OutputError(11, 30, ())  # no multistart: one start
+    assert p.labels == ("windows", "simulation")
+    closed = idn.plan(_M(False), True, idn.FitSettings(), ("sigma0", "fc"), frozenset(), "model")
+    assert closed.stages[0] == idn.Prefit(("fc",)) and closed.stages[2].reprofile == idn.REPROFILE_CLOSED_LOOP
+
+
+# --- the uncertainty against closed forms ---------------------------------------------------------
+def test_the_plain_covariance_is_the_least_squares_closed_form():
+    rng = np.random.default_rng(3)
+    X = rng.normal(size=(200, 3))
+    y = X @ np.array([1.0, -2.0, 0.5]) + 0.1 * rng.normal(size=200)
+    beta = np.linalg.lstsq(X, y, rcond=None)[0]
+    r = X @ beta - y
+    # one residual a cluster: the sandwich is White's HC0 times B/(B − 1), which is not larger
+    # than s²(XᵀX)⁻¹ for homoscedastic data by more than sampling noise; both are computed here
+    unc = idn.covariance(X, r, np.arange(200), 3)
+    s2 = r @ r / (200 - 3)
+    plain = np.sqrt(np.diag(s2 * np.linalg.inv(X.T @ X)))
+    inv = np.linalg.inv(X.T @ X)
+    hc0 = np.sqrt(np.diag(inv @ (X.T * r**2) @ X @ inv * 200 / 199))
+    np.testing.assert_allclose(unc.std, np.maximum(plain, hc0), rtol=1e-10)
+    assert unc.method == tuple("plain" if a > b else "sandwich" for a, b in zip(plain, hc0))
+    assert math.isclose(unc.s2, s2, rel_tol=1e-12) and unc.clusters == 200
+
+
+def test_correlated_residuals_within_clusters_make_the_sandwich_the_larger():
+    """Residuals that share a shift within each of 20 clusters: the plain formula claims about
+    √(cluster size) too much precision on the mean; the sandwich is the cluster closed form."""
+    rng = np.random.default_rng(4)
+    B, n = 20, 50
+    ids = np.repeat(np.arange(B), n)
+    e = rng.normal(size=B)[ids] + 0.1 * rng.normal(size=B * n)
+    X = np.ones((B * n, 1))
+    r = e - e.mean()
+    unc = idn.covariance(X, r, ids, 1)
+    sums = np.array([r[ids == b].sum() for b in range(B)])
+    closed = math.sqrt((sums @ sums) / (B * n) ** 2 * B / (B - 1))
+    assert unc.method == ("sandwich",)
+    np.testing.assert_allclose(unc.std[0], closed, rtol=1e-10)
+    assert unc.std[0] > 3 * math.sqrt(r @ r / (B * n - 1) / (B * n))
+
+
+def test_identifiability_flags_a_loose_parameter_and_an_invisible_presliding():
+    ident, why = idn.identifiability(
+        ("sigma0", "fc", "offset"),
+        {"sigma0": 1e4, "fc": 0.5, "offset": 0.01},
+        {"sigma0": 10.0, "fc": 0.4, "offset": 1.0},
+        0.3,
+        resolution=1e-4,
+        presliding=0.5 / 1e4,
+    )
+    assert ident == {"sigma0": False, "fc": False, "offset": True}
+    assert any("fc is practically unidentifiable" in w for w in why)
+    assert any("presliding displacement" in w for w in why)
