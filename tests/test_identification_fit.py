@@ -65,29 +65,34 @@ def test_sigma0_the_data_cannot_see_is_flagged_by_its_standard_error(caplog):
     assert np.diff(q[k:]).min() / dt > 1.5
     step = 2 * np.pi / 2**18
     log = idn.Log.from_arrays(t[k:] - t[k], read(q[k:], step, 0.0, np.random.default_rng(0)), u[k:])
+    settings = FitSettings(window=0.5, objective="windows", multistart=False)
     with jax.log_compiles(True), caplog.at_level(logging.WARNING):
         r = idn.fit(
             log,
             idn.JointModel(inertia=truth.inertia),
             ("sigma0", "fc", "fv"),
-            settings=FitSettings(window=0.5, objective="windows", multistart=False),
+            settings=settings,
             progress=lambda m: None,
         )
-    # each stage's program compiles once: a second compilation of one function for the same input
-    # types is a retrace (optax's weakly typed initial line-search state once made the whole L-BFGS
-    # step compile again at the second iteration, about 10 s per fit)
-    compiled = [
-        m.group(1)
-        for rec in caplog.records
-        if (
-            m := re.match(
-                r"Compiling (jit\((?:_lbfgs_step|_lbfgs_init|_lm_step|_lm_init|loss|residuals|jacobian|simulated|profile_states|_sigma0_scores)\) with .*)",
-                rec.getMessage(),
-            )
+        n_first = len(caplog.records)
+        # a second fit in the same process, of other readings of the same shapes, from another start
+        other = idn.Log.from_arrays(t[k:] - t[k], read(q[k:], step, 0.0, np.random.default_rng(1)), u[k:])
+        idn.fit(
+            other,
+            idn.JointModel(inertia=truth.inertia * 1.1),
+            ("sigma0", "fc", "fv"),
+            settings=settings,
+            progress=lambda m: None,
         )
-    ]
+    # each stage's program compiles once per shape: within a fit, and across fits (a second
+    # compilation of one function for the same input types is a retrace: optax's weakly typed
+    # initial line-search state once made the whole L-BFGS step compile again, about 10 s a fit)
+    pattern = r"Compiling (jit\((?:_lbfgs_step|_lbfgs_init|_lm_step|_lm_init|loss|residuals|jacobian|simulated|profile_states|_sigma0_scores|free_run_residuals|free_run_jacobian)\) with .*)"
+    compiled = [m.group(1) for rec in caplog.records if (m := re.match(pattern, rec.getMessage()))]
+    second = [m.group(1) for rec in caplog.records[n_first:] if (m := re.match(pattern, rec.getMessage()))]
     assert any(c.startswith("jit(_lbfgs_step)") for c in compiled), compiled
     assert len(compiled) == len(set(compiled)), [c[:60] for c in compiled if compiled.count(c) > 1]
+    assert second == [], [c[:80] for c in second]
     assert r.values["fc"] / r.values["sigma0"] > 2 * step  # the fixed rule does not decide ...
     assert not r.identifiable["sigma0"]  # ... the standard error does
     assert any(w.startswith("sigma0 is practically unidentifiable") for w in r.warnings), r.warnings
@@ -205,3 +210,31 @@ def test_shooting_windows_tile_the_whole_log(n, dt, window):
     last = prob.starts[-1] + prob.W  # the last sample the windows reach
     assert n - prob.W <= last + 1 <= n
     np.testing.assert_array_equal(np.asarray(prob.q_meas)[:, -1, 0], log.q[prob.starts + prob.W, 0])
+
+
+@pytest.mark.slow
+def test_emps_output_error_reaches_the_free_run_minimum_through_the_cli(shared_dir, tmp_path, capsys):
+    """The EMPS benchmark's protocol, everything chosen on DATA_EMPS: the output-error fit of the
+    protocol's own criterion reaches the free-run minimum an independent least-squares fit finds
+    (scipy on a numba simulator: 2.72 mm on DATA_EMPS, BENCHMARKS.md), not the worse minimum of a
+    whole-log fit with its state free (6.4 mm): DATA_EMPS ≤ 3.1 mm and the PULSES free run ≤ 5.5 mm,
+    printed by ``identify --validate`` and recorded in result.json; the independent simulator
+    (benchmarks/emps_independent.py, its own initial state) agrees at the package's parameters."""
+    emps_dir = shared_dir / "data" / "emps"
+    argv = ["identify", str(emps_dir / "DATA_EMPS.mat"), "--model", "joint", "--fit", "inertia,fc,fv,offset,sigma0"]
+    argv += ["--window", "1", "--objective", "simulation", "--validate", str(emps_dir / "DATA_EMPS_PULSES.mat")]
+    assert main([*argv, "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    r = json.loads((tmp_path / "result.json").read_text())
+    train, pulses = r["training_free_run"]["rmse"], r["validation"]["free_run"]["rmse"]
+    assert train <= 3.1e-3 and pulses <= 5.5e-3, (train, pulses)  # measured 2.767 and 5.10 mm
+    assert f"RMSE {pulses:.4g}" in out and f"RMSE {train:.4g}" in out
+    emps = pytest.importorskip("benchmarks.emps_independent")
+    p = {k: v["value"] for k, v in r["params"].items()}
+    kind, *_ = emps.MODELS["dahl"]
+    for name, bar in (("DATA_EMPS.mat", 3.1), ("DATA_EMPS_PULSES.mat", 5.5)):
+        _, q, force, dt = emps.load(emps_dir / name)
+        q0, v0 = emps.initial_state(q, dt)
+        params = np.array([p["inertia"], p["fv"], p["fc"], p["offset"], p["sigma0"]])
+        q_sim = emps.simulate(kind, params, q0, v0, force, dt, emps.SUBSTEPS)
+        assert emps.scores(q_sim, q)["rmse_mm"] <= bar, (name, emps.scores(q_sim, q))  # measured 2.74 / 5.00

@@ -87,15 +87,15 @@ def _identify_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--oe-iter",
         type=positive_int,
-        default=30,
-        help="Levenberg-Marquardt steps of the output-error stage at most (default 30)",
+        default=40,
+        help="Levenberg-Marquardt steps of the output-error stage at most, for each of its starts (default 40)",
     )
     p.add_argument(
         "--restarts",
         type=nonneg_int,
         default=2,
-        help="when the fit ends above 3.2 reading errors, run it again from up to this many of the next "
-        "sigma0 candidates and keep the lowest final loss (default 2; 0 turns it off)",
+        help="when the windows end above 3.2 reading errors, run them again from up to this many of the next "
+        "sigma0 candidates and keep the lowest loss (default 2; 0 turns it off)",
     )
     p.add_argument(
         "--objective",
