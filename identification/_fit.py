@@ -175,16 +175,19 @@ def _multiple_shooting(prob: WindowedLog, theta0, stage: MultipleShooting, ctx: 
     return theta, {"stopped": stopped, "solvers": solvers}, converged
 
 
-def _output_error(ctx: _Context, start: dict[str, float], stage: OutputError, history: list[float]):
-    """The protocol's criterion fitted from ``start`` and from σ0 moved by ``stage.sigma0_decades``:
-    (the whole log's problem, its θ, the record for the report, converged) of the lowest loss."""
+def _output_error(
+    ctx: _Context, start: dict[str, float], stage: OutputError, history: list[float], others: Sequence[dict] = ()
+):
+    """The protocol's criterion fitted from ``start``, from σ0 moved by ``stage.sigma0_decades``
+    and from the values ``others`` (the windows' other runs): (the whole log's problem, its θ, the
+    record for the report, converged) of the lowest loss."""
     s, progress = ctx.settings, ctx.progress
     if ctx.log.t.size <= stage.state_samples + 1:
         raise ValueError(
             f"{ctx.log.source}: the log ({ctx.log.t.size} samples) is too short for an output-error stage that fits "
             f"its initial state on {stage.state_samples} samples"
         )
-    starts = [dict(start)]
+    starts = [dict(start)] + [dict(o) for o in others]
     for d in stage.sigma0_decades:
         starts.append({**start, "sigma0": start["sigma0"] * 10.0**d})
     runs: list[dict[str, Any]] = []
@@ -203,7 +206,7 @@ def _output_error(ctx: _Context, start: dict[str, float], stage: OutputError, hi
         )
         g0 = whole.theta0()[: len(ctx.names)]
         lm = LevenbergMarquardt(free_run_residuals, free_run_jacobian, rtol=s.rtol)
-        label = "output error" if k == 0 else f"output error from sigma0 {values['sigma0']:.3g}"
+        label = "output error" if k == 0 else f"output error, start {k + 1}/{len(starts)}"
         sol = _checked(iterate(lm, g0, problem, stage.max_steps, progress, label), "output error")
         theta = free_run_theta(sol.value, problem)
         run = {
@@ -239,7 +242,8 @@ def _standard_errors(prob: WindowedLog, theta) -> tuple[dict[str, float], Uncert
     """Each fitted parameter's standard error [its unit] and the :class:`Uncertainty` behind it."""
     r = np.asarray(residuals(theta, prob.args))
     J = np.asarray(jacobian(theta, prob.args))
-    unc = covariance(J, r, prob.clusters(), len(prob.names))
+    fine = replace(prob.args, substeps=2 * prob.args.substeps)  # the integrator's shift
+    unc = covariance(J, r, prob.clusters(), len(prob.names), r_fine=np.asarray(residuals(theta, fine)))
     params = prob.params(theta)
     scale = prob.scale
     std = {
@@ -392,6 +396,7 @@ def _run(ctx: _Context, the_plan: Plan, start, start_info, warnings: list[str], 
     # candidates (the output error after them starts from the best, and compares σ0 itself)
     best: dict | None = None
     runs: list[dict] = []
+    ends: list[dict[str, float]] = []  # each windows run's values
     if windows_prob is not None:
         attempts = starts[: 1 + max(settings.restarts, 0)]
         for k, th0 in enumerate(attempts):
@@ -401,6 +406,7 @@ def _run(ctx: _Context, the_plan: Plan, start, start_info, warnings: list[str], 
                     f"{math.sqrt(best['final']):.3g} reading errors); again from sigma0 {_sigma0_of(windows_prob, th0):.4g}"
                 )
             run = windows_run(th0)
+            ends.append(_values(windows_prob, run["theta"], start))
             if len(attempts) > 1:
                 runs.append({"sigma0_start": _sigma0_of(windows_prob, th0), "loss": run["final"], "kept": False})
             if best is None or run["final"] < best["final"]:
@@ -414,7 +420,8 @@ def _run(ctx: _Context, the_plan: Plan, start, start_info, warnings: list[str], 
         history = [] if best is None else list(best["history"])
         values_now = start if best is None else _values(best["prob"], best["theta"], start)
         n_before = len(history)
-        prob, theta, record, converged = _output_error(ctx, values_now, cont, history)
+        others = [e for i, e in enumerate(ends) if best is None or i != best["index"]]
+        prob, theta, record, converged = _output_error(ctx, values_now, cont, history, others)
         oe = f"output-error({record['steps']}, {record['stopped']})"
         stopped = "" if best is None else best["stopped"]
         stages = {} if best is None else dict(best["stages"])
@@ -448,12 +455,15 @@ def _run(ctx: _Context, the_plan: Plan, start, start_info, warnings: list[str], 
         runs[best["index"]]["kept"] = True
         start_info["restarts"] = runs
         stopped = f"{stopped}+restarts({len(runs) - 1})"
-        progress(f"kept the run from sigma0 {runs[best['index']]['sigma0_start']:.4g} (windows loss {runs[best['index']]['loss']:.4g})")
+        progress(
+            f"kept the run from sigma0 {runs[best['index']]['sigma0_start']:.4g} (windows loss {runs[best['index']]['loss']:.4g})"
+        )
     if final > MISFIT_LOSS:
         warnings.append(
             f"the residuals are {math.sqrt(final):.3g} times the reading error: the model does not explain this "
-            "log to its noise (not converged, a local minimum, or dynamics the model lacks); the standard "
-            "errors are scaled by the residual variance or taken from the windows' spread, the larger"
+            "log to its noise (not converged, a local minimum, or dynamics the model lacks); each standard error "
+            "is the larger of the residual-variance-scaled and the windows' sandwich estimate (uncertainty.method "
+            "in result.json), which may still understate the uncertainty of a biased fit"
         )
     # the windows' standard errors account for every window's free state; those of the single
     # simulation can come out smaller than its integration and block-correlation errors: the
@@ -564,7 +574,7 @@ def _summarise(
         values=values,
         std=std,
         correlation=unc.correlation,
-        fixed={k: float(v) for k, v in prob.fixed.items()},
+        fixed={k: float(fitted.parameters()[k]) for k in prob.fixed},  # as the model holds them (its dtype)
         loss=float(history[-1]),
         rms=rms,
         r2=r2,

@@ -410,6 +410,11 @@ class WindowedLog:
         return self.args.q_scale
 
     @property
+    def reference(self):
+        """The closed loop's per-window reference (:attr:`Windows.reference`), or None."""
+        return self.args.reference
+
+    @property
     def v_scale(self) -> float:
         return float(self.args.v_scale)
 

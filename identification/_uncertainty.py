@@ -10,8 +10,12 @@ parameter (the per-window states too, so that the global standard errors account
   window the residuals are correlated (model error, quantisation), which the plain formula ignores.
 
 Each parameter's variance is the larger of the two (:attr:`Uncertainty.method` says which), its
-correlations the sandwich's. Standard errors of positive parameters are value × std of their
-logarithm.
+correlations the sandwich's. Neither sees the bias of the integrator, which a model that does not
+reach the noise often has: the **integrator's shift**, the Gauss–Newton step to the optimum of the
+same residuals simulated with twice the sub-steps, δ = −(JᵀJ)⁻¹Jᵀ(r₂ₓ − r), estimates it (a
+fourth-order integrator leaves 1/16 of its error at twice the sub-steps), and is added in
+quadrature: std² = max(plain, sandwich) + δ². Standard errors of positive parameters are value ×
+std of their logarithm.
 """
 
 from __future__ import annotations
@@ -30,7 +34,8 @@ class Uncertainty:
 
     **Fields:** ``std`` (ng,) standard errors in θ's units (of the logarithm for positive
     parameters); ``correlation`` (ng, ng); ``method`` per component, 'plain' or 'sandwich' (the
-    larger variance); ``s2``, the residual variance SSR/(N − p); ``clusters``, B.
+    larger variance); ``s2``, the residual variance SSR/(N − p); ``clusters``, B; ``shift``
+    (ng,), the integrator's shift in θ's units (None where not estimated), included in ``std``.
     """
 
     std: np.ndarray
@@ -38,6 +43,7 @@ class Uncertainty:
     method: tuple[str, ...]
     s2: float
     clusters: int
+    shift: np.ndarray | None = None
 
     def as_dict(self, names) -> dict:
         """For result.json: which estimate each standard error is, and the residual variance."""
@@ -49,14 +55,23 @@ class Uncertainty:
             },
             "residual_variance": self.s2,
             "clusters": self.clusters,
+            "integrator_shift": None
+            if self.shift is None
+            else dict(zip(names, (float(v) for v in self.shift))),
+            "integrator_shift_is": "the Gauss-Newton step to the optimum at twice the sub-steps, in the fitted "
+            "coordinates (log of positive parameters), added in quadrature to each standard error",
         }
 
 
-def covariance(J: np.ndarray, r: np.ndarray, clusters: np.ndarray, ng: int) -> Uncertainty:
+def covariance(
+    J: np.ndarray, r: np.ndarray, clusters: np.ndarray, ng: int, r_fine: np.ndarray | None = None
+) -> Uncertainty:
     """The uncertainty of θ[:ng] at a least-squares optimum.
 
     **Arguments:** ``J`` (N, p) the Jacobian of the residuals ``r`` (N,); ``clusters`` (N,) the
-    cluster index of each residual (0 … B−1); ``ng``, the leading components to report.
+    cluster index of each residual (0 … B−1); ``ng``, the leading components to report;
+    ``r_fine``, the same residuals simulated with twice the sub-steps (the integrator's shift),
+    or None.
 
     **Returns:** an :class:`Uncertainty` (see the module docstring for the equations).
     """
@@ -82,7 +97,13 @@ def covariance(J: np.ndarray, r: np.ndarray, clusters: np.ndarray, ng: int) -> U
         denom = np.outer(sd_s, sd_s)
         corr = np.where(denom > 0, cov_s[:ng, :ng] / np.where(denom > 0, denom, 1.0), 0.0)
     method = tuple("plain" if a > b else "sandwich" for a, b in zip(plain, sand))
-    return Uncertainty(np.sqrt(var), corr, method, s2, nb)
+    shift = None
+    if r_fine is not None:
+        d = np.asarray(r_fine, dtype=float) - r
+        if np.all(np.isfinite(d)):
+            shift = -(a_inv @ (J.T @ d))[:ng]
+            var = var + shift**2
+    return Uncertainty(np.sqrt(var), corr, method, s2, nb, shift)
 
 
 def identifiability(

@@ -250,3 +250,18 @@ def test_identifiability_flags_a_loose_parameter_and_an_invisible_presliding():
     assert ident == {"sigma0": False, "fc": False, "offset": True}
     assert any("fc is practically unidentifiable" in w for w in why)
     assert any("presliding displacement" in w for w in why)
+
+
+def test_the_integrators_shift_is_the_gauss_newton_step_to_the_finer_optimum_and_widens_the_errors():
+    """Residuals that at twice the sub-steps move by X·d (a linear problem): the finer optimum lies
+    −d away, the shift reports it, and each standard error grows to √(var + d²)."""
+    rng = np.random.default_rng(5)
+    X = rng.normal(size=(300, 2))
+    y = X @ np.array([0.3, 1.2]) + 0.05 * rng.normal(size=300)
+    r = X @ np.linalg.lstsq(X, y, rcond=None)[0] - y
+    d = np.array([0.02, -0.01])
+    base = idn.covariance(X, r, np.arange(300), 2)
+    unc = idn.covariance(X, r, np.arange(300), 2, r_fine=r + X @ d)
+    np.testing.assert_allclose(unc.shift, -d, rtol=1e-10)
+    np.testing.assert_allclose(unc.std, np.sqrt(base.std**2 + d**2), rtol=1e-10)
+    assert unc.as_dict(("a", "b"))["integrator_shift"] == pytest.approx({"a": -0.02, "b": 0.01})
