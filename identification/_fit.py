@@ -125,17 +125,18 @@ class _Context:
     loop_data: LoopData | None
     progress: Callable[[str], None]
 
-    def windows(self, start: dict[str, float], samples: int | None = None, names=None) -> WindowedLog:
+    def windows(self, start: dict[str, float], samples: int | None = None, held=()) -> WindowedLog:
         return WindowedLog(
             self.log,
             self.model,
-            self.names if names is None else names,
+            self.names,
             start,
             self.settings,
             self.noises,
             samples=samples,
             loop=self.loop,
             loop_data=self.loop_data,
+            held=held,
         )
 
 
@@ -344,7 +345,8 @@ def _run(ctx: _Context, the_plan: Plan, start, start_info, warnings: list[str], 
     pre = the_plan.first(Prefit)
     if isinstance(pre, Prefit) and isinstance(ms, MultipleShooting):
         progress(f"closed loop: {', '.join(pre.names)} first, sigma0 held at {start['sigma0']:.4g}")
-        pre_prob = ctx.windows(start, names=pre.names)
+        # every parameter named, those not in the prefit held: the programs are the windows' own
+        pre_prob = ctx.windows(start, held=tuple(k for k in ctx.names if k not in pre.names))
         theta_pre, record, _ = _multiple_shooting(pre_prob, pre_prob.theta0(), ms, ctx, [])
         start = _values(pre_prob, theta_pre, start)
         start_info = {

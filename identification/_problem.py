@@ -90,7 +90,9 @@ class Windows:
     (nwin,) the start-state estimates; ``v_scale`` the velocity unit of θ; ``scale`` (n_g,) the
     unit of each non-positive fitted parameter; in closed loop, ``loop`` and ``reference`` (the
     readings, their velocity, the controller's ẑ and its switch, each (nwin, W, ...)) and
-    ``u_scale`` (the torque residual's unit).
+    ``u_scale`` (the torque residual's unit); ``free`` (n_g,), 1 for a fitted parameter, 0 for
+    one held at the model's value (a stage that holds some parameters then runs the programs of
+    the stage that frees them all: the same shapes, compiled once).
 
     **Structure:** ``names``, the fitted parameters; ``dt`` [s]; ``substeps`` per sample.
     """
@@ -107,6 +109,7 @@ class Windows:
     loop: ClosedLoop | None = None
     reference: tuple | None = None
     u_scale: Any = 1.0
+    free: Any = None
     names: tuple[str, ...] = field(default=(), metadata=_STATIC)
     dt: float = field(default=1e-3, metadata=_STATIC)
     substeps: int = field(default=4, metadata=_STATIC)
@@ -163,7 +166,8 @@ def parameters(theta, w: Windows) -> dict[str, Any]:
     """Every parameter of the model at θ: the fitted ones from θ, the others the model's."""
     p = dict(w.model.parameters())
     for i, k in enumerate(w.names):
-        p[k] = jnp.exp(theta[i]) if k in POSITIVE else theta[i] * w.scale[i]
+        v = jnp.exp(theta[i]) if k in POSITIVE else theta[i] * w.scale[i]
+        p[k] = v if w.free is None else jnp.where(w.free[i] > 0, v, p[k])
     return p
 
 
@@ -316,7 +320,8 @@ def theta0(w: Windows) -> jnp.ndarray:
 class WindowedLog:
     """A log cut into windows of W samples (the whole log as one window when ``samples`` says so),
     each from its own start state: the host's side of a problem (the log, its noise, where the
-    windows start) beside its data :attr:`args` (:class:`Windows`)."""
+    windows start) beside its data :attr:`args` (:class:`Windows`). ``held``: parameters of
+    ``names`` kept at their start values (:attr:`Windows.free`)."""
 
     def __init__(
         self,
@@ -329,6 +334,7 @@ class WindowedLog:
         samples: int | None = None,
         loop: ClosedLoop | None = None,
         loop_data: LoopData | None = None,
+        held: Sequence[str] = (),
     ):
         self.log, self.names, self.settings = log, tuple(names), settings
         nj = model.n_joints
@@ -383,6 +389,7 @@ class WindowedLog:
             loop=None if self.loop is None else strong_leaves(self.loop),
             reference=reference,
             u_scale=jnp.asarray(u_scale),
+            free=jnp.asarray([0.0 if k in held else 1.0 for k in self.names]),
             names=self.names,
             dt=float(log.dt),
             substeps=int(settings.substeps),

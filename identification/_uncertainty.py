@@ -55,9 +55,7 @@ class Uncertainty:
             },
             "residual_variance": self.s2,
             "clusters": self.clusters,
-            "integrator_shift": None
-            if self.shift is None
-            else dict(zip(names, (float(v) for v in self.shift))),
+            "integrator_shift": None if self.shift is None else dict(zip(names, (float(v) for v in self.shift))),
             "integrator_shift_is": "the Gauss-Newton step to the optimum at twice the sub-steps, in the fitted "
             "coordinates (log of positive parameters), added in quadrature to each standard error",
         }

@@ -96,7 +96,11 @@ def test_solvers_compile_once_for_the_same_shapes(caplog):
     idn.iterate(lm, jnp.asarray([1.0, 0.5]), {"t": t, "data": 2.0 * jnp.exp(-1.0 * t)}, 20)
     with jax.log_compiles(True), caplog.at_level(logging.WARNING):
         idn.iterate(lm, jnp.asarray([1.5, 0.2]), {"t": t + 1.0, "data": 3.0 * jnp.exp(-0.3 * t)}, 20)
-    compiled = [r.getMessage() for r in caplog.records if re.match(r"Compiling jit\(_lm_", r.getMessage())]
+    compiled = [
+        r.getMessage()
+        for r in caplog.records
+        if re.match(r"Compiling jit\((?:_normal|_damped|_accept|decay|decay_jacobian)\)", r.getMessage())
+    ]
     assert compiled == []
 
 

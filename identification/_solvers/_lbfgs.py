@@ -46,7 +46,8 @@ class LBFGS:
     patience: int = 5
 
     def init(self, y, args) -> _State:
-        return _strong(_lbfgs_init(self, y, args))
+        # from the problem's own compiled residuals and Jacobian, not a new program holding them
+        return _strong(_lbfgs_init(y, self.residuals(y, args), self.jacobian(y, args)))
 
     def step(self, y, args, state: _State):
         return _lbfgs_step(self, y, args, state)
@@ -72,11 +73,10 @@ def _strong(tree):
     return jax.tree.map(lambda x: jnp.asarray(x, dtype=jnp.result_type(x)), tree)
 
 
-@functools.partial(jax.jit, static_argnums=0)
-def _lbfgs_init(solver: LBFGS, y, args) -> _State:
+@jax.jit
+def _lbfgs_init(y, r, J) -> _State:
     with jax.numpy_dtype_promotion("standard"):  # optax mixes int32 counters and floats
         opt = _LBFGS.init(y)
-    r, J = solver.residuals(y, args), solver.jacobian(y, args)
     value, grad = jnp.mean(r**2), 2.0 * (J.T @ r) / r.size
     opt = optax.tree_utils.tree_set(opt, value=value, grad=grad)
     return _State(opt, value, value * jnp.inf, jnp.max(jnp.abs(grad)), jnp.asarray(0))

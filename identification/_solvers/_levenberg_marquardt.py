@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, NamedTuple
@@ -40,8 +39,10 @@ class LevenbergMarquardt:
     **Terminates** (:class:`RESULTS`): ``predicted`` when gᵀ(JᵀJ)⁻¹g, the decrease a full
     Gauss–Newton step predicts, is below ``predicted_fraction`` of one residual's variance
     s² = Σr²/(M − P); ``rtol`` when a step lowered Σr² by less than ``rtol`` relatively;
-    ``no_decrease`` when no trial lowered it. Each step is one compiled program (the Jacobian,
-    the damped solves, the residuals of each trial); ``terminate`` reads four scalars.
+    ``no_decrease`` when no trial lowered it. A step calls ``residuals`` and ``jacobian`` (the
+    problem's own compiled programs, which the other solvers and the uncertainty share) and two
+    small compiled programs for the damped solve and the normal equations; ``terminate`` reads
+    four scalars.
     """
 
     residuals: Callable
@@ -52,10 +53,25 @@ class LevenbergMarquardt:
     mu0: float = 1e-3
 
     def init(self, y, args) -> _State:
-        return _lm_init(self, y, args)
+        r = self.residuals(y, args)
+        A, g, predicted = _normal(self.jacobian(y, args), r)
+        return _State(r, r @ r, jnp.asarray(self.mu0, dtype=r.dtype), A, g, predicted, jnp.inf, True)
 
     def step(self, y, args, state: _State):
-        return _lm_step(self, y, args, state)
+        # the residuals and the Jacobian are the module's own compiled programs (shared with the
+        # other solvers, the restarts and the uncertainty); the damped solves are a small program
+        s = state
+        mu = s.mu
+        for _ in range(self.trials):
+            cand, ok = _damped(s.A, s.g, mu, y)
+            rc = self.residuals(cand, args)
+            sc, accepted = _accept(rc, ok, s.ssr)
+            if bool(accepted):
+                A, g, predicted = _normal(self.jacobian(cand, args), rc)
+                change = (s.ssr - sc) / s.ssr
+                return cand, _State(rc, sc, jnp.maximum(mu / 3, 1e-12), A, g, predicted, change, True)
+            mu = mu * 4
+        return y, s._replace(mu=mu, change=0.0, improved=False)
 
     def terminate(self, y, args, state: _State):
         ssr, predicted, change, improved = (
@@ -76,45 +92,24 @@ class LevenbergMarquardt:
         return float(state.ssr) / state.r.size
 
 
-def _normal(solver: LevenbergMarquardt, y, args, r):
-    J = solver.jacobian(y, args)
+@jax.jit
+def _normal(J, r):
+    """(JᵀJ, Jᵀr, gᵀ(JᵀJ)⁻¹g)."""
     A, g = J.T @ J, J.T @ r
     x, *_ = jnp.linalg.lstsq(A, g, rcond=1e-14)
     predicted = jnp.where(jnp.all(jnp.isfinite(x)), g @ x, jnp.inf)
     return A, g, predicted
 
 
-@functools.partial(jax.jit, static_argnums=0)
-def _lm_init(solver: LevenbergMarquardt, y, args) -> _State:
-    r = solver.residuals(y, args)
-    A, g, predicted = _normal(solver, y, args, r)
-    f = jnp.asarray(1.0, dtype=r.dtype)
-    return _State(r, r @ r, f * solver.mu0, A, g, predicted, f * jnp.inf, jnp.asarray(True))
+@jax.jit
+def _damped(A, g, mu, y):
+    """y + δ, (JᵀJ + μ diag(JᵀJ)) δ = −Jᵀr, and whether δ is finite."""
+    delta = jnp.linalg.solve(A + mu * jnp.diag(jnp.diag(A) + 1e-30), -g)
+    ok = jnp.all(jnp.isfinite(delta))
+    return y + jnp.where(ok, delta, 0.0), ok
 
 
-@functools.partial(jax.jit, static_argnums=0)
-def _lm_step(solver: LevenbergMarquardt, y, args, s: _State):
-    D = jnp.diag(jnp.diag(s.A) + 1e-30)
-
-    def trial(carry):
-        k, mu, _, cand, rc, sc = carry
-        delta = jnp.linalg.solve(s.A + mu * D, -s.g)
-        ok = jnp.all(jnp.isfinite(delta))
-        cand = y + jnp.where(ok, delta, 0.0)
-        rc = solver.residuals(cand, args)
-        sc = rc @ rc
-        accepted = ok & jnp.isfinite(sc) & (sc < s.ssr)
-        return k + 1, jnp.where(accepted, mu, mu * 4), accepted, cand, rc, sc
-
-    def more(carry):
-        k, _, accepted, *_ = carry
-        return (k < solver.trials) & ~accepted
-
-    _, mu, accepted, cand, rc, sc = jax.lax.while_loop(more, trial, (0, s.mu, False, y, s.r, s.ssr))
-    y_new = jnp.where(accepted, cand, y)
-    r_new = jnp.where(accepted, rc, s.r)
-    ssr_new = jnp.where(accepted, sc, s.ssr)
-    A, g, predicted = _normal(solver, y_new, args, r_new)
-    change = jnp.where(accepted, (s.ssr - ssr_new) / s.ssr, 0.0)
-    mu_new = jnp.where(accepted, jnp.maximum(mu / 3, 1e-12), mu)
-    return y_new, _State(r_new, ssr_new, mu_new, A, g, predicted, change, accepted)
+@jax.jit
+def _accept(rc, ok, ssr):
+    sc = rc @ rc
+    return sc, ok & jnp.isfinite(sc) & (sc < ssr)
