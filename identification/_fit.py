@@ -39,7 +39,6 @@ practically unidentifiable parameters.
 
 from __future__ import annotations
 
-import functools
 import math
 import sys
 import time
@@ -67,8 +66,10 @@ from ._problem import (
     noise_of,
     profile_states,
     residuals,
+    residuals_finer,
     simulated,
 )
+from ._programs import program, release
 from ._result import OBJECTIVES, REPROFILE_CLOSED_LOOP, RESULT_KIND, FitResult, FitSettings
 from ._solvers import LBFGS, RESULTS, LevenbergMarquardt, Solution, WindowStates, iterate
 from ._stages import CompareSigma0, MultipleShooting, OutputError, Plan, Prefit, plan
@@ -243,8 +244,8 @@ def _standard_errors(prob: WindowedLog, theta) -> tuple[dict[str, float], Uncert
     """Each fitted parameter's standard error [its unit] and the :class:`Uncertainty` behind it."""
     r = np.asarray(residuals(theta, prob.args))
     J = np.asarray(jacobian(theta, prob.args))
-    fine = replace(prob.args, substeps=2 * prob.args.substeps)  # the integrator's shift
-    unc = covariance(J, r, prob.clusters(), len(prob.names), r_fine=np.asarray(residuals(theta, fine)))
+    fine = np.asarray(residuals_finer(theta, prob.args))  # the integrator's shift
+    unc = covariance(J, r, prob.clusters(), len(prob.names), r_fine=fine)
     params = prob.params(theta)
     scale = prob.scale
     std = {
@@ -278,6 +279,7 @@ def fit(
     **Returns:** a :class:`FitResult`.
     """
     t_start = time.perf_counter()
+    release()  # the programs of earlier fits of other shapes, when many are held
     progress = _default_progress if progress is None else progress
     model = JointModel() if model is None else model
     names_ok = model.parameter_names
@@ -502,7 +504,7 @@ def _stage_quality(prob: WindowedLog, theta) -> dict:
     return {"rms": rms, "r2": r2}
 
 
-@functools.partial(jax.jit, static_argnames="index")
+@program(static_argnames="index")
 def _sigma0_scores(cands, theta, args: Windows, index: int):
     """The loss of θ with σ0 (component ``index``) at each candidate, the window states profiled."""
 

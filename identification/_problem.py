@@ -39,6 +39,7 @@ from ._logs import Log
 from ._loop import ClosedLoop, LoopData
 from ._models import ALL_PARAMETERS, POSITIVE, Model, _pytree
 from ._noise import MeasurementNoise, measurement_noise
+from ._programs import program
 from ._start import SMOOTHING_S, local_velocity
 
 __all__ = [
@@ -50,6 +51,7 @@ __all__ = [
     "start_states",
     "simulate",
     "residuals",
+    "residuals_finer",
     "loss",
     "jacobian",
     "profile_states",
@@ -218,19 +220,25 @@ def _residuals(theta, w: Windows, unroll: bool = True):
     return jnp.concatenate([r.reshape(w.nwin, -1), ru], axis=1).ravel()
 
 
-@jax.jit
+@program
 def residuals(theta, w: Windows):
     """The weighted residuals r(θ) (M,), window by window."""
     return _residuals(theta, w)
 
 
-@jax.jit
+@program
+def residuals_finer(theta, w: Windows):
+    """The residuals with twice the sub-steps (the integrator's shift of the uncertainty)."""
+    return _residuals(theta, replace(w, substeps=2 * w.substeps))
+
+
+@program
 def loss(theta, w: Windows):
     """L(θ) = mean(r²), in squared reading-error stds (1: a fit down to the noise)."""
     return jnp.mean(_residuals(theta, w) ** 2)
 
 
-@jax.jit
+@program
 def jacobian(theta, w: Windows):
     """∂r/∂θ (M, P), dense, from n_g + n_j + 1 forward-mode products instead of P.
 
@@ -251,14 +259,14 @@ def jacobian(theta, w: Windows):
     return jnp.concatenate([cols[:ng].T, diag.reshape(-1, nw * ns)], axis=1)
 
 
-@functools.partial(jax.jit, static_argnames="steps")
+@program(static_argnames="steps")
 def profile_states(theta, w: Windows, steps: int = 4):
     """θ with every window's start state refined by ``steps`` damped Gauss–Newton steps, the
     global parameters held (:class:`~identification.WindowStates`)."""
     return _profiled(theta, w, steps)
 
 
-@functools.partial(jax.jit, static_argnames="unroll")
+@program(static_argnames="unroll")
 def simulated(theta, w: Windows, unroll: bool = True):
     """:func:`simulate`, compiled."""
     return simulate(theta, w, unroll)
@@ -290,13 +298,13 @@ def _free_run_residuals(g, f: FreeRunWindows):
     return _residuals(free_run_theta(g, f), f.whole)
 
 
-@jax.jit
+@program
 def free_run_residuals(g, f: FreeRunWindows):
     """The whole log's residuals (M,) from the state fitted on its first samples, at g."""
     return _free_run_residuals(g, f)
 
 
-@jax.jit
+@program
 def free_run_jacobian(g, f: FreeRunWindows):
     """∂r/∂g (M, n_g), forward mode through the state fit."""
     return jax.jacfwd(_free_run_residuals)(g, f)

@@ -66,6 +66,7 @@ def test_sigma0_the_data_cannot_see_is_flagged_by_its_standard_error(caplog):
     step = 2 * np.pi / 2**18
     log = idn.Log.from_arrays(t[k:] - t[k], read(q[k:], step, 0.0, np.random.default_rng(0)), u[k:])
     settings = FitSettings(window=0.5, objective="windows", multistart=False)
+    jax.clear_caches()  # what the suite's earlier tests compiled is not this test's to count
     with jax.log_compiles(True), caplog.at_level(logging.WARNING):
         r = idn.fit(
             log,

@@ -269,3 +269,18 @@ def test_the_integrators_shift_is_the_gauss_newton_step_to_the_finer_optimum_and
     np.testing.assert_allclose(unc.shift, -d, rtol=1e-10)
     np.testing.assert_allclose(unc.std, np.sqrt(base.std**2 + d**2), rtol=1e-10)
     assert unc.as_dict(("a", "b"))["integrator_shift"] == pytest.approx({"a": -0.02, "b": 0.01})
+
+
+def test_the_fits_programs_are_released_when_too_many_are_held():
+    """A process that fits many logs of other shapes frees the programs it holds."""
+    from identification._programs import held, program, release
+
+    @program
+    def double(x):
+        return 2 * x
+
+    for n in (1, 2, 3):
+        double(jnp.ones(n))
+    assert double._cache_size() == 3 and held() >= 3
+    assert not release(limit=10**6) and double._cache_size() == 3
+    assert release(limit=2) and held() == 0

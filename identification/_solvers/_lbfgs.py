@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, NamedTuple
@@ -12,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from .._programs import program
 from ._solution import RESULTS
 
 __all__ = ["LBFGS"]
@@ -73,7 +73,7 @@ def _strong(tree):
     return jax.tree.map(lambda x: jnp.asarray(x, dtype=jnp.result_type(x)), tree)
 
 
-@jax.jit
+@program
 def _lbfgs_init(y, r, J) -> _State:
     with jax.numpy_dtype_promotion("standard"):  # optax mixes int32 counters and floats
         opt = _LBFGS.init(y)
@@ -82,7 +82,7 @@ def _lbfgs_init(y, r, J) -> _State:
     return _State(opt, value, value * jnp.inf, jnp.max(jnp.abs(grad)), jnp.asarray(0))
 
 
-@functools.partial(jax.jit, static_argnums=0)
+@program(static_argnums=0)
 def _lbfgs_step(solver: LBFGS, y, args, s: _State):
     # the loss and its gradient at y are the ones the line search stored when it accepted y
     value = optax.tree_utils.tree_get(s.opt, "value")

@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._programs import program
 from ._solution import RESULTS
 
 __all__ = ["LevenbergMarquardt"]
@@ -92,7 +93,7 @@ class LevenbergMarquardt:
         return float(state.ssr) / state.r.size
 
 
-@jax.jit
+@program
 def _normal(J, r):
     """(JᵀJ, Jᵀr, gᵀ(JᵀJ)⁻¹g)."""
     A, g = J.T @ J, J.T @ r
@@ -101,7 +102,7 @@ def _normal(J, r):
     return A, g, predicted
 
 
-@jax.jit
+@program
 def _damped(A, g, mu, y):
     """y + δ, (JᵀJ + μ diag(JᵀJ)) δ = −Jᵀr, and whether δ is finite."""
     delta = jnp.linalg.solve(A + mu * jnp.diag(jnp.diag(A) + 1e-30), -g)
@@ -109,7 +110,7 @@ def _damped(A, g, mu, y):
     return y + jnp.where(ok, delta, 0.0), ok
 
 
-@jax.jit
+@program
 def _accept(rc, ok, ssr):
     sc = rc @ rc
     return sc, ok & jnp.isfinite(sc) & (sc < ssr)

@@ -8,6 +8,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from .._programs import program
 from ._solution import RESULTS
 
 __all__ = ["WindowStates"]
@@ -87,7 +88,7 @@ def _one_step(g, w, mu, args):
     return jnp.where(better[:, None], w + delta, w), jnp.where(better, mu / 3, mu * 4)
 
 
-@jax.jit
+@program
 def _profile_step(y, args, state: _State):
     from .._problem import _residuals
 
