@@ -337,6 +337,82 @@ def fit(
     return result
 
 
+@dataclass(frozen=True)
+class _Run:
+    """One run of a fit's stages: its final loss, problem and θ, the loss history, each stage's
+    record, how it stopped, its warnings, and the σ0 it started from (NaN where none)."""
+
+    final: float
+    prob: WindowedLog
+    theta: Any
+    history: tuple[float, ...]
+    stages: dict[str, dict]
+    stopped: str
+    warnings: tuple[str, ...] = ()
+    sigma0_start: float = math.nan
+
+
+def _windows_run(ctx: _Context, prob: WindowedLog, th0, stage: MultipleShooting) -> _Run:
+    """The windows stage from θ0."""
+    history: list[float] = []
+    theta, record, converged = _multiple_shooting(prob, th0, stage, ctx, history)
+    warnings: tuple[str, ...] = ()
+    if not converged:
+        warnings = (
+            f"the multiple-shooting stage stopped on its iteration cap ({record['stopped']}) before converging; "
+            "raise --max-iter (FitSettings.max_iter, gn_iter)",
+        )
+    final = float(loss(theta, prob.args))
+    ctx.progress(f"windows: loss {final:.6e} (squared reading-error stds)")
+    stages = {"windows": {**_stage_quality(prob, theta), **record, "iterations": len(history)}}
+    sigma0 = _sigma0_of(prob, th0) if "sigma0" in prob.names else math.nan
+    return _Run(final, prob, theta, (*history, final), stages, record["stopped"], warnings, sigma0)
+
+
+def _restarts(ctx: _Context, prob: WindowedLog, attempts: Sequence, stage: MultipleShooting) -> list[_Run]:
+    """The windows from each start of ``attempts`` in turn, until one ends at or below
+    :data:`MISFIT_LOSS`: every run made."""
+    runs: list[_Run] = []
+    for k, th0 in enumerate(attempts):
+        if runs:
+            lowest = min(r.final for r in runs)
+            ctx.progress(
+                f"restart {k}/{len(attempts) - 1}: the windows ended at a loss of {lowest:.4g} (residuals "
+                f"{math.sqrt(lowest):.3g} reading errors); again from sigma0 {_sigma0_of(prob, th0):.4g}"
+            )
+        runs.append(_windows_run(ctx, prob, th0, stage))
+        if min(r.final for r in runs) <= MISFIT_LOSS:
+            break
+    return runs
+
+
+def _after_windows(
+    ctx: _Context, best: _Run | None, others: Sequence[_Run], start: dict[str, float], stage: OutputError
+) -> _Run:
+    """The output-error stage after the windows' ``best`` run (from its values, the ``others``'
+    and σ0 moved), or from ``start`` without windows: the run that ends there."""
+    history = [] if best is None else list(best.history[:-1])
+    values = start if best is None else _values(best.prob, best.theta, start)
+    n_before = len(history)
+    prob, theta, record, converged = _output_error(
+        ctx, values, stage, history, [_values(r.prob, r.theta, start) for r in others]
+    )
+    stages = {} if best is None else dict(best.stages)
+    stages["simulation"] = {**_stage_quality(prob, theta), **record, "iterations": len(history) - n_before}
+    warnings = () if best is None else best.warnings
+    if not converged:
+        warnings = (
+            *warnings,
+            f"the output-error stage stopped after {record['steps']} Levenberg-Marquardt steps before "
+            "converging; raise --oe-iter (FitSettings.oe_iter)",
+        )
+    final = float(loss(theta, prob.args))
+    oe = f"output-error({record['steps']}, {record['stopped']})"
+    stopped = f"{best.stopped}+{oe}" if best is not None else oe
+    sigma0 = math.nan if best is None else best.sigma0_start
+    return _Run(final, prob, theta, (*history, final), stages, stopped, warnings, sigma0)
+
+
 def _run(ctx: _Context, the_plan: Plan, start, start_info, warnings: list[str], t_start: float) -> FitResult:
     """Run the stages of ``the_plan`` (with its restarts) and summarise the best run."""
     progress, settings = ctx.progress, ctx.settings
@@ -371,97 +447,32 @@ def _run(ctx: _Context, the_plan: Plan, start, start_info, warnings: list[str], 
         if isinstance(compare, CompareSigma0):
             starts = _sigma0_candidates(windows_prob, starts[0], progress, compare.decades)
 
-    def windows_run(th0) -> dict:
-        """The windows stage from θ0: a run of the restarts."""
-        history: list[float] = []
-        stages: dict[str, dict] = {}
-        run_warnings: list[str] = []
-        assert windows_prob is not None and isinstance(ms, MultipleShooting)
-        theta, record, converged = _multiple_shooting(windows_prob, th0, ms, ctx, history)
-        stages["windows"] = {**_stage_quality(windows_prob, theta), **record, "iterations": len(history)}
-        if not converged:
-            run_warnings.append(
-                f"the multiple-shooting stage stopped on its iteration cap ({record['stopped']}) before converging; "
-                "raise --max-iter (FitSettings.max_iter, gn_iter)"
-            )
-        final = float(loss(theta, windows_prob.args))
-        progress(f"windows: loss {final:.6e} (squared reading-error stds)")
-        return {
-            "final": final,
-            "prob": windows_prob,
-            "theta": theta,
-            "history": history,
-            "stages": stages,
-            "stopped": record["stopped"],
-            "warnings": run_warnings,
-        }
-
     # the windows' restarts: a σ0 start that ends above the misfit level is run again from the next
-    # candidates (the output error after them starts from the best, and compares σ0 itself)
-    best: dict | None = None
-    runs: list[dict] = []
-    ends: list[dict[str, float]] = []  # each windows run's values
-    if windows_prob is not None:
-        attempts = starts[: 1 + max(settings.restarts, 0)]
-        for k, th0 in enumerate(attempts):
-            if best is not None:
-                progress(
-                    f"restart {k}/{len(attempts) - 1}: the windows ended at a loss of {best['final']:.4g} (residuals "
-                    f"{math.sqrt(best['final']):.3g} reading errors); again from sigma0 {_sigma0_of(windows_prob, th0):.4g}"
-                )
-            run = windows_run(th0)
-            ends.append(_values(windows_prob, run["theta"], start))
-            if len(attempts) > 1:
-                runs.append({"sigma0_start": _sigma0_of(windows_prob, th0), "loss": run["final"], "kept": False})
-            if best is None or run["final"] < best["final"]:
-                best = {**run, "index": k}
-            if best["final"] <= MISFIT_LOSS:
-                break
+    # candidates (the output error after them starts from each, and compares σ0 itself)
+    windows: list[_Run] = []
+    if windows_prob is not None and isinstance(ms, MultipleShooting):
+        windows = _restarts(ctx, windows_prob, starts[: 1 + max(settings.restarts, 0)], ms)
+    best = min(windows, key=lambda r: r.final) if windows else None
+    runs = (
+        [{"sigma0_start": r.sigma0_start, "loss": r.final, "kept": r is best} for r in windows]
+        if len(windows) > 1
+        else []
+    )
     windows_std: dict[str, float] = {}
-    if best is not None and isinstance(cont, OutputError):
-        windows_std, _ = _standard_errors(best["prob"], best["theta"])
     if isinstance(cont, OutputError):
-        history = [] if best is None else list(best["history"])
-        values_now = start if best is None else _values(best["prob"], best["theta"], start)
-        n_before = len(history)
-        others = [e for i, e in enumerate(ends) if best is None or i != best["index"]]
-        prob, theta, record, converged = _output_error(ctx, values_now, cont, history, others)
-        oe = f"output-error({record['steps']}, {record['stopped']})"
-        stopped = "" if best is None else best["stopped"]
-        stages = {} if best is None else dict(best["stages"])
-        stages["simulation"] = {**_stage_quality(prob, theta), **record, "iterations": len(history) - n_before}
-        run_warnings = [] if best is None else list(best["warnings"])
-        if not converged:
-            run_warnings.append(
-                f"the output-error stage stopped after {record['steps']} Levenberg-Marquardt steps before "
-                "converging; raise --oe-iter (FitSettings.oe_iter)"
-            )
-        final = float(loss(theta, prob.args))
-        history.append(final)
-        best = {
-            "final": final,
-            "prob": prob,
-            "theta": theta,
-            "history": history,
-            "stages": stages,
-            "stopped": f"{stopped}+{oe}" if stopped else oe,
-            "warnings": run_warnings,
-            "index": 0 if best is None else best["index"],
-        }
-    elif best is not None:
-        best["history"] = [*best["history"], best["final"]]
-    progress(f"final loss {best['final']:.6e} (squared reading-error stds)" if best else "no stage ran")
+        if best is not None:
+            windows_std, _ = _standard_errors(best.prob, best.theta)
+        best = _after_windows(ctx, best, [r for r in windows if r is not best], start, cont)
     assert best is not None
-    prob, theta, history, stages, stopped = (best[k] for k in ("prob", "theta", "history", "stages", "stopped"))
-    warnings.extend(best["warnings"])
-    final = best["final"]
-    if len(runs) > 1:
-        runs[best["index"]]["kept"] = True
+    progress(f"final loss {best.final:.6e} (squared reading-error stds)")
+    prob, theta, history, stages, stopped = best.prob, best.theta, list(best.history), best.stages, best.stopped
+    warnings.extend(best.warnings)
+    final = best.final
+    if runs:
+        kept = next(r for r in runs if r["kept"])
         start_info["restarts"] = runs
         stopped = f"{stopped}+restarts({len(runs) - 1})"
-        progress(
-            f"kept the run from sigma0 {runs[best['index']]['sigma0_start']:.4g} (windows loss {runs[best['index']]['loss']:.4g})"
-        )
+        progress(f"kept the run from sigma0 {kept['sigma0_start']:.4g} (windows loss {kept['loss']:.4g})")
     if final > MISFIT_LOSS:
         warnings.append(
             f"the residuals are {math.sqrt(final):.3g} times the reading error: the model does not explain this "
