@@ -390,10 +390,15 @@ def _after_windows(
     ctx: _Context, best: _Run | None, others: Sequence[_Run], start: dict[str, float], stage: OutputError
 ) -> _Run:
     """The output-error stage after the windows' ``best`` run (from its values, the ``others``'
-    and σ0 moved), or from ``start`` without windows: the run that ends there."""
+    and σ0 moved; from its values alone when the windows reached the noise), or from ``start``
+    without windows: the run that ends there."""
     history = [] if best is None else list(best.history[:-1])
     values = start if best is None else _values(best.prob, best.theta, start)
     n_before = len(history)
+    if best is not None and best.final <= MISFIT_LOSS:
+        # the windows explain the log to its noise: their minimum is the start, alone (σ0 moved a
+        # decade can find a minimum of the free run that the windows rule out)
+        stage, others = replace(stage, sigma0_decades=()), ()
     prob, theta, record, converged = _output_error(
         ctx, values, stage, history, [_values(r.prob, r.theta, start) for r in others]
     )
