@@ -503,8 +503,8 @@ def _run(ctx: _Context, the_plan: Plan, start, start_info, warnings: list[str], 
         u_err = float(np.sqrt(np.mean((np.asarray(u_sim) - np.asarray(prob.u)) ** 2)))
         extra["loop"] = {**ctx.loop.describe(), **ctx.loop_data.summary(ctx.log), "torque_rms_error": u_err}
     res = replace(res, **extra)
-    if ctx.model.open_loop_stable and ctx.loop is None and ctx.log.t.size > 21:
-        run_train = free_run(res, ctx.log, settings, noise=[n.std for n in ctx.noises])
+    if ctx.model.open_loop_stable and ctx.loop is None and ctx.log.t.size > settings.state_samples + 1:
+        run_train = free_run(res, ctx.log, settings, settings.state_samples, noise=[n.std for n in ctx.noises])
         progress(f"free run of the fitted log (the benchmark protocol): RMSE {run_train.rmse:.4g}")
         res = replace(res, training_free_run=run_train.as_dict())
     return res

@@ -39,7 +39,7 @@ from ._logs import Log
 from ._loop import ClosedLoop, LoopData
 from ._models import ALL_PARAMETERS, POSITIVE, Model, _pytree
 from ._noise import MeasurementNoise, measurement_noise
-from ._programs import program
+from ._programs import program, strong_leaves
 from ._start import SMOOTHING_S, local_velocity
 
 __all__ = [
@@ -146,22 +146,6 @@ class Windows:
             "reference": None if self.reference is None else tuple(a[pick] for a in self.reference),
         }
         return replace(self, **sliced)
-
-    def at(self, values: dict[str, float]) -> Windows:
-        """The same problem with the model's parameters (start or fixed values) set to ``values``."""
-        return replace(self, model=self.model.with_parameters(**{k: _strong(v) for k, v in values.items()}))
-
-
-def _strong(x):
-    """``x`` as an array of its own dtype, not weakly typed: a program compiled for one problem's
-    leaves is then the one for another's of the same shapes."""
-    a = jnp.asarray(x)
-    return jnp.asarray(a, dtype=a.dtype)
-
-
-def strong_leaves(tree):
-    """The same pytree with every leaf a strongly typed array (:func:`_strong`)."""
-    return jax.tree.map(_strong, tree)
 
 
 def parameters(theta, w: Windows) -> dict[str, Any]:

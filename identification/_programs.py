@@ -13,8 +13,9 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import jax
+import jax.numpy as jnp
 
-__all__ = ["PROGRAM_LIMIT", "program", "held", "release"]
+__all__ = ["PROGRAM_LIMIT", "program", "held", "release", "strong_leaves"]
 
 PROGRAM_LIMIT = 64
 """Compiled programs (one per function and shape) held before :func:`release` frees them: a fit
@@ -48,3 +49,10 @@ def release(limit: int = PROGRAM_LIMIT) -> bool:
         return False
     jax.clear_caches()
     return True
+
+
+def strong_leaves(tree):
+    """The same pytree with every leaf an array of its own dtype, not weakly typed: a program
+    compiled for one call's leaves is then the one for the next call's of the same shapes (optax's
+    weakly typed initial line-search state once made the whole L-BFGS step compile twice)."""
+    return jax.tree.map(lambda x: jnp.asarray(x, dtype=jnp.result_type(x)), tree)

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from .._programs import program
+from .._programs import program, strong_leaves
 from ._solution import RESULTS
 
 __all__ = ["LBFGS"]
@@ -47,7 +47,7 @@ class LBFGS:
 
     def init(self, y, args) -> _State:
         # from the problem's own compiled residuals and Jacobian, not a new program holding them
-        return _strong(_lbfgs_init(y, self.residuals(y, args), self.jacobian(y, args)))
+        return strong_leaves(_lbfgs_init(y, self.residuals(y, args), self.jacobian(y, args)))
 
     def step(self, y, args, state: _State):
         return _lbfgs_step(self, y, args, state)
@@ -64,13 +64,6 @@ class LBFGS:
 
     def loss(self, state: _State) -> float:
         return float(state.value)
-
-
-def _strong(tree):
-    """The same pytree with no weakly typed leaves (a jitted step's input types then stay fixed:
-    optax's initial line-search info is weakly typed and its updates are not, which compiled the
-    whole step a second time)."""
-    return jax.tree.map(lambda x: jnp.asarray(x, dtype=jnp.result_type(x)), tree)
 
 
 @program
@@ -96,4 +89,4 @@ def _lbfgs_step(solver: LBFGS, y, args, s: _State):
     new_grad = optax.tree_utils.tree_get(opt, "grad")
     calm_now = jnp.abs(value - new_value) <= solver.rtol * jnp.maximum(jnp.abs(new_value), 1e-300)
     calm = jnp.where(calm_now, s.calm + 1, 0)
-    return y_new, _strong(_State(opt, new_value, value, jnp.max(jnp.abs(new_grad)), calm))
+    return y_new, strong_leaves(_State(opt, new_value, value, jnp.max(jnp.abs(new_grad)), calm))
