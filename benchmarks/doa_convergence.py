@@ -5,7 +5,7 @@
 Two sets of starts, both the sampled twin of the rig (default gains, compensation, saturation):
 
 * **random**: 2 048 starts, q1 within ±0.6 rad of qd1, q2 within ±0.5 rad of π, q̇1 ±2 rad/s,
-  q̇2 ±4 rad/s, 6 s (the set of the sweep-speed issue);
+  q̇2 ±4 rad/s, 6 s;
 * **grid**: the default ``idapbc doa`` grid, q2 = 150°..210° (41) × q̇2 = −3..3 rad/s (31), 10 s.
 
 Each integrator (ETDRK4, midpoint, semi-implicit) at each sub-step count is swept in float64 and

@@ -1,5 +1,5 @@
 """The EMPS benchmark protocol computed without the package: what can a rigid-body model with
-Coulomb or Dahl friction reach on the free run of DATA_EMPS_PULSES? (issue #13)
+Coulomb or Dahl friction reach on the free run of DATA_EMPS_PULSES?
 
 Everything here is numpy, scipy and numba; nothing of ``identification`` or ``idapbc_jax`` is
 imported. The model is the benchmark's own (Janot, Gautier and Brunot 2019, the IDIM-LS

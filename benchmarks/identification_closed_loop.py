@@ -1,5 +1,5 @@
 """Closed-loop identification against the open-loop windows, on a Furuta log recorded under
-IDA-PBC (issue #13, item 8).
+IDA-PBC.
 
 The log is the one of ``tests/test_identification_closed_loop.closed_loop_log``: the paper's rig
 and controller (which believes the paper's Dahl friction) on a plant with σ0 1800, fc 0.55,

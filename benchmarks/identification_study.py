@@ -1,4 +1,4 @@
-"""Randomised recovery study of the friction fit on logs it never saw (issue #13, item 7).
+"""Randomised recovery study of the friction fit on logs it never saw.
 
 Each case is drawn by ``tests/independent_joint.draw_case`` (an independent numba RK4 simulator,
 sharing no code with the package): rotary or prismatic, J, σ0, fc and fv log-uniform over two

@@ -24,7 +24,8 @@ which weighs the slow drift that short windows cannot see. (A whole-log fit with
 free is another minimum, whose bristle state leaves its saturation and whose free run is worse:
 BENCHMARKS.md, "The EMPS benchmark".) A fit that ends above
 :data:`MISFIT_LOSS` runs its stages again from up to ``restarts`` of the next σ0 candidates and
-keeps the lowest final loss. Each solver returns a :class:`~identification.Solution` whose
+keeps the lowest final loss; a restart that ends in an earlier run's minimum (losses and parameters
+within :data:`SAME_MINIMUM`) stops them, since the misfit is then not a local minimum. Each solver returns a :class:`~identification.Solution` whose
 ``result`` (:class:`~identification.RESULTS`) says how it stopped; a stage that a cap stopped
 says so in the warnings, with the setting to raise.
 
@@ -380,10 +381,33 @@ def _restarts(ctx: _Context, prob: WindowedLog, attempts: Sequence, stage: Multi
                 f"restart {k}/{len(attempts) - 1}: the windows ended at a loss of {lowest:.4g} (residuals "
                 f"{math.sqrt(lowest):.3g} reading errors); again from sigma0 {_sigma0_of(prob, th0):.4g}"
             )
-        runs.append(_windows_run(ctx, prob, th0, stage))
+        run = _windows_run(ctx, prob, th0, stage)
+        same = next((j for j, r in enumerate(runs) if _same_minimum(r, run)), None)
+        runs.append(run)
         if min(r.final for r in runs) <= MISFIT_LOSS:
             break
+        if same is not None and k < len(attempts) - 1:
+            ctx.progress(
+                f"restart {k}/{len(attempts) - 1} ended in the minimum of run {same + 1} (every parameter within "
+                f"{100 * SAME_MINIMUM:.3g} %): the misfit is not a local minimum, no further restarts"
+            )
+            break
     return runs
+
+
+SAME_MINIMUM = 0.01
+"""Two runs of the windows whose final losses and fitted global parameters agree to this fraction
+ended in the same minimum: restarting from further σ0 candidates would find it again."""
+
+
+def _same_minimum(a: _Run, b: _Run) -> bool:
+    """Whether runs ``a`` and ``b`` ended in the same minimum (:data:`SAME_MINIMUM`)."""
+    if abs(a.final - b.final) > SAME_MINIMUM * max(a.final, b.final):
+        return False
+    pa, pb = a.prob.params(a.theta), b.prob.params(b.theta)
+    return all(
+        abs(float(pa[k]) - float(pb[k])) <= SAME_MINIMUM * max(abs(float(pa[k])), abs(float(pb[k])), 1e-300) for k in pa
+    )
 
 
 def _after_windows(

@@ -175,6 +175,7 @@ def test_the_readme_links_into_files_that_exist():
 def test_no_issue_numbers_in_the_user_facing_documents():
     paths = [REPO / "README.md", REPO / "BENCHMARKS.md", *PAGES]
     paths += sorted((REPO / "notebooks").glob("*.ipynb"))
+    paths += sorted((REPO / "benchmarks").glob("*.py"))  # their docstrings are what a user reads to rerun one
     for path in paths:
         text = path.read_text()
         if path.suffix == ".ipynb":

@@ -284,3 +284,56 @@ def test_the_fits_programs_are_released_when_too_many_are_held():
     assert double._cache_size() == 3 and held() >= 3
     assert not release(limit=10**6) and double._cache_size() == 3
     assert release(limit=2) and held() == 0
+
+
+# --- restarts: a run that ends in an earlier run's minimum stops them ---------------------------
+class _Params:
+    """A stand-in for a run's problem: its ``params(theta)`` are ``theta`` itself."""
+
+    names = ("sigma0", "fc", "fv")
+
+    def params(self, theta):
+        return dict(zip(self.names, theta, strict=True))
+
+
+def _run_at(final, sigma0, fc=0.5, fv=0.2):
+    from identification._fit import _Run
+
+    return _Run(final, _Params(), (sigma0, fc, fv), (final,), {}, "rtol", (), sigma0)
+
+
+def test_two_runs_are_in_the_same_minimum_only_when_loss_and_every_parameter_agree():
+    from identification._fit import SAME_MINIMUM, _same_minimum
+
+    a = _run_at(58.5, 1800.0)
+    assert _same_minimum(a, _run_at(58.5 * (1 + SAME_MINIMUM / 2), 1800.0 * (1 - SAME_MINIMUM / 2)))
+    # the study's case 11: losses 0.4 % apart, but sigma0 8.6e5 against 1.1e6 (another minimum)
+    assert not _same_minimum(_run_at(4989.0, 8.6e5), _run_at(5009.0, 1.1e6))
+    assert not _same_minimum(a, _run_at(58.5 * (1 + 3 * SAME_MINIMUM), 1800.0))
+    assert not _same_minimum(a, _run_at(58.5, 1800.0, fv=0.2 * (1 + 3 * SAME_MINIMUM)))
+
+
+@pytest.mark.parametrize(
+    ("finals", "expected"),
+    [
+        ([(58.5, 1800.0), (58.6, 1801.0), (58.5, 1800.0)], 2),  # the second found the first's minimum
+        ([(4989.0, 8.6e5), (5009.0, 1.1e6), (1.14, 1.5e6)], 3),  # another minimum each time, then the noise
+        ([(219.0, 1e3), (21.4, 2e3), (21.37, 2.0e3)], 3),  # the last start is run in any case
+        ([(1.2, 1e3), (1.2, 1e3)], 1),  # at the noise: no restart
+    ],
+)
+def test_restarts_stop_at_the_noise_or_when_a_run_finds_an_earlier_minimum(monkeypatch, finals, expected):
+    from identification import _fit
+    from identification._stages import MultipleShooting
+
+    scripted = iter(_run_at(f, s) for f, s in finals)
+    monkeypatch.setattr(_fit, "_windows_run", lambda ctx, prob, th0, stage: next(scripted))
+    lines: list[str] = []
+
+    class Ctx:
+        progress = staticmethod(lines.append)
+
+    attempts = [np.log([s, 0.5, 0.2]) for _, s in finals]
+    runs = _fit._restarts(Ctx(), _Params(), attempts, MultipleShooting(1, 1, 0))
+    assert len(runs) == expected
+    assert any("no further restarts" in m for m in lines) == (expected == 2)
