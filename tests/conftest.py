@@ -1,13 +1,22 @@
 """Test configuration: float64 everywhere, strict dtype promotion and no implicit rank promotion."""
 
+import atexit
 import os
+import shutil
+import tempfile
 from pathlib import Path
-
-import jax
-import pytest
 
 # the CLI's persistent compilation cache stays out of the tests (test_workflow checks it in its own folder)
 os.environ.setdefault("IDAPBC_NO_CACHE", "1")
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ and not os.environ.get("IDAPBC_SUITE_NO_CACHE"):
+    # one JAX compilation cache for each worker and the commands it runs (one writer at a time),
+    # removed at its end: tests that run the same programs in other processes compile them once
+    _CACHE = tempfile.mkdtemp(prefix=f"idapbc-suite-{os.environ.get('PYTEST_XDIST_WORKER', 'main')}-")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE
+    atexit.register(shutil.rmtree, _CACHE, ignore_errors=True)
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_dtype_promotion", "strict")

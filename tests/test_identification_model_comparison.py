@@ -46,7 +46,7 @@ def test_identify_compares_dahl_and_lugre_on_a_validation_log(tmp_path, capsys):
     assert main([*bad, "--out", str(out)]) == 2  # neither model has fc_neg without --asymmetric
     assert "not a parameter of the lugre or dahl joint model" in capsys.readouterr().err
     argv = ["identify", str(tmp_path / "fit.csv"), "--friction-model", "lugre,dahl"]
-    argv += ["--max-iter", "30", "--gn-iter", "15"]  # the suite's time; the fits still land
+    argv += ["--max-iter", "30", "--gn-iter", "15", "--restarts", "0"]  # the suite's time; the fits still land
     argv += ["--validate", str(tmp_path / "val.csv"), "--out", str(out)]
     assert main(argv) == 0, capsys.readouterr().err
     printed = capsys.readouterr().out
