@@ -243,10 +243,15 @@ def jacobian(theta, w: Windows):
     return jnp.concatenate([cols[:ng].T, diag.reshape(-1, nw * ns)], axis=1)
 
 
-@program(static_argnames="steps")
 def profile_states(theta, w: Windows, steps: int = 4):
     """θ with every window's start state refined by ``steps`` damped Gauss–Newton steps, the
-    global parameters held (:class:`~identification.WindowStates`)."""
+    global parameters held (:class:`~identification.WindowStates`). One program for every
+    ``steps`` (a traced count): the first profile and a closed-loop fit's re-profile share it."""
+    return _profile_states(theta, w, jnp.asarray(steps, dtype=int))
+
+
+@program
+def _profile_states(theta, w: Windows, steps):
     return _profiled(theta, w, steps)
 
 
