@@ -375,6 +375,14 @@ class FurutaModel(Model):
     tangent_unroll: ClassVar[bool] = False  # the scan's stages: Jacobians 7x faster here (measured)
     rig: Rig = field(default_factory=Rig)
 
+    @classmethod
+    def of(cls, system: System) -> FurutaModel:
+        """The model of ``system``'s rig, at its arm inertia I1 and its plant friction (σ0, fc,
+        fv): the starting values of a fit of a user's rig, not the paper's (which
+        ``FurutaModel()`` has)."""
+        f = system.friction
+        return cls(rig=system.rig, inertia=system.rig.I1, sigma0=f.sigma0, fc=f.fc, fv=f.fv)
+
     @property
     def system(self) -> System:
         return System(rig=self.rig.replace(I1=self.inertia), friction=self.friction)

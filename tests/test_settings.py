@@ -1,7 +1,8 @@
 """What the file says is what runs.
 
 Every key of a configuration changes the run it names (simulate: the trajectory itself; doa: what
-the sweep is given), a flag overrides the file only when it is given, values are typed and checked
+the sweep is given; tune: its training and evaluation twins; identify: the fitted model's start and
+the closed loop, or a warning that names the keys the fit does not use), a flag overrides the file only when it is given, values are typed and checked
 before any work, a command's own options can live in the file, and a result file given as
 ``--config`` to the command that wrote it runs that run again (and is refused by the others).
 """
@@ -276,3 +277,146 @@ def test_every_config_key_reaches_the_doa_sweep(tmp_path, capsys, monkeypatch):
     assert (seen["fidelity"].integrator, seen["fidelity"].substeps) == ("etdrk4", 7)
     assert not (tmp_path / "d").exists()
     capsys.readouterr()
+
+
+def _furuta_log(tmp_path):
+    """A short two-joint log (its values do not matter: the fit is replaced by a capture)."""
+    import identification as idn
+
+    t = np.arange(400) * 2.5e-3
+    q = np.column_stack([0.1 * np.sin(3 * t), np.pi + 0.05 * np.cos(5 * t)])
+    path = tmp_path / "furuta.csv"
+    idn.save_log_csv(path, t, q, 0.5 * np.sin(7 * t))
+    return path
+
+
+def _same(got, want) -> bool:
+    return bool(got == (pytest.approx(want) if isinstance(want, float) else want))
+
+
+def test_every_config_key_reaches_the_identification_or_is_said_unused(tmp_path, capsys, monkeypatch):
+    """--model furuta --loop closed: each [rig] and [friction] key is the start of the fitted
+    model (not the paper's), each controller key reaches the closed loop the fit simulates, and
+    each [experiment] key the closed loop takes from the log or --substeps is named in a warning
+    before the fit. In open loop the controller's keys are said unused, as are all of them for the
+    joint model."""
+    import idapbc_jax.cli._identify as ident
+
+    seen: dict = {}
+
+    class Loop:
+        def __init__(self, system, experiment):
+            seen.update(system=system, experiment=experiment)
+
+        def prepare(self, log):
+            return None
+
+    def capture(log, model, names, values, settings, progress=None, noise=None, loop=None):
+        seen.update(model=model, loop=loop)
+        raise _Stop
+
+    monkeypatch.setattr(ident, "ClosedLoop", Loop)
+    monkeypatch.setattr(ident, "fit", capture)
+    log = str(_furuta_log(tmp_path))
+    problems = []
+    for table, key in ALL_KEYS:
+        context = CONTEXT.get((table, key), {})
+        text_value, recorded = changed_value(table, key)
+        conf = tmp_path / f"{table}.{key}.toml"
+        conf.write_text(toml(merged(context, {table: {key: text_value}})))
+        seen.clear()
+        argv = ["identify", log, "--model", "furuta", "--loop", "closed", "--config", str(conf)]
+        rc = main([*argv, "--out", str(tmp_path / "o")])
+        err = capsys.readouterr().err
+        if rc != 1 or "model" not in seen:
+            problems.append((table, key, rc, err))
+            continue
+        model, system, experiment = seen["model"], seen["system"], seen["experiment"]
+        if table == "rig":
+            ok = _same(getattr(model.rig, key), recorded) and _same(getattr(system.rig, key), recorded)
+            ok = ok and (key != "I1" or _same(model.inertia, recorded))
+        elif table == "friction":
+            ok = _same(getattr(model, key), recorded) and _same(getattr(system.friction, key), recorded)
+        elif table in ("gains", "model_rig", "model_friction"):
+            obj = {
+                "gains": system.gains,
+                "model_rig": system.controller_rig,
+                "model_friction": system.controller_friction,
+            }
+            ok = _same(getattr(obj[table], key), recorded)
+        elif key in ident._READ_FROM_THE_LOG:
+            ok = f"[experiment] {key} are not used" in err or f"[experiment] {key}," in err
+            ok = ok and (key != "sample_period" or "runs at the log's sample period" in err)
+        else:
+            want = None if key.startswith("counts_") and recorded == 0 else recorded
+            ok = _same(getattr(experiment, key), want)
+        if not ok:
+            problems.append((table, key, err))
+    assert not problems, problems
+    # open loop: the controller's keys are said unused; the joint model uses none of the rig's
+    for model, table, key, words in (
+        ("furuta", "gains", "kv", "only with --loop closed"),
+        ("furuta", "experiment", "torque_limit", "only with --loop closed"),
+        ("joint", "friction", "fc", "the joint model starts from the log alone"),
+    ):
+        conf = tmp_path / "open.toml"
+        conf.write_text(toml({table: {key: changed_value(table, key)[0]}}))
+        argv = ["identify", log, "--model", model, "--config", str(conf), "--out", str(tmp_path / "o")]
+        if model == "joint":
+            argv[1] = str(tmp_path / "joint.csv")
+            np.savetxt(
+                argv[1],
+                np.column_stack([np.arange(300) * 1e-3, np.sin(np.arange(300) * 0.01), np.ones(300)]),
+                delimiter=",",
+                header="t,q,u",
+                comments="",
+            )
+        assert main(argv) == 1
+        err = capsys.readouterr().err
+        assert f"[{table}] {key}" in err and words in err, err
+    assert not (tmp_path / "o").exists()
+
+
+def test_every_config_key_reaches_the_tuning_and_its_evaluation(tmp_path, capsys, monkeypatch):
+    """What tune is given, for each key: the training twin (its sub-steps are --train-substeps)
+    and the held-out evaluation's twin (the file's sub-steps) both carry the key's value."""
+    import tuning as tn
+
+    seen: dict = {}
+
+    def capture_tune(system, experiment, starts, settings, progress=None, reach_starts=None):
+        seen.update(system=system, train=experiment)
+        return object()
+
+    def capture_evaluate(res, spec):
+        seen.update(spec=spec)
+        raise _Stop
+
+    monkeypatch.setattr(tn, "tune", capture_tune)
+    monkeypatch.setattr(tn, "evaluate", capture_evaluate)
+    problems = []
+    for table, key in ALL_KEYS:
+        context = CONTEXT.get((table, key), {})
+        text_value, recorded = changed_value(table, key)
+        conf = tmp_path / f"{table}.{key}.toml"
+        conf.write_text(toml(merged(context, {table: {key: text_value}})))
+        seen.clear()
+        argv = ["tune", "--config", str(conf), "--ics", "2", "--test-ics", "2", "--train-substeps", "3"]
+        rc = main([*argv, "--out", str(tmp_path / f"t-{key}")])
+        err = capsys.readouterr().err
+        if rc != 1 or "spec" not in seen:
+            problems.append((table, key, rc, err))
+            continue
+        spec = seen["spec"]
+        if table == "experiment":
+            want = None if key.startswith("counts_") and recorded == 0 else recorded
+            ok = _same(getattr(spec.experiment, key), want)
+            train_want = 3 if key == "substeps" else want  # --train-substeps
+            ok = ok and _same(getattr(seen["train"], key), train_want)
+        else:
+            obj = {"model_rig": "controller_rig", "model_friction": "controller_friction"}.get(table, table)
+            ok = _same(getattr(getattr(seen["system"], obj), key), recorded)
+            ok = ok and _same(getattr(getattr(spec.system, obj), key), recorded)
+        if not ok:
+            problems.append((table, key, err[-300:]))
+    assert not problems, problems

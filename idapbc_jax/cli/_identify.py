@@ -8,7 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from idapbc_jax.io import write_json
+from idapbc_jax import Dahl, Experiment, Gains, Rig, System
+from idapbc_jax.io import CONFIG_KEYS, write_json
 from identification import (
     ALL_PARAMETERS,
     ASYMMETRIC_PARAMETERS,
@@ -150,7 +151,7 @@ def _models(args: argparse.Namespace, system) -> list[Model]:
                 "--friction-model lugre and --asymmetric are for --model joint: the Furuta plant's friction is the "
                 "core's symmetric Dahl model"
             )
-        models = [FurutaModel(rig=system.rig)]
+        models = [FurutaModel.of(system)]  # the config's rig and friction: the fit's start
     if args.loop == "closed" and args.model != "furuta":
         raise CliError("--loop closed is for --model furuta: a log recorded under the IDA-PBC controller")
     for k in list(args.fit or ()) + list(args.set):
@@ -170,6 +171,56 @@ def _fit_names(model: Model, args: argparse.Namespace) -> tuple[str, ...]:
     own = LUGRE_PARAMETERS + ASYMMETRIC_PARAMETERS
     extra = tuple(k for k in own if k in model.parameter_names and k not in args.set)
     return tuple(k for k in asked if k in model.parameter_names) + tuple(k for k in extra if k not in asked)
+
+
+_READ_FROM_THE_LOG = (
+    *("sample_period", "substeps", "counts_arm", "counts_pendulum"),
+    *("noise_arm", "noise_pendulum", "sample_jitter", "quantization"),
+)
+"""The [experiment] keys a closed-loop fit takes from elsewhere: the log's sample period and its
+readings (their own quantisation, noise and timing), and the fit's own sub-steps (--substeps)."""
+
+
+def _set_keys(system: System, experiment: Experiment) -> dict[str, list[str]]:
+    """The configuration's keys, by table, whose values are not the defaults."""
+    objects = {
+        "rig": (system.rig, Rig()),
+        "friction": (system.friction, Dahl()),
+        "gains": (system.gains, Gains()),
+        "model_rig": (system.controller_rig, system.rig),
+        "model_friction": (system.controller_friction, system.friction),
+        "experiment": (experiment, Experiment()),
+    }
+    return {
+        table: [k for k in CONFIG_KEYS[table] if getattr(obj, k) != getattr(default, k)]
+        for table, (obj, default) in objects.items()
+    }
+
+
+def _unused_settings(system: System, experiment: Experiment, model: Model, closed: bool, log_dt: float) -> list[str]:
+    """A warning for each group of configuration keys that this fit does not use (none when all are)."""
+    keys = _set_keys(system, experiment)
+    unused: list[str] = []
+    why = ""
+    if model.name != "furuta":
+        unused = [f"[{t}] {k}" for t, ks in keys.items() for k in ks]
+        why = "they describe the Furuta rig and its controller; the joint model starts from the log alone (IDIM-LS)"
+    elif not closed:
+        unused = [f"[{t}] {k}" for t in ("gains", "model_rig", "model_friction", "experiment") for k in keys[t]]
+        why = "they set the controller and the twin, which identify uses only with --loop closed"
+    else:
+        unused = [f"[experiment] {k}" for k in keys["experiment"] if k in _READ_FROM_THE_LOG]
+        why = (
+            "a closed-loop fit takes the sample period and the readings' quantisation, noise and timing from the "
+            "log, and integrates with --substeps"
+        )
+    out = [f"the configuration's {', '.join(unused)} are not used by this fit: {why}"] if unused else []
+    if closed and "sample_period" in keys["experiment"] and abs(float(experiment.sample_period) - log_dt) > 1e-9:
+        out.append(
+            f"the controller runs at the log's sample period {log_dt:.6g} s, not [experiment] sample_period "
+            f"{float(experiment.sample_period):.6g} s"
+        )
+    return out
 
 
 def _identify(args: argparse.Namespace) -> int:
@@ -200,6 +251,9 @@ def _identify(args: argparse.Namespace) -> int:
                 loop.prepare(val_log)
         except ValueError as e:
             raise CliError(str(e)) from None
+    unused = tuple(_unused_settings(system, experiment, model, loop is not None, float(log.dt)))
+    for w in unused:  # said before the fit, and kept in the result
+        warn(w)
     fits, runs = [], []
     for m in models:
         names = _fit_names(m, args)
@@ -225,7 +279,7 @@ def _identify(args: argparse.Namespace) -> int:
         have_runs = all(r is not None for r in runs)
         comparison = compare_models(fits, [r for r in runs if r is not None] if have_runs else None)
     meta = provenance(args, system, experiment)  # {"provenance": ..., "config": ...}: fields of the result
-    fits = [replace(r, **meta) for r in fits]
+    fits = [replace(r, **meta, warnings=(*unused, *r.warnings)) for r in fits]
     res, run = fits[0], runs[0]
     paths = write_report(res, args.out, run, comparison)
     for r, fr in zip(fits[1:], runs[1:]):
@@ -235,7 +289,7 @@ def _identify(args: argparse.Namespace) -> int:
         paths.append(Path(args.out) / "comparison.json")
     for r in fits[1:]:
         print(f"[{r.model.friction_model}] " + ", ".join(f"{k} = {r.values[k]:.6g} ± {r.std[k]:.3g}" for k in r.names))
-        for w in r.warnings:
+        for w in r.warnings[len(unused) :]:
             warn(f"[{r.model.friction_model}] {w}")
     if comparison is not None:
         for line in comparison.table():
@@ -266,7 +320,7 @@ def _identify(args: argparse.Namespace) -> int:
         print(f"validation on {val_log.source}: windows RMS {v['rms']:.4g}, R² {v['r2']:.6f}")
         if run is not None:
             print(f"free run of {val_log.source}: RMSE {run.rmse:.4g}, fit {run.fit_percent:.2f} %, R² {run.r2:.6f}")
-    for w in res.warnings:
+    for w in res.warnings[len(unused) :]:  # the configuration's were said before the fit
         warn(w)
     print(f"wrote {args.out}/" + ", ".join(str(Path(p).relative_to(Path(args.out))) for p in paths))
     return 0
