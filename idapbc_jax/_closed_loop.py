@@ -57,14 +57,15 @@ def control_torque(
 def plant_rate(rig: Rig, friction: Dahl, y: Array, u: Array) -> Array:
     """Plant with Dahl friction (eq. 5), state y = (q1, q2, p1, p2, z), shape (5,).
 
-    q̇ = M⁻¹p, ṗ = −∇qH + G(u − f), ż = q̇1 − (σ0/fc)|q̇1|z, G = e1, with
+    q̇ = M⁻¹p, ṗ = −∇qH + G(u − f) − e2 b2 q̇2, ż = q̇1 − (σ0/fc)|q̇1|z, G = e1, with
     ∂H/∂q1 = 0 and ∂H/∂q2 = −½ q̇ᵀ(∂M/∂q2)q̇ + a4 sin q2 (∂M⁻¹/∂q2 = −M⁻¹(∂M/∂q2)M⁻¹),
     written out elementwise; a test checks it against ``jax.grad`` of :func:`hamiltonian`.
+    ``rig.b2`` is the pendulum joint's viscous friction (0 in eq. 5).
     """
     z = y[4]
     dq1, dq2, dh2 = hamiltonian_rates(rig, y[1], y[2], y[3])
     f = dahl_force(friction, z, dq1)
-    return jnp.stack([dq1, dq2, u - f, -dh2, dahl_rate(friction, z, dq1)])
+    return jnp.stack([dq1, dq2, u - f, -dh2 - rig.b2 * dq2, dahl_rate(friction, z, dq1)])
 
 
 def controller_momenta(system: System, q: Array, p: Array) -> Array:

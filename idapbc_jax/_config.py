@@ -76,7 +76,7 @@ class ConfigKey(NamedTuple):
     choices: tuple[str, ...] = ()
 
 
-def _rig_keys(doc: bool) -> dict[str, ConfigKey]:
+def _rig_keys(doc: bool, plant: bool = True) -> dict[str, ConfigKey]:
     spec = {
         "l1": ("m", "arm length"),
         "m1": ("kg", "arm mass"),
@@ -87,7 +87,10 @@ def _rig_keys(doc: bool) -> dict[str, ConfigKey]:
         "lc2": ("m", "pendulum centre of mass"),
         "I2": ("kg m^2", "pendulum inertia"),
         "g": ("m/s^2", "gravity"),
+        "b2": ("N m s/rad", "pendulum joint viscous friction (the plant's; the controller's model has none)"),
     }
+    if not plant:  # the controller's model rig: the IDA-PBC law (eqs. 28-31) has no pendulum friction
+        del spec["b2"]
     return {k: ConfigKey("number", u, d if doc else "") for k, (u, d) in spec.items()}
 
 
@@ -104,7 +107,7 @@ CONFIG_KEYS: dict[str, dict[str, ConfigKey]] = {
     "rig": _rig_keys(True),
     "friction": _friction_keys(True),
     "model_friction": _friction_keys(False),
-    "model_rig": _rig_keys(False),
+    "model_rig": _rig_keys(False, plant=False),
     "gains": {k: ConfigKey("number", "-", "") for k in GAIN_NAMES},
     "experiment": {
         "qd1": ConfigKey("angle", "rad", 'desired arm angle (a number in rad, or a string such as "-90deg")'),
@@ -177,7 +180,7 @@ def config_dict(system: System, experiment: Experiment) -> dict[str, dict[str, A
     for name in _OPTIONAL:
         model = getattr(system, name)
         if model is not None:
-            out[name] = {f.name: float(getattr(model, f.name)) for f in fields(model)}
+            out[name] = {k: float(getattr(model, k)) for k in CONFIG_KEYS[name]}
     for key in CONFIG_KEYS["experiment"]:
         v = getattr(experiment, key)
         if key.startswith("counts_"):

@@ -291,11 +291,11 @@ def midpoint_plant_step(rig: Rig, friction: Dahl, y: Array, u: Array, h: float) 
     dq1, dq2, dh2 = hamiltonian_rates(rig, q2, p1, p2)
     _, z_half = dahl_bristle_update(friction, z, dq1, 0.5 * h)
     p1m = p1 + 0.5 * h * (u - friction.sigma0 * z_half - friction.fv * dq1)
-    p2m = p2 - 0.5 * h * dh2
+    p2m = p2 - 0.5 * h * (dh2 + rig.b2 * dq2)
     dq1m, dq2m, dh2m = hamiltonian_rates(rig, q2 + 0.5 * h * dq2, p1m, p2m)
     z_new, z_mean = dahl_bristle_update(friction, z, dq1m, h)
     p1_new = p1 + h * (u - friction.sigma0 * z_mean - friction.fv * dq1m)
-    return jnp.stack([q1 + h * dq1m, q2 + h * dq2m, p1_new, p2 - h * dh2m, z_new])
+    return jnp.stack([q1 + h * dq1m, q2 + h * dq2m, p1_new, p2 - h * (dh2m + rig.b2 * dq2m), z_new])
 
 
 def semi_implicit_plant_step(rig: Rig, friction: Dahl, y: Array, u: Array, h: float) -> Array:
@@ -308,7 +308,7 @@ def semi_implicit_plant_step(rig: Rig, friction: Dahl, y: Array, u: Array, h: fl
     dq1, dq2, dh2 = hamiltonian_rates(rig, q2, p1, p2)
     z_new, z_mean = dahl_bristle_update(friction, z, dq1, h)
     p1_new = p1 + h * (u - friction.sigma0 * z_mean - friction.fv * dq1)
-    p2_new = p2 - h * dh2
+    p2_new = p2 - h * (dh2 + rig.b2 * dq2)
     dq1_new, dq2_new = velocity_components(rig, q2, p1_new, p2_new)
     return jnp.stack([q1 + h * dq1_new, q2 + h * dq2_new, p1_new, p2_new, z_new])
 

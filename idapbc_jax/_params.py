@@ -118,6 +118,10 @@ class Rig(_Replace):
     Link i: length ``l_i`` [m], mass ``m_i`` [kg], distance to the centre of
     mass ``lc_i`` [m], moment of inertia ``I_i`` [kg m^2]; ``g`` [m/s^2].
     The inertia constants of eq. (28) are the properties ``a1`` .. ``a4``.
+    ``b2`` [N m s/rad] is the pendulum joint's viscous friction, a torque −b2 q̇2 on the
+    pendulum (0 in the paper; a desktop rig's free swings decay with a damping ratio
+    ζ = b2 / (2 √(a2 a4)) of a few hundredths, :attr:`pendulum_damping_ratio`). It acts on the
+    plant alone: the controller's model is the paper's, which has none.
     """
 
     l1: Any = 0.252
@@ -129,12 +133,19 @@ class Rig(_Replace):
     lc2: Any = 0.177
     I2: Any = 0.004
     g: Any = 9.81
+    b2: Any = 0.0
 
     def __post_init__(self) -> None:
         for name in ("l1", "m1", "l2", "m2", "lc2", "g"):
             _check(self, name, positive=True)
-        for name in ("lc1", "I1", "I2"):
+        for name in ("lc1", "I1", "I2", "b2"):
             _check(self, name, nonneg=True)
+
+    @property
+    def pendulum_damping_ratio(self):
+        """ζ = b2 / (2 √(a2 a4)): the damping ratio of the pendulum's small swings about the
+        downward position with the arm held."""
+        return self.b2 / (2.0 * (self.a2 * self.a4) ** 0.5)
 
     @property
     def a1(self):

@@ -79,7 +79,8 @@ def potential(rig, q):
 
 
 def plant_rate(rig, friction, y, u, h=1e-3):
-    """(q̇, ṗ, ż) of the plant with Dahl friction at the arm, from H = ½pᵀM⁻¹p + V (eqs. 2-5)."""
+    """(q̇, ṗ, ż) of the plant with Dahl friction at the arm, from H = ½pᵀM⁻¹p + V (eqs. 2-5), and
+    the pendulum joint's viscous friction ``rig.b2`` as a generalised force −b2 q̇2 on it."""
     q, p, z = np.asarray(y[:2], float), np.asarray(y[2:4], float), float(y[4])
 
     def ham(qq):
@@ -99,4 +100,5 @@ def plant_rate(rig, friction, y, u, h=1e-3):
     dh = np.array([richardson(e) for e in np.eye(2)])
     f = friction.sigma0 * z + friction.fv * dq[0]
     dz = dq[0] - friction.sigma0 / friction.fc * abs(dq[0]) * z
-    return np.array([dq[0], dq[1], -dh[0] + u - f, -dh[1], dz])
+    b2 = float(getattr(rig, "b2", 0.0))
+    return np.array([dq[0], dq[1], -dh[0] + u - f, -dh[1] - b2 * dq[1], dz])

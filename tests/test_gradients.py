@@ -70,7 +70,7 @@ def test_gradient_wrt_every_parameter_matches_central_differences(loss, exp):
     g = np.array([float(v) for v in jax.tree_util.tree_leaves(grad)])
     fd = finite_differences(f, params)
     names = [jax.tree_util.keystr(k) for k, _ in jax.tree_util.tree_flatten_with_path(params)[0]]
-    assert len(g) == 9 + 3 + 5 + 1  # rig, friction, gains, qd1: all differentiable
+    assert len(g) == 10 + 3 + 5 + 1  # rig (with the pendulum's b2), friction, gains, qd1: all differentiable
     rel = np.abs(g - fd) / np.maximum(np.abs(fd), 1e-6 * np.abs(fd).max())
     bad = {n: (a, b) for n, a, b, r in zip(names, g, fd, rel) if r > 1e-5}
     assert not bad, bad

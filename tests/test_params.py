@@ -53,7 +53,7 @@ def test_bad_values_rejected_with_their_name(make, name):
 def test_leaves_and_static_fields():
     sysm = System()
     leaves = jax.tree_util.tree_leaves(sysm)
-    assert len(leaves) == 9 + 3 + 5
+    assert len(leaves) == 10 + 3 + 5  # rig (b2 too), friction, gains
     exp = Experiment()
     exp_leaves = jax.tree_util.tree_leaves(exp)
     assert len(exp_leaves) == 6  # qd1, torque_limit, velocity_cutoff, noise_arm, noise_pendulum, sample_jitter

@@ -54,6 +54,8 @@ def changed_value(table: str, key: str):
     if table == "experiment":
         return EXPERIMENT_VALUES[key]
     v = float(getattr(_DEFAULTS[table], key)) * (1.15 if table != "gains" else 1.1)
+    if v == 0.0:  # a default of none (the pendulum joint's friction b2): a desktop rig's ζ ≈ 0.04
+        v = 0.0074
     return v, v
 
 
