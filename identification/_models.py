@@ -51,6 +51,7 @@ __all__ = [
     "PARAMETERS",
     "LUGRE_PARAMETERS",
     "ASYMMETRIC_PARAMETERS",
+    "PENDULUM_PARAMETERS",
     "ALL_PARAMETERS",
     "POSITIVE",
     "UNITS",
@@ -71,7 +72,9 @@ LUGRE_PARAMETERS = ("sigma1", "fs", "vs")
 """What LuGre adds: the bristle damping σ1, the static level fs and the Stribeck velocity vs."""
 ASYMMETRIC_PARAMETERS = ("fc_neg",)
 """What an asymmetric Coulomb level adds: fc− (``fc`` is then fc+)."""
-ALL_PARAMETERS = PARAMETERS + LUGRE_PARAMETERS + ASYMMETRIC_PARAMETERS
+PENDULUM_PARAMETERS = ("b2",)
+"""What the Furuta model adds: the pendulum joint's viscous friction b2 (:class:`idapbc_jax.Rig`)."""
+ALL_PARAMETERS = PARAMETERS + LUGRE_PARAMETERS + ASYMMETRIC_PARAMETERS + PENDULUM_PARAMETERS
 """Every parameter name any model has (the command line's ``--fit`` and ``--set``)."""
 POSITIVE = ("sigma0", "fc", "fv", "inertia", "sigma1", "fs", "vs", "fc_neg")
 """The parameters that must stay positive (fitted as logarithms)."""
@@ -85,6 +88,7 @@ UNITS = {
     "fs": "N m or N",
     "vs": "rad/s or m/s",
     "fc_neg": "N m or N",
+    "b2": "N m s/rad",
 }
 """The unit of each parameter, rotary or prismatic (a joint model, which does not know which)."""
 UNITS_ROTARY = {
@@ -97,6 +101,7 @@ UNITS_ROTARY = {
     "fs": "N m",
     "vs": "rad/s",
     "fc_neg": "N m",
+    "b2": "N m s/rad",
 }
 """The unit of each parameter of a rotary joint (the Furuta plant's arm)."""
 UNITS_PRISMATIC = {
@@ -366,7 +371,8 @@ class LuGreJointModel(JointModel):
 @_pytree
 @dataclass(frozen=True)
 class FurutaModel(Model):
-    """The Furuta plant of the core with the arm's inertia I1 = ``inertia``; state (q1, q2, p1, p2, z)."""
+    """The Furuta plant of the core with the arm's inertia I1 = ``inertia`` and the pendulum
+    joint's viscous friction ``b2`` [N m s/rad] (``Rig.b2``, 0 by default); state (q1, q2, p1, p2, z)."""
 
     name: ClassVar[str] = "furuta"
     n_joints: ClassVar[int] = 2
@@ -374,18 +380,23 @@ class FurutaModel(Model):
     joint: ClassVar[str] = "rotary"
     tangent_unroll: ClassVar[bool] = False  # the scan's stages: Jacobians 7x faster here (measured)
     rig: Rig = field(default_factory=Rig)
+    b2: Any = 0.0
 
     @classmethod
     def of(cls, system: System) -> FurutaModel:
-        """The model of ``system``'s rig, at its arm inertia I1 and its plant friction (σ0, fc,
-        fv): the starting values of a fit of a user's rig, not the paper's (which
-        ``FurutaModel()`` has)."""
-        f = system.friction
-        return cls(rig=system.rig, inertia=system.rig.I1, sigma0=f.sigma0, fc=f.fc, fv=f.fv)
+        """The model of ``system``'s rig, at its arm inertia I1, its pendulum's b2 and its plant
+        friction (σ0, fc, fv): the starting values of a fit of a user's rig, not the paper's
+        (which ``FurutaModel()`` has)."""
+        f, rig = system.friction, system.rig
+        return cls(rig=rig, inertia=rig.I1, sigma0=f.sigma0, fc=f.fc, fv=f.fv, b2=rig.b2)
+
+    @property
+    def parameter_names(self) -> tuple[str, ...]:
+        return PARAMETERS + PENDULUM_PARAMETERS
 
     @property
     def system(self) -> System:
-        return System(rig=self.rig.replace(I1=self.inertia), friction=self.friction)
+        return System(rig=self.rig.replace(I1=self.inertia, b2=self.b2), friction=self.friction)
 
     def initial_state(self, q0: Array, v0: Array, z0: Array) -> Array:
         return jnp.concatenate([q0, momenta(self.system.rig, q0, v0), z0[None]])

@@ -373,6 +373,9 @@ class WindowedLog:
         else:  # sliding in the direction of the motion
             zeta0 = 0.9 * np.sign(v0_est[:, 0])
         scale = {k: (abs(start["fc"]) if k == "offset" else 1.0) for k in ALL_PARAMETERS}
+        rig = getattr(model, "rig", None)
+        if rig is not None:  # b2 in units of a damping ratio of 0.05 (b2 = 2 ζ √(a2 a4); it may be 0)
+            scale["b2"] = 0.1 * math.sqrt(float(rig.a2) * float(rig.a4))
         self.args = Windows(
             model=strong_leaves(model.with_parameters(**{k: float(v) for k, v in start.items()})),
             q0=jnp.asarray(log.q[starts]),

@@ -132,7 +132,7 @@ def identifiability(
             ident[k] = False
             continue
         rel = abs(std[k] / values[k]) if values[k] != 0 else math.inf
-        ok = k == "offset" or rel <= max_rel_std
+        ok = k in ("offset", "b2") or rel <= max_rel_std  # may be 0: judged by their standard errors alone
         if not ok:
             how = (
                 f"relative standard error {100 * rel:.0f} %"
