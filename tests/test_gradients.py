@@ -41,7 +41,7 @@ def finite_differences(f, params, rel=1e-6):
     leaves, tree = jax.tree_util.tree_flatten(params)
     out = []
     for i, v in enumerate(leaves):
-        h = rel * max(abs(float(v)), 1e-3)
+        h = rel * max(abs(float(v)), 1e-2)  # b2 is 0: a step of 1e-8, not 1e-9 (the rounding of the loss)
         up = [jnp.asarray(float(x)) for x in leaves]
         dn = [jnp.asarray(float(x)) for x in leaves]
         up[i] = jnp.asarray(float(v) + h)
@@ -112,7 +112,7 @@ def test_readme_gradient_on_the_differentiable_twin_matches_central_differences(
     g = np.array([float(v) for v in jax.tree_util.tree_leaves(grad)])
     fd = finite_differences(jax.jit(lambda s: readme_cost(s, exp)), system)
     names = [jax.tree_util.keystr(k) for k, _ in jax.tree_util.tree_flatten_with_path(system)[0]]
-    assert len(g) == 17 and np.count_nonzero(g) >= 15
+    assert len(g) == 18 and np.count_nonzero(g) >= 15  # rig (b2 too), friction, gains
     rel = np.abs(g - fd) / np.maximum(np.abs(fd), 1e-6 * np.abs(fd).max())
     bad = {n: (a, b) for n, a, b, r in zip(names, g, fd, rel) if r > 1e-4}
     assert not bad, bad
