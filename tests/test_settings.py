@@ -80,6 +80,16 @@ UNUSED = {"l2"}  # the pendulum's length: recorded, but a1..a4 (eq. 28) use lc2 
 ALL_KEYS = [(t, k) for t, keys in CONFIG_KEYS.items() for k in keys if k not in UNUSED]
 
 
+def each_key_changed(tmp_path):
+    """(table, key, the value the run must record, a config file with that key changed) of each key."""
+    for table, key in ALL_KEYS:
+        context = CONTEXT.get((table, key), {})
+        text_value, recorded = changed_value(table, key)
+        conf = tmp_path / f"{table}.{key}.toml"
+        conf.write_text(toml(merged(context, {table: {key: text_value}})))
+        yield table, key, recorded, conf
+
+
 def test_the_pendulum_length_is_not_in_the_model():
     a = [getattr(r, f"a{i}") for r in (ij.Rig(), ij.Rig(l2=2.0)) for i in range(1, 5)]
     assert a[:4] == a[4:]
@@ -242,11 +252,7 @@ def test_every_config_key_reaches_the_doa_sweep(tmp_path, capsys, monkeypatch):
 
     monkeypatch.setattr(doa, "domain_of_attraction", capture)
     problems = []
-    for table, key in ALL_KEYS:
-        context = CONTEXT.get((table, key), {})
-        text_value, recorded = changed_value(table, key)
-        conf = tmp_path / f"{table}.{key}.toml"
-        conf.write_text(toml(merged(context, {table: {key: text_value}})))
+    for table, key, recorded, conf in each_key_changed(tmp_path):
         seen.clear()
         rc = main(["doa", "--config", str(conf), "--grid", "q2=3:3.3:2", "dq2=-1:1:2", "--out", str(tmp_path / "d")])
         err = capsys.readouterr().err
@@ -321,11 +327,7 @@ def test_every_config_key_reaches_the_identification_or_is_said_unused(tmp_path,
     monkeypatch.setattr(ident, "fit", capture)
     log = str(_furuta_log(tmp_path))
     problems = []
-    for table, key in ALL_KEYS:
-        context = CONTEXT.get((table, key), {})
-        text_value, recorded = changed_value(table, key)
-        conf = tmp_path / f"{table}.{key}.toml"
-        conf.write_text(toml(merged(context, {table: {key: text_value}})))
+    for table, key, recorded, conf in each_key_changed(tmp_path):
         seen.clear()
         argv = ["identify", log, "--model", "furuta", "--loop", "closed", "--config", str(conf)]
         rc = main([*argv, "--out", str(tmp_path / "o")])
@@ -397,11 +399,7 @@ def test_every_config_key_reaches_the_tuning_and_its_evaluation(tmp_path, capsys
     monkeypatch.setattr(tn, "tune", capture_tune)
     monkeypatch.setattr(tn, "evaluate", capture_evaluate)
     problems = []
-    for table, key in ALL_KEYS:
-        context = CONTEXT.get((table, key), {})
-        text_value, recorded = changed_value(table, key)
-        conf = tmp_path / f"{table}.{key}.toml"
-        conf.write_text(toml(merged(context, {table: {key: text_value}})))
+    for table, key, recorded, conf in each_key_changed(tmp_path):
         seen.clear()
         argv = ["tune", "--config", str(conf), "--ics", "2", "--test-ics", "2", "--train-substeps", "3"]
         rc = main([*argv, "--out", str(tmp_path / f"t-{key}")])
