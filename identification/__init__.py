@@ -35,6 +35,7 @@ from ._models import LUGRE_PARAMETERS as LUGRE_PARAMETERS
 from ._models import MODELS as MODELS
 from ._models import PARAMETERS as PARAMETERS
 from ._models import PENDULUM_PARAMETERS as PENDULUM_PARAMETERS
+from ._models import POSITIVE as POSITIVE
 from ._models import UNITS as UNITS
 from ._models import UNITS_PRISMATIC as UNITS_PRISMATIC
 from ._models import UNITS_ROTARY as UNITS_ROTARY

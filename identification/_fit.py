@@ -309,6 +309,8 @@ def fit(
     for k in POSITIVE:
         if k in start and not start[k] > 0:
             raise ValueError(f"{k} must be > 0, got {start[k]}")
+    if "b2" in start and not start["b2"] >= 0:
+        raise ValueError(f"b2 (the pendulum joint's viscous friction) must be >= 0, got {start['b2']}")
     warnings: list[str] = []
     for j, n in enumerate(noises):
         if n.std <= 0:
@@ -603,6 +605,11 @@ def _summarise(
         presliding=float(params["fc"] / params["sigma0"]),
     )
     warnings.extend(flags)
+    if "b2" in names and values["b2"] < 0:
+        warnings.append(
+            f"b2 came out below 0 ({values['b2']:.3g} ± {std['b2']:.3g} N m s/rad): the log shows no measurable "
+            "damping of the pendulum; take b2 = 0"
+        )
     q_sim, xs, _ = simulated(theta, prob.args)
     q_sim = np.asarray(q_sim)
     qm = np.asarray(prob.q_meas)

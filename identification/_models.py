@@ -396,7 +396,12 @@ class FurutaModel(Model):
 
     @property
     def system(self) -> System:
-        return System(rig=self.rig.replace(I1=self.inertia, b2=self.b2), friction=self.friction)
+        # unflattened, not replaced: a fitted b2 may come out just below 0 (its estimate, said in
+        # the warnings), which Rig's own check would refuse
+        leaves, tree = jax.tree_util.tree_flatten(self.rig.replace(I1=self.inertia))
+        names = [f.name for f in fields(Rig)]
+        leaves[names.index("b2")] = self.b2
+        return System(rig=jax.tree_util.tree_unflatten(tree, leaves), friction=self.friction)
 
     def initial_state(self, q0: Array, v0: Array, z0: Array) -> Array:
         return jnp.concatenate([q0, momenta(self.system.rig, q0, v0), z0[None]])

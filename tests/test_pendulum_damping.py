@@ -119,3 +119,20 @@ def test_the_pendulums_damping_is_identified_beside_the_arms_friction():
     for k in truth:
         assert abs(r.values[k] - truth[k]) <= 3 * r.std[k], (k, r.values[k], truth[k], r.std[k])
     assert r.units["b2"] == "N m s/rad"
+
+
+def test_a_negative_b2_start_is_refused_before_work_and_a_fitted_one_is_carried(tmp_path, capsys):
+    """--set b2=-1: one line, exit 2, no output; a fitted b2 just below 0 (an estimate whose
+    error covers 0) still gives the model's plant."""
+    from idapbc_jax.cli import main
+
+    t = np.arange(400) * 2.5e-3
+    path = tmp_path / "f.csv"
+    idn.save_log_csv(path, t, np.column_stack([0.1 * np.sin(3 * t), 0.05 * np.cos(5 * t)]), 0.5 * np.sin(7 * t))
+    out = tmp_path / "o"
+    argv = ["identify", str(path), "--model", "furuta", "--fit", "fc,b2", "--set", "b2=-1", "--out", str(out)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert "b2" in err and ">= 0" in err and len(err.splitlines()) == 1, err
+    assert not out.exists()
+    assert float(idn.FurutaModel(b2=-1e-5).system.rig.b2) == -1e-5

@@ -17,6 +17,7 @@ from identification import (
     LUGRE_PARAMETERS,
     MODELS,
     OBJECTIVES,
+    POSITIVE,
     ClosedLoop,
     FitSettings,
     FurutaModel,
@@ -154,6 +155,9 @@ def _models(args: argparse.Namespace, system) -> list[Model]:
         models = [FurutaModel.of(system)]  # the config's rig and friction: the fit's start
     if args.loop == "closed" and args.model != "furuta":
         raise CliError("--loop closed is for --model furuta: a log recorded under the IDA-PBC controller")
+    for k, v in args.set.items():  # the values a fit cannot start from, before any work
+        if (k in POSITIVE and not v > 0) or (k == "b2" and not v >= 0):
+            raise CliError(f"--set {k}={v:g}: {k} must be {'> 0' if k in POSITIVE else '>= 0'}")
     for k in list(args.fit or ()) + list(args.set):
         if not any(k in m.parameter_names for m in models):
             kinds = " or ".join(("asymmetric " if m.asymmetric_coulomb else "") + m.friction_model for m in models)
