@@ -33,6 +33,7 @@ from ._models import ASYMMETRIC_PARAMETERS as ASYMMETRIC_PARAMETERS
 from ._models import FRICTION_MODELS as FRICTION_MODELS
 from ._models import LUGRE_PARAMETERS as LUGRE_PARAMETERS
 from ._models import MODELS as MODELS
+from ._models import NONNEGATIVE as NONNEGATIVE
 from ._models import PARAMETERS as PARAMETERS
 from ._models import PENDULUM_PARAMETERS as PENDULUM_PARAMETERS
 from ._models import POSITIVE as POSITIVE
@@ -43,6 +44,7 @@ from ._models import FurutaModel as FurutaModel
 from ._models import JointModel as JointModel
 from ._models import LuGreJointModel as LuGreJointModel
 from ._models import Model as Model
+from ._models import check_start_value as check_start_value
 from ._models import joint_model as joint_model
 from ._noise import NOISE_KINDS as NOISE_KINDS
 from ._noise import MeasurementNoise as MeasurementNoise

@@ -53,7 +53,7 @@ import numpy as np
 
 from ._logs import Log
 from ._loop import ClosedLoop, LoopData
-from ._models import POSITIVE, JointModel, Model
+from ._models import POSITIVE, JointModel, Model, check_start_value
 from ._noise import MeasurementNoise
 from ._problem import (
     WindowedLog,
@@ -306,11 +306,8 @@ def fit(
     if "offset" not in fit_names and "offset" not in (values or {}):
         start["offset"] = 0.0  # an input offset not asked for is none, not the start's estimate
     start_info = {**start_info, "values": dict(start)}
-    for k in POSITIVE:
-        if k in start and not start[k] > 0:
-            raise ValueError(f"{k} must be > 0, got {start[k]}")
-    if "b2" in start and not start["b2"] >= 0:
-        raise ValueError(f"b2 (the pendulum joint's viscous friction) must be >= 0, got {start['b2']}")
+    for k, v in start.items():
+        check_start_value(k, v)
     warnings: list[str] = []
     for j, n in enumerate(noises):
         if n.std <= 0:

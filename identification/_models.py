@@ -54,6 +54,8 @@ __all__ = [
     "PENDULUM_PARAMETERS",
     "ALL_PARAMETERS",
     "POSITIVE",
+    "NONNEGATIVE",
+    "check_start_value",
     "UNITS",
     "UNITS_ROTARY",
     "UNITS_PRISMATIC",
@@ -78,6 +80,19 @@ ALL_PARAMETERS = PARAMETERS + LUGRE_PARAMETERS + ASYMMETRIC_PARAMETERS + PENDULU
 """Every parameter name any model has (the command line's ``--fit`` and ``--set``)."""
 POSITIVE = ("sigma0", "fc", "fv", "inertia", "sigma1", "fs", "vs", "fc_neg")
 """The parameters that must stay positive (fitted as logarithms)."""
+NONNEGATIVE = ("b2",)
+"""The parameters that may be 0 but not below (fitted linearly, from 0 too)."""
+
+
+def check_start_value(name: str, value: float) -> None:
+    """Raise ``ValueError`` when ``value`` cannot start or fix the parameter ``name``
+    (:data:`POSITIVE` ones > 0, :data:`NONNEGATIVE` ones >= 0)."""
+    if name in POSITIVE and not value > 0:
+        raise ValueError(f"{name} must be > 0, got {value}")
+    if name in NONNEGATIVE and not value >= 0:
+        raise ValueError(f"{name} (the pendulum joint's viscous friction) must be >= 0, got {value}")
+
+
 UNITS = {
     "sigma0": "N m/rad or N/m",
     "fc": "N m or N",

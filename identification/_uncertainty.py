@@ -25,6 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._models import NONNEGATIVE
+
 __all__ = ["Uncertainty", "covariance", "identifiability"]
 
 
@@ -132,7 +134,7 @@ def identifiability(
             ident[k] = False
             continue
         rel = abs(std[k] / values[k]) if values[k] != 0 else math.inf
-        ok = k in ("offset", "b2") or rel <= max_rel_std  # may be 0: judged by their standard errors alone
+        ok = k == "offset" or k in NONNEGATIVE or rel <= max_rel_std  # may be 0: judged by their standard errors alone
         if not ok:
             how = (
                 f"relative standard error {100 * rel:.0f} %"

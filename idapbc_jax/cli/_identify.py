@@ -17,12 +17,12 @@ from identification import (
     LUGRE_PARAMETERS,
     MODELS,
     OBJECTIVES,
-    POSITIVE,
     ClosedLoop,
     FitSettings,
     FurutaModel,
     LogError,
     Model,
+    check_start_value,
     compare_models,
     evaluate_free_run,
     excitation_profile,
@@ -156,8 +156,10 @@ def _models(args: argparse.Namespace, system) -> list[Model]:
     if args.loop == "closed" and args.model != "furuta":
         raise CliError("--loop closed is for --model furuta: a log recorded under the IDA-PBC controller")
     for k, v in args.set.items():  # the values a fit cannot start from, before any work
-        if (k in POSITIVE and not v > 0) or (k == "b2" and not v >= 0):
-            raise CliError(f"--set {k}={v:g}: {k} must be {'> 0' if k in POSITIVE else '>= 0'}")
+        try:
+            check_start_value(k, v)
+        except ValueError as e:
+            raise CliError(f"--set {k}={v:g}: {e}") from None
     for k in list(args.fit or ()) + list(args.set):
         if not any(k in m.parameter_names for m in models):
             kinds = " or ".join(("asymmetric " if m.asymmetric_coulomb else "") + m.friction_model for m in models)
