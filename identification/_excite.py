@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from idapbc_jax import sample_count
+from idapbc_jax import ParameterError, sample_count
 
 __all__ = ["excitation_profile", "excitation_warnings", "PHASES"]
 
@@ -55,9 +55,9 @@ def excitation_warnings(duration: float, fc: float, torque_limit: float) -> list
 def excitation_profile(duration: float, ts: float = 2.5e-3, fc: float = 0.745, torque_limit: float = 4.0):
     """(t, u): samples every ``ts`` over ``duration`` seconds, |u| <= torque_limit."""
     if not (math.isfinite(duration) and duration > 0):
-        raise ValueError(f"duration must be a positive number of seconds, got {duration}")
+        raise ParameterError(f"duration must be a positive number of seconds, got {duration}")
     if not (math.isfinite(ts) and 0 < ts < duration):
-        raise ValueError(f"the sample period must be positive and shorter than the duration, got {ts}")
+        raise ParameterError(f"the sample period must be positive and shorter than the duration, got {ts}")
     n = sample_count(duration, ts)
     t = np.arange(n) * ts
     u = np.zeros(n)

@@ -51,6 +51,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from idapbc_jax import ParameterError
+
 from ._logs import Log
 from ._loop import ClosedLoop, LoopData
 from ._models import POSITIVE, JointModel, Model, check_start_value
@@ -186,7 +188,7 @@ def _output_error(
     record for the report, converged) of the lowest loss."""
     s, progress = ctx.settings, ctx.progress
     if ctx.log.t.size <= stage.state_samples + 1:
-        raise ValueError(
+        raise ParameterError(
             f"{ctx.log.source}: the log ({ctx.log.t.size} samples) is too short for an output-error stage that fits "
             f"its initial state on {stage.state_samples} samples"
         )
@@ -286,20 +288,20 @@ def fit(
     names_ok = model.parameter_names
     for k in fit_names:
         if k not in names_ok:
-            raise ValueError(
+            raise ParameterError(
                 f"unknown parameter {k!r} to fit for the {model.name} model with {model.friction_label} friction; "
                 f"choose from {', '.join(names_ok)}"
             )
     if len(set(fit_names)) != len(fit_names) or not fit_names:
-        raise ValueError("name each parameter to fit once, and at least one")
+        raise ParameterError("name each parameter to fit once, and at least one")
     for k in values or {}:
         if k not in names_ok:
-            raise ValueError(f"{k!r} is not a parameter of the {model.friction_label} {model.name} model")
+            raise ParameterError(f"{k!r} is not a parameter of the {model.friction_label} {model.name} model")
     noises = noise_of(log, noise)
     loop_data = None
     if loop is not None:
         if model.n_joints != 2:
-            raise ValueError(f"closed-loop identification is for the Furuta model, not the {model.name} model")
+            raise ParameterError(f"closed-loop identification is for the Furuta model, not the {model.name} model")
         loop_data = loop.prepare(log)
     start_info = model.start_info(log, noises[0])
     start = {**start_info["values"], **(values or {})}
@@ -715,9 +717,9 @@ def free_run(
     """
     model = result.model if isinstance(result, FitResult) else result
     if not model.open_loop_stable:
-        raise ValueError(f"the {model.name} model is unstable in open loop: a free run of a whole log diverges")
+        raise ParameterError(f"the {model.name} model is unstable in open loop: a free run of a whole log diverges")
     if not 2 <= state_samples < log.t.size:
-        raise ValueError(f"state_samples must lie in [2, {log.t.size - 1}], got {state_samples}")
+        raise ParameterError(f"state_samples must lie in [2, {log.t.size - 1}], got {state_samples}")
     noises = noise_of(log, noise)
     head = log._replace(t=log.t[: state_samples + 1], q=log.q[: state_samples + 1], u=log.u[: state_samples + 1])
     values = {k: float(v) for k, v in model.parameters().items()}

@@ -39,7 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from idapbc_jax import Experiment, System, control_torque, momenta, velocities
+from idapbc_jax import Experiment, ParameterError, System, control_torque, momenta, velocities
 from idapbc_jax.twin import plant_sample_step, replay_controller
 
 from ._logs import Log
@@ -186,9 +186,9 @@ class ClosedLoop:
         its RMS from the logged one (the controller's settings are not the rig's).
         """
         if log.joints != 2:
-            raise ValueError(f"{log.source}: closed-loop identification needs the Furuta log's q1 and q2")
+            raise ParameterError(f"{log.source}: closed-loop identification needs the Furuta log's q1 and q2")
         if self.experiment.velocity_estimator == "exact":
-            raise ValueError(
+            raise ParameterError(
                 "the 'exact' velocity estimator cannot be replayed from a log: choose backward or filtered"
             )
         loop = self.for_log(log)
@@ -206,7 +206,7 @@ class ClosedLoop:
         rms = float(np.sqrt(np.mean(u**2)))
         mismatch = float(np.sqrt(np.mean((u_rep - u) ** 2)) / rms) if rms > 0 else math.inf
         if not mismatch <= REPLAY_TOLERANCE:
-            raise ValueError(
+            raise ParameterError(
                 f"{log.source}: the controller of the configuration does not reproduce the logged torque (RMS "
                 f"difference {100 * mismatch:.3g} % of the torque's RMS, tolerance {100 * REPLAY_TOLERANCE:g} %): "
                 "give the gains, qd1, encoder counts, velocity estimator and observer the rig ran with (--config)"

@@ -38,7 +38,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from idapbc_jax import Dahl, Experiment, Rig, System, dahl_force, dahl_rate, momenta, velocities
+from idapbc_jax import Dahl, Experiment, ParameterError, Rig, System, dahl_force, dahl_rate, momenta, velocities
 from idapbc_jax.dynamics import dahl_decay_rate
 from idapbc_jax.integrate import etdrk4_step
 from idapbc_jax.twin import plant_sample_step
@@ -88,9 +88,9 @@ def check_start_value(name: str, value: float) -> None:
     """Raise ``ValueError`` when ``value`` cannot start or fix the parameter ``name``
     (:data:`POSITIVE` ones > 0, :data:`NONNEGATIVE` ones >= 0)."""
     if name in POSITIVE and not value > 0:
-        raise ValueError(f"{name} must be > 0, got {value}")
+        raise ParameterError(f"{name} must be > 0, got {value}")
     if name in NONNEGATIVE and not value >= 0:
-        raise ValueError(f"{name} (the pendulum joint's viscous friction) must be >= 0, got {value}")
+        raise ParameterError(f"{name} (the pendulum joint's viscous friction) must be >= 0, got {value}")
 
 
 UNITS = {
@@ -442,5 +442,5 @@ def joint_model(friction_model: str = "dahl", asymmetric: bool = False) -> Joint
     """The joint model with the named friction model (one of :data:`FRICTION_MODELS`)."""
     classes = {"dahl": JointModel, "lugre": LuGreJointModel}
     if friction_model not in classes:
-        raise ValueError(f"friction model must be one of {', '.join(FRICTION_MODELS)}, got {friction_model!r}")
+        raise ParameterError(f"friction model must be one of {', '.join(FRICTION_MODELS)}, got {friction_model!r}")
     return classes[friction_model](asymmetric=asymmetric)

@@ -27,6 +27,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from idapbc_jax import ParameterError
+
 __all__ = ["MeasurementNoise", "measurement_noise", "NOISE_KINDS"]
 
 NOISE_KINDS = ("grid", "white", "given")
@@ -100,7 +102,7 @@ def measurement_noise(y: np.ndarray, given: float | None = None) -> MeasurementN
     y = np.asarray(y, dtype=float).ravel()
     if given is not None:
         if not (math.isfinite(given) and given > 0):
-            raise ValueError(f"the noise level must be a positive number, got {given}")
+            raise ParameterError(f"the noise level must be a positive number, got {given}")
         return MeasurementNoise("given", 0.0, float(given))
     step = _grid_step(y)
     if step > 0:

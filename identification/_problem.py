@@ -33,7 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from idapbc_jax import sample_count
+from idapbc_jax import ParameterError, sample_count
 
 from ._logs import Log
 from ._loop import ClosedLoop, LoopData
@@ -73,7 +73,7 @@ def noise_of(log: Log, noise: float | Sequence[float] | None = None) -> list[Mea
     else:
         given = [float(v) for v in noise]
         if len(given) != log.joints:
-            raise ValueError(f"{len(given)} noise levels for a log of {log.joints} position column(s)")
+            raise ParameterError(f"{len(given)} noise levels for a log of {log.joints} position column(s)")
     return [measurement_noise(log.q[:, j], g) for j, g in enumerate(given)]
 
 
@@ -306,10 +306,19 @@ def _profiled(theta, w: Windows, steps: int):
     return WindowStates().run(theta, w, steps)
 
 
+TINY = float(np.finfo(np.float64).tiny)
+"""The least positive value a positive parameter's start takes (log 2.2e-308 = -708)."""
+
+
 def theta0(w: Windows) -> jnp.ndarray:
     """θ at the model's values and the windows' start-state estimates."""
     p = w.model.parameters()
-    g = [math.log(float(p[k])) if k in POSITIVE else float(p[k]) / float(w.scale[i]) for i, k in enumerate(w.names)]
+    # a positive parameter is exp(θ): a value that underflowed to 0 in an earlier run (its θ far
+    # below) comes back as the smallest normal number, not as a domain error
+    g = [
+        math.log(max(float(p[k]), TINY)) if k in POSITIVE else float(p[k]) / float(w.scale[i])
+        for i, k in enumerate(w.names)
+    ]
     s = np.column_stack([np.asarray(w.v_start) / float(w.v_scale), np.asarray(w.zeta_start)]).ravel()
     return jnp.asarray(np.concatenate([np.asarray(g, dtype=float), s]))
 
@@ -336,13 +345,13 @@ class WindowedLog:
         self.log, self.names, self.settings = log, tuple(names), settings
         nj = model.n_joints
         if log.joints != nj:
-            raise ValueError(
+            raise ParameterError(
                 f"{log.source}: the {model.name} model needs {nj} position column(s), the log has {log.joints}"
             )
         W = samples if samples is not None else max(2, sample_count(settings.window, log.dt))
         nwin = (log.t.size - 1) // W
         if nwin < 1:
-            raise ValueError(
+            raise ParameterError(
                 f"{log.source}: the log ({log.t[-1] - log.t[0]:.3g} s) is shorter than one window ({settings.window:g} s)"
             )
         self.W, self.nwin = W, nwin

@@ -72,7 +72,7 @@ class FitSettings:
 
     def __post_init__(self):
         if self.objective not in OBJECTIVES:
-            raise ValueError(f"objective must be one of {', '.join(OBJECTIVES)}, got {self.objective!r}")
+            raise ParameterError(f"objective must be one of {', '.join(OBJECTIVES)}, got {self.objective!r}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -279,18 +279,20 @@ class FitResult:
             model = joint_model(doc["friction_model"], bool(doc["asymmetric"]))
         elif doc["model"] == FurutaModel.name:
             if doc["friction_model"] != "dahl" or doc["asymmetric"]:
-                raise ValueError("the Furuta model's friction is the symmetric Dahl model")
+                raise ParameterError("the Furuta model's friction is the symmetric Dahl model")
             rig = doc.get("rig") or (doc.get("config") or {}).get("rig") or {}
             model = FurutaModel(rig=Rig(**{k: float(v) for k, v in rig.items()}))
         else:
-            raise ValueError(f"unknown model {doc['model']!r}; known: {', '.join(MODELS)}")
+            raise ParameterError(f"unknown model {doc['model']!r}; known: {', '.join(MODELS)}")
         params = doc["params"]
         names = tuple(params)
         values = {k: _number(params[k]["value"]) for k in names}
         fixed = {k: _number(v) for k, v in doc.get("fixed", {}).items()}
         unknown = [k for k in {**fixed, **values} if k not in model.parameter_names]
         if unknown:
-            raise ValueError(f"{', '.join(unknown)} not a parameter of the {model.friction_label} {model.name} model")
+            raise ParameterError(
+                f"{', '.join(unknown)} not a parameter of the {model.friction_label} {model.name} model"
+            )
         s = doc.get("settings")
         settings = None
         if s is not None:

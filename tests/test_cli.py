@@ -201,3 +201,22 @@ def test_console_entry_point_no_traceback(tmp_path):
     )
     assert r.returncode == 2
     assert r.stderr.strip().count("\n") == 0 and "Traceback" not in r.stderr
+
+
+def test_an_unexpected_error_inside_a_fit_exits_1_not_as_bad_input(tmp_path, monkeypatch, capsys):
+    """Only the log's and the settings' errors are bad input (exit 2); a ValueError raised by the
+    fit's own arithmetic is the tool's fault: exit 1, its type named, the traceback on request."""
+    import identification as idn
+    from idapbc_jax.cli import _identify
+
+    t = np.arange(2001) * 1e-3
+    idn.save_log_csv(tmp_path / "j.csv", t, np.sin(t)[:, None], np.cos(t))
+
+    def broken(*args, **kwargs):
+        raise ValueError("math domain error")
+
+    monkeypatch.setattr(_identify, "fit", broken)
+    assert main(["identify", str(tmp_path / "j.csv"), "--out", str(tmp_path / "o")]) == 1
+    err = capsys.readouterr().err
+    assert "error (ValueError): math domain error" in err and "--traceback" in err
+    assert not (tmp_path / "o" / "result.json").exists()

@@ -337,3 +337,16 @@ def test_restarts_stop_at_the_noise_or_when_a_run_finds_an_earlier_minimum(monke
     runs = _fit._restarts(Ctx(), _Params(), attempts, MultipleShooting(1, 1, 0))
     assert len(runs) == expected
     assert any("no further restarts" in m for m in lines) == (expected == 2)
+
+
+def test_a_start_whose_positive_parameter_underflowed_to_zero_is_a_finite_theta():
+    """A positive parameter is exp(θ): a run that ended far below (fv = 0.0 in float64) hands its
+    values to the next stage, which starts from log(tiny) instead of failing on log(0)."""
+    log, model = _joint_log(n=101)
+    settings = idn.FitSettings(window=0.05)
+    prob = idn.WindowedLog(
+        log, model, ("fc", "fv"), {**model.parameters(), "fv": 0.0}, settings, idn.noise_of(log, 1e-6)
+    )
+    theta = np.asarray(prob.theta0())
+    assert np.isfinite(theta).all() and theta[1] == pytest.approx(np.log(np.finfo(float).tiny))
+    assert theta[0] == pytest.approx(np.log(model.fc))

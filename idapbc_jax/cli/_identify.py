@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from idapbc_jax import Dahl, Experiment, Gains, Rig, System
+from idapbc_jax import Dahl, Experiment, Gains, ParameterError, Rig, System
 from idapbc_jax.io import CONFIG_KEYS, write_json
 from identification import (
     ALL_PARAMETERS,
@@ -255,7 +255,7 @@ def _identify(args: argparse.Namespace) -> int:
             loop.prepare(log)
             if val_log is not None:
                 loop.prepare(val_log)
-        except ValueError as e:
+        except (ParameterError, LogError) as e:
             raise CliError(str(e)) from None
     unused = tuple(_unused_settings(system, experiment, model, loop is not None, float(log.dt)))
     for w in unused:  # said before the fit, and kept in the result
@@ -276,7 +276,7 @@ def _identify(args: argparse.Namespace) -> int:
                     run = free_run(r, val_log, settings, noise=args.noise)
                     validation["free_run"] = run.as_dict()
                 r = replace(r, validation=validation)
-        except (ValueError, FloatingPointError) as e:
+        except (ParameterError, LogError, FloatingPointError) as e:  # the log or the settings, or a diverged fit
             raise CliError(str(e)) from None
         fits.append(r)
         runs.append(run)
