@@ -40,6 +40,7 @@ def test_coarse_encoder_makes_sigma0_unidentifiable_through_the_cli_with_validat
     fit_log, val_log = twin_log(tmp_path, 4096, 5.0, seed=0), twin_log(tmp_path / "v", 4096, 5.0, seed=1)
     argv = ["identify", str(fit_log), "--model", "furuta", "--fit", "sigma0,fc,fv", "--window", "1"]
     argv += ["--substeps", "5", "--max-iter", "20", "--gn-iter", "3", "--validate", str(val_log)]
+    argv += ["--objective", "windows"]  # the windows flag σ0; the output-error stage is tested on its own
     assert main([*argv, "--out", str(tmp_path / "o")]) == 0, capsys.readouterr().err
     r = json.loads((tmp_path / "o" / "result.json").read_text())
     assert r["model"] == "furuta" and not r["params"]["sigma0"]["identifiable"]

@@ -101,7 +101,8 @@ def test_asymmetric_dahl_fit_finds_both_coulomb_levels():
     u = np.where(t < 0.5, 0.3 * np.sin(2 * np.pi * 4 * t), 1.6 * np.sin(2 * np.pi * 1.6 * t + 0.3))
     q, _, _ = simulate_lugre_open_loop(truth, u, dt)
     log = idn.Log.from_arrays(t, read(q, 2 * np.pi / 2**18, 0.0, rng), u, source="asymmetric")
-    settings = idn.FitSettings(substeps=4, gn_iter=20, rtol=1e-8)
+    # the windows alone: they find both levels (the output-error stage, tested on its own, doubled the time)
+    settings = idn.FitSettings(substeps=4, gn_iter=20, rtol=1e-8, objective="windows")
     names = ("sigma0", "fc", "fc_neg", "fv", "inertia")
     r = idn.fit(log, idn.joint_model("dahl", asymmetric=True), names, settings=settings, progress=print)
     for k in ("fc", "fc_neg", "fv", "inertia"):

@@ -46,7 +46,9 @@ def test_identify_compares_dahl_and_lugre_on_a_validation_log(tmp_path, capsys):
     assert main([*bad, "--out", str(out)]) == 2  # neither model has fc_neg without --asymmetric
     assert "not a parameter of the lugre or dahl joint model" in capsys.readouterr().err
     argv = ["identify", str(tmp_path / "fit.csv"), "--friction-model", "lugre,dahl"]
-    argv += ["--max-iter", "30", "--gn-iter", "15", "--restarts", "0"]  # the suite's time; the fits still land
+    # the suite's time: the windows alone (the output-error stage is tested on its own), capped; the
+    # fits still land (measured: fc -1.5 %, fs -0.2 %, fv +1.7 %; 72 s against 132 s with it)
+    argv += ["--max-iter", "30", "--gn-iter", "15", "--restarts", "0", "--objective", "windows"]
     argv += ["--validate", str(tmp_path / "val.csv"), "--out", str(out)]
     assert main(argv) == 0, capsys.readouterr().err
     printed = capsys.readouterr().out
