@@ -18,6 +18,7 @@ from ._fit import evaluate_free_run as evaluate_free_run
 from ._fit import fit as fit
 from ._fit import fit_quality as fit_quality
 from ._fit import free_run as free_run
+from ._fit import prediction_horizon as prediction_horizon
 from ._logs import Log as Log
 from ._logs import LogError as LogError
 from ._logs import load_log as load_log

@@ -650,12 +650,27 @@ def fit_quality(q_sim: np.ndarray, q_meas: np.ndarray) -> tuple[float, float]:
 
 
 def evaluate_free_run(
-    result: FitResult, log: Log, settings: FitSettings = FitSettings(), loop: ClosedLoop | None = None
+    result: FitResult | Model,
+    log: Log,
+    settings: FitSettings = FitSettings(),
+    loop: ClosedLoop | None = None,
+    horizon: float | None = None,
 ) -> dict:
-    """RMS error and R² on another log: windows started from measured states (position, local
-    quadratic velocity, sliding bristle state), nothing fitted to it; with ``loop``, windows of
-    the closed loop (:class:`~identification.ClosedLoop`)."""
-    prob = WindowedLog(log, result.model, (), result.model.parameters(), settings, loop=loop)
+    """The k-step-ahead prediction of another log: windows of ``horizon`` seconds (default
+    ``settings.window``), each simulated from its measured start (the reading, a velocity from a
+    local quadratic through the readings ±``SMOOTHING_S`` around it, the bristle state of the
+    force balance or of sliding), nothing fitted to the log; with ``loop``, windows of the closed
+    loop (:class:`~identification.ClosedLoop`). ``result`` is a fit's result or a model (the
+    start values, to compare).
+
+    **Returns:** ``{"loss", "rms", "r2", "windows", "horizon_s", "steps", "dropped_tail_s",
+    "source"}``: the mean squared error in units of the reading error, the RMS error [log units]
+    and R² of the positions over every window; ``steps`` = k, the samples of a window.
+    """
+    model = result.model if isinstance(result, FitResult) else result
+    if horizon is not None:
+        settings = replace(settings, window=float(horizon))
+    prob = WindowedLog(log, model, (), model.parameters(), settings, loop=loop)
     q_sim, _ = prob.simulate(prob.theta0())
     q_sim = np.asarray(q_sim)
     qm = np.asarray(prob.q_meas)
@@ -665,9 +680,21 @@ def evaluate_free_run(
         "rms": rms,
         "r2": r2,
         "windows": prob.nwin,
+        "horizon_s": prob.W * float(log.dt),
+        "steps": prob.W,
         "dropped_tail_s": prob.window_info()["dropped_tail_s"],
         "source": log.source,
     }
+
+
+def prediction_horizon(model: Model, settings: FitSettings = FitSettings()) -> float:
+    """The default horizon [s] of :func:`evaluate_free_run` on a validation log: two periods of
+    the pendulum's small swings (2π √(a2/a4) each) for the Furuta model, where a free run of a
+    swinging pendulum diverges for any model; the fit's window for the joint model."""
+    rig = getattr(model, "rig", None)
+    if rig is None:
+        return float(settings.window)
+    return 2.0 * 2.0 * math.pi * math.sqrt(float(rig.a2) / float(rig.a4))
 
 
 @dataclass

@@ -191,7 +191,11 @@ def write_report(
         lines.append("open loop: the log's torque drives the model")
     validation = res.validation
     if validation is not None:
-        lines.append(f"validation on {validation['source']}: RMS {validation['rms']:.4g}, R² {validation['r2']:.6f}")
+        steps = f"{validation['steps']}-step prediction " if "steps" in validation else ""
+        line = f"validation on {validation['source']}: {steps}RMS {validation['rms']:.4g}, R² {validation['r2']:.6f}"
+        if "start_values" in validation:
+            line += f" (start values: RMS {validation['start_values']['rms']:.4g})"
+        lines.append(line)
     if run is not None:
         lines.append(f"free run: RMSE {run.rmse:.4g}, fit {run.fit_percent:.2f} %, R² {run.r2:.6f}")
     if comparison is not None:

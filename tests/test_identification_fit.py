@@ -48,7 +48,13 @@ def test_coarse_encoder_makes_sigma0_unidentifiable_through_the_cli_with_validat
     for k in ("fc", "fv"):
         assert abs(r["params"][k]["value"] / getattr(TRUTH, k) - 1) < 0.03, (k, r["params"][k])
     v = r["validation"]
-    assert v["source"] == str(val_log) and v["r2"] > 0.98, v  # measured 0.991 (the arm read to 4096 counts)
+    assert v["source"] == str(val_log) and v["r2"] > 0.98, v  # the arm read to 4096 counts
+    # k steps ahead, k of two periods of the pendulum's swing (2π √(a2/a4) each), from the start of
+    # each window; the paper's friction, where the fit started, predicts the other log worse
+    rig = ij.Rig()
+    assert v["steps"] == round(2 * 2 * np.pi * np.sqrt(rig.a2 / rig.a4) / 2.5e-3), v
+    assert v["improves_on_start"] and v["start_values"]["rms"] > 2 * v["rms"], v
+    assert not any("no better than" in w for w in r["warnings"])
     back = idn.FitResult.load(tmp_path / "o" / "result.json")  # the file is the result's own, read back whole
     assert back.to_json() == r and isinstance(back.model, idn.FurutaModel) and back.validation == v
 
@@ -187,6 +193,7 @@ def test_identify_cli_errors(tmp_path, capsys):
         (["identify", str(bad), "--fit", "sigma0,mass", "--out", str(tmp_path / "o")], "unknown parameter"),
         (["identify", str(bad), "--set", "fc=abc", "--out", str(tmp_path / "o")], "expected a number"),
         (["excite", "--duration", "-1", "--out", str(tmp_path / "p.csv")], "positive"),
+        (["identify", str(bad), "--validate-horizon", "1", "--out", str(tmp_path / "o")], "give --validate"),
     ]:
         rc = main(argv)
         err = capsys.readouterr().err
@@ -240,3 +247,32 @@ def test_emps_output_error_reaches_the_free_run_minimum_through_the_cli(shared_d
         params = np.array([p["inertia"], p["fv"], p["fc"], p["offset"], p["sigma0"]])
         q_sim = emps.simulate(kind, params, q0, v0, force, dt, emps.SUBSTEPS)
         assert emps.scores(q_sim, q)["rmse_mm"] <= bar, (name, emps.scores(q_sim, q))  # measured 2.74 / 5.00
+
+
+def test_a_fit_that_predicts_the_validation_log_worse_than_its_start_values_says_so(tmp_path, capsys):
+    """Two joints of an independent simulator: the fit of joint A's log, validated on joint B's log
+    and started from B's values, predicts B worse than its start does. The command says so (a
+    warning, improves_on_start false), and a horizon longer than the log is refused before work."""
+    rng = np.random.default_rng(3)
+    dt, n = 1e-3, 1500
+    t = np.arange(n) * dt
+    u = np.where(t < 0.3, 0.3 * np.sin(2 * np.pi * 3 * t), 1.2 * np.sin(2 * np.pi * 1.3 * t))
+    a = Truth(inertia=0.03, sigma0=3000.0, fc=0.5, fv=0.10, offset=0.0)
+    b = Truth(inertia=0.03, sigma0=3000.0, fc=0.8, fv=0.25, offset=0.0)
+    for name, truth in (("a", a), ("b", b)):
+        q = simulate_open_loop(truth, u, dt)
+        idn.save_log_csv(tmp_path / f"{name}.csv", t, read(q, 2 * np.pi / 2**18, 0.0, rng)[:, None], u)
+    argv = ["identify", str(tmp_path / "a.csv"), "--fit", "fc,fv", "--objective", "windows", "--restarts", "0"]
+    argv += ["--set", ",".join(f"{k}={v!r}" for k, v in b.as_dict().items()), "--validate", str(tmp_path / "b.csv")]
+    assert main([*argv, "--validate-horizon", "2", "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert "longer than" in err and len(err.strip().splitlines()) == 1 and not (tmp_path / "x").exists()
+    assert main([*argv, "--validate-horizon", "0.25", "--out", str(tmp_path / "o")]) == 0
+    captured = capsys.readouterr()
+    r = json.loads((tmp_path / "o" / "result.json").read_text())
+    assert r["params"]["fc"]["value"] == pytest.approx(a.fc, rel=0.02)  # the fit found A
+    v = r["validation"]
+    assert v["steps"] == 250 and v["windows"] == 5 and v["horizon_s"] == pytest.approx(0.25)
+    assert not v["improves_on_start"] and v["rms"] > v["start_values"]["rms"], v
+    assert any("no better than the values the fit started from" in w for w in r["warnings"])
+    assert "no better than" in captured.err and "250-step" in captured.out

@@ -32,6 +32,7 @@ from identification import (
     joint_model,
     load_log,
     parse_columns,
+    prediction_horizon,
     write_report,
 )
 
@@ -123,7 +124,16 @@ def _identify_args(p: argparse.ArgumentParser) -> None:
         "--validate",
         type=_LOG,
         default=None,
-        help="a second log: multiple-shooting windows and the benchmark's free run (state fitted on its first 20 samples)",
+        help="a second log: its k-step-ahead prediction (--validate-horizon) by the fit and by the start values, and the "
+        "benchmark's free run (state fitted on its first 20 samples)",
+    )
+    p.add_argument(
+        "--validate-horizon",
+        type=positive_float,
+        default=None,
+        metavar="SECONDS",
+        help="the k-step-ahead prediction of --validate's log: windows of this length, each from its measured start "
+        "(default: two periods of the pendulum's swing for the Furuta model, the fit's window for the joint model)",
     )
     p.add_argument(
         "--columns",
@@ -233,11 +243,19 @@ def _identify(args: argparse.Namespace) -> int:
     system, experiment = configured(args)
     models = _models(args, system)
     model = models[0]
+    if args.validate_horizon is not None and not args.validate:
+        raise CliError("--validate-horizon is the prediction horizon on --validate's log: give --validate")
     try:
         log = load_log(args.log, model.n_joints, args.columns)
         val_log = load_log(args.validate, model.n_joints, args.columns) if args.validate else None
     except LogError as e:
         raise CliError(str(e)) from None
+    if args.validate_horizon is not None and val_log is not None:
+        if args.validate_horizon > float(val_log.t[-1] - val_log.t[0]):
+            raise CliError(
+                f"--validate-horizon {args.validate_horizon:g} s is longer than {val_log.source} "
+                f"({float(val_log.t[-1] - val_log.t[0]):.3g} s)"
+            )
     sub = args.substeps or max(1, int(round(log.dt / 2.5e-4)))
     settings = FitSettings(
         window=args.window,
@@ -271,11 +289,11 @@ def _identify(args: argparse.Namespace) -> int:
             r = fit(log, m, names, values, settings, progress=progress, noise=args.noise, loop=loop)
             run = None
             if val_log is not None:
-                validation = evaluate_free_run(r, val_log, settings, loop=loop)
+                r = _validated(r, m, val_log, settings, loop, args.validate_horizon)
                 if m.open_loop_stable:
                     run = free_run(r, val_log, settings, noise=args.noise)
-                    validation["free_run"] = run.as_dict()
-                r = replace(r, validation=validation)
+                    assert r.validation is not None
+                    r = replace(r, validation={**r.validation, "free_run": run.as_dict()})
         except (ParameterError, LogError, FloatingPointError) as e:  # the log or the settings, or a diverged fit
             raise CliError(str(e)) from None
         fits.append(r)
@@ -323,13 +341,37 @@ def _identify(args: argparse.Namespace) -> int:
         )
     if res.validation and val_log is not None:
         v = res.validation
-        print(f"validation on {val_log.source}: windows RMS {v['rms']:.4g}, R² {v['r2']:.6f}")
+        print(
+            f"validation on {val_log.source}: {v['steps']}-step ({v['horizon_s']:.3g} s) prediction RMS {v['rms']:.4g}, "
+            f"R² {v['r2']:.6f}; from the start values: RMS {v['start_values']['rms']:.4g}, "
+            f"R² {v['start_values']['r2']:.6f}"
+        )
         if run is not None:
             print(f"free run of {val_log.source}: RMSE {run.rmse:.4g}, fit {run.fit_percent:.2f} %, R² {run.r2:.6f}")
     for w in res.warnings[len(unused) :]:  # the configuration's were said before the fit
         warn(w)
     print(f"wrote {args.out}/" + ", ".join(str(Path(p).relative_to(Path(args.out))) for p in paths))
     return 0
+
+
+def _validated(r, start: Model, val_log, settings: FitSettings, loop, horizon: float | None):
+    """``r`` with its k-step prediction of ``val_log`` beside that of the ``start`` model (the
+    config's values the fit started from), and a warning when the fit predicts no better."""
+    duration = float(val_log.t[-1] - val_log.t[0])
+    h = min(horizon or prediction_horizon(start, settings), duration)
+    validation = evaluate_free_run(r, val_log, settings, loop=loop, horizon=h)
+    before = evaluate_free_run(start, val_log, settings, loop=loop, horizon=h)
+    validation["start_values"] = {k: before[k] for k in ("loss", "rms", "r2")}
+    validation["improves_on_start"] = bool(validation["rms"] < before["rms"])
+    warnings = r.warnings
+    if not validation["improves_on_start"]:
+        warnings = (
+            *warnings,
+            f"on {val_log.source} the fitted values predict {validation['steps']} samples ahead no better than the "
+            f"values the fit started from (RMS {validation['rms']:.3g} against {before['rms']:.3g}): the fit explains "
+            "its own log only; check the logs' units and angle senses (--columns), or fit fewer parameters (--fit)",
+        )
+    return replace(r, validation=validation, warnings=warnings)
 
 
 def _excite_args(p: argparse.ArgumentParser) -> None:
