@@ -14,10 +14,12 @@ from ._excite import excitation_profile as excitation_profile
 from ._excite import excitation_warnings as excitation_warnings
 from ._fit import MISFIT_LOSS as MISFIT_LOSS
 from ._fit import FreeRun as FreeRun
+from ._fit import Prediction as Prediction
 from ._fit import evaluate_free_run as evaluate_free_run
 from ._fit import fit as fit
 from ._fit import fit_quality as fit_quality
 from ._fit import free_run as free_run
+from ._fit import predict as predict
 from ._fit import prediction_horizon as prediction_horizon
 from ._logs import Log as Log
 from ._logs import LogError as LogError
@@ -55,6 +57,7 @@ from ._problem import Windows as Windows
 from ._problem import noise_of as noise_of
 from ._report import plot_fit as plot_fit
 from ._report import plot_free_run as plot_free_run
+from ._report import plot_prediction as plot_prediction
 from ._report import write_report as write_report
 from ._result import OBJECTIVES as OBJECTIVES
 from ._result import REPROFILE_CLOSED_LOOP as REPROFILE_CLOSED_LOOP

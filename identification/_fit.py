@@ -649,6 +649,78 @@ def fit_quality(q_sim: np.ndarray, q_meas: np.ndarray) -> tuple[float, float]:
     return float(np.sqrt(err / q_sim.size)), 1.0 - err / sst if sst > 0 else float("nan")
 
 
+@dataclass
+class Prediction:
+    """The k-step-ahead prediction of a log by one model (:func:`predict`): windows of ``steps``
+    samples, each simulated from its measured start with nothing fitted to the log.
+
+    **Fields:** ``t`` (nwin, k) [s], the predicted samples' times; ``q_meas`` and ``q_sim``
+    (nwin, k, n_joints) [log units]; ``q_scale`` (n_joints,), each joint's reading-error std;
+    ``steps`` = k; ``dropped_tail_s``, the log's tail that fills no window; ``source``;
+    ``label``, what predicted it ("fit", "start values", ...).
+    """
+
+    t: np.ndarray
+    q_meas: np.ndarray
+    q_sim: np.ndarray
+    q_scale: np.ndarray
+    steps: int
+    dt: float
+    dropped_tail_s: float
+    source: str
+    label: str = "fit"
+
+    def metrics(self) -> dict:
+        """``{"loss", "rms", "r2", "windows", "horizon_s", "steps", "dropped_tail_s", "source"}``:
+        the mean squared error in units of the reading error, the RMS error [log units] and R²
+        of the positions over every window."""
+        rms, r2 = fit_quality(self.q_sim, self.q_meas)
+        return {
+            "loss": float(np.mean(((self.q_sim - self.q_meas) / self.q_scale) ** 2)),
+            "rms": rms,
+            "r2": r2,
+            "windows": int(self.q_sim.shape[0]),
+            "horizon_s": self.steps * self.dt,
+            "steps": self.steps,
+            "dropped_tail_s": self.dropped_tail_s,
+            "source": self.source,
+        }
+
+
+def predict(
+    result: FitResult | Model,
+    log: Log,
+    settings: FitSettings = FitSettings(),
+    loop: ClosedLoop | None = None,
+    horizon: float | None = None,
+    label: str = "fit",
+) -> Prediction:
+    """The k-step-ahead prediction of another log: windows of ``horizon`` seconds (default
+    ``settings.window``), each simulated from its measured start (the reading, a velocity from a
+    local quadratic through the readings ±``SMOOTHING_S`` around it, the bristle state of the
+    force balance or of sliding), nothing fitted to the log; with ``loop``, windows of the closed
+    loop (:class:`~identification.ClosedLoop`). ``result`` is a fit's result or a model (the
+    values a fit started from, to compare)."""
+    model = result.model if isinstance(result, FitResult) else result
+    if horizon is not None:
+        settings = replace(settings, window=float(horizon))
+    prob = WindowedLog(log, model, (), model.parameters(), settings, loop=loop)
+    q_sim, _ = prob.simulate(prob.theta0())
+    dt = float(log.dt)
+    t = np.asarray(log.t)[np.asarray(prob.starts)[:, None] + 1 + np.arange(prob.W)[None, :]]
+    return Prediction(
+        t=t,
+        q_meas=np.asarray(prob.q_meas),
+        q_sim=np.asarray(q_sim),
+        q_scale=np.asarray(prob.q_scale),
+        steps=int(prob.W),
+        dt=dt,
+        dropped_tail_s=float(prob.window_info()["dropped_tail_s"]),
+        source=log.source,
+        label=label,
+    )
+
+
 def evaluate_free_run(
     result: FitResult | Model,
     log: Log,
@@ -656,35 +728,9 @@ def evaluate_free_run(
     loop: ClosedLoop | None = None,
     horizon: float | None = None,
 ) -> dict:
-    """The k-step-ahead prediction of another log: windows of ``horizon`` seconds (default
-    ``settings.window``), each simulated from its measured start (the reading, a velocity from a
-    local quadratic through the readings ±``SMOOTHING_S`` around it, the bristle state of the
-    force balance or of sliding), nothing fitted to the log; with ``loop``, windows of the closed
-    loop (:class:`~identification.ClosedLoop`). ``result`` is a fit's result or a model (the
-    start values, to compare).
-
-    **Returns:** ``{"loss", "rms", "r2", "windows", "horizon_s", "steps", "dropped_tail_s",
-    "source"}``: the mean squared error in units of the reading error, the RMS error [log units]
-    and R² of the positions over every window; ``steps`` = k, the samples of a window.
-    """
-    model = result.model if isinstance(result, FitResult) else result
-    if horizon is not None:
-        settings = replace(settings, window=float(horizon))
-    prob = WindowedLog(log, model, (), model.parameters(), settings, loop=loop)
-    q_sim, _ = prob.simulate(prob.theta0())
-    q_sim = np.asarray(q_sim)
-    qm = np.asarray(prob.q_meas)
-    rms, r2 = fit_quality(q_sim, qm)
-    return {
-        "loss": float(np.mean(((q_sim - qm) / np.asarray(prob.q_scale)) ** 2)),
-        "rms": rms,
-        "r2": r2,
-        "windows": prob.nwin,
-        "horizon_s": prob.W * float(log.dt),
-        "steps": prob.W,
-        "dropped_tail_s": prob.window_info()["dropped_tail_s"],
-        "source": log.source,
-    }
+    """:meth:`Prediction.metrics` of :func:`predict`: the k-step-ahead prediction of another log,
+    in numbers."""
+    return predict(result, log, settings, loop, horizon).metrics()
 
 
 def prediction_horizon(model: Model, settings: FitSettings = FitSettings()) -> float:

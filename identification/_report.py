@@ -6,6 +6,7 @@ result.json (:meth:`FitResult.to_json`, the one schema) and the PNGs.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -16,16 +17,17 @@ from idapbc_jax.io import save_figure
 from idapbc_jax.plots import fmt, new_figure, summary_page
 
 from ._compare import ModelComparison, plot_comparison
-from ._fit import FitResult, FreeRun
+from ._fit import FitResult, FreeRun, Prediction
 
 if TYPE_CHECKING:  # matplotlib is imported when a figure is drawn, not with the library
     from matplotlib.figure import Figure
 
 
-__all__ = ["plot_fit", "plot_free_run", "write_report", "FIGURES"]
+__all__ = ["plot_fit", "plot_free_run", "plot_prediction", "write_report", "FIGURES"]
 
 FIGURES = ("positions", "residuals", "friction_hysteresis", "loss_history")
-"""The figures of a fit, by file stem (and ``free_run`` when a validation log was freely simulated)."""
+"""The figures of a fit, by file stem (and ``free_run`` when a validation log was freely simulated,
+``prediction`` when it was predicted k steps ahead)."""
 
 
 def _stages_text(res: FitResult) -> str:
@@ -78,6 +80,51 @@ def plot_free_run(run: FreeRun, ax=None) -> Figure:
         fontsize=9,
     )
     axes[1].set_ylabel("free run - measured")
+    for a in axes:
+        a.grid(alpha=0.3)
+    if ax is None:
+        axes[1].set_xlabel("t [s]")
+    return fig
+
+
+def plot_prediction(*predictions: Prediction, ax=None) -> Figure:
+    """The k-step-ahead predictions of a log (:func:`~identification.predict`), each window from
+    its measured start, against the measurement, and their errors; returns the figure.
+
+    **Arguments:** one or more predictions of the same log (the fit's, the start values'); ``ax``,
+    an axes to draw the positions on (the errors on a twin axis).
+    """
+    first = predictions[0]
+    nj = first.q_meas.shape[-1]
+    if ax is None:
+        fig = new_figure(figsize=(10, 5), layout="tight")
+        axes = fig.subplots(2, 1, sharex=True)
+    else:
+        fig = ax.figure
+        axes = [ax, ax.twinx()]
+    nan = np.full((first.t.shape[0], 1), np.nan)  # a break between windows
+    t = np.concatenate([first.t, nan], axis=1).ravel()
+
+    def joined(q, j):
+        return np.concatenate([q[..., j], nan], axis=1).ravel()
+
+    for j in range(nj):
+        axes[0].plot(t, joined(first.q_meas, j), lw=0.8, color="k", label="measured" if j == 0 else None)
+    for i, p in enumerate(predictions):
+        m = p.metrics()
+        for j in range(nj):
+            label = f"{p.label}: RMS {m['rms']:.3g}, R² {m['r2']:.4f}" if j == 0 else None
+            axes[0].plot(t, joined(p.q_sim, j), lw=0.8, ls="--", color=f"C{i}", label=label)
+            axes[1].plot(t, joined(p.q_sim - p.q_meas, j), lw=0.6, color=f"C{i}")
+    _window_marks(axes[1], first.t[:, 0] - first.dt)
+    axes[0].set_ylabel(_joint_label(0, nj))
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[0].set_title(
+        f"{first.steps}-step-ahead prediction of {Path(first.source).name} ({first.steps * first.dt:.3g} s windows, "
+        "each from its measured start)",
+        fontsize=9,
+    )
+    axes[1].set_ylabel("predicted - measured")
     for a in axes:
         a.grid(alpha=0.3)
     if ax is None:
@@ -153,6 +200,7 @@ def write_report(
     out: str | Path,
     run: FreeRun | None = None,
     comparison: ModelComparison | None = None,
+    predictions: Sequence[Prediction] | None = None,
 ) -> list[Path]:
     """Write result.json (:meth:`FitResult.save`: the result with its validation, configuration
     and provenance) and the PNGs of :func:`plot_fit` (and of :func:`plot_free_run` for ``run``,
@@ -160,7 +208,8 @@ def write_report(
     ``out``.
 
     **Arguments:** ``res`` of :func:`fit` (with its trajectories); ``out``, a folder; ``run``, the
-    free run of the validation log; ``comparison``, of :func:`compare_models`.
+    free run of the validation log; ``comparison``, of :func:`compare_models`; ``predictions``,
+    the validation log's k-step-ahead predictions (:func:`plot_prediction`).
 
     **Returns:** the paths written.
     """
@@ -173,6 +222,8 @@ def write_report(
         figures["free_run"] = plot_free_run(run)
     if comparison is not None:
         figures["comparison"] = plot_comparison(comparison)
+    if predictions:
+        figures["prediction"] = plot_prediction(*predictions)
     paths = [out / "result.json"] + [save_figure(f, out / f"{k}.png") for k, f in figures.items()]
     lines = [f"{k:>8} = {fmt(res.values[k], 6)} ± {fmt(res.std[k], 3)}" for k in res.names]
     lines.append(f"RMS error {res.rms:.4g}, R² {res.r2:.6f}, {len(res.history) - 1} iterations ({res.stopped})")

@@ -276,3 +276,11 @@ def test_a_fit_that_predicts_the_validation_log_worse_than_its_start_values_says
     assert not v["improves_on_start"] and v["rms"] > v["start_values"]["rms"], v
     assert any("no better than the values the fit started from" in w for w in r["warnings"])
     assert "no better than" in captured.err and "250-step" in captured.out
+    assert (tmp_path / "o" / "prediction.png").stat().st_size > 20_000  # both predictions and the log
+    # the prediction's windows are the log's samples after each start, from B's values nearly exact
+    log = idn.load_log(tmp_path / "b.csv")
+    p = idn.predict(idn.JointModel(**b.as_dict()), log, horizon=0.25, label="B")
+    assert p.q_sim.shape == (5, 250, 1) and p.steps == 250 and p.dropped_tail_s == pytest.approx(0.249, abs=1e-9)
+    np.testing.assert_array_equal(p.q_meas[2, :, 0], log.q[501:751, 0])
+    np.testing.assert_allclose(p.t[2], log.t[501:751])
+    assert p.metrics()["rms"] == pytest.approx(v["start_values"]["rms"], rel=1e-9)

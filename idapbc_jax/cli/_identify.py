@@ -24,7 +24,6 @@ from identification import (
     Model,
     check_start_value,
     compare_models,
-    evaluate_free_run,
     excitation_profile,
     excitation_warnings,
     fit,
@@ -32,6 +31,7 @@ from identification import (
     joint_model,
     load_log,
     parse_columns,
+    predict,
     prediction_horizon,
     write_report,
 )
@@ -278,7 +278,7 @@ def _identify(args: argparse.Namespace) -> int:
     unused = tuple(_unused_settings(system, experiment, model, loop is not None, float(log.dt)))
     for w in unused:  # said before the fit, and kept in the result
         warn(w)
-    fits, runs = [], []
+    fits, runs, predicted = [], [], []
     for m in models:
         names = _fit_names(m, args)
         values = {k: v for k, v in args.set.items() if k in m.parameter_names}
@@ -287,9 +287,11 @@ def _identify(args: argparse.Namespace) -> int:
         )
         try:
             r = fit(log, m, names, values, settings, progress=progress, noise=args.noise, loop=loop)
-            run = None
+            run, predictions = None, None
             if val_log is not None:
-                r = _validated(r, m, val_log, settings, loop, args.validate_horizon)
+                # the start: the config's values, and --set's
+                start = m.with_parameters(**values) if values else m
+                r, predictions = _validated(r, start, val_log, settings, loop, args.validate_horizon)
                 if m.open_loop_stable:
                     run = free_run(r, val_log, settings, noise=args.noise)
                     assert r.validation is not None
@@ -298,6 +300,7 @@ def _identify(args: argparse.Namespace) -> int:
             raise CliError(str(e)) from None
         fits.append(r)
         runs.append(run)
+        predicted.append(predictions)
     comparison = None
     if len(fits) > 1:
         have_runs = all(r is not None for r in runs)
@@ -305,9 +308,9 @@ def _identify(args: argparse.Namespace) -> int:
     meta = provenance(args, system, experiment)  # {"provenance": ..., "config": ...}: fields of the result
     fits = [replace(r, **meta, warnings=(*unused, *r.warnings)) for r in fits]
     res, run = fits[0], runs[0]
-    paths = write_report(res, args.out, run, comparison)
-    for r, fr in zip(fits[1:], runs[1:]):
-        paths += write_report(r, Path(args.out) / r.model.friction_model, fr)
+    paths = write_report(res, args.out, run, comparison, predicted[0])
+    for r, fr, pr in zip(fits[1:], runs[1:], predicted[1:]):
+        paths += write_report(r, Path(args.out) / r.model.friction_model, fr, predictions=pr)
     if comparison is not None:
         write_json(Path(args.out) / "comparison.json", {**comparison.as_dict(), **meta})
         paths.append(Path(args.out) / "comparison.json")
@@ -355,23 +358,25 @@ def _identify(args: argparse.Namespace) -> int:
 
 
 def _validated(r, start: Model, val_log, settings: FitSettings, loop, horizon: float | None):
-    """``r`` with its k-step prediction of ``val_log`` beside that of the ``start`` model (the
-    config's values the fit started from), and a warning when the fit predicts no better."""
+    """(``r`` with its k-step prediction of ``val_log`` beside that of the ``start`` model (the
+    config's values the fit started from), and a warning when the fit predicts no better; the two
+    :class:`~identification.Prediction` objects, for the figure)."""
     duration = float(val_log.t[-1] - val_log.t[0])
     h = min(horizon or prediction_horizon(start, settings), duration)
-    validation = evaluate_free_run(r, val_log, settings, loop=loop, horizon=h)
-    before = evaluate_free_run(start, val_log, settings, loop=loop, horizon=h)
-    validation["start_values"] = {k: before[k] for k in ("loss", "rms", "r2")}
-    validation["improves_on_start"] = bool(validation["rms"] < before["rms"])
+    fitted = predict(r, val_log, settings, loop=loop, horizon=h)
+    before = predict(start, val_log, settings, loop=loop, horizon=h, label="start values")
+    validation, b = fitted.metrics(), before.metrics()
+    validation["start_values"] = {k: b[k] for k in ("loss", "rms", "r2")}
+    validation["improves_on_start"] = bool(validation["rms"] < b["rms"])
     warnings = r.warnings
     if not validation["improves_on_start"]:
         warnings = (
             *warnings,
             f"on {val_log.source} the fitted values predict {validation['steps']} samples ahead no better than the "
-            f"values the fit started from (RMS {validation['rms']:.3g} against {before['rms']:.3g}): the fit explains "
+            f"values the fit started from (RMS {validation['rms']:.3g} against {b['rms']:.3g}): the fit explains "
             "its own log only; check the logs' units and angle senses (--columns), or fit fewer parameters (--fit)",
         )
-    return replace(r, validation=validation, warnings=warnings)
+    return replace(r, validation=validation, warnings=warnings), (fitted, before)
 
 
 def _excite_args(p: argparse.ArgumentParser) -> None:
