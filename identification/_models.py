@@ -85,7 +85,7 @@ NONNEGATIVE = ("b2",)
 
 
 def check_start_value(name: str, value: float) -> None:
-    """Raise ``ValueError`` when ``value`` cannot start or fix the parameter ``name``
+    """Raise ``ParameterError`` when ``value`` cannot start or fix the parameter ``name``
     (:data:`POSITIVE` ones > 0, :data:`NONNEGATIVE` ones >= 0)."""
     if name in POSITIVE and not value > 0:
         raise ParameterError(f"{name} must be > 0, got {value}")

@@ -59,32 +59,40 @@ def _joint_label(j: int, nj: int, unit: str = "rad or m") -> str:
     return f"q{j + 1} [rad]" if nj > 1 else f"q [{unit}]"
 
 
+def _against_measured(ax):
+    """(figure, [positions axes, errors axes]): two stacked panels, or ``ax`` and its twin."""
+    if ax is None:
+        fig = new_figure(figsize=(10, 5), layout="tight")
+        return fig, list(fig.subplots(2, 1, sharex=True))
+    return ax.figure, [ax, ax.twinx()]
+
+
+def _finish(fig, axes, own: bool, nj: int, title: str, error_label: str) -> Figure:
+    """Labels, legend, title and grid of :func:`_against_measured`'s panels; returns ``fig``."""
+    axes[0].set_ylabel(_joint_label(0, nj))
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[0].set_title(title, fontsize=9)
+    axes[1].set_ylabel(error_label)
+    for a in axes:
+        a.grid(alpha=0.3)
+    if own:
+        axes[1].set_xlabel("t [s]")
+    return fig
+
+
 def plot_free_run(run: FreeRun, ax=None) -> Figure:
     """The benchmark protocol's free run against the measurement (and its error); returns the figure."""
     nj = run.q_meas.shape[-1]
-    if ax is None:
-        fig = new_figure(figsize=(10, 5), layout="tight")
-        axes = fig.subplots(2, 1, sharex=True)
-    else:
-        fig = ax.figure
-        axes = [ax, ax.twinx()]
+    fig, axes = _against_measured(ax)
     for j in range(nj):
         axes[0].plot(run.t, run.q_meas[:, j], lw=0.8, label="measured" if j == 0 else None)
         axes[0].plot(run.t, run.q_sim[:, j], lw=0.8, ls="--", label="free run" if j == 0 else None)
         axes[1].plot(run.t, run.q_sim[:, j] - run.q_meas[:, j], lw=0.6, color="C3")
-    axes[0].set_ylabel(_joint_label(0, nj))
-    axes[0].legend(loc="upper right", fontsize=8)
-    axes[0].set_title(
+    title = (
         f"free run of {run.source}, state fitted on the first {run.state_samples} samples: "
-        f"RMSE {run.rmse:.4g}, fit {run.fit_percent:.2f} %, R² {run.r2:.5f}",
-        fontsize=9,
+        f"RMSE {run.rmse:.4g}, fit {run.fit_percent:.2f} %, R² {run.r2:.5f}"
     )
-    axes[1].set_ylabel("free run - measured")
-    for a in axes:
-        a.grid(alpha=0.3)
-    if ax is None:
-        axes[1].set_xlabel("t [s]")
-    return fig
+    return _finish(fig, axes, ax is None, nj, title, "free run - measured")
 
 
 def plot_prediction(*predictions: Prediction, ax=None) -> Figure:
@@ -96,12 +104,7 @@ def plot_prediction(*predictions: Prediction, ax=None) -> Figure:
     """
     first = predictions[0]
     nj = first.q_meas.shape[-1]
-    if ax is None:
-        fig = new_figure(figsize=(10, 5), layout="tight")
-        axes = fig.subplots(2, 1, sharex=True)
-    else:
-        fig = ax.figure
-        axes = [ax, ax.twinx()]
+    fig, axes = _against_measured(ax)
     nan = np.full((first.t.shape[0], 1), np.nan)  # a break between windows
     t = np.concatenate([first.t, nan], axis=1).ravel()
 
@@ -117,19 +120,11 @@ def plot_prediction(*predictions: Prediction, ax=None) -> Figure:
             axes[0].plot(t, joined(p.q_sim, j), lw=0.8, ls="--", color=f"C{i}", label=label)
             axes[1].plot(t, joined(p.q_sim - p.q_meas, j), lw=0.6, color=f"C{i}")
     _window_marks(axes[1], first.t[:, 0] - first.dt)
-    axes[0].set_ylabel(_joint_label(0, nj))
-    axes[0].legend(loc="upper right", fontsize=8)
-    axes[0].set_title(
+    title = (
         f"{first.steps}-step-ahead prediction of {Path(first.source).name} ({first.steps * first.dt:.3g} s windows, "
-        "each from its measured start)",
-        fontsize=9,
+        "each from its measured start)"
     )
-    axes[1].set_ylabel("predicted - measured")
-    for a in axes:
-        a.grid(alpha=0.3)
-    if ax is None:
-        axes[1].set_xlabel("t [s]")
-    return fig
+    return _finish(fig, axes, ax is None, nj, title, "predicted - measured")
 
 
 def _window_marks(ax, starts) -> None:

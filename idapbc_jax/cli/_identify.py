@@ -168,7 +168,7 @@ def _models(args: argparse.Namespace, system) -> list[Model]:
     for k, v in args.set.items():  # the values a fit cannot start from, before any work
         try:
             check_start_value(k, v)
-        except ValueError as e:
+        except ParameterError as e:
             raise CliError(f"--set {k}={v:g}: {e}") from None
     for k in list(args.fit or ()) + list(args.set):
         if not any(k in m.parameter_names for m in models):
@@ -251,10 +251,10 @@ def _identify(args: argparse.Namespace) -> int:
     except LogError as e:
         raise CliError(str(e)) from None
     if args.validate_horizon is not None and val_log is not None:
-        if args.validate_horizon > float(val_log.t[-1] - val_log.t[0]):
+        duration = float(val_log.t[-1] - val_log.t[0])
+        if args.validate_horizon > duration:
             raise CliError(
-                f"--validate-horizon {args.validate_horizon:g} s is longer than {val_log.source} "
-                f"({float(val_log.t[-1] - val_log.t[0]):.3g} s)"
+                f"--validate-horizon {args.validate_horizon:g} s is longer than {val_log.source} ({duration:.3g} s)"
             )
     sub = args.substeps or max(1, int(round(log.dt / 2.5e-4)))
     settings = FitSettings(
