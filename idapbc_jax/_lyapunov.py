@@ -87,6 +87,10 @@ def min_potential_over_arm(system: System, experiment: Experiment, q2: Array, ne
     return jax.vmap(one)(q2.reshape(-1)).reshape(q2.shape)
 
 
+_min_potential = jax.jit(lambda system, experiment, q: min_potential_over_arm(system, experiment, q))
+"""min_potential_over_arm as one program per grid size, shared by every system (its data are arguments)."""
+
+
 def lyapunov_estimate(system: System, experiment: Experiment, n_grid: int = 20001) -> LyapunovEstimate:
     """c* and the q2-extent of L_V(c*), computed from the parameters (see the module docstring).
 
@@ -96,7 +100,10 @@ def lyapunov_estimate(system: System, experiment: Experiment, n_grid: int = 2000
     theta = admissible_q2_halfwidth(system.rig, system.gains)
     if theta <= 0.0:
         raise ValueError("Md is not positive definite at q2 = pi for these gains: no Lyapunov estimate")
-    m = jax.jit(lambda q: min_potential_over_arm(system, experiment, q))
+
+    def m(q):
+        return _min_potential(system, experiment, q)
+
     left = np.linspace(np.pi - theta, np.pi, n_grid)
     right = np.linspace(np.pi, np.pi + theta, n_grid)
     m_left, m_right = np.asarray(m(jnp.asarray(left))), np.asarray(m(jnp.asarray(right)))
@@ -140,13 +147,20 @@ def starts_in_lyapunov_estimate(
     system: System, experiment: Experiment, estimate: LyapunovEstimate, starts: ArrayLike
 ) -> np.ndarray:
     """For starts (N, 5) = (q1, q2, q̇1, q̇2, z) with ẑ = 0: which lie in L_V(c*), shape (N,) bool."""
+    # the label is not data: the estimate's numbers are the program's arguments, so one serves all
+    numbers = estimate._replace(limited_by=None)  # type: ignore[arg-type]
+    return np.asarray(_starts_inside(system, experiment, numbers, jnp.asarray(starts)))
+
+
+@jax.jit
+def _starts_inside(system: System, experiment: Experiment, estimate: LyapunovEstimate, starts: Array) -> Array:
     from ._closed_loop import initial_state
 
     def one(s):
         x = initial_state(system.rig, s[0], s[1], s[2], s[3], s[4], 0.0)
         return in_lyapunov_estimate(system, experiment, estimate, x)
 
-    return np.asarray(jax.jit(jax.vmap(one))(jnp.asarray(starts)))
+    return jax.vmap(one)(starts)
 
 
 class CertifiedReach(NamedTuple):

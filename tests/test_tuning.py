@@ -372,3 +372,35 @@ def test_cost_history_axis_shows_negative_objectives():
     assert tn.plot_cost_history(pos).axes[0].get_yscale() == "log"
     fig = tn.plot_cost_distribution([1.0, 2.0], [0.5, 1.0])
     assert fig.axes[0].get_legend().get_texts()[0].get_text().startswith("initial gains")
+
+
+def test_a_second_tune_of_the_same_shapes_reuses_the_compiled_objective(monkeypatch):
+    """The objective is a program of its data: other starts, initial gains, rig, box and seed with
+    the same shapes trace it once (a closure over them traced and compiled it on every call)."""
+    from tuning import _optimise
+
+    traced = []
+    inner = _optimise._objective
+
+    def counting(theta, a):
+        traced.append(a.program)
+        return inner(theta, a)
+
+    monkeypatch.setattr(_optimise, "_objective", counting)
+    _optimise._objective_program.cache_clear()
+    exp = ij.Experiment(substeps=2)
+    settings = tn.TuneSettings(optimiser=tn.OptimiserSettings(steps=1), objective=tn.ObjectiveSettings(horizon=0.05))
+    other_rig = RIG.replace(m2=1.1 * RIG.m2, I1=0.9 * RIG.I1)
+    runs = [
+        (SYS, starts_in_box(SYS, exp, 2, 0), settings),
+        (SYS.replace(gains=ij.Gains(kv=0.5, kp=0.2)), starts_in_box(SYS, exp, 2, 1), settings),
+        (SYS.replace(rig=other_rig), starts_in_box(SYS, exp, 2, 2), tn.TuneSettings(**{**vars(settings), "seed": 7})),
+    ]
+    results = [tn.tune(s, exp, x0, st, progress=lambda m: None) for s, x0, st in runs]
+    assert len(traced) == 1, f"traced {len(traced)} times"
+    # and each run is its own problem: the second started from its own gains, all moved differently
+    assert results[1].initial.kv == 0.5 and results[1].history[0]["kv"] == pytest.approx(0.5)
+    assert len({r.tuned.kv for r in results}) == 3
+    # a different structure (a gain fixed) is another program
+    tn.tune(SYS, exp, runs[0][1], tn.TuneSettings(**{**vars(settings), "fixed": ("k3",)}), progress=lambda m: None)
+    assert len(traced) == 2

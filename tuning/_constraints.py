@@ -82,8 +82,14 @@ def _inv_softplus(y):
     return y + math.log(-math.expm1(-y))
 
 
+@jax.tree_util.register_pytree_node_class
 class GainMap:
-    """θ (1-D array of the free gains' parameters) <-> Gains; see the module docstring."""
+    """θ (1-D array of the free gains' parameters) <-> Gains; see the module docstring.
+
+    A pytree: the rig, the initial gains, the constraints' numbers and the product limit are its
+    leaves, which gain is free or fixed its structure; so one compiled objective serves every rig
+    and every initial gain of the same free gains (the checks run when it is built, not when JAX
+    rebuilds it)."""
 
     def __init__(self, rig: Rig, initial: Gains, constraints: GainConstraints = GainConstraints(), fixed=()):
         fixed = tuple(fixed)
@@ -106,6 +112,16 @@ class GainMap:
         b0 = float(k3_bound(rig, initial, constraints))
         if "k3" not in fixed and initial.k3 <= (1 + constraints.margin) * b0:
             raise ValueError(f"initial k3 = {initial.k3:.4g} is within the margin of its (A3) bound {b0:.4g}")
+
+    def tree_flatten(self):
+        return (self.rig, self.initial, self.c, self.pmax), (self.fixed, self.free)
+
+    @classmethod
+    def tree_unflatten(cls, aux, children):
+        obj = object.__new__(cls)
+        obj.rig, obj.initial, obj.c, obj.pmax = children
+        obj.fixed, obj.free = aux
+        return obj
 
     # -- forward map
     def gains(self, theta) -> Gains:

@@ -5,6 +5,7 @@ the certified reach and the real converged fraction of a wide box (the DoA sweep
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass
 
 import jax
@@ -124,6 +125,15 @@ def _held_out_reach(spec: HeldOut, result: TuneResult) -> dict:
     return out
 
 
+# programs of the data they are called with: one per shape, shared by both gain sets and every call
+_certified = jax.jit(certified_reach)
+
+
+@functools.partial(jax.jit, static_argnums=3)
+def _responses(system: System, experiment: Experiment, starts, n: int, key):
+    return jax.vmap(lambda x: rollout(system, experiment, x, n, key=key).x)(starts)
+
+
 def evaluate(result: TuneResult, spec: HeldOut) -> TuneResult:
     """``result`` with its held-out numbers (``result.evaluation``): the cost of both gain sets on
     the training (if given) and held-out starts with their converged fractions and the held-out
@@ -157,8 +167,10 @@ def evaluate(result: TuneResult, spec: HeldOut) -> TuneResult:
         used += more
     if spec.reach_starts is not None:
         ev["sampled_reach"] = _held_out_reach(spec, result)
-    reach = jax.jit(lambda g: certified_reach(spec.system.replace(gains=g), spec.experiment))
-    ev["certified"] = {label: {k: float(v) for k, v in reach(g)._asdict().items()} for label, g in result.gain_sets()}
+    ev["certified"] = {
+        label: {k: float(v) for k, v in _certified(spec.system.replace(gains=g), spec.experiment)._asdict().items()}
+        for label, g in result.gain_sets()
+    }
     ev["margins"] = {
         **{label: constraint_margins(spec.system.rig, g, spec.constraints) for label, g in result.gain_sets()},
         "relative_margin": spec.constraints.margin,
@@ -176,8 +188,7 @@ def responses(result: TuneResult, spec: HeldOut, count: int = 6) -> tuple[np.nda
     runs = {}
     for label, g in result.gain_sets():
         s, e = spec.system.replace(gains=g), result.experiment(spec.experiment, label)
-        one = jax.vmap(lambda x, s=s, e=e: rollout(s, e, x, n, key=key).x)
-        runs[f"{label} gains"] = np.asarray(jax.jit(one)(show))
+        runs[f"{label} gains"] = np.asarray(_responses(s, e, show, n, key))
     return np.arange(n) * spec.experiment.sample_period, runs
 
 

@@ -7,20 +7,21 @@ by :func:`tuning.evaluate`, the held-out numbers; ``to_json``/``from_json`` are 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import sys
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from idapbc_jax import GAIN_NAMES, Experiment, Gains, ParameterError, System, sample_count
 from idapbc_jax.certificate import certified_reach
-from idapbc_jax.programs import cached_jit
+from idapbc_jax.programs import cached_jit, program_cache_dir
 from idapbc_jax.twin import check_mode
 
 from ._constraints import GainConstraints, GainMap, constraint_margins, satisfies
@@ -166,8 +167,10 @@ class TuneSettings:
         }
 
 
+@jax.tree_util.register_pytree_node_class
 class _CutoffMap:
-    """c = lo + (hi − lo)·σ(φ): the velocity filter's corner from a free parameter, inside (lo, hi)."""
+    """c = lo + (hi − lo)·σ(φ): the velocity filter's corner from a free parameter, inside (lo, hi)
+    (a pytree of lo and hi, so that one compiled objective serves every sample period)."""
 
     def __init__(self, experiment: Experiment):
         if experiment.velocity_estimator != "filtered":
@@ -181,6 +184,15 @@ class _CutoffMap:
 
     def cutoff(self, phi):
         return self.lo + (self.hi - self.lo) * jax.nn.sigmoid(phi)
+
+    def tree_flatten(self):
+        return (self.lo, self.hi, self.phi0), None
+
+    @classmethod
+    def tree_unflatten(cls, aux, children):
+        obj = object.__new__(cls)
+        obj.lo, obj.hi, obj.phi0 = children
+        return obj
 
 
 def training_twin(experiment: Experiment, mode: str, dither: bool, seed: int):
@@ -313,6 +325,93 @@ def _robust_plants(system, experiment, settings: TuneSettings) -> PlantEnsemble 
     return None if spread is None else draw_plants(settings.seed, system, experiment, spread)
 
 
+@dataclass(frozen=True)
+class _Program:
+    """The static part of the objective: what its compiled program depends on besides shapes.
+
+    **Fields:** ``n`` samples per rollout; ``mode``; ``weights``; ``aggregate``; ``certified``
+    whether the certified-reach term is on; ``n_reach`` the sampled-reach term's samples (None:
+    off) and its ``tolerance``."""
+
+    n: int
+    mode: str
+    weights: CostWeights
+    aggregate: Aggregate
+    certified: bool
+    n_reach: int | None
+    tolerance: ReachTolerance
+
+
+jax.tree_util.register_static(_Program)
+
+
+class _ObjectiveArgs(NamedTuple):
+    """The data of one tuning problem, passed to the objective's program as its argument (a pytree:
+    everything but ``program`` and the structure is a leaf, so the same shapes reuse one program).
+
+    **Fields:** ``system`` the nominal loop; ``experiment`` the twin trained on;
+    ``certificate_experiment`` the one the certified reach is taken on; ``starts`` (B, 6);
+    ``ensemble`` the K plant draws or None; ``key`` the twin's PRNG key or None; ``gains`` the
+    :class:`GainMap`; ``cutoff`` the corner's map or None; ``reach_weight``, ``area0`` [rad²/s]
+    the certified term's weight and initial area; ``sampled_reach_weight``, ``reach_s0`` the
+    sampled term's weight and initial smooth reach, ``reach_starts`` (R, 6), ``reach_key``."""
+
+    program: _Program
+    system: System
+    experiment: Experiment
+    certificate_experiment: Experiment
+    starts: Any
+    ensemble: PlantEnsemble | None
+    key: Any
+    gains: GainMap
+    cutoff: _CutoffMap | None
+    reach_weight: float
+    area0: float
+    sampled_reach_weight: float
+    reach_s0: float
+    reach_starts: Any
+    reach_key: Any
+
+
+def _split(theta, a: _ObjectiveArgs) -> tuple[Gains, Experiment]:
+    """θ → (gains, the training twin with the tuned corner where it is tuned)."""
+    if a.cutoff is None:
+        return a.gains.gains(theta), a.experiment
+    return a.gains.gains(theta[:-1]), a.experiment.replace(velocity_cutoff=a.cutoff.cutoff(theta[-1]))
+
+
+def _objective(theta, a: _ObjectiveArgs):
+    """(cost, smooth reach or NaN) at θ: the batch cost, minus w·log(A/A0) and w·log(S/S0) where on."""
+    p = a.program
+    g, e = _split(theta, a)
+    s = a.system.replace(gains=g)
+    reach: Any = 0.0
+    if p.certified:
+        reach = -a.reach_weight * jnp.log(certified_reach(s, a.certificate_experiment).area / a.area0)
+    smooth: Any = jnp.nan
+    if p.n_reach is not None:
+        smooth = sampled_reach(s, e, a.reach_starts, p.n_reach, p.tolerance, key=a.reach_key, remat=True)[0]
+        reach = reach - a.sampled_reach_weight * jnp.log(smooth / a.reach_s0)
+    cost = batch_cost(s, e, a.starts, p.n, p.weights, p.mode, a.ensemble, True, a.key, p.aggregate)
+    return reach + cost, smooth
+
+
+@functools.cache
+def _objective_program(treedef, cache: Path | None) -> Callable:
+    """The objective's value and gradient as one compiled program of (θ, the leaves of the args),
+    for the args' structure ``treedef``: one per structure (and program cache folder ``cache``)
+    in a process, kept between processes by :func:`idapbc_jax.programs.cached_jit`."""
+
+    def value_and_grad(theta, leaves):
+        return jax.value_and_grad(_objective, has_aux=True)(theta, jax.tree.unflatten(treedef, leaves))
+
+    return cached_jit("tune-objective", value_and_grad, key=str(treedef))
+
+
+_smooth_reach = jax.jit(sampled_reach, static_argnames=("n_samples", "tolerance", "mode", "remat"))
+_certified_area = jax.jit(lambda system, experiment: certified_reach(system, experiment).area)
+
+
 def tune(
     system: System,
     experiment: Experiment,
@@ -331,6 +430,10 @@ def tune(
     **Returns:** a :class:`TuneResult`: the initial gains, the gains of the iterate with the lowest
     training cost, the history (cost, gains, constraint margins, the smooth sampled reach where it
     is a term, seconds per iteration); not yet evaluated (:func:`tuning.evaluate`).
+
+    The objective is one compiled program per shape of the problem (the number of starts, samples,
+    draws; which gains are free; the terms that are on): a second tune of the same shapes, with
+    other starts, plants, gains or rig, does not compile it again.
     """
     obj, opt = settings.objective, settings.optimiser
     settings.check(system, experiment)
@@ -353,52 +456,55 @@ def tune(
         key, used = stream_key(settings.seed, "noise"), [*used, "noise"]
     cmap = _CutoffMap(experiment) if obj.tune_cutoff else None
 
-    def split(theta):
-        if cmap is None:
-            return gmap.gains(theta), train_exp
-        return gmap.gains(theta[:-1]), train_exp.replace(velocity_cutoff=cmap.cutoff(theta[-1]))
-
-    area0 = float(certified_reach(system, experiment).area) if obj.reach_weight > 0 else 1.0
-    smooth_reach = None
+    area0 = float(_certified_area(system, experiment)) if obj.reach_weight > 0 else 1.0
+    n_reach, reach_key, reach_s0 = None, None, 1.0
     if obj.sampled_reach_weight > 0:
         if reach_starts is None:
             raise ParameterError("sampled_reach_weight > 0 needs the wide-box reach_starts")
         n_reach = sample_count(obj.sampled_reach_horizon, experiment.sample_period)
         reach_key = None if key is None else stream_key(settings.seed, "reach_dither")
         used += [] if key is None else ["reach_dither"]
-
-        def smooth_reach(s, e):
-            return sampled_reach(s, e, reach_starts, n_reach, obj.reach_tolerance, key=reach_key, remat=True)[0]
-
-        reach_s0 = float(jax.jit(smooth_reach)(system, train_exp))
+        reach_starts = jnp.asarray(reach_starts)
+        reach_s0 = float(
+            _smooth_reach(system, train_exp, reach_starts, n_reach, obj.reach_tolerance, key=reach_key, remat=True)[0]
+        )
         if not reach_s0 > 0:
             raise ParameterError(
                 "no reach start comes near the equilibrium with the initial gains: the reach box is too wide"
             )
-
-    def objective(theta):
-        g, e = split(theta)
-        s = system.replace(gains=g)
-        reach = 0.0
-        if obj.reach_weight > 0:
-            reach = -obj.reach_weight * jnp.log(certified_reach(s, experiment).area / area0)
-        smooth = jnp.nan
-        if smooth_reach is not None:
-            smooth = smooth_reach(s, e)
-            reach = reach - obj.sampled_reach_weight * jnp.log(smooth / reach_s0)
-        cost = batch_cost(s, e, starts, n, obj.weights, obj.mode, ensemble, True, key, settings.robustness.aggregate)
-        return reach + cost, smooth
-
-    area = jax.jit(lambda g: certified_reach(system.replace(gains=g), experiment).area)
-    # everything the objective closes over is computed from these
-    value_and_grad = cached_jit(
-        "tune-objective",
-        jax.value_and_grad(objective, has_aux=True),
-        key=(system, experiment, starts, settings, reach_starts),
+    args = _ObjectiveArgs(
+        program=_Program(
+            n=n,
+            mode=obj.mode,
+            weights=obj.weights,
+            aggregate=settings.robustness.aggregate,
+            certified=obj.reach_weight > 0,
+            n_reach=n_reach,
+            tolerance=obj.reach_tolerance,
+        ),
+        system=system,
+        experiment=train_exp,
+        certificate_experiment=experiment,
+        starts=jnp.asarray(starts),
+        ensemble=ensemble,
+        key=key,
+        gains=gmap,
+        cutoff=cmap,
+        reach_weight=float(obj.reach_weight),
+        area0=area0,
+        sampled_reach_weight=float(obj.sampled_reach_weight),
+        reach_s0=reach_s0,
+        reach_starts=reach_starts if n_reach is not None else None,
+        reach_key=reach_key,
     )
+    leaves, treedef = jax.tree.flatten(args)
+    program = _objective_program(treedef, program_cache_dir())
+
+    def split(theta):
+        return _split(theta, args)
 
     def stacked(theta):  # the driver's (N, P) with N = 1
-        (cost, smooth), grad = value_and_grad(theta[0])
+        (cost, smooth), grad = program(theta[0], leaves)
         return (cost[None], smooth), grad[None]
 
     theta0 = jnp.asarray(gmap.initial_theta())
@@ -412,8 +518,8 @@ def tune(
         if cmap is not None:
             entry["velocity_cutoff"] = float(e.velocity_cutoff)
         if obj.reach_weight > 0:
-            entry["certified_area"] = float(area(gains))
-        if smooth_reach is not None:
+            entry["certified_area"] = float(_certified_area(system.replace(gains=gains), experiment))
+        if n_reach is not None:
             entry["sampled_reach"] = float(smooth)
         entry.update({f"margin_{k}": v for k, v in constraint_margins(system.rig, gains, settings.constraints).items()})
         entry["seconds"] = seconds

@@ -17,6 +17,7 @@ the exact twin.
 
 from __future__ import annotations
 
+import functools
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -142,6 +143,27 @@ def objective_values(
     }
 
 
+_objective_values = jax.jit(objective_values, static_argnames=("n_samples", "weights", "mode"))
+"""objective_values as one program per shape, shared by every system, start set and call."""
+
+
+@functools.partial(jax.jit, static_argnames=("objectives", "n", "weights", "mode"))
+def _front_step(theta, wv, gmap: GainMap, system, experiment, starts, key, ref, objectives, n, weights, mode):
+    """The weighted objectives and their gradients at every row of θ (N, P), weight vectors wv (N, k):
+    accuracy and effort relative to ``ref``'s (the initial gains'), reach as −log(A/A_ref)."""
+
+    def scalar(th, w):
+        raw = objective_values(system.replace(gains=gmap.gains(th)), experiment, starts, n, weights, mode, key)
+        terms = {
+            "accuracy": raw["accuracy"] / ref["accuracy"],
+            "effort": raw["effort"] / ref["effort"],
+            "reach": -jnp.log(raw["reach"] / ref["reach"]),
+        }
+        return sum(w[i] * terms[o] for i, o in enumerate(objectives))
+
+    return jax.vmap(jax.value_and_grad(scalar))(theta, wv)
+
+
 def _check_objectives(objectives: Sequence[str]) -> tuple[str, ...]:
     objectives = tuple(objectives)
     unknown = [o for o in objectives if o not in PARETO_OBJECTIVES]
@@ -189,25 +211,15 @@ def pareto_tune(
     n = sample_count(obj.horizon, experiment.sample_period)
     gmap = GainMap(system.rig, system.gains, settings.constraints, ())
     train_exp, key = training_twin(experiment, obj.mode, obj.dither, settings.seed)
-    raw0 = jax.jit(lambda: objective_values(system, train_exp, starts, n, obj.weights, obj.mode, key))()
+    starts = jnp.asarray(starts)
+    raw0 = _objective_values(system, train_exp, starts, n, obj.weights, obj.mode, key)
     ref = {k: float(v) for k, v in raw0.items()}
-
-    def scalar(theta, wv):
-        raw = objective_values(
-            system.replace(gains=gmap.gains(theta)), train_exp, starts, n, obj.weights, obj.mode, key
-        )
-        terms = {
-            "accuracy": raw["accuracy"] / ref["accuracy"],
-            "effort": raw["effort"] / ref["effort"],
-            "reach": -jnp.log(raw["reach"] / ref["reach"]),
-        }
-        return sum(wv[i] * terms[o] for i, o in enumerate(objectives))
-
     wj = jnp.asarray(w)
-    step = jax.jit(jax.vmap(jax.value_and_grad(scalar)))
 
     def value_and_grad(theta):
-        cost, grad = step(theta, wj)
+        cost, grad = _front_step(
+            theta, wj, gmap, system, train_exp, starts, key, ref, objectives, n, obj.weights, obj.mode
+        )
         return (cost, None), grad
 
     def report(it, theta, cost, aux, seconds):
@@ -223,7 +235,11 @@ def pareto_tune(
     gains = [Gains(**gmap.gains(jnp.asarray(b)).as_dict()) for b in best_theta]
     ev = experiment if evaluation is None else evaluation
     n_eval = sample_count(obj.horizon, ev.sample_period)
-    judge = jax.jit(lambda g: objective_values(system.replace(gains=g), ev, held_out, n_eval, obj.weights, obj.mode))
+    held_out = jnp.asarray(held_out)
+
+    def judge(g):
+        return _objective_values(system.replace(gains=g), ev, held_out, n_eval, obj.weights, obj.mode)
+
     initial = {k: float(v) for k, v in judge(system.gains).items()}
     values = np.array([[float(judge(g)[o]) for o in objectives] for g in gains])
     sign = np.array([-1.0 if o == "reach" else 1.0 for o in objectives])  # all as "lower is better"

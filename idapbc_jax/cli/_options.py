@@ -40,7 +40,8 @@ def physical_flags(sub: argparse.ArgumentParser) -> dict[str, tuple[str, str, An
     for a in sub._actions:
         mark = getattr(a, "physical", None)
         if mark is not None:
-            out[a.dest] = (*mark, "/".join(a.option_strings))
+            table, key, value = mark
+            out[a.dest] = (table, key, value, "/".join(a.option_strings))
     return out
 
 

@@ -288,10 +288,11 @@ def domain_of_attraction(
         result = sweep(system, run_exp, points, duration, tolerance, mode, chunk_size, dtype, progress, early_exit)
         flips = None
         if cert is not None:
-            if isinstance(starts, GridStarts):
-                candidates = boundary_mask(result.converged.reshape(starts.shape)).reshape(-1)
-            else:
-                candidates = np.ones(result.converged.shape, bool)
+            candidates: np.ndarray = (
+                boundary_mask(result.converged.reshape(starts.shape)).reshape(-1)
+                if isinstance(starts, GridStarts)
+                else np.ones(result.converged.shape, bool)
+            )
             if log is not None:
                 log(
                     f"  certify: re-running {int(candidates.sum())} starts under {len(_labels(run_exp, cert, mode))} perturbations"
