@@ -23,6 +23,7 @@ from ._fit import predict as predict
 from ._fit import prediction_horizon as prediction_horizon
 from ._logs import Log as Log
 from ._logs import LogError as LogError
+from ._logs import join_logs as join_logs
 from ._logs import load_log as load_log
 from ._logs import parse_columns as parse_columns
 from ._logs import save_log_csv as save_log_csv

@@ -53,7 +53,7 @@ import numpy as np
 
 from idapbc_jax import ParameterError
 
-from ._logs import Log
+from ._logs import Log, join_logs
 from ._loop import ClosedLoop, LoopData
 from ._models import POSITIVE, JointModel, Model, check_start_value
 from ._noise import MeasurementNoise
@@ -259,7 +259,7 @@ def _standard_errors(prob: WindowedLog, theta) -> tuple[dict[str, float], Uncert
 
 
 def fit(
-    log: Log,
+    log: Log | Sequence[Log],
     model: Model | None = None,
     fit_names=("sigma0", "fc", "fv"),
     values: dict[str, float] | None = None,
@@ -270,7 +270,10 @@ def fit(
 ) -> FitResult:
     """Fit ``fit_names`` of ``model`` (default :class:`JointModel`) to the log (see the module docstring).
 
-    **Arguments:** ``log``; ``model``; ``fit_names``, the parameters to free; ``values``, the
+    **Arguments:** ``log``, one log or several experiments on the same rig (a sequence, or a
+    :func:`~identification.join_logs` of them: their windows never span two experiments; the fit
+    then stays on the windows, since the output-error stage simulates one whole log, and the joint
+    model's start estimate is made on the longest experiment); ``model``; ``fit_names``, the parameters to free; ``values``, the
     starting values of the fitted parameters and the fixed values of the others (missing entries
     come from :meth:`Model.start_values`: for the joint, IDIM-LS and the presliding; for the
     Furuta plant, the model's own values, the paper's by default); ``settings``; ``progress``,
@@ -297,13 +300,30 @@ def fit(
     for k in values or {}:
         if k not in names_ok:
             raise ParameterError(f"{k!r} is not a parameter of the {model.friction_label} {model.name} model")
+    log = log if isinstance(log, Log) else join_logs(log)
+    several = len(log.segments) > 1
+    if several:
+        if loop is not None:
+            raise ParameterError(
+                "closed-loop identification takes one log: the controller is replayed over the whole record"
+            )
+        if settings.objective == "simulation":
+            raise ParameterError(
+                f"the output-error objective simulates one whole log; {len(log.segments)} logs are fitted on their "
+                "windows (objective 'windows' or 'both')"
+            )
+        if settings.objective == "both":
+            progress(
+                f"{len(log.segments)} logs: the fit stays on their windows (the output-error stage simulates one whole log)"
+            )
+            settings = replace(settings, objective="windows")
     noises = noise_of(log, noise)
     loop_data = None
     if loop is not None:
         if model.n_joints != 2:
             raise ParameterError(f"closed-loop identification is for the Furuta model, not the {model.name} model")
         loop_data = loop.prepare(log)
-    start_info = model.start_info(log, noises[0])
+    start_info = model.start_info(_longest(log) if several else log, noises[0])
     start = {**start_info["values"], **(values or {})}
     if "offset" not in fit_names and "offset" not in (values or {}):
         start["offset"] = 0.0  # an input offset not asked for is none, not the start's estimate
@@ -528,11 +548,19 @@ def _run(ctx: _Context, the_plan: Plan, start, start_info, warnings: list[str], 
         u_err = float(np.sqrt(np.mean((np.asarray(u_sim) - np.asarray(prob.u)) ** 2)))
         extra["loop"] = {**ctx.loop.describe(), **ctx.loop_data.summary(ctx.log), "torque_rms_error": u_err}
     res = replace(res, **extra)
-    if ctx.model.open_loop_stable and ctx.loop is None and ctx.log.t.size > settings.state_samples + 1:
+    one_log = len(ctx.log.segments) == 1
+    if ctx.model.open_loop_stable and ctx.loop is None and one_log and ctx.log.t.size > settings.state_samples + 1:
         run_train = free_run(res, ctx.log, settings, settings.state_samples, noise=[n.std for n in ctx.noises])
         progress(f"free run of the fitted log (the benchmark protocol): RMSE {run_train.rmse:.4g}")
         res = replace(res, training_free_run=run_train.as_dict())
     return res
+
+
+def _longest(log: Log) -> Log:
+    """The longest experiment of a joined log, as a log of its own."""
+    a, b = max(log.segments, key=lambda ab: ab[1] - ab[0])
+    source = log.sources[log.segments.index((a, b))]
+    return Log(t=log.t[a:b], q=log.q[a:b], u=log.u[a:b], dt=log.dt, source=source)
 
 
 def _sigma0_of(prob, theta) -> float:
@@ -689,7 +717,7 @@ class Prediction:
 
 def predict(
     result: FitResult | Model,
-    log: Log,
+    log: Log | Sequence[Log],
     settings: FitSettings = FitSettings(),
     loop: ClosedLoop | None = None,
     horizon: float | None = None,
@@ -700,8 +728,10 @@ def predict(
     local quadratic through the readings ±``SMOOTHING_S`` around it, the bristle state of the
     force balance or of sliding), nothing fitted to the log; with ``loop``, windows of the closed
     loop (:class:`~identification.ClosedLoop`). ``result`` is a fit's result or a model (the
-    values a fit started from, to compare)."""
+    values a fit started from, to compare). Several logs (a sequence, or joined) are predicted
+    together, no window spanning two of them."""
     model = result.model if isinstance(result, FitResult) else result
+    log = log if isinstance(log, Log) else join_logs(log)
     if horizon is not None:
         settings = replace(settings, window=float(horizon))
     prob = WindowedLog(log, model, (), model.parameters(), settings, loop=loop)
@@ -791,6 +821,8 @@ def free_run(
     model = result.model if isinstance(result, FitResult) else result
     if not model.open_loop_stable:
         raise ParameterError(f"the {model.name} model is unstable in open loop: a free run of a whole log diverges")
+    if len(log.segments) > 1:
+        raise ParameterError(f"a free run simulates one log from its first samples, not {len(log.segments)} joined")
     if not 2 <= state_samples < log.t.size:
         raise ParameterError(f"state_samples must lie in [2, {log.t.size - 1}], got {state_samples}")
     noises = noise_of(log, noise)

@@ -21,7 +21,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-__all__ = ["Log", "LogError", "load_log", "save_log_csv", "parse_columns", "MIN_SAMPLES"]
+__all__ = ["Log", "LogError", "load_log", "join_logs", "save_log_csv", "parse_columns", "MIN_SAMPLES"]
 
 MIN_SAMPLES = 50
 
@@ -42,17 +42,32 @@ def _position_names(cols: Mapping[str, Any], joints: int, source: str) -> list[s
 
 
 class Log(NamedTuple):
-    """t (N,) [s], q (N, n_joints) [rad or m], u (N,) [N m or N], dt [s], source path."""
+    """t (N,) [s], q (N, n_joints) [rad or m], u (N,) [N m or N], dt [s], source path; ``breaks``,
+    for several experiments joined into one log (:func:`join_logs`), the first sample of each one
+    after the first (a window of a fit never spans a break), and ``parts`` their sources."""
 
     t: np.ndarray
     q: np.ndarray
     u: np.ndarray
     dt: float
     source: str
+    breaks: tuple[int, ...] = ()
+    parts: tuple[str, ...] = ()
 
     @property
     def joints(self) -> int:
         return self.q.shape[1]
+
+    @property
+    def segments(self) -> list[tuple[int, int]]:
+        """The experiments of the log as sample ranges [begin, end): one for a single log."""
+        edges = [0, *(b for b in self.breaks if 0 < b < self.t.size), self.t.size]
+        return list(zip(edges[:-1], edges[1:]))
+
+    @property
+    def sources(self) -> list[str]:
+        """The files (or labels) of the experiments, one per :attr:`segments`."""
+        return list(self.parts) if self.parts else [self.source]
 
     @classmethod
     def from_arrays(cls, t, q, u, source: str = "arrays") -> Log:
@@ -220,6 +235,56 @@ def load_log(path: str | Path, joints: int = 1, columns: Mapping[str, str] | Non
     else:
         raise LogError(f"{path}: unknown log format {suffix!r} (use .csv, .npz or .mat)")
     return Log.from_mapping(cols, joints, columns, str(path))
+
+
+_JOINED = " + "
+
+
+def join_logs(logs) -> Log:
+    """Several experiments on one rig as one log whose fit windows never cross from one into the
+    next: the samples are concatenated, each experiment's time continuing one sample period after
+    the previous one's end, and :attr:`Log.breaks` marks where each begins.
+
+    **Arguments:** ``logs``, a sequence of :class:`Log` (a single one is returned as it is).
+    **Returns:** a :class:`Log` with ``source`` the experiments' sources joined by " + ".
+    **Raises:** :class:`LogError` if the logs differ in their position columns or sample period
+    (more than 0.1 %), or a log is itself already joined.
+    """
+    logs = list(logs)
+    if not logs:
+        raise LogError("no log given")
+    if len(logs) == 1:
+        return logs[0]
+    first = logs[0]
+    for lg in logs[1:]:
+        if lg.joints != first.joints:
+            raise LogError(
+                f"{lg.source}: {lg.joints} position column(s), {first.source} has {first.joints}: one rig, one model"
+            )
+        if abs(lg.dt - first.dt) > 1e-3 * first.dt:
+            raise LogError(
+                f"{lg.source}: sample period {lg.dt:.6g} s, {first.source} has {first.dt:.6g} s: logs fitted "
+                "together need one sample period (resample them first)"
+            )
+    if any(lg.breaks for lg in logs):
+        raise LogError("join single logs, not logs already joined")
+    dt = first.dt
+    t, breaks, offset, count = [], [], 0.0, 0
+    for lg in logs:
+        if count:
+            breaks.append(count)
+        t.append(lg.t - lg.t[0] + offset)
+        offset = float(t[-1][-1]) + dt
+        count += lg.t.size
+    return Log(
+        t=np.concatenate(t),
+        q=np.concatenate([lg.q for lg in logs]),
+        u=np.concatenate([lg.u for lg in logs]),
+        dt=dt,
+        source=_JOINED.join(lg.source for lg in logs),
+        breaks=tuple(breaks),
+        parts=tuple(lg.source for lg in logs),
+    )
 
 
 def save_log_csv(path: str | Path, t: np.ndarray, q: np.ndarray, u: np.ndarray) -> None:

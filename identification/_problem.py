@@ -349,14 +349,15 @@ class WindowedLog:
                 f"{log.source}: the {model.name} model needs {nj} position column(s), the log has {log.joints}"
             )
         W = samples if samples is not None else max(2, sample_count(settings.window, log.dt))
-        nwin = (log.t.size - 1) // W
+        # each experiment of a joined log is cut on its own: no window spans two of them
+        starts = np.concatenate([a + np.arange((b - a - 1) // W) * W for a, b in log.segments])
+        nwin = starts.size
         if nwin < 1:
             raise ParameterError(
                 f"{log.source}: the log ({log.t[-1] - log.t[0]:.3g} s) is shorter than one window ({settings.window:g} s)"
             )
         self.W, self.nwin = W, nwin
-        starts = np.arange(nwin) * W
-        self.starts = starts
+        self.starts = starts = starts.astype(int)
         self.loop = None if loop is None else loop.for_log(log)
         reference, u_scale = None, 1.0
         if self.loop is not None:  # the controller's state at each window's start, from its replay
@@ -373,7 +374,7 @@ class WindowedLog:
         span = np.ptp(log.q, axis=0)
         q_scale = np.where(std > 0, std, np.maximum(span, 1e-12) * 1e-6)
         half = max(4, int(round(SMOOTHING_S / log.dt)))
-        v0_est, a0_est = local_velocity(log.q, log.dt, starts, half=half, acceleration=True)
+        v0_est, a0_est = local_velocity(log.q, log.dt, starts, half=half, acceleration=True, breaks=log.breaks)
         self.start = dict(start)
         self.fixed = {k: v for k, v in start.items() if k not in self.names}
         if nj == 1:  # the bristle from the force balance at each start: σ0 z = u − J q̈ − fv q̇ − offset
@@ -478,14 +479,22 @@ class WindowedLog:
         """The windows, for the report: ``count``, ``samples`` each, ``window_s`` [s], and the
         tail of the log after the last whole window, which no window fits: ``dropped_tail_samples``,
         ``dropped_tail_s`` [s]."""
-        tail = int(self.log.t.size - 1 - self.nwin * self.W)
-        return {
+        segments = self.log.segments
+        per = [(b - a - 1) // self.W for a, b in segments]
+        tails = [b - a - 1 - k * self.W for (a, b), k in zip(segments, per)]
+        out: dict[str, Any] = {
             "count": int(self.nwin),
             "samples": int(self.W),
             "window_s": self.W * self.log.dt,
-            "dropped_tail_samples": tail,
-            "dropped_tail_s": tail * self.log.dt,
+            "dropped_tail_samples": int(sum(tails)),
+            "dropped_tail_s": sum(tails) * self.log.dt,
         }
+        if len(segments) > 1:  # the experiments of a joined log, each cut on its own
+            out["logs"] = [
+                {"source": src, "samples": int(b - a), "windows": int(k), "dropped_tail_samples": int(tail)}
+                for src, (a, b), k, tail in zip(self.log.sources, segments, per, tails)
+            ]
+        return out
 
     @property
     def rows_per_window(self) -> int:

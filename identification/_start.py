@@ -80,14 +80,17 @@ def smoothed_derivatives(q: np.ndarray, dt: float, k: int) -> tuple[np.ndarray, 
     return out[0], out[1], out[2]
 
 
-def local_velocity(q: np.ndarray, dt: float, idx: np.ndarray, half: int = 4, acceleration: bool = False):
+def local_velocity(q: np.ndarray, dt: float, idx: np.ndarray, half: int = 4, acceleration: bool = False, breaks=()):
     """Velocity (len(idx), n_joints) at samples idx by a least-squares quadratic through ±half
-    samples (one-sided at the ends); with ``acceleration``, (velocity, acceleration)."""
+    samples (one-sided at the ends, and at the ``breaks`` between joined experiments, whose
+    samples are not each other's neighbours); with ``acceleration``, (velocity, acceleration)."""
     out = np.zeros((idx.size, q.shape[1]))
     acc = np.zeros((idx.size, q.shape[1]))
     n = q.shape[0]
+    edges = np.array([0, *breaks, n])
     for i, k in enumerate(idx):
-        lo, hi = max(0, k - half), min(n, k + half + 1)
+        seg = int(np.searchsorted(edges, k, side="right")) - 1
+        lo, hi = max(int(edges[seg]), k - half), min(int(edges[seg + 1]), k + half + 1)
         tt = (np.arange(lo, hi) - k) * dt
         for j in range(q.shape[1]):
             c = np.polyfit(tt, q[lo:hi, j], 2)

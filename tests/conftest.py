@@ -3,6 +3,7 @@
 import atexit
 import os
 import shutil
+import sys
 import tempfile
 from pathlib import Path
 
@@ -23,6 +24,8 @@ jax.config.update("jax_numpy_dtype_promotion", "strict")
 jax.config.update("jax_numpy_rank_promotion", "raise")
 
 REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:  # the benchmarks package, under `pytest` as under `python -m pytest`
+    sys.path.insert(0, str(REPO))
 SHARED = Path(os.environ.get("IDAPBC_SHARED", REPO.parent / "shared"))
 
 LONGEST_FIRST = (

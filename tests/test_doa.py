@@ -261,6 +261,8 @@ def test_lyapunov_level_set_by_an_inner_pass(monkeypatch):
         return plain(rig, gains, qd1, q) - c * (q[1] - jnp.pi) ** 4
 
     monkeypatch.setattr(_lyapunov, "desired_potential", dipped)
+    # the compiled m(q2) traced the plain potential: a program of its own traces the dipped one
+    monkeypatch.setattr(_lyapunov, "_min_potential", jax.jit(_lyapunov.min_potential_over_arm))
     est = lyapunov_estimate(SYSTEM, EXP)
     m = lambda d: a * (1 - np.cos(d)) - c * d**4  # noqa: E731
     grid = np.linspace(0, theta, 200001)

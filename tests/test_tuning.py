@@ -388,7 +388,8 @@ def test_a_second_tune_of_the_same_shapes_reuses_the_compiled_objective(monkeypa
 
     monkeypatch.setattr(_optimise, "_objective", counting)
     _optimise._objective_program.cache_clear()
-    exp = ij.Experiment(substeps=2)
+    # the boundary test's twin and shapes: its programs are in this worker's compilation cache
+    exp = ij.Experiment(substeps=2, counts_arm=None, counts_pendulum=None)
     settings = tn.TuneSettings(optimiser=tn.OptimiserSettings(steps=1), objective=tn.ObjectiveSettings(horizon=0.05))
     other_rig = RIG.replace(m2=1.1 * RIG.m2, I1=0.9 * RIG.I1)
     runs = [

@@ -430,8 +430,11 @@ def file_sha256(path: str | Path) -> str:
 def _inputs(args: argparse.Namespace) -> dict[str, str]:
     out = {}
     for name, value in vars(args).items():
-        if isinstance(value, Path) and value.is_file() and name not in ("out", "plot"):
-            out[str(value)] = file_sha256(value)
+        if name in ("out", "plot"):
+            continue
+        for v in value if isinstance(value, list | tuple) else (value,):
+            if isinstance(v, Path) and v.is_file():
+                out[str(v)] = file_sha256(v)
     return out
 
 

@@ -28,6 +28,7 @@ from identification import (
     excitation_warnings,
     fit,
     free_run,
+    join_logs,
     joint_model,
     load_log,
     parse_columns,
@@ -54,7 +55,13 @@ _LOG = input_file(".csv", ".npz", ".mat")
 
 
 def _identify_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("log", type=_LOG, help="log file: .csv or .npz (t, q or q1[, q2], u) or the EMPS .mat")
+    p.add_argument(
+        "log",
+        type=_LOG,
+        nargs="+",
+        help="log file(s): .csv or .npz (t, q or q1[, q2], u) or the EMPS .mat; several experiments on one rig are "
+        "fitted together, no window spanning two of them",
+    )
     p.add_argument("--model", choices=tuple(MODELS), default="joint")
     p.add_argument(
         "--friction-model",
@@ -123,9 +130,10 @@ def _identify_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--validate",
         type=_LOG,
+        nargs="+",
         default=None,
-        help="a second log: its k-step-ahead prediction (--validate-horizon) by the fit and by the start values, and the "
-        "benchmark's free run (state fitted on its first 20 samples)",
+        help="other log(s) of the rig: their k-step-ahead prediction (--validate-horizon) by the fit and by the start "
+        "values, and, for one log of the joint model, the benchmark's free run (state fitted on its first 20 samples)",
     )
     p.add_argument(
         "--validate-horizon",
@@ -246,16 +254,34 @@ def _identify(args: argparse.Namespace) -> int:
     if args.validate_horizon is not None and not args.validate:
         raise CliError("--validate-horizon is the prediction horizon on --validate's log: give --validate")
     try:
-        log = load_log(args.log, model.n_joints, args.columns)
-        val_log = load_log(args.validate, model.n_joints, args.columns) if args.validate else None
+        log = join_logs([load_log(p, model.n_joints, args.columns) for p in args.log])
+        val_log = (
+            join_logs([load_log(p, model.n_joints, args.columns) for p in args.validate]) if args.validate else None
+        )
+        if val_log is not None and abs(val_log.dt - log.dt) > 1e-3 * log.dt:
+            raise LogError(
+                f"{val_log.sources[0]}: sample period {val_log.dt:.6g} s, the fitted log's is {log.dt:.6g} s: "
+                "validate on logs of the same sample period"
+            )
     except LogError as e:
         raise CliError(str(e)) from None
+    several = len(log.segments) > 1
+    if several and args.loop == "closed":
+        raise CliError("--loop closed takes one log: the controller is replayed over the whole record")
+    if several and args.objective == "simulation":
+        raise CliError(
+            f"--objective simulation simulates one whole log; {len(log.segments)} logs are fitted on their windows "
+            "(--objective windows or both)"
+        )
+    if val_log is not None and len(val_log.segments) > 1 and args.loop == "closed":
+        raise CliError("--loop closed validates on one log: the controller is replayed over the whole record")
     if args.validate_horizon is not None and val_log is not None:
-        duration = float(val_log.t[-1] - val_log.t[0])
-        if args.validate_horizon > duration:
-            raise CliError(
-                f"--validate-horizon {args.validate_horizon:g} s is longer than {val_log.source} ({duration:.3g} s)"
-            )
+        for (a, b), src in zip(val_log.segments, val_log.sources):
+            duration = float(val_log.t[b - 1] - val_log.t[a])
+            if args.validate_horizon > duration:
+                raise CliError(
+                    f"--validate-horizon {args.validate_horizon:g} s is longer than {src} ({duration:.3g} s)"
+                )
     sub = args.substeps or max(1, int(round(log.dt / 2.5e-4)))
     settings = FitSettings(
         window=args.window,
@@ -283,7 +309,9 @@ def _identify(args: argparse.Namespace) -> int:
         names = _fit_names(m, args)
         values = {k: v for k, v in args.set.items() if k in m.parameter_names}
         progress(
-            f"fitting {','.join(names)} of the {m.name} model ({m.friction_model} friction) to {log.t.size} samples ..."
+            f"fitting {','.join(names)} of the {m.name} model ({m.friction_model} friction) to {log.t.size} samples"
+            + (f" of {len(log.segments)} logs" if several else "")
+            + " ..."
         )
         try:
             r = fit(log, m, names, values, settings, progress=progress, noise=args.noise, loop=loop)
@@ -292,7 +320,7 @@ def _identify(args: argparse.Namespace) -> int:
                 # the start: the config's values, and --set's
                 start = m.with_parameters(**values) if values else m
                 r, predictions = _validated(r, start, val_log, settings, loop, args.validate_horizon)
-                if m.open_loop_stable:
+                if m.open_loop_stable and len(val_log.segments) == 1:
                     run = free_run(r, val_log, settings, noise=args.noise)
                     assert r.validation is not None
                     r = replace(r, validation={**r.validation, "free_run": run.as_dict()})
@@ -361,7 +389,7 @@ def _validated(r, start: Model, val_log, settings: FitSettings, loop, horizon: f
     """(``r`` with its k-step prediction of ``val_log`` beside that of the ``start`` model (the
     config's values the fit started from), and a warning when the fit predicts no better; the two
     :class:`~identification.Prediction` objects, for the figure)."""
-    duration = float(val_log.t[-1] - val_log.t[0])
+    duration = min(float(val_log.t[b - 1] - val_log.t[a]) for a, b in val_log.segments)  # the shortest log's
     h = min(horizon or prediction_horizon(start, settings), duration)
     fitted = predict(r, val_log, settings, loop=loop, horizon=h)
     before = predict(start, val_log, settings, loop=loop, horizon=h, label="start values")
