@@ -199,29 +199,118 @@ def _columns_from_npz(path: Path) -> dict[str, np.ndarray]:
         raise LogError(f"{path}: cannot read as NPZ ({e})") from None
 
 
+def _increasing(x: np.ndarray) -> bool:
+    return x.size > 1 and bool(np.all(np.diff(x) > 0))
+
+
+def _matrix_columns(name: str, a: np.ndarray, out: dict[str, np.ndarray]) -> None:
+    """A (k, N) or (N, k) matrix of k signals as columns NAME_1 .. NAME_k (MATLAB's numbering; the
+    long side is time); QUARC's To File writes time as its first row, which then is also ``t``."""
+    rows = a if a.shape[0] < a.shape[1] else a.T
+    for i, row in enumerate(rows, start=1):
+        out[f"{name}_{i}"] = np.asarray(row, dtype=float)
+    if "t" not in out and _increasing(rows[0]):
+        out["t"] = np.asarray(rows[0], dtype=float)
+
+
+def _mat_variable(name: str, v: Any, out: dict[str, np.ndarray]) -> None:
+    """The columns of one MATLAB variable: a vector as itself, a matrix by :func:`_matrix_columns`,
+    a Simulink "structure with time" (``time``, ``signals.values``) as NAME_1 .. NAME_k and ``t``."""
+    if hasattr(v, "_fieldnames"):  # a struct (loadmat's struct_as_record=False)
+        signals = getattr(v, "signals", None)
+        values = getattr(signals, "values", None) if signals is not None else None
+        time = getattr(v, "time", None)
+        if values is None:
+            return
+        values = np.asarray(values, dtype=float)
+        values = values[:, None] if values.ndim == 1 else values
+        for i in range(values.shape[1]):
+            out[f"{name}_{i + 1}"] = values[:, i]
+        if time is not None and np.asarray(time).size == values.shape[0] and "t" not in out:
+            out["t"] = np.asarray(time, dtype=float).ravel()
+        return
+    a = np.asarray(v)
+    if a.dtype.kind not in "biuf" or a.size < 2:
+        return
+    if a.ndim == 2 and min(a.shape) > 1:
+        _matrix_columns(name, a.astype(float), out)
+    else:
+        out[name] = a.astype(float).ravel()
+
+
 def _columns_from_mat(path: Path) -> dict[str, np.ndarray]:
     try:
         from scipy.io import loadmat
     except ImportError:
-        raise LogError(f"{path}: reading .mat files needs scipy (pip install scipy)") from None
+        raise LogError(f"{path}: reading .mat files needs scipy (pip install 'idapbc-jax[mat]')") from None
     try:
-        d = loadmat(path)
+        d = loadmat(path, squeeze_me=True, struct_as_record=False)
     except Exception as e:  # noqa: BLE001
         raise LogError(f"{path}: cannot read as a MATLAB file ({e})") from None
-    keys = {k for k in d if not k.startswith("__")}
-    if {"qm", "vir", "gtau", "t"} <= keys:  # the EMPS benchmark: force = gtau * vir, position qm
+    keys = sorted(k for k in d if not k.startswith("__"))
+    if {"qm", "vir", "gtau", "t"} <= set(keys):  # the EMPS benchmark: force = gtau * vir, position qm
         gtau = float(np.asarray(d["gtau"]).ravel()[0])
         return {
-            "t": d["t"].ravel().astype(float),
-            "q": d["qm"].ravel().astype(float),
-            "u": gtau * d["vir"].ravel().astype(float),
+            "t": np.asarray(d["t"], dtype=float).ravel(),
+            "q": np.asarray(d["qm"], dtype=float).ravel(),
+            "u": gtau * np.asarray(d["vir"], dtype=float).ravel(),
         }
-    return {k: np.asarray(d[k], dtype=float).ravel() for k in keys if np.asarray(d[k]).size > 1}
+    out: dict[str, np.ndarray] = {}
+    for k in (k for k in keys if k in ("t", "time")):  # a time vector of its own comes first
+        _mat_variable("t", d[k], out)
+    for k in keys:
+        if k not in ("t", "time"):
+            _mat_variable(k, d[k], out)
+    return out
+
+
+def _columns_from_tdms(path: Path) -> dict[str, np.ndarray]:
+    """A LabVIEW TDMS file's channels, each as its name and as GROUP/NAME; ``t`` from a waveform
+    channel's timing (wf_increment) where no channel is called t."""
+    try:
+        from nptdms import TdmsFile
+    except ImportError:
+        raise LogError(f"{path}: reading .tdms files needs npTDMS (pip install 'idapbc-jax[tdms]')") from None
+    try:
+        f = TdmsFile.read(path)
+    except Exception as e:  # noqa: BLE001 - any unreadable file
+        raise LogError(f"{path}: cannot read as TDMS ({e})") from None
+    out: dict[str, np.ndarray] = {}
+    names: dict[str, int] = {}
+    channels = [c for g in f.groups() for c in g.channels()]
+    for c in channels:
+        names[c.name.strip().lower()] = names.get(c.name.strip().lower(), 0) + 1
+    time = None
+    for g in f.groups():
+        for c in g.channels():
+            data = np.asarray(c[:])
+            if data.dtype.kind not in "biuf" or data.size < 2:
+                continue
+            out[f"{g.name}/{c.name}"] = data.astype(float)
+            if names[c.name.strip().lower()] == 1:  # a name in one group only is also its own column
+                out[c.name] = data.astype(float)
+            if time is None and "wf_increment" in c.properties:
+                try:
+                    time = np.asarray(c.time_track(), dtype=float)
+                except Exception:  # noqa: BLE001 - no usable timing: the log names its time column
+                    time = None
+    if time is not None and not any(k.strip().lower() == "t" for k in out):
+        out["t"] = time
+    if not out:
+        raise LogError(f"{path}: no numeric channel in the TDMS file")
+    return out
 
 
 def load_log(path: str | Path, joints: int = 1, columns: Mapping[str, str] | None = None) -> Log:
     """Read a log of one joint (``joints=1``: t, q or q1, u) or of the Furuta pendulum (2: t, q1, q2,
-    u) from .csv, .npz or .mat; ``columns`` maps other names (see :meth:`Log.from_mapping`)."""
+    u) from .csv, .npz, .mat or .tdms; ``columns`` maps other names (see :meth:`Log.from_mapping`).
+
+    The columns of each format: CSV its header; NPZ its arrays; a MATLAB file its vectors by
+    name, each matrix of k signals as NAME_1 .. NAME_k (QUARC's To File: time is row 1, and then
+    also ``t``), a Simulink "structure with time" as NAME_1 .. NAME_k of its ``signals.values`` and
+    ``t`` of its ``time``, and the EMPS benchmark's file by its own keys; a LabVIEW TDMS file (the
+    ``tdms`` extra, npTDMS) its channels by name and by GROUP/NAME, and ``t`` from a waveform
+    channel's timing."""
     path = Path(path)
     if not path.exists():
         raise LogError(f"{path}: no such file")
@@ -232,8 +321,10 @@ def load_log(path: str | Path, joints: int = 1, columns: Mapping[str, str] | Non
         cols = _columns_from_npz(path)
     elif suffix == ".mat":
         cols = _columns_from_mat(path)
+    elif suffix == ".tdms":
+        cols = _columns_from_tdms(path)
     else:
-        raise LogError(f"{path}: unknown log format {suffix!r} (use .csv, .npz or .mat)")
+        raise LogError(f"{path}: unknown log format {suffix!r} (use .csv, .npz, .mat or .tdms)")
     return Log.from_mapping(cols, joints, columns, str(path))
 
 

@@ -132,3 +132,60 @@ def test_identify_cli_takes_a_mapped_log(tmp_path, capsys):
     rc = main(["identify", str(tmp_path / "x.csv"), "--columns", "t=time,speed=q", "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err
     assert rc == 2 and "unknown log column 'speed'" in err and len(err.strip().splitlines()) == 1
+
+
+def rig_record(n=400, dt=0.004):
+    """A desktop rig's experiment as its acquisition stores it: angles in degrees, input in volts."""
+    t = np.arange(n) * dt
+    return t, np.degrees(0.3 * np.sin(2 * t)), np.degrees(np.pi + 0.1 * np.cos(5 * t)), 5 * np.sign(np.sin(7 * t))
+
+
+COLUMNS = {"q1": "arm*0.017453292519943295", "q2": "pendulum*0.017453292519943295", "u": "voltage*0.005"}
+
+
+def test_labview_tdms_channels_with_waveform_timing_are_read_and_mapped(tmp_path, monkeypatch):
+    """A TDMS file as LabVIEW writes it: one group of waveform channels (start and increment as
+    properties, no time channel); each channel by its name or GROUP/NAME, scaled by --columns."""
+    nptdms = pytest.importorskip("nptdms")
+    t, arm, pend, volt = rig_record()
+    timing = {"wf_start_offset": 0.0, "wf_increment": 0.004}
+    channels = [
+        nptdms.ChannelObject("Rig", "Arm", arm, properties=timing),
+        nptdms.ChannelObject("Rig", "Pendulum", pend, properties=timing),
+        nptdms.ChannelObject("Rig", "Voltage", volt, properties=timing),
+    ]
+    with nptdms.TdmsWriter(tmp_path / "run.tdms") as w:
+        w.write_segment([nptdms.GroupObject("Rig"), *channels])
+    log = idn.load_log(tmp_path / "run.tdms", joints=2, columns={**COLUMNS, "q1": "Rig/Arm*0.017453292519943295"})
+    assert log.dt == pytest.approx(0.004) and log.t.size == t.size
+    np.testing.assert_allclose(log.t, t, atol=1e-12)
+    np.testing.assert_allclose(log.q[:, 0], np.radians(arm), rtol=1e-12)
+    np.testing.assert_allclose(log.q[:, 1], np.radians(pend), rtol=1e-12)
+    np.testing.assert_allclose(log.u, 0.005 * volt, rtol=1e-12)
+    # without the reader: one line saying what to install
+    monkeypatch.setitem(__import__("sys").modules, "nptdms", None)
+    with pytest.raises(idn.LogError, match=r"npTDMS.*idapbc-jax\[tdms\]"):
+        idn.load_log(tmp_path / "run.tdms", joints=2, columns=COLUMNS)
+
+
+def test_quarc_and_simulink_mat_files_give_their_signals_as_columns(tmp_path):
+    """QUARC's To File (a matrix, time in row 1) and Simulink's structure with time; the columns
+    are NAME_1 .. NAME_k, in MATLAB's numbering, and t from the time."""
+    scipy_io = pytest.importorskip("scipy.io")
+    t, arm, pend, volt = rig_record()
+    scipy_io.savemat(tmp_path / "quarc.mat", {"rig": np.vstack([t, arm, pend, volt])})
+    log = idn.load_log(
+        tmp_path / "quarc.mat",
+        2,
+        {"q1": "rig_2*0.017453292519943295", "q2": "rig_3*0.017453292519943295", "u": "rig_4*0.005"},
+    )
+    np.testing.assert_allclose(log.t, t)
+    np.testing.assert_allclose(log.q, np.radians(np.column_stack([arm, pend])), rtol=1e-12)
+    signals = {"values": np.column_stack([arm, pend, volt]), "label": "", "dimensions": 3}
+    scipy_io.savemat(tmp_path / "simulink.mat", {"sim": {"time": t[:, None], "signals": signals}})
+    cols = {"q1": "sim_1*0.017453292519943295", "q2": "sim_2*0.017453292519943295", "u": "sim_3*0.005"}
+    log = idn.load_log(tmp_path / "simulink.mat", 2, cols)
+    np.testing.assert_allclose(log.t, t)
+    np.testing.assert_allclose(log.u, 0.005 * volt, rtol=1e-12)
+    with pytest.raises(idn.LogError, match="missing the column 'q1'"):  # unmapped, the names say what is there
+        idn.load_log(tmp_path / "simulink.mat", 2)

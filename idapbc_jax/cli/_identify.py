@@ -51,7 +51,7 @@ from ._types import (
 
 __all__ = ["IDENTIFY", "EXCITE"]
 
-_LOG = input_file(".csv", ".npz", ".mat")
+_LOG = input_file(".csv", ".npz", ".mat", ".tdms")
 
 
 def _identify_args(p: argparse.ArgumentParser) -> None:
@@ -59,7 +59,8 @@ def _identify_args(p: argparse.ArgumentParser) -> None:
         "log",
         type=_LOG,
         nargs="+",
-        help="log file(s): .csv or .npz (t, q or q1[, q2], u) or the EMPS .mat; several experiments on one rig are "
+        help="log file(s): .csv or .npz (t, q or q1[, q2], u), .mat (QUARC, Simulink, EMPS) or LabVIEW .tdms; several "
+        "experiments on one rig are "
         "fitted together, no window spanning two of them",
     )
     p.add_argument("--model", choices=tuple(MODELS), default="joint")
