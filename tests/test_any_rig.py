@@ -49,7 +49,7 @@ def test_natural_units_carry_the_paper_gains_exactly():
 
 
 @pytest.mark.slow
-def test_design_doa_and_simulate_on_the_desktop_rig(tmp_path, capsys, monkeypatch):
+def test_design_doa_tune_and_simulate_on_the_desktop_rig(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "rig.toml").write_text(DESKTOP)
     assert main(["design", "--config", "rig.toml", "--starts", "24", "--out", "design"]) == 0
@@ -64,7 +64,15 @@ def test_design_doa_and_simulate_on_the_desktop_rig(tmp_path, capsys, monkeypatc
     s = json.loads((tmp_path / "doa" / "summary.json").read_text())
     assert s["fraction_converged"] >= 0.9
     assert s["converged_in_lyapunov_estimate"] + s["certificate_violations"] == s["starts_in_lyapunov_estimate"]
-    # and one start of the box in simulate: upright, no warning
+    # tune, from the same config with no gains: it starts from the design, not from the paper's gains
+    assert main(["tune", "--config", "rig.toml", "--steps", "2", "--ics", "4", "--test-ics", "8", "--out", "tune"]) == 0
+    err = capsys.readouterr().err
+    t = json.loads((tmp_path / "tune" / "result.json").read_text())
+    assert "designed for the rig" in err and t["settings"]["initial_gains"]["from"] == "design"
+    assert t["settings"]["initial_gains"]["design_status"] == "stabilised"
+    assert t["gains"]["initial"] == pytest.approx(d["gains"], rel=1e-9) and t["stabilised"]
+    assert t["cost"]["held_out"]["initial_converged_fraction"] >= 0.9, t["cost"]["held_out"]
+    # and one start of the box in simulate with the tuned gains: upright, no warning
     assert (
         main(
             [
@@ -72,7 +80,7 @@ def test_design_doa_and_simulate_on_the_desktop_rig(tmp_path, capsys, monkeypatc
                 "--config",
                 "rig.toml",
                 "--gains",
-                "design/result.json",
+                "tune/result.json",
                 "--x0",
                 "0,3.0,0,0",
                 "--duration",

@@ -402,6 +402,7 @@ def test_every_config_key_reaches_the_tuning_and_its_evaluation(tmp_path, capsys
     for table, key, recorded, conf in each_key_changed(tmp_path):
         seen.clear()
         argv = ["tune", "--config", str(conf), "--ics", "2", "--test-ics", "2", "--train-substeps", "3"]
+        argv += ["--initial", "config"]  # the gains as given: a changed rig would otherwise get a design
         rc = main([*argv, "--out", str(tmp_path / f"t-{key}")])
         err = capsys.readouterr().err
         if rc != 1 or "spec" not in seen:

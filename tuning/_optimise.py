@@ -140,12 +140,14 @@ class TuneSettings:
         if spread is not None and spread.sensors and self.objective.mode != "sampled":
             raise ParameterError("sensor draws (noise, jitter) need the sampled twin (mode 'sampled')")
 
-    def check(self, system: System, experiment: Experiment) -> None:
+    def check(self, system: System, experiment: Experiment, gains: bool = True) -> None:
         """Refuse (:class:`ParameterError`, one line) what cannot be tuned from ``system``'s gains on
-        ``experiment``: initial gains outside the admissible set (or within its margin), a tuned corner
-        without the filtered estimator or outside CUTOFF_RANGE, sensor ceilings below its own levels."""
+        ``experiment``: initial gains outside the admissible set (or within its margin; not checked
+        with ``gains=False``, for gains still to be designed), a tuned corner without the filtered
+        estimator or outside CUTOFF_RANGE, sensor ceilings below its own levels."""
         try:
-            GainMap(system.rig, system.gains, self.constraints, self.fixed)
+            if gains:
+                GainMap(system.rig, system.gains, self.constraints, self.fixed)
         except ParameterError:
             raise
         except ValueError as e:
