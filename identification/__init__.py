@@ -13,14 +13,17 @@ from ._compare import plot_comparison as plot_comparison
 from ._excite import excitation_profile as excitation_profile
 from ._excite import excitation_warnings as excitation_warnings
 from ._fit import MISFIT_LOSS as MISFIT_LOSS
+from ._fit import SENSES as SENSES
 from ._fit import FreeRun as FreeRun
 from ._fit import Prediction as Prediction
+from ._fit import angle_senses as angle_senses
 from ._fit import evaluate_free_run as evaluate_free_run
 from ._fit import fit as fit
 from ._fit import fit_quality as fit_quality
 from ._fit import free_run as free_run
 from ._fit import predict as predict
 from ._fit import prediction_horizon as prediction_horizon
+from ._fit import sense_warnings as sense_warnings
 from ._logs import Log as Log
 from ._logs import LogError as LogError
 from ._logs import join_logs as join_logs

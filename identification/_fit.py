@@ -91,6 +91,9 @@ __all__ = [
     "free_run",
     "fit_quality",
     "noise_of",
+    "SENSES",
+    "angle_senses",
+    "sense_warnings",
 ]
 
 MISFIT_LOSS = 10.0
@@ -331,6 +334,10 @@ def fit(
     for k, v in start.items():
         check_start_value(k, v)
     warnings: list[str] = []
+    if model.n_joints == 2 and loop is None:  # the log's angle senses against the model's, before any fit
+        senses = angle_senses(model.with_parameters(**start), log, settings, noises)
+        start_info = {**start_info, "angle_senses": senses}
+        warnings.extend(sense_warnings(senses))
     for j, n in enumerate(noises):
         if n.std <= 0:
             warnings.append(
@@ -554,6 +561,63 @@ def _run(ctx: _Context, the_plan: Plan, start, start_info, warnings: list[str], 
         progress(f"free run of the fitted log (the benchmark protocol): RMSE {run_train.rmse:.4g}")
         res = replace(res, training_free_run=run_train.as_dict())
     return res
+
+
+SENSES = {"as logged": (1.0, 1.0), "q1 flipped": (-1.0, 1.0), "q2 flipped": (1.0, -1.0), "both flipped": (-1.0, -1.0)}
+"""The sign of each angle column in each variant :func:`angle_senses` predicts."""
+
+SENSE_MARGIN = 2.0
+"""A flip is reported when it predicts the log this many times better (in squared error) than the
+log as logged."""
+
+
+def angle_senses(model: Model, log: Log, settings: FitSettings = FitSettings(), noise=None) -> dict[str, float]:
+    """How well ``model`` (the values a fit starts from) predicts a two-joint log, windows of
+    ``settings.window`` each from its measured start, as logged and with each angle's sign flipped.
+
+    **Arguments:** ``model`` a two-joint model (:class:`~identification.FurutaModel`); ``log``;
+    ``settings``; ``noise`` the reading errors (:func:`~identification.noise_of`'s, measured if None).
+    **Returns:** {variant of :data:`SENSES`: the mean squared error in reading-error stds}. The
+    Furuta pendulum is symmetric under (q1, q2, u) → (−q1, −q2, −u), so "both flipped" is also
+    the input's sign flipped. A rig whose encoder counts the other way round is predicted far
+    better with that angle flipped (:func:`sense_warnings`).
+    """
+    if log.joints != 2:
+        raise ParameterError(f"angle senses are checked on logs of two angles, not {log.joints}")
+    noises = noise_of(log, noise) if noise is None or isinstance(noise, int | float) else list(noise)
+    out = {}
+    for name, signs in SENSES.items():
+        flipped = log._replace(q=log.q * np.asarray(signs)[None, :])
+        prob = WindowedLog(flipped, model, (), model.parameters(), settings, noises)
+        q_sim, _ = prob.simulate(prob.theta0())
+        r = (np.asarray(q_sim) - np.asarray(prob.q_meas)) / np.asarray(prob.q_scale)[None, None, :]
+        loss = float(np.mean(r**2))
+        out[name] = loss if math.isfinite(loss) else math.inf
+    return out
+
+
+def sense_warnings(senses: dict[str, float]) -> list[str]:
+    """A warning when a flipped variant of :func:`angle_senses` predicts the log
+    :data:`SENSE_MARGIN` times better than the log as logged, naming what to flip."""
+    best = min(senses, key=lambda k: senses[k])
+    logged = senses["as logged"]
+    if best == "as logged" or not senses[best] * SENSE_MARGIN < logged:
+        return []
+    what = {
+        "q1 flipped": "the arm angle q1 runs opposite to the model's (the torque turns it the other way)",
+        "q2 flipped": "the pendulum angle q2 runs opposite to the model's",
+        "both flipped": "both angles run opposite to the model's, or the input u has the opposite sign",
+    }[best]
+    fix = {
+        "q1 flipped": "flip it with --columns q1=NAME*-1",
+        "q2 flipped": "flip it with --columns q2=NAME*-1",
+        "both flipped": "flip u with --columns u=NAME*-1 (or both angles)",
+    }[best]
+    ratio = logged / senses[best] if senses[best] > 0 else math.inf
+    return [
+        f"{what}: the start values predict the log {ratio:.3g} times better (squared error) with {best.split()[0]} "
+        f"flipped; {fix} (start.angle_senses in result.json)"
+    ]
 
 
 def _longest(log: Log) -> Log:

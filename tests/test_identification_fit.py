@@ -284,3 +284,29 @@ def test_a_fit_that_predicts_the_validation_log_worse_than_its_start_values_says
     np.testing.assert_array_equal(p.q_meas[2, :, 0], log.q[501:751, 0])
     np.testing.assert_allclose(p.t[2], log.t[501:751])
     assert p.metrics()["rms"] == pytest.approx(v["start_values"]["rms"], rel=1e-9)
+
+
+def test_a_log_whose_angle_runs_the_other_way_is_found_and_named(tmp_path):
+    """An open-loop twin log, and the same log with q1, q2 or both negated (an encoder counting
+    the other way, or the input's sign): the start values predict the log best in the sense that
+    undoes the flip, and the fit says which column to flip."""
+    log = idn.load_log(twin_log(tmp_path, 4096, 3.0, seed=2), joints=2)
+    model = idn.FurutaModel.of(ij.System())  # the paper's values, where a Furuta fit starts
+    settings = FitSettings(window=0.5, substeps=5)
+    for signs, expect in (
+        ((1, 1), "as logged"),
+        ((1, -1), "q2 flipped"),
+        ((-1, 1), "q1 flipped"),
+        ((-1, -1), "both flipped"),
+    ):
+        senses = idn.angle_senses(model, log._replace(q=log.q * np.array(signs)), settings)
+        assert min(senses, key=senses.__getitem__) == expect, senses
+        warned = idn.sense_warnings(senses)
+        assert bool(warned) == (expect != "as logged"), (expect, senses)
+        if warned:
+            assert f"with {expect.split()[0]} flipped" in warned[0] and "--columns" in warned[0], warned
+    # in a fit: the warning, and the numbers in the result's start
+    quick = FitSettings(window=0.5, substeps=5, max_iter=2, gn_iter=1, objective="windows", restarts=0)
+    r = idn.fit(log._replace(q=log.q * np.array([1, -1])), model, ("fc",), settings=quick, progress=lambda m: None)
+    assert any("pendulum angle q2 runs opposite" in w for w in r.warnings), r.warnings
+    assert set(r.start["angle_senses"]) == set(idn.SENSES)
