@@ -335,7 +335,7 @@ def fit(
         check_start_value(k, v)
     warnings: list[str] = []
     if model.n_joints == 2 and loop is None:  # the log's angle senses against the model's, before any fit
-        senses = angle_senses(model.with_parameters(**start), log, settings, noises)
+        senses = angle_senses(model.with_parameters(**start), log, settings, noises, tuple(fit_names))
         start_info = {**start_info, "angle_senses": senses}
         warnings.extend(sense_warnings(senses))
     for j, n in enumerate(noises):
@@ -571,12 +571,16 @@ SENSE_MARGIN = 2.0
 log as logged."""
 
 
-def angle_senses(model: Model, log: Log, settings: FitSettings = FitSettings(), noise=None) -> dict[str, float]:
+def angle_senses(
+    model: Model, log: Log, settings: FitSettings = FitSettings(), noise=None, names: Sequence[str] = ()
+) -> dict[str, float]:
     """How well ``model`` (the values a fit starts from) predicts a two-joint log, windows of
     ``settings.window`` each from its measured start, as logged and with each angle's sign flipped.
 
     **Arguments:** ``model`` a two-joint model (:class:`~identification.FurutaModel`); ``log``;
-    ``settings``; ``noise`` the reading errors (:func:`~identification.noise_of`'s, measured if None).
+    ``settings``; ``noise`` the reading errors (:func:`~identification.noise_of`'s, measured if None);
+    ``names`` the parameters a fit will free (the windows' structure: a fit's check then runs the
+    simulation program its own windows compile, not one of its own).
     **Returns:** {variant of :data:`SENSES`: the mean squared error in reading-error stds}. The
     Furuta pendulum is symmetric under (q1, q2, u) → (−q1, −q2, −u), so "both flipped" is also
     the input's sign flipped. A rig whose encoder counts the other way round is predicted far
@@ -588,7 +592,7 @@ def angle_senses(model: Model, log: Log, settings: FitSettings = FitSettings(), 
     out = {}
     for name, signs in SENSES.items():
         flipped = log._replace(q=log.q * np.asarray(signs)[None, :])
-        prob = WindowedLog(flipped, model, (), model.parameters(), settings, noises)
+        prob = WindowedLog(flipped, model, tuple(names), model.parameters(), settings, noises)
         q_sim, _ = prob.simulate(prob.theta0())
         r = (np.asarray(q_sim) - np.asarray(prob.q_meas)) / np.asarray(prob.q_scale)[None, None, :]
         loss = float(np.mean(r**2))
