@@ -588,7 +588,8 @@ def angle_senses(
     """
     if log.joints != 2:
         raise ParameterError(f"angle senses are checked on logs of two angles, not {log.joints}")
-    noises = noise_of(log, noise) if noise is None or isinstance(noise, int | float) else list(noise)
+    given = list(noise) if isinstance(noise, list | tuple) else []
+    noises = given if given and all(isinstance(n, MeasurementNoise) for n in given) else noise_of(log, noise)
     out = {}
     for name, signs in SENSES.items():
         flipped = log._replace(q=log.q * np.asarray(signs)[None, :])
