@@ -47,6 +47,7 @@ from ._params import GAIN_NAMES as GAIN_NAMES
 from ._params import Dahl as Dahl
 from ._params import Experiment as Experiment
 from ._params import Gains as Gains
+from ._params import Motor as Motor
 from ._params import ParameterError as ParameterError
 from ._params import Rig as Rig
 from ._params import System as System

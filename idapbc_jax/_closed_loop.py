@@ -37,6 +37,10 @@ def control_torque(
 ) -> Array:
     """u = u_es + u_di (+ u_fric if compensating), saturated if asked [N m].
 
+    With a motor (``system.motor``, :class:`~idapbc_jax.Motor`), u is the torque command g·V of
+    the driver's voltage V: it adds the back-EMF compensation b v̂1 where the motor says so, and
+    saturates at the motor's g·voltage_limit (:meth:`System.torque_limit`).
+
     ``q``, ``p`` are what the controller believes (in continuous time the true q and
     :func:`controller_momenta`, in the sampled twin measurements and estimates);
     q̇1 = [M̂⁻¹p]_1, with M̂ the inertia of ``system.controller_rig``. ``compensate``, where
@@ -49,8 +53,11 @@ def control_torque(
         dq1 = velocities(rig, q, p)[0]
         u_fric = friction_compensation(system.controller_friction, dq1, zhat)
         u = u + (u_fric if compensate is None else compensate * u_fric)
+    if system.motor is not None and system.motor.compensate_back_emf:
+        u = u + system.back_emf_command * velocities(rig, q, p)[0]  # the driver's n km v̂1, as torque
     if experiment.saturate:
-        u = jnp.clip(u, -experiment.torque_limit, experiment.torque_limit)
+        limit = system.torque_limit(experiment)
+        u = jnp.clip(u, -limit, limit)
     return u
 
 
@@ -93,7 +100,7 @@ def closed_loop_rate(system: System, experiment: Experiment, x: Array) -> Array:
     """ẋ of the continuous-time closed loop (eqs. 5, 30, 31), shape (6,)."""
     zhat = x[5]
     u = closed_loop_torque(system, experiment, x)
-    dy = plant_rate(system.rig, system.friction, x[:5], u)
+    dy = plant_rate(system.rig, system.plant_friction, x[:5], u)
     dq1 = dy[0]
     w = controller_passive_output(system, x)
     dzhat = observer_rate(system.controller_friction, zhat, dq1, w)

@@ -34,6 +34,7 @@ from ._params import (
     Dahl,
     Experiment,
     Gains,
+    Motor,
     ParameterError,
     Rig,
     System,
@@ -109,6 +110,14 @@ CONFIG_KEYS: dict[str, dict[str, ConfigKey]] = {
     "model_friction": _friction_keys(False),
     "model_rig": _rig_keys(False, plant=False),
     "gains": {k: ConfigKey("number", "-", "") for k in GAIN_NAMES},
+    "motor": {
+        "kt": ConfigKey("number", "N m/A", "torque constant"),
+        "km": ConfigKey("number", "V s/rad", "back-EMF constant"),
+        "R": ConfigKey("number", "ohm", "armature resistance"),
+        "gear": ConfigKey("number", "-", "gear ratio n, motor to arm (1 = direct drive)"),
+        "voltage_limit": ConfigKey("number", "V", "the driver's voltage limit (sets the torque limit n kt V/R)"),
+        "compensate_back_emf": ConfigKey("bool", "-", "the driver adds the estimated back-EMF n km v1 to the voltage"),
+    },
     "experiment": {
         "qd1": ConfigKey("angle", "rad", 'desired arm angle (a number in rad, or a string such as "-90deg")'),
         "sample_period": ConfigKey("number", "s", "controller sample period Ts"),
@@ -116,7 +125,7 @@ CONFIG_KEYS: dict[str, dict[str, ConfigKey]] = {
         "integrator": ConfigKey("choice", "-", "the plant integrator", INTEGRATORS),
         "counts_arm": ConfigKey("counts", "counts/rev", "encoder counts/rev of the arm, 0 = ideal"),
         "counts_pendulum": ConfigKey("counts", "counts/rev", "encoder counts/rev of the pendulum, 0 = ideal"),
-        "torque_limit": ConfigKey("number", "N m", "motor limit"),
+        "torque_limit": ConfigKey("number", "N m", "torque limit (with a [motor]: its gear kt voltage_limit / R)"),
         "saturate": ConfigKey("bool", "-", "clip the torque at the limit"),
         "compensation": ConfigKey("bool", "-", "friction compensation on"),
         "velocity_estimator": ConfigKey("choice", "-", "the velocity estimator", VELOCITY_ESTIMATORS),
@@ -144,8 +153,8 @@ CONFIG_UNITS: dict[str, dict[str, str]] = {
 }
 """Tables and keys of a configuration, with each key's unit and meaning (text of :data:`CONFIG_KEYS`)."""
 
-_CLASSES = {"rig": Rig, "friction": Dahl, "model_friction": Dahl, "model_rig": Rig, "gains": Gains}
-_OPTIONAL = ("model_friction", "model_rig")  # absent: the controller believes the plant's own
+_CLASSES = {"rig": Rig, "friction": Dahl, "model_friction": Dahl, "model_rig": Rig, "gains": Gains, "motor": Motor}
+_OPTIONAL = ("model_friction", "model_rig", "motor")  # absent: the controller believes the plant's own; no motor
 
 
 def parse_angle_text(text: str) -> float:
@@ -180,7 +189,7 @@ def config_dict(system: System, experiment: Experiment) -> dict[str, dict[str, A
     for name in _OPTIONAL:
         model = getattr(system, name)
         if model is not None:
-            out[name] = {k: float(getattr(model, k)) for k in CONFIG_KEYS[name]}
+            out[name] = {k: _plain(getattr(model, k)) for k in CONFIG_KEYS[name]}
     for key in CONFIG_KEYS["experiment"]:
         v = getattr(experiment, key)
         if key.startswith("counts_"):
@@ -269,7 +278,18 @@ def resolve_config(*layers: tuple[str, Mapping[str, Any]]) -> tuple[System, Expe
     for name in _CLASSES:
         t = merged.get(name, {})
         built[name] = None if name in _OPTIONAL and not t else _build_table(name, t, "config")
-    experiment = _build_table("experiment", merged.get("experiment", {}), "config")
+    exp_table = dict(merged.get("experiment", {}))
+    motor = built["motor"]
+    if motor is not None:  # the torque limit is the motor's: n kt voltage_limit / R
+        limit = float(motor.torque_limit)
+        given = exp_table.get("torque_limit")
+        if given is not None and not math.isclose(given, limit, rel_tol=1e-9):
+            raise ConfigError(
+                f"config: [experiment] torque_limit = {given:g} N m conflicts with [motor]: a motor's torque limit is "
+                f"gear kt voltage_limit / R = {limit:g} N m; leave torque_limit out, or set [motor] voltage_limit"
+            )
+        exp_table["torque_limit"] = limit
+    experiment = _build_table("experiment", exp_table, "config")
     return System(**built), experiment
 
 
@@ -365,6 +385,7 @@ def config_toml(system: System | None = None, experiment: Experiment | None = No
         "model_friction": "the friction the controller believes (compensation and observer); omit = [friction]",
         "model_rig": "the rig the controller believes (its law, passive output, momenta); omit = [rig]",
         "gains": f"IDA-PBC gains {', '.join(GAIN_NAMES)}",
+        "motor": "a voltage-driven DC motor at the arm; omit = a torque drive (the paper's)",
         "experiment": "the sampled-data twin of the rig (Section 3.1)",
     }
     for name in CONFIG_UNITS:

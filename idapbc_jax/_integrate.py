@@ -322,7 +322,7 @@ def _closed_loop_cheap(system: System, experiment: Experiment, x: Array, h: floa
     u = closed_loop_torque(system, experiment, x)
     dq1 = velocities(system.rig, x[:2], x[2:4])[0]
     w = controller_passive_output(system, x)
-    y = PLANT_STEPS[experiment.integrator](system.rig, system.friction, x[:5], u, h)
+    y = PLANT_STEPS[experiment.integrator](system.rig, system.plant_friction, x[:5], u, h)
     zhat = observer_step_exact(system.controller_friction, x[5], dq1, w, h)
     return jnp.concatenate([y, zhat[None]])
 
@@ -335,7 +335,7 @@ def closed_loop_step(system: System, experiment: Experiment, x: Array, h: float,
     if experiment.integrator in PLANT_STEPS:
         return _closed_loop_cheap(system, experiment, x, h)
     dq1 = velocities(system.rig, x[:2], x[2:4])[0]
-    lam = dahl_decay_rate(system.friction, dq1)
+    lam = dahl_decay_rate(system.plant_friction, dq1)
     lam_hat = dahl_decay_rate(system.controller_friction, dq1)
     zero = 0.0 * lam
     decay = ((4, lam), (5, lam_hat))
@@ -345,7 +345,7 @@ def closed_loop_step(system: System, experiment: Experiment, x: Array, h: float,
         gain = jnp.asarray(system.controller_friction.sigma0) + zero
         if experiment.saturate:
             u = closed_loop_torque(system, experiment.replace(saturate=False), x)
-            gain = jnp.where(jnp.abs(u) < experiment.torque_limit, gain, zero)
+            gain = jnp.where(jnp.abs(u) < system.torque_limit(experiment), gain, zero)
     coupling = friction_coupling(system, 6, gain)
     return etdrk4_step(lambda v: closed_loop_rate(system, experiment, v), x, decay, h, coupling, unroll)
 

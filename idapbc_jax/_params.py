@@ -27,6 +27,7 @@ __all__ = [
     "GAIN_NAMES",
     "Experiment",
     "System",
+    "Motor",
     "ParameterError",
     "VELOCITY_ESTIMATORS",
     "INTEGRATORS",
@@ -223,6 +224,59 @@ class Gains(_Replace):
         return {k: float(getattr(self, k)) for k in GAIN_NAMES}
 
 
+@dataclass_transform(frozen_default=True)
+def _meta_motor(cls):
+    return _pytree(cls, meta=("compensate_back_emf",))
+
+
+@_meta_motor
+class Motor(_Replace):
+    """A voltage-driven DC motor at the arm, with its driver: the plant's input is a voltage.
+
+    ``kt`` torque constant [N m/A]; ``km`` back-EMF constant [V s/rad]; ``R`` armature resistance
+    [Ω]; ``gear`` the ratio n between motor and arm [-] (1: direct drive); ``voltage_limit`` the
+    driver's limit [V]. The armature's inductance is neglected (its time constant L/R is far
+    below a sample), so the torque on the arm at the voltage V is
+
+        τ = n kt (V − n km q̇1) / R = g V − b q̇1,   g = n kt / R [N m/V],   b = n² kt km / R [N m s/rad].
+
+    The controller computes a torque command τ_c (the law, its friction compensation) and the driver
+    applies V = τ_c / g, plus, with ``compensate_back_emf`` (static, default True), the back-EMF
+    of the estimated speed n km v̂1: in torque units the command is τ_c + b v̂1. The voltage
+    saturates at ±``voltage_limit``, so the command at ±g·voltage_limit (:attr:`torque_limit`,
+    which replaces :attr:`Experiment.torque_limit`), and the plant feels the back-EMF as a viscous
+    friction b at the arm, added to the Dahl friction's fv (:attr:`System.plant_friction`).
+    """
+
+    kt: Any = 0.042
+    km: Any = 0.042
+    R: Any = 8.4
+    gear: Any = 1.0
+    voltage_limit: Any = 10.0
+    compensate_back_emf: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("kt", "km", "R", "gear", "voltage_limit"):
+            _check(self, name, positive=True)
+        if not isinstance(self.compensate_back_emf, bool):
+            raise ParameterError(f"Motor.compensate_back_emf must be True or False, got {self.compensate_back_emf!r}")
+
+    @property
+    def torque_per_volt(self):
+        """g = n kt / R [N m/V]: the arm's stall torque per volt."""
+        return self.gear * self.kt / self.R
+
+    @property
+    def back_emf_damping(self):
+        """b = n² kt km / R [N m s/rad]: the viscous friction the back-EMF puts on the arm."""
+        return self.gear**2 * self.kt * self.km / self.R
+
+    @property
+    def torque_limit(self):
+        """g · voltage_limit [N m]: the torque command at the driver's voltage limit."""
+        return self.torque_per_volt * self.voltage_limit
+
+
 @_pytree
 class System(_Replace):
     """What the closed loop needs: the rig, the plant's friction, the gains.
@@ -231,7 +285,9 @@ class System(_Replace):
     compensation term and the observer); ``model_rig`` the rig it believes (used by
     the control law, the passive output and its conversion of velocities to
     momenta, p̂ = M̂(q) q̇). ``None`` means the controller knows the plant exactly
-    (the paper's assumption). The plant always moves by ``rig`` and ``friction``.
+    (the paper's assumption). The plant always moves by ``rig`` and ``friction`` (plus, with a
+    ``motor``, its back-EMF: :attr:`plant_friction`). ``motor`` (:class:`Motor`, optional): the
+    arm is driven by a voltage through a DC motor; ``None`` (the paper's rig): by a torque.
     """
 
     rig: Rig = dataclasses.field(default_factory=Rig)
@@ -239,6 +295,7 @@ class System(_Replace):
     gains: Gains = dataclasses.field(default_factory=Gains)
     model_friction: Dahl | None = None
     model_rig: Rig | None = None
+    motor: Motor | None = None
 
     @property
     def controller_friction(self) -> Dahl:
@@ -247,6 +304,27 @@ class System(_Replace):
     @property
     def controller_rig(self) -> Rig:
         return self.rig if self.model_rig is None else self.model_rig
+
+    @property
+    def plant_friction(self) -> Dahl:
+        """The friction the plant moves by: ``friction``, plus the motor's back-EMF damping b in
+        fv where a :class:`Motor` drives the arm (``friction`` is the joint's own)."""
+        if self.motor is None:
+            return self.friction
+        return self.friction.replace(fv=self.friction.fv + self.motor.back_emf_damping)
+
+    @property
+    def back_emf_command(self):
+        """The damping [N m s/rad] whose torque b v̂1 the driver adds to the command (the motor's
+        back-EMF compensation); 0 without a motor or without that compensation."""
+        if self.motor is None or not self.motor.compensate_back_emf:
+            return 0.0
+        return self.motor.back_emf_damping
+
+    def torque_limit(self, experiment: Experiment):
+        """The saturation of the torque command [N m]: the motor's g·voltage_limit where there is a
+        :class:`Motor`, else ``experiment.torque_limit``."""
+        return experiment.torque_limit if self.motor is None else self.motor.torque_limit
 
 
 @dataclass_transform(frozen_default=True)

@@ -160,7 +160,8 @@ def simulate(
     - ``check``: judge the run (:func:`loop_verdict`) and warn (:class:`LoopWarning`) when the
       pendulum fell, left the interval where Md ≻ 0 or is not upright at the end.
 
-    **Returns:** {column: array}, t_k = k·dt for k < N = round(duration/dt) (sampled: the torque
+    **Returns:** {column: array} (with a :class:`~idapbc_jax.Motor`, also ``"V"``, the driver's
+    voltage u/g [V]; u is then the torque command g·V, of which the arm feels u − b q̇1), t_k = k·dt for k < N = round(duration/dt) (sampled: the torque
     of row k is held over [t_k, t_k + Ts)), and in continuous mode also k = N (t = duration).
     """
     check_mode(mode)
@@ -175,6 +176,8 @@ def simulate(
         experiment = experiment.replace(sample_period=output_dt, substeps=sample_count(output_dt, h))
     n = sample_count(duration, experiment.sample_period)
     cols = {k: np.asarray(v) for k, v in _table(system, experiment, state, n, mode, key).items()}
+    if system.motor is not None:  # the driver's voltage, u / g
+        cols["V"] = cols["u"] / float(system.motor.torque_per_volt)
     if check:
         for msg in loop_verdict(system, cols).messages():
             warnings.warn(msg, LoopWarning, stacklevel=2)

@@ -125,11 +125,11 @@ def plant_sample_step(
 
     def sub(yy, _):
         if experiment.integrator in PLANT_STEPS:
-            return PLANT_STEPS[experiment.integrator](system.rig, system.friction, yy, u, h), None
+            return PLANT_STEPS[experiment.integrator](system.rig, system.plant_friction, yy, u, h), None
         dq1, _ = velocity_components(system.rig, yy[1], yy[2], yy[3])
-        decay = ((4, dahl_decay_rate(system.friction, dq1)),)
+        decay = ((4, dahl_decay_rate(system.plant_friction, dq1)),)
         return etdrk4_step(
-            lambda v: plant_rate(system.rig, system.friction, v, u), yy, decay, h, coupling, unroll
+            lambda v: plant_rate(system.rig, system.plant_friction, v, u), yy, decay, h, coupling, unroll
         ), None
 
     y_new, _ = jax.lax.scan(sub, y, None, length=experiment.substeps)
@@ -337,6 +337,9 @@ def rollout_open_loop(
 ) -> tuple[Array, Array]:
     """The rig driven by a recorded torque profile (ZOH, saturated if the experiment says so).
 
+    With a motor (``system.motor``) the profile is the torque command g·V of the recorded voltage
+    V (:attr:`Motor.torque_per_volt`), saturated at the motor's limit; the plant feels the back-EMF.
+
     y0: plant state (q1, q2, p1, p2, z), shape (5,); torque: (N,) [N m], one value per sample.
     Returns (states (N, 5) at the sample instants, encoder readings (N, 2)) — what a data logger
     on the rig would record, with the experiment's quantisation and (with ``key``) noise. The
@@ -347,7 +350,8 @@ def rollout_open_loop(
     measure = encoder_model(experiment, key, n, y0.dtype)
     periods = sample_periods(experiment, key, n, y0.dtype)
     if experiment.saturate:
-        torque = jnp.clip(torque, -experiment.torque_limit, experiment.torque_limit)
+        limit = system.torque_limit(experiment)
+        torque = jnp.clip(torque, -limit, limit)
 
     def step(y, k):
         period = None if periods is None else periods[k]

@@ -30,6 +30,7 @@ from ._logs import join_logs as join_logs
 from ._logs import load_log as load_log
 from ._logs import parse_columns as parse_columns
 from ._logs import save_log_csv as save_log_csv
+from ._logs import torque_from_voltage as torque_from_voltage
 from ._loop import FEEDBACK as FEEDBACK
 from ._loop import REPLAY_TOLERANCE as REPLAY_TOLERANCE
 from ._loop import ClosedLoop as ClosedLoop

@@ -21,7 +21,16 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-__all__ = ["Log", "LogError", "load_log", "join_logs", "save_log_csv", "parse_columns", "MIN_SAMPLES"]
+__all__ = [
+    "Log",
+    "LogError",
+    "load_log",
+    "join_logs",
+    "torque_from_voltage",
+    "save_log_csv",
+    "parse_columns",
+    "MIN_SAMPLES",
+]
 
 MIN_SAMPLES = 50
 
@@ -329,6 +338,15 @@ def load_log(path: str | Path, joints: int = 1, columns: Mapping[str, str] | Non
 
 
 _JOINED = " + "
+
+
+def torque_from_voltage(log: Log, motor) -> Log:
+    """The log with its input u, a voltage [V] (what a voltage-driven rig's driver logs), as the
+    torque command g·V [N m] of the motor that drove it, g = n kt / R
+    (:attr:`idapbc_jax.Motor.torque_per_volt`): the input the models take. The back-EMF is not in
+    it: a model of the rig with that motor (``FurutaModel.of(System(..., motor=motor))``) feels it.
+    """
+    return log._replace(u=np.asarray(log.u, dtype=float) * float(motor.torque_per_volt))
 
 
 def join_logs(logs) -> Log:

@@ -222,7 +222,12 @@ class ClosedLoop:
         model's), the controller computes with its own rig and friction and its gains."""
         s = self.system
         return System(
-            rig=rig, friction=friction, gains=s.gains, model_friction=s.controller_friction, model_rig=s.controller_rig
+            rig=rig,
+            friction=friction,
+            gains=s.gains,
+            model_friction=s.controller_friction,
+            model_rig=s.controller_rig,
+            motor=s.motor,
         )
 
     def simulate_window(
@@ -275,7 +280,8 @@ class ClosedLoop:
             du = control_torque(plant, free, y[:2], p_sim, zh, c) - control_torque(plant, free, q_r, p_ref, zh, c)
             u = u_log + self.feedback * du
             if exp.saturate:
-                u = jnp.clip(u, -exp.torque_limit, exp.torque_limit)
+                limit = plant.torque_limit(exp)
+                u = jnp.clip(u, -limit, limit)
             y_new = plant_sample_step(plant, exp, y, u - offset, unroll=unroll)
             return y_new, (y_new, u)
 

@@ -38,7 +38,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from idapbc_jax import Dahl, Experiment, ParameterError, Rig, System, dahl_force, dahl_rate, momenta, velocities
+from idapbc_jax import Dahl, Experiment, Motor, ParameterError, Rig, System, dahl_force, dahl_rate, momenta, velocities
 from idapbc_jax.dynamics import dahl_decay_rate
 from idapbc_jax.integrate import etdrk4_step
 from idapbc_jax.twin import plant_sample_step
@@ -396,14 +396,18 @@ class FurutaModel(Model):
     tangent_unroll: ClassVar[bool] = False  # the scan's stages: Jacobians 7x faster here (measured)
     rig: Rig = field(default_factory=Rig)
     b2: Any = 0.0
+    motor: Motor | None = field(default=None, metadata={"static": True})
+    """The rig's voltage drive (:class:`idapbc_jax.Motor`), known, not fitted: the plant feels its
+    back-EMF damping on top of the fitted fv (the joint's own), and the input u is the torque
+    command g·V of the logged voltage (None: a torque drive)."""
 
     @classmethod
     def of(cls, system: System) -> FurutaModel:
         """The model of ``system``'s rig, at its arm inertia I1, its pendulum's b2 and its plant
-        friction (σ0, fc, fv): the starting values of a fit of a user's rig, not the paper's
-        (which ``FurutaModel()`` has)."""
+        friction (σ0, fc, fv), with its motor: the starting values of a fit of a user's rig, not
+        the paper's (which ``FurutaModel()`` has)."""
         f, rig = system.friction, system.rig
-        return cls(rig=rig, inertia=rig.I1, sigma0=f.sigma0, fc=f.fc, fv=f.fv, b2=rig.b2)
+        return cls(rig=rig, inertia=rig.I1, sigma0=f.sigma0, fc=f.fc, fv=f.fv, b2=rig.b2, motor=system.motor)
 
     @property
     def parameter_names(self) -> tuple[str, ...]:
@@ -416,7 +420,7 @@ class FurutaModel(Model):
         leaves, tree = jax.tree_util.tree_flatten(self.rig.replace(I1=self.inertia))
         names = [f.name for f in fields(Rig)]
         leaves[names.index("b2")] = self.b2
-        return System(rig=jax.tree_util.tree_unflatten(tree, leaves), friction=self.friction)
+        return System(rig=jax.tree_util.tree_unflatten(tree, leaves), friction=self.friction, motor=self.motor)
 
     def initial_state(self, q0: Array, v0: Array, z0: Array) -> Array:
         return jnp.concatenate([q0, momenta(self.system.rig, q0, v0), z0[None]])

@@ -40,12 +40,16 @@ EXPERIMENT_VALUES = {
     "quantization": ("dither", "dither"),
 }
 CONTEXT = {("experiment", "velocity_cutoff"): {"experiment": {"velocity_estimator": "filtered"}}}
+# a motor's keys act on a rig with a motor: one whose limit (gear kt voltage_limit / R) is the paper's 4 N m
+MOTOR_CONTEXT = {"motor": {"voltage_limit": 800.0}}
+CONTEXT.update({("motor", k): MOTOR_CONTEXT for k in ("kt", "km", "R", "gear", "compensate_back_emf")})
 _DEFAULTS = {
     "rig": ij.Rig(),
     "model_rig": ij.Rig(),
     "friction": ij.Dahl(),
     "model_friction": ij.Dahl(),
     "gains": ij.Gains(),
+    "motor": ij.Motor(voltage_limit=800.0),
 }
 
 
@@ -53,6 +57,8 @@ def changed_value(table: str, key: str):
     """(the TOML value, the value the run must record) of a non-default value of [table] key."""
     if table == "experiment":
         return EXPERIMENT_VALUES[key]
+    if (table, key) == ("motor", "compensate_back_emf"):
+        return False, False
     v = float(getattr(_DEFAULTS[table], key)) * (1.15 if table != "gains" else 1.1)
     if v == 0.0:  # a default of none (the pendulum joint's friction b2): a desktop rig's ζ ≈ 0.04
         v = 0.0074
@@ -348,6 +354,8 @@ def test_every_config_key_reaches_the_identification_or_is_said_unused(tmp_path,
                 "model_friction": system.controller_friction,
             }
             ok = _same(getattr(obj[table], key), recorded)
+        elif table == "motor":  # the model's back-EMF and the closed loop's drive
+            ok = _same(getattr(model.motor, key), recorded) and _same(getattr(system.motor, key), recorded)
         elif key in ident._READ_FROM_THE_LOG:
             ok = f"[experiment] {key} are not used" in err or f"[experiment] {key}," in err
             ok = ok and (key != "sample_period" or "runs at the log's sample period" in err)

@@ -74,7 +74,7 @@ def _single_cost(system, experiment, x0, key, n, weights: CostWeights, mode: str
     e1 = x[:, 0] - experiment.qd1
     e2 = x[:, 1] - jnp.pi
     ise = ts * jnp.sum(weights.q1 * e1**2 + weights.q2 * e2**2 + weights.u * u**2)
-    lim = experiment.torque_limit
+    lim = system.torque_limit(experiment)
     sat_time = ts * jnp.sum(jax.nn.sigmoid((jnp.abs(u) - 0.99 * lim) / (0.01 * lim)))
     k = max(1, int(round(weights.final_fraction * n)))
     ebar = jnp.mean(e1[-k:] ** 2 + e2[-k:] ** 2)
@@ -128,6 +128,7 @@ def rollout_costs(
         gains=system.gains,
         model_friction=system.controller_friction,
         model_rig=system.controller_rig,
+        motor=system.motor,
     )
     q, p = starts[:, :2], starts[:, 2:4]
     dq = jax.vmap(lambda qq, pp: velocities(system.rig, qq, pp))(q, p)

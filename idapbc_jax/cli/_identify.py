@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -34,6 +35,7 @@ from identification import (
     parse_columns,
     predict,
     prediction_horizon,
+    torque_from_voltage,
     write_report,
 )
 
@@ -145,6 +147,13 @@ def _identify_args(p: argparse.ArgumentParser) -> None:
         "(default: two periods of the pendulum's swing for the Furuta model, the fit's window for the joint model)",
     )
     p.add_argument(
+        "--input",
+        choices=("torque", "voltage"),
+        default="torque",
+        help="what the logs' u is: the torque [N m] (default), or the motor's voltage [V], converted to the torque "
+        "command n kt V / R by the config's [motor] (Furuta model; the model feels the motor's back-EMF either way)",
+    )
+    p.add_argument(
         "--columns",
         type=_columns,
         default=None,
@@ -208,7 +217,7 @@ readings (their own quantisation, noise and timing), and the fit's own sub-steps
 
 def _set_keys(system: System, experiment: Experiment) -> dict[str, list[str]]:
     """The configuration's keys, by table, whose values are not the defaults."""
-    objects = {
+    objects: dict[str, tuple[Any, Any]] = {
         "rig": (system.rig, Rig()),
         "friction": (system.friction, Dahl()),
         "gains": (system.gains, Gains()),
@@ -216,10 +225,15 @@ def _set_keys(system: System, experiment: Experiment) -> dict[str, list[str]]:
         "model_friction": (system.controller_friction, system.friction),
         "experiment": (experiment, Experiment()),
     }
-    return {
-        table: [k for k in CONFIG_KEYS[table] if getattr(obj, k) != getattr(default, k)]
+    if system.motor is not None:  # every key of a [motor] table is set: a motor is not a default
+        objects["motor"] = (system.motor, None)
+    keys = {
+        table: [k for k in CONFIG_KEYS[table] if default is None or getattr(obj, k) != getattr(default, k)]
         for table, (obj, default) in objects.items()
     }
+    if system.motor is not None:  # the torque limit is the motor's, not a key of the user's
+        keys["experiment"] = [k for k in keys["experiment"] if k != "torque_limit"]
+    return keys
 
 
 def _unused_settings(system: System, experiment: Experiment, model: Model, closed: bool, log_dt: float) -> list[str]:
@@ -252,6 +266,10 @@ def _identify(args: argparse.Namespace) -> int:
     system, experiment = configured(args)
     models = _models(args, system)
     model = models[0]
+    if args.input == "voltage" and system.motor is None:
+        raise CliError("--input voltage needs the motor that turns volts into torque: a [motor] table in --config")
+    if args.input == "voltage" and model.name != "furuta":
+        raise CliError("--input voltage is for the Furuta model (--model furuta): the joint model's input is a force")
     if args.validate_horizon is not None and not args.validate:
         raise CliError("--validate-horizon is the prediction horizon on --validate's log: give --validate")
     try:
@@ -266,6 +284,9 @@ def _identify(args: argparse.Namespace) -> int:
             )
     except LogError as e:
         raise CliError(str(e)) from None
+    if args.input == "voltage":  # volts to the torque command g V; the model of the rig adds the back-EMF
+        log = torque_from_voltage(log, system.motor)
+        val_log = None if val_log is None else torque_from_voltage(val_log, system.motor)
     several = len(log.segments) > 1
     if several and args.loop == "closed":
         raise CliError("--loop closed takes one log: the controller is replayed over the whole record")

@@ -66,6 +66,7 @@ TABLE_UNITS = {
     "z": "rad",
     "z_hat": "rad",
     "Hd": "J",
+    "V": "V",
 }
 LOG_COLUMNS = ("t", "q1", "q2", "u")
 _BYTES_PER_ROW = 400  # the scan's states, the columns, their numpy copies and the text
@@ -173,9 +174,10 @@ def _simulate(args: argparse.Namespace) -> int:
     for msg in verdict.messages():
         if verdict.finite:
             warn(msg)
-    write_table_csv(args.out, table, TABLE_COLUMNS)
+    columns = TABLE_COLUMNS + (("V",) if "V" in table else ())  # a motor's voltage
+    write_table_csv(args.out, table, columns)
     meta = {
-        "columns": TABLE_UNITS,
+        "columns": {k: TABLE_UNITS[k] for k in columns},
         "mode": args.mode,
         "x0": list(args.x0),
         "duration_s": args.duration,
@@ -265,7 +267,16 @@ def _info(args: argparse.Namespace) -> int:
     system, experiment = resolved(args)
     rig = system.rig
     rep = design_report(rig, system.gains, args.delta)  # reports (A1)/(A3), holds or not
-    rep["scales"] = rig_proportions(rig, system.friction, system.gains, experiment)
+    rep["scales"] = rig_proportions(rig, system.plant_friction, system.gains, experiment)  # with a motor's back-EMF
+    if system.motor is not None:
+        m = system.motor
+        rep["motor"] = {
+            **{k: float(getattr(m, k)) for k in ("kt", "km", "R", "gear", "voltage_limit")},
+            "compensate_back_emf": m.compensate_back_emf,
+            "torque_per_volt": float(m.torque_per_volt),
+            "back_emf_damping": float(m.back_emf_damping),
+            "torque_limit": float(m.torque_limit),
+        }
     if args.json:
         print(json.dumps(json_ready(rep), indent=2))
         return 0
@@ -287,6 +298,13 @@ def _info(args: argparse.Namespace) -> int:
     print("where the printed paper differs:")
     for d in rep["discrepancies"]:
         print(f"  - {d['what']}: printed {d['printed']}; used {d['used']} ({d['why']})")
+    if "motor" in rep:
+        m = rep["motor"]
+        print(
+            f"motor: g = n kt/R = {m['torque_per_volt']:.4g} N m/V, torque limit g x {m['voltage_limit']:g} V = "
+            f"{m['torque_limit']:.4g} N m, back-EMF damping b = n^2 kt km/R = {m['back_emf_damping']:.4g} N m s/rad "
+            f"({'compensated by the driver' if m['compensate_back_emf'] else 'not compensated'}; fv below includes it)"
+        )
     sc = rep["scales"]
     print(
         f"the rig's scales: inertia a2 = {sc['inertia']:.4g} kg m^2, torque a4 = {sc['torque']:.4g} N m, "
