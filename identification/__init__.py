@@ -45,6 +45,7 @@ from ._models import NONNEGATIVE as NONNEGATIVE
 from ._models import PARAMETERS as PARAMETERS
 from ._models import PENDULUM_PARAMETERS as PENDULUM_PARAMETERS
 from ._models import POSITIVE as POSITIVE
+from ._models import RIG_PARAMETERS as RIG_PARAMETERS
 from ._models import UNITS as UNITS
 from ._models import UNITS_PRISMATIC as UNITS_PRISMATIC
 from ._models import UNITS_ROTARY as UNITS_ROTARY

@@ -52,6 +52,7 @@ __all__ = [
     "LUGRE_PARAMETERS",
     "ASYMMETRIC_PARAMETERS",
     "PENDULUM_PARAMETERS",
+    "RIG_PARAMETERS",
     "ALL_PARAMETERS",
     "POSITIVE",
     "NONNEGATIVE",
@@ -76,9 +77,16 @@ ASYMMETRIC_PARAMETERS = ("fc_neg",)
 """What an asymmetric Coulomb level adds: fc− (``fc`` is then fc+)."""
 PENDULUM_PARAMETERS = ("b2",)
 """What the Furuta model adds: the pendulum joint's viscous friction b2 (:class:`idapbc_jax.Rig`)."""
-ALL_PARAMETERS = PARAMETERS + LUGRE_PARAMETERS + ASYMMETRIC_PARAMETERS + PENDULUM_PARAMETERS
+RIG_PARAMETERS = ("I2", "lc2", "l1")
+"""The rest of the Furuta rig the model can fit beside the arm's inertia I1 (``inertia``): the
+pendulum's inertia I2 [kg m²] and centre of mass lc2 [m], the arm's length l1 [m] (the masses
+stay the config's). With I1 they set a1..a4 (eq. 28): a2 = I2 + m2 lc2², a3 = m2 l1 lc2,
+a4 = m2 g lc2, and a1 = I1 + m1 lc1² + m2 l1²; the four a's are all the dynamics sees, so these four
+are the physical parameters that give any a1..a4 (l1 and lc2 fix a3/a4 = l1/g: free l1 to fit a3
+apart)."""
+ALL_PARAMETERS = PARAMETERS + LUGRE_PARAMETERS + ASYMMETRIC_PARAMETERS + PENDULUM_PARAMETERS + RIG_PARAMETERS
 """Every parameter name any model has (the command line's ``--fit`` and ``--set``)."""
-POSITIVE = ("sigma0", "fc", "fv", "inertia", "sigma1", "fs", "vs", "fc_neg")
+POSITIVE = ("sigma0", "fc", "fv", "inertia", "sigma1", "fs", "vs", "fc_neg", *RIG_PARAMETERS)
 """The parameters that must stay positive (fitted as logarithms)."""
 NONNEGATIVE = ("b2",)
 """The parameters that may be 0 but not below (fitted linearly, from 0 too)."""
@@ -104,6 +112,9 @@ UNITS = {
     "vs": "rad/s or m/s",
     "fc_neg": "N m or N",
     "b2": "N m s/rad",
+    "I2": "kg m^2",
+    "lc2": "m",
+    "l1": "m",
 }
 """The unit of each parameter, rotary or prismatic (a joint model, which does not know which)."""
 UNITS_ROTARY = {
@@ -117,6 +128,9 @@ UNITS_ROTARY = {
     "vs": "rad/s",
     "fc_neg": "N m",
     "b2": "N m s/rad",
+    "I2": "kg m^2",
+    "lc2": "m",
+    "l1": "m",
 }
 """The unit of each parameter of a rotary joint (the Furuta plant's arm)."""
 UNITS_PRISMATIC = {
@@ -386,8 +400,10 @@ class LuGreJointModel(JointModel):
 @_pytree
 @dataclass(frozen=True)
 class FurutaModel(Model):
-    """The Furuta plant of the core with the arm's inertia I1 = ``inertia`` and the pendulum
-    joint's viscous friction ``b2`` [N m s/rad] (``Rig.b2``, 0 by default); state (q1, q2, p1, p2, z)."""
+    """The Furuta plant of the core with the arm's inertia I1 = ``inertia``, the pendulum
+    joint's viscous friction ``b2`` [N m s/rad] (``Rig.b2``, 0 by default), and the rig's ``I2``,
+    ``lc2`` and ``l1`` (:data:`RIG_PARAMETERS`; with I1 they give a1..a4 of eq. 28), each a parameter
+    of the fit that overrides ``rig``'s; state (q1, q2, p1, p2, z)."""
 
     name: ClassVar[str] = "furuta"
     n_joints: ClassVar[int] = 2
@@ -396,6 +412,9 @@ class FurutaModel(Model):
     tangent_unroll: ClassVar[bool] = False  # the scan's stages: Jacobians 7x faster here (measured)
     rig: Rig = field(default_factory=Rig)
     b2: Any = 0.0
+    I2: Any = Rig().I2
+    lc2: Any = Rig().lc2
+    l1: Any = Rig().l1
     motor: Motor | None = field(default=None, metadata={"static": True})
     """The rig's voltage drive (:class:`idapbc_jax.Motor`), known, not fitted: the plant feels its
     back-EMF damping on top of the fitted fv (the joint's own), and the input u is the torque
@@ -407,19 +426,31 @@ class FurutaModel(Model):
         friction (σ0, fc, fv), with its motor: the starting values of a fit of a user's rig, not
         the paper's (which ``FurutaModel()`` has)."""
         f, rig = system.friction, system.rig
-        return cls(rig=rig, inertia=rig.I1, sigma0=f.sigma0, fc=f.fc, fv=f.fv, b2=rig.b2, motor=system.motor)
+        return cls(
+            rig=rig,
+            inertia=rig.I1,
+            sigma0=f.sigma0,
+            fc=f.fc,
+            fv=f.fv,
+            b2=rig.b2,
+            I2=rig.I2,
+            lc2=rig.lc2,
+            l1=rig.l1,
+            motor=system.motor,
+        )
 
     @property
     def parameter_names(self) -> tuple[str, ...]:
-        return PARAMETERS + PENDULUM_PARAMETERS
+        return PARAMETERS + PENDULUM_PARAMETERS + RIG_PARAMETERS
 
     @property
     def system(self) -> System:
         # unflattened, not replaced: a fitted b2 may come out just below 0 (its estimate, said in
         # the warnings), which Rig's own check would refuse
-        leaves, tree = jax.tree_util.tree_flatten(self.rig.replace(I1=self.inertia))
+        leaves, tree = jax.tree_util.tree_flatten(self.rig)
         names = [f.name for f in fields(Rig)]
-        leaves[names.index("b2")] = self.b2
+        for name, value in (("I1", self.inertia), ("b2", self.b2), *((k, getattr(self, k)) for k in RIG_PARAMETERS)):
+            leaves[names.index(name)] = value
         return System(rig=jax.tree_util.tree_unflatten(tree, leaves), friction=self.friction, motor=self.motor)
 
     def initial_state(self, q0: Array, v0: Array, z0: Array) -> Array:

@@ -174,33 +174,31 @@ def volt_logs(tmp_path, seeds, duration=3.0, dt=0.005, counts=2048, level=7.0):
 
 
 @pytest.mark.slow
-def test_friction_and_pendulum_damping_from_voltage_logs_of_several_experiments(tmp_path, capsys):
+def test_the_rig_friction_and_pendulum_damping_from_voltage_logs_of_several_experiments(tmp_path, capsys):
     """identify on three 3 s voltage logs of the independent rig (2048 counts, 5 ms), --input
-    voltage with the config's motor, started 40 % off: fc, fv (the joint's own, the back-EMF
-    apart) and b2 within 10 %, each covered by 3 standard errors."""
+    voltage with the config's motor: the friction and damping started 40 % off, the arm's and the
+    pendulum's inertia and the pendulum's centre of mass 20 % off; fc, fv (the joint's own, the
+    back-EMF apart), b2, I1, I2 and lc2 within 10 %, each covered by 3 standard errors."""
     logs = volt_logs(tmp_path, seeds=(1, 2, 3))
     start = DESKTOP_TOML.replace("fc = 0.002", "fc = 0.0028").replace("fv = 0.0015", "fv = 0.0009")
-    (tmp_path / "start.toml").write_text(start.replace("b2 = 3.6e-5", "b2 = 2e-5"))
-    argv = [
-        "identify",
-        *map(str, logs),
-        "--model",
-        "furuta",
-        "--input",
-        "voltage",
-        "--config",
-        str(tmp_path / "start.toml"),
-    ]
-    argv += ["--fit", "sigma0,fc,fv,b2", "--out", str(tmp_path / "fit")]
+    start = start.replace("b2 = 3.6e-5", "b2 = 2e-5").replace("I1 = 5.72e-5", "I1 = 4.6e-5")
+    (tmp_path / "start.toml").write_text(
+        start.replace("I2 = 3.33e-5", "I2 = 4.0e-5").replace("lc2 = 0.0645", "lc2 = 0.058")
+    )
+    argv = ["identify", *map(str, logs), "--model", "furuta", "--input", "voltage"]
+    argv += ["--config", str(tmp_path / "start.toml"), "--fit", "sigma0,fc,fv,b2,inertia,I2,lc2"]
+    argv += ["--max-iter", "200", "--gn-iter", "100", "--out", str(tmp_path / "fit")]
     assert main(argv) == 0
     capsys.readouterr()
     r = json.loads((tmp_path / "fit" / "result.json").read_text())
-    truth = {"fc": FRICTION.fc, "fv": FRICTION.fv, "b2": RIG.b2}
+    truth = {"fc": FRICTION.fc, "fv": FRICTION.fv, "b2": RIG.b2, "inertia": RIG.I1, "I2": RIG.I2, "lc2": RIG.lc2}
     values = {k: v["value"] for k, v in r["params"].items()}
     std = {k: v["std"] for k, v in r["params"].items()}
     for k, v in truth.items():
         assert values[k] == pytest.approx(v, rel=0.10), (k, values, std)
         assert abs(values[k] - v) <= 3 * std[k], (k, values[k], v, std[k])
+        assert r["params"][k]["identifiable"], k
+    assert r["units"]["I2"] == "kg m^2" and r["units"]["lc2"] == "m"
     assert r["config"]["motor"]["kt"] == MOTOR["kt"]
     assert r["windows"]["dropped_tail_samples"] == 0
     assert not any("torque_limit" in w for w in r["warnings"])  # the motor's, not the user's key
