@@ -83,7 +83,7 @@ def _toml(case: dict, start: bool) -> str:
     return "\n".join(lines) + "\n"
 
 
-def run_case(case: dict, seed: int, folder: Path) -> dict:
+def run_case(case: dict, seed: int, folder: Path, extra: tuple[str, ...] = ()) -> dict:
     sys.path.insert(0, str(REPO / "tests"))
     from test_motor import binary_volts, voltage_rig  # the independent rig
 
@@ -107,7 +107,7 @@ def run_case(case: dict, seed: int, folder: Path) -> dict:
         logs.append(str(path))
     (folder / "start.toml").write_text(_toml(case, start=True))
     argv = ["identify", *logs, "--model", "furuta", "--input", "voltage", "--config", str(folder / "start.toml")]
-    argv += ["--fit", "sigma0,fc,fv,b2", "--out", str(folder / "fit")]
+    argv += ["--fit", "sigma0,fc,fv,b2", *extra, "--out", str(folder / "fit")]
     t0 = time.perf_counter()
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
         rc = main(argv)
