@@ -11,7 +11,8 @@ drive of 12–20 fc in volts, 2048-count encoders after a third of a count of Ga
 ``idapbc identify LOG1 LOG2 LOG3 --model furuta --input voltage`` runs with the drawn rig and
 motor in the config and a friction and damping started 30 % off, fitting σ0, fc, fv and b2.
 
-    python -m benchmarks.motor_recovery [--cases 20] [--seed 7] [--json out.json]
+    python -m benchmarks.motor_recovery [--cases 20] [--seed 7] [--json out.json] [--only 0-9]
+        [--identify "--max-iter 300 --gn-iter 100"]
 
 Prints one row per case (relative errors and z = error / standard error of fc, fv and b2) and
 the summary: the cases with all three within 10 %, and those whose 3 standard errors cover.
@@ -130,20 +131,31 @@ def main(argv=None) -> int:
     ap.add_argument("--cases", type=int, default=20)
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--only", type=str, default=None, help="run these cases of the draw only: 0,3,5 or 10-19")
+    ap.add_argument("--identify", type=str, default="", help="more identify flags, e.g. '--max-iter 300'")
     args = ap.parse_args(argv)
     import jax
 
     jax.config.update("jax_enable_x64", True)
     rng = np.random.default_rng(args.seed)
     cases = [draw_case(rng) for _ in range(args.cases)]
+    only = range(args.cases)
+    if args.only:
+        only = [
+            i
+            for part in args.only.split(",")
+            for i in (range(int(part.split("-")[0]), int(part.split("-")[1]) + 1) if "-" in part else [int(part)])
+        ]
     rows = []
     print(
         f"{'case':>4} {'Ts ms':>6} {'zeta':>5}  " + "  ".join(f"{k + ' err':>8} {'z':>5}" for k in NAMES) + "   seconds"
     )
     for i, case in enumerate(cases):
+        if i not in only:
+            continue
         with tempfile.TemporaryDirectory() as d:
-            row = run_case(case, args.seed * 1000 + i, Path(d))
-        rows.append({"case": case, **row})
+            row = run_case(case, args.seed * 1000 + i, Path(d), tuple(args.identify.split()))
+        rows.append({"index": i, "case": case, **row})
         if row["rc"] != 0:
             print(f"{i:>4} identify exited {row['rc']}")
             continue
@@ -158,7 +170,7 @@ def main(argv=None) -> int:
         f"{len(ok)}/{len(rows)} fits ran; all of fc, fv, b2 within 10 %: {within}/{len(rows)}; covered by 3 SE: {covered}/{len(rows)}"
     )
     if args.json is not None:
-        args.json.write_text(json.dumps({"seed": args.seed, "rows": rows}, indent=1))
+        args.json.write_text(json.dumps({"seed": args.seed, "identify": args.identify, "rows": rows}, indent=1))
     return 0
 
 

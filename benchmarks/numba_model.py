@@ -20,21 +20,28 @@ import numba
 import numpy as np
 
 # parameter vector layout
-A1, A2, A3, A4, SIG, FC, FV, K1, K2, K3, KP, KV, QD1, ULIM, TS, R1, R2, R3, R4, STEP_ARM, STEP_PEN = range(21)
-N_PARAMS = 21
+A1, A2, A3, A4, SIG, FC, FV, K1, K2, K3, KP, KV, QD1, ULIM, TS, R1, R2, R3, R4, STEP_ARM, STEP_PEN, B2, FVC = range(23)
+N_PARAMS = 23
 
 
 def pack(system, experiment) -> np.ndarray:
     """Parameter vector for the kernels from an ``idapbc_jax`` System and Experiment."""
     from idapbc_jax.design import design_constants
 
-    rig, f, g = system.rig, system.friction, system.gains
+    rig, f, g = system.rig, system.plant_friction, system.gains  # the plant's: with a motor's back-EMF
     r = design_constants(rig, g)
     vals = [0.0] * N_PARAMS
     vals[A1], vals[A2], vals[A3], vals[A4] = (float(v) for v in (rig.a1, rig.a2, rig.a3, rig.a4))
     vals[SIG], vals[FC], vals[FV] = float(f.sigma0), float(f.fc), float(f.fv)
     vals[K1], vals[K2], vals[K3], vals[KP], vals[KV] = (float(getattr(g, k)) for k in ("k1", "k2", "k3", "kp", "kv"))
-    vals[QD1], vals[ULIM], vals[TS] = float(experiment.qd1), float(experiment.torque_limit), experiment.sample_period
+    vals[QD1], vals[ULIM], vals[TS] = (
+        float(experiment.qd1),
+        float(system.torque_limit(experiment)),
+        experiment.sample_period,
+    )
+    vals[B2] = float(rig.b2)
+    # the controller's torque per estimated velocity: its compensation's fv and a driver's back-EMF
+    vals[FVC] = float(system.controller_friction.fv) + float(system.back_emf_command)
     vals[R1], vals[R2], vals[R3], vals[R4] = (float(v) for v in r)
     vals[STEP_ARM] = 2 * math.pi / experiment.counts_arm
     vals[STEP_PEN] = 2 * math.pi / experiment.counts_pendulum
@@ -77,7 +84,7 @@ def _plant_rate(P, y, u, out):
     out[0] = dq1
     out[1] = dq2
     out[2] = u - (P[SIG] * z + P[FV] * dq1)
-    out[3] = -dh2
+    out[3] = -dh2 - P[B2] * dq2
     out[4] = dq1 - P[SIG] / P[FC] * abs(dq1) * z
 
 
@@ -180,10 +187,10 @@ def _bristle(P, z, dq1, h):
 @_jit
 def _semi_implicit_substep(P, y, u, h):
     """One semi-implicit step of the plant (idapbc_jax.integrate.semi_implicit_plant_step), in place on y."""
-    dq1, _, dh2 = _mechanics(P, y[1], y[2], y[3])
+    dq1, dq2, dh2 = _mechanics(P, y[1], y[2], y[3])
     z_new, z_mean = _bristle(P, y[4], dq1, h)
     p1n = y[2] + h * (u - P[SIG] * z_mean - P[FV] * dq1)
-    p2n = y[3] - h * dh2
+    p2n = y[3] - h * (dh2 + P[B2] * dq2)
     dq1n, dq2n = _velocities(P, y[1], p1n, p2n)
     y[0] += h * dq1n
     y[1] += h * dq2n
@@ -196,13 +203,13 @@ def _midpoint_substep(P, y, u, h):
     dq1, dq2, dh2 = _mechanics(P, y[1], y[2], y[3])
     _, z_half = _bristle(P, y[4], dq1, 0.5 * h)
     p1m = y[2] + 0.5 * h * (u - P[SIG] * z_half - P[FV] * dq1)
-    p2m = y[3] - 0.5 * h * dh2
+    p2m = y[3] - 0.5 * h * (dh2 + P[B2] * dq2)
     dq1m, dq2m, dh2m = _mechanics(P, y[1] + 0.5 * h * dq2, p1m, p2m)
     z_new, z_mean = _bristle(P, y[4], dq1m, h)
     y[0] += h * dq1m
     y[1] += h * dq2m
     y[2] += h * (u - P[SIG] * z_mean - P[FV] * dq1m)
-    y[3] -= h * dh2m
+    y[3] -= h * (dh2m + P[B2] * dq2m)
     y[4] = z_new
 
 
@@ -246,7 +253,7 @@ def _control(P, q1, q2, p1, p2, zhat):
     u_es = -(g1 * grad1_vd + g2 * grad2_hd) + j2 * (-d2 * p1 + d1 * p2) / det_d
     u_di = -kv * w1
     dq1, _ = _velocities(P, q2, p1, p2)
-    u = u_es + u_di + P[FV] * dq1 + P[SIG] * zhat
+    u = u_es + u_di + P[FVC] * dq1 + P[SIG] * zhat
     return min(max(u, -P[ULIM]), P[ULIM]), w1
 
 

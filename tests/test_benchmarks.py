@@ -32,11 +32,19 @@ def test_numba_model_matches_rollout_sampled():
     got = nm.rollout_batch(nm.pack(other, exp), x0, 40, exp.substeps)
     ref = jax.vmap(lambda x: ij.rollout_sampled(other, exp, x, 40).x_final)(jnp.asarray(x0))
     np.testing.assert_allclose(got, np.asarray(ref), rtol=1e-9, atol=1e-12)
+    # a damped pendulum driven through a motor (back-EMF compensated by the driver, volts saturating)
+    motor = ij.Motor(kt=0.3, km=0.3, R=2.0, voltage_limit=20.0)
+    driven = other.replace(rig=other.rig.replace(b2=0.004), motor=motor)
+    got = nm.rollout_batch(nm.pack(driven, exp), x0, 40, exp.substeps)
+    ref = jax.vmap(lambda x: ij.rollout_sampled(driven, exp, x, 40).x_final)(jnp.asarray(x0))
+    np.testing.assert_allclose(got, np.asarray(ref), rtol=1e-9, atol=1e-12)
+    assert not np.allclose(got, nm.rollout_batch(nm.pack(other, exp), x0, 40, exp.substeps), atol=1e-6)
 
 
 @pytest.mark.parametrize("integrator", ["semi-implicit", "midpoint"])
 def test_numba_cheap_schemes_match_the_jax_twin(integrator):
-    system, exp = ij.System(), ij.Experiment(integrator=integrator, substeps=5)
+    system = ij.System(rig=ij.Rig(b2=0.004), motor=ij.Motor(kt=0.3, km=0.3, R=2.0, voltage_limit=20.0))
+    exp = ij.Experiment(integrator=integrator, substeps=5)
     rng = np.random.default_rng(5)
     starts = [
         (exp.qd1 + rng.uniform(-0.5, 0.5), math.pi + rng.uniform(-0.4, 0.4), rng.uniform(-1, 1), rng.uniform(-2, 2))
