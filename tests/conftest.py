@@ -38,6 +38,7 @@ LONGEST_FIRST = (
     "test_doa.py",
     "test_identification_closed_loop.py",
     "test_identification_fit.py",
+    "test_motor.py",
     "test_benchmarks.py",
     "test_doa_fidelity.py",
     "test_identification_model_comparison.py",
