@@ -43,7 +43,6 @@ LONGEST_FIRST = (
     "test_doa_fidelity.py",
     "test_identification_model_comparison.py",
     "test_docs.py",
-    "test_readme.py",
     "test_twin.py",
     "test_gradients.py",
 )

@@ -131,7 +131,12 @@ DRIVER = """
 import sys
 for path, code in zip(sys.argv[1::2], sys.argv[2::2]):
     print("page", path, flush=True)
-    exec(compile(code, path, "exec"), {"__name__": "__main__"})  # each page on its own
+    names = {"__name__": "__main__"}
+    exec(compile(code, path, "exec"), names)  # each page on its own
+    if path.endswith("python.md"):  # it opens with the README's block (test_readme.py): its results
+        import jax.numpy as jnp
+        assert jnp.isfinite(names["grads"].gains.k1) and jnp.isfinite(names["batch"]).all()
+        print("README OK", flush=True)
 print("DOCS OK")
 """
 
@@ -146,7 +151,7 @@ def test_the_python_blocks_of_every_page_run_as_written():
     argv = [x for p in PY_PAGES for x in (str(p.relative_to(REPO)), "\n\n".join(blocks("python {.run}", p)))]
     r = subprocess.run([sys.executable, "-c", DRIVER, *argv], cwd=REPO, capture_output=True, text=True, timeout=1200)
     assert r.returncode == 0, r.stdout[-500:] + r.stderr[-3000:]
-    assert "DOCS OK" in r.stdout
+    assert "README OK" in r.stdout and "DOCS OK" in r.stdout
 
 
 @pytest.mark.slow

@@ -1,12 +1,9 @@
-"""The README's code, exactly as written: its Python blocks in one fresh interpreter (the user's
-JAX defaults, not the suite's), from the repository root, where ``../shared`` is the data.
-``blocks`` also reads the documentation's pages (test_docs.py runs their blocks)."""
+"""The README's code, exactly as written: its Python block opens the Python guide, which
+test_docs.py runs in one fresh interpreter (the user's JAX defaults, not the suite's) from the
+repository root; its workflow block is run by test_workflow.py. ``blocks`` also reads the
+documentation's pages."""
 
 import re
-import subprocess
-import sys
-
-import pytest
 from conftest import REPO
 
 
@@ -21,12 +18,13 @@ def test_the_readme_has_the_blocks_this_file_runs():
     assert len(blocks("python")) >= 1 and len(blocks("bash workflow")) == 1
 
 
-@pytest.mark.slow
-def test_python_blocks_run_as_written():
-    code = (
-        "\n\n".join(blocks("python"))
-        + "\n\nprint('README OK', float(grads.gains.k1), float(jnp.max(jnp.abs(batch))))\n"
-    )
-    r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=900)
-    assert r.returncode == 0, r.stderr[-3000:]
-    assert "README OK" in r.stdout
+PYTHON_GUIDE = REPO / "docs" / "guides" / "python.md"
+
+
+def test_python_blocks_are_the_start_of_the_python_guide_which_runs_them():
+    """The README's Python example is the Python guide's first lines, word for word: test_docs.py
+    runs the guide's blocks as written in a fresh interpreter (the user's JAX defaults), and checks
+    the README's names there, so the README's code runs once in the suite, not twice."""
+    readme = "\n\n".join(blocks("python"))
+    guide = "\n\n".join(blocks("python {.run}", PYTHON_GUIDE))
+    assert guide.startswith(readme), "the README's Python block must open docs/guides/python.md verbatim"
