@@ -10,6 +10,7 @@ motor's folding of the back-EMF into the arm's viscous friction is used."""
 import json
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -202,3 +203,69 @@ def test_the_rig_friction_and_pendulum_damping_from_voltage_logs_of_several_expe
     assert r["config"]["motor"]["kt"] == MOTOR["kt"]
     assert r["windows"]["dropped_tail_samples"] == 0
     assert not any("torque_limit" in w for w in r["warnings"])  # the motor's, not the user's key
+
+
+def test_a_closed_loop_voltage_log_of_the_independent_rig_is_replayed_and_followed():
+    """Closed-loop identification with a motor. The independent rig runs 3 s under the package's
+    controller (the desktop rig's gains, the driver's back-EMF compensation, 2048-count readings
+    after a third of a count of noise), which commands the voltage u/g; the log keeps the volts.
+    Converted by ``torque_from_voltage``, the log's input is the controller's replayed torque to
+    rounding (with the motor's back-EMF command in it: without the motor the replay misses it),
+    and the fit's closed-loop simulation at the true rig, friction and motor, started from the
+    rig's true states, follows the readings and the logged torque."""
+    from idapbc_jax.twin import ControllerState, controller_update
+
+    motor = ij.Motor(**MOTOR)
+    g = float(motor.torque_per_volt)
+    gains = ij.Gains(k1=0.685, k2=0.685, k3=0.00529, kp=0.0052, kv=0.2317)
+    system = ij.System(rig=RIG, friction=FRICTION, gains=gains, motor=motor)
+    dt, n, step = 0.005, 600, 2 * np.pi / 2048
+    exp = ij.Experiment(sample_period=dt, counts_arm=2048, counts_pendulum=2048)
+    update = jax.jit(lambda st, qm, k: controller_update(system, exp, st, qm, k)[:2])
+    rng = np.random.default_rng(5)
+    st = ControllerState(jnp.zeros(2), jnp.zeros(2), jnp.asarray(0.0))
+    y = np.array([0.0, 3.0, 0.0, 0.0, 0.0])
+    readings, volts, states = [], [], []
+    for k in range(n):
+        qm = np.round((y[:2] + rng.normal(scale=step / 3, size=2)) / step) * step
+        u, st = update(st, jnp.asarray(qm), jnp.asarray(k))
+        readings.append(qm)
+        states.append(y)
+        volts.append(float(u) / g)
+        y = voltage_rig(RIG, FRICTION, MOTOR, [volts[-1]], dt, y)[-1]
+    volts_arr, states = np.array(volts), np.array(states)
+    assert np.abs(volts_arr).max() <= 10.0 + 1e-9 and np.abs(volts_arr).max() > 1.0
+    assert abs(y[1] - math.pi) < 0.05  # the loop held the pendulum up
+    log = idn.torque_from_voltage(idn.Log.from_arrays(np.arange(n) * dt, np.array(readings), volts_arr), motor)
+    np.testing.assert_allclose(log.u, g * volts_arr, rtol=1e-12)
+    loop = idn.ClosedLoop(system, exp)
+    data = loop.prepare(log)
+    assert data.mismatch < 1e-9 and data.compensate.mean() > 0.99, data.mismatch
+    bare = idn.ClosedLoop(system.replace(motor=None), exp.replace(torque_limit=float(motor.torque_limit)))
+    try:
+        missed = bare.prepare(log).mismatch
+    except ij.ParameterError:
+        missed = math.inf
+    assert missed > 1e-4, missed
+    # from the rig's true state at each window's start, the simulated loop (the plant with the
+    # motor's back-EMF, the controller's answer to its deviation) follows the readings to under
+    # one count, and its torque the logged one to under 1 % of its RMS
+    from identification._problem import WindowedLog
+
+    model = idn.FurutaModel.of(system)
+    prob = WindowedLog(
+        log, model, ("fc", "fv"), model.start_values(log), idn.FitSettings(window=0.5, substeps=8), loop=loop
+    )
+    plant = prob.loop.plant_system(model.system.rig, model.friction)
+    assert plant.motor == motor and float(plant.plant_friction.fv) == pytest.approx(
+        FRICTION.fv + motor.back_emf_damping
+    )
+    true = np.array(
+        [[*y[:2], *np.asarray(ij.momenta(RIG, y[:2], y[2:4])), y[4]] for y in states[np.asarray(prob.starts)]]
+    )
+    q, _, u = jax.vmap(lambda y0, ref, uw: prob.loop.simulate_window(plant, model.offset, y0, (*ref, uw), 8))(
+        jnp.asarray(true), prob.reference, prob.u
+    )
+    assert np.sqrt(np.mean((np.asarray(q) - np.asarray(prob.q_meas)) ** 2)) < step
+    u_rms = np.sqrt(np.mean(np.asarray(prob.u) ** 2))
+    assert np.sqrt(np.mean((np.asarray(u) - np.asarray(prob.u)) ** 2)) < 0.01 * u_rms
