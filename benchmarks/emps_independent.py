@@ -49,7 +49,7 @@ SUBSTEPS = 4
 EPS = 1e-3  # m/s, the smoothing of sign(q̇)
 
 
-@numba.njit(cache=False)
+@numba.njit(cache=True)
 def simulate(kind, p, q0, v0, force, dt, substeps):
     """Positions (N,) of the free run: kind 0 Coulomb tanh, 1 asymmetric Coulomb, 2 Dahl, 3 linear
     (no Coulomb term), 4 Dahl with Fv± by the sign of q̇. p = (M, Fv, Fc, OF, Fc_neg or σ0[, Fv_neg])."""

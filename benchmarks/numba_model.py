@@ -49,7 +49,7 @@ def pack(system, experiment) -> np.ndarray:
 
 
 _INV_FACT = tuple(1.0 / math.factorial(j) for j in range(20))
-_jit = numba.njit(cache=False, fastmath=False, inline="always")
+_jit = numba.njit(cache=True, fastmath=False, inline="always")
 
 
 @_jit
@@ -306,8 +306,8 @@ def rollout_one(P, x0, n_samples, substeps, scheme, out_final):
     out_final[5] = zhat
 
 
-@numba.njit(parallel=True, cache=False)
-def rollout_batch(P, x0s, n_samples, substeps, scheme=0):
+@numba.njit(parallel=True, cache=True)
+def rollout_batch(P, x0s, n_samples, substeps, scheme):
     """rollout_one over the rows of x0s (N, 6) on all cores; returns the final states (N, 6)."""
     out = np.empty_like(x0s)
     for i in numba.prange(x0s.shape[0]):

@@ -78,10 +78,10 @@ def main() -> int:
 
         P = nm.pack(system, exp)
         x0 = np.stack([np.asarray(ij.initial_state(rig, 0.0, 3.0 + 0.001 * i, 0.01, 0.02)) for i in range(64)])
-        nm.rollout_batch(P, x0[:2], 2, exp.substeps)
+        nm.rollout_batch(P, x0[:2], 2, exp.substeps, 0)
         numba.set_num_threads(1)
         t0 = time.perf_counter()
-        nm.rollout_batch(P, x0, 2000, exp.substeps)
+        nm.rollout_batch(P, x0, 2000, exp.substeps, 0)
         ns = (time.perf_counter() - t0) / (64 * 2000 * exp.substeps) * 1e9
         rows.append(("numba, whole sample / sub-steps (1 core)", ns))
     except ModuleNotFoundError:

@@ -151,9 +151,9 @@ def main() -> int:
         nm = None
     if nm is not None:
         P = nm.pack(system, exp)
-        nm.rollout_batch(P, x0s[:4], 4, exp.substeps)  # compile
+        nm.rollout_batch(P, x0s[:4], 4, exp.substeps, nm.SCHEMES["etdrk4"])  # compile
         t0 = time.perf_counter()
-        nm.rollout_batch(P, x0s, n_samples, exp.substeps)
+        nm.rollout_batch(P, x0s, n_samples, exp.substeps, nm.SCHEMES["etdrk4"])
         record(f"numba ({numba.get_num_threads()} threads)", len(x0s), time.perf_counter() - t0)
     if nm is not None:
         P = nm.pack(system, cheap)
