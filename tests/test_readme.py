@@ -4,6 +4,7 @@ repository root; its workflow block is run by test_workflow.py. ``blocks`` also 
 documentation's pages."""
 
 import re
+
 from conftest import REPO
 
 
