@@ -31,22 +31,25 @@ SHARED = Path(os.environ.get("IDAPBC_SHARED", REPO.parent / "shared"))
 LONGEST_FIRST = (
     "test_identification_robust.py",
     "test_workflow.py",
+    "test_identification_fit.py",
     "test_tuning_cli.py",
-    "test_notebooks.py",
     "test_tuning.py",
+    "test_docs.py",
+    "test_notebooks.py",
+    "test_identification_closed_loop.py",
     "test_tuning_improvement.py",
     "test_doa.py",
-    "test_identification_closed_loop.py",
-    "test_identification_fit.py",
     "test_motor.py",
-    "test_benchmarks.py",
+    "test_gradients.py",
+    "test_any_rig.py",
+    "test_twin.py",
     "test_doa_fidelity.py",
     "test_identification_model_comparison.py",
-    "test_docs.py",
-    "test_twin.py",
-    "test_gradients.py",
+    "test_rerun.py",
+    "test_benchmarks.py",
+    "test_integrate.py",
 )
-"""The test files that take longest (CPU seconds, measured 2026-12-17; BENCHMARKS.md), in that
+"""The test files that take longest (test-seconds on two workers, measured 2026-12-22), in that
 order. ``--dist loadfile`` hands whole files to the two workers in collection order
 (``--no-loadscope-reorder``), so starting with the longest lets both workers finish together."""
 
