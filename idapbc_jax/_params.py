@@ -321,6 +321,19 @@ class System(_Replace):
             return 0.0
         return self.motor.back_emf_damping
 
+    def with_plant(self, rig: Rig, friction: Dahl) -> System:
+        """The same controller (its gains, the rig and friction it believes, the motor's driver)
+        on another plant, which moves by ``rig`` and ``friction``: the controller's models are
+        pinned to this system's, so they do not follow the new plant."""
+        return System(
+            rig=rig,
+            friction=friction,
+            gains=self.gains,
+            model_friction=self.controller_friction,
+            model_rig=self.controller_rig,
+            motor=self.motor,
+        )
+
     def torque_limit(self, experiment: Experiment):
         """The saturation of the torque command [N m]: the motor's g·voltage_limit where there is a
         :class:`Motor`, else ``experiment.torque_limit``."""

@@ -220,15 +220,7 @@ class ClosedLoop:
     def plant_system(self, rig, friction) -> System:
         """The simulated closed loop's system: the plant moves by ``rig`` and ``friction`` (the
         model's), the controller computes with its own rig and friction and its gains."""
-        s = self.system
-        return System(
-            rig=rig,
-            friction=friction,
-            gains=s.gains,
-            model_friction=s.controller_friction,
-            model_rig=s.controller_rig,
-            motor=s.motor,
-        )
+        return self.system.with_plant(rig, friction)
 
     def simulate_window(
         self,

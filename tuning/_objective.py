@@ -122,14 +122,6 @@ def rollout_costs(
 
     if ensemble is None:
         return over_starts(system, experiment, starts)
-    nominal = System(
-        rig=system.rig,
-        friction=system.friction,
-        gains=system.gains,
-        model_friction=system.controller_friction,
-        model_rig=system.controller_rig,
-        motor=system.motor,
-    )
     q, p = starts[:, :2], starts[:, 2:4]
     dq = jax.vmap(lambda qq, pp: velocities(system.rig, qq, pp))(q, p)
 
@@ -137,7 +129,7 @@ def rollout_costs(
         p_rig = jax.vmap(lambda qq, vv: momenta(rg, qq, vv))(q, dq)
         xs = jnp.concatenate([q, p_rig, starts[:, 4:]], axis=1)
         exp_ = experiment if sd is None else sd.apply(experiment)
-        return over_starts(nominal.replace(rig=rg, friction=fr), exp_, xs)
+        return over_starts(system.with_plant(rg, fr), exp_, xs)
 
     return jax.vmap(one)(ensemble.frictions, ensemble.rigs, ensemble.sensors)
 
