@@ -125,20 +125,27 @@ def independent_fraction(
     return float(np.mean(ok))
 
 
-def run_case(case: dict) -> dict:
+def case_system(case: dict):
+    """(the drawn rig's ``idapbc_jax.System``, with its friction; its ``Experiment``: sample period,
+    encoders, torque limit), as ``idapbc design`` gets them from the rig's config."""
     import idapbc_jax as ij
-    from tuning import design_gains
 
     rig = ij.Rig(**case["rig"])
-    ts = case["sample_period"]
     exp = ij.Experiment(
-        sample_period=ts,
+        sample_period=case["sample_period"],
         counts_arm=case["counts"],
         counts_pendulum=case["counts"],
         torque_limit=case["torque_limit"],
     )
+    return ij.System(rig=rig, friction=ij.Dahl(**case["friction"])), exp
+
+
+def run_case(case: dict) -> dict:
+    from tuning import design_gains
+
+    system, exp = case_system(case)
     t0 = time.perf_counter()
-    d = design_gains(rig, exp, ij.System(rig=rig, friction=ij.Dahl(**case["friction"])))
+    d = design_gains(system.rig, exp, system)
     seconds = time.perf_counter() - t0
     tol = d.tolerance
     ind = independent_fraction(

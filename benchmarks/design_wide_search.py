@@ -32,31 +32,21 @@ KP_KV = ((0.25, 1), (4, 1), (1, 0.25), (1, 4), (4, 4), (0.25, 0.25), (4, 0.25), 
 
 def search(case: dict) -> dict:
     import idapbc_jax as ij
-    from idapbc_jax.doa import RandomStarts, sweep
+    from benchmarks.design_rigs import case_system
+    from idapbc_jax.doa import sweep
     from tuning import PAPER_SCALED, DesignSettings, design_gains, natural_units
-    from tuning._design import check_fidelity  # the design's own check twin
+    from tuning._design import _PAPER_A1_RATIO, _delta, check_fidelity, check_starts  # the design's own
 
-    rig = ij.Rig(**case["rig"])
-    exp = ij.Experiment(
-        sample_period=case["sample_period"],
-        counts_arm=case["counts"],
-        counts_pendulum=case["counts"],
-        torque_limit=case["torque_limit"],
-    )
-    system = ij.System(rig=rig, friction=ij.Dahl(**case["friction"]))
+    system, exp = case_system(case)
+    rig = system.rig
     t0 = time.perf_counter()
     d = design_gains(rig, exp, system)
     t_design = time.perf_counter() - t0
     units, settings = natural_units(rig), DesignSettings()
     check = check_fidelity(exp, units).apply(exp.replace(noise_arm=0.0, noise_pendulum=0.0, sample_jitter=0.0))
-    qd1, box = float(exp.qd1), d.box
-    fixed = {"q1": qd1, "dq1": 0.0, "z": 0.0}
-    random = RandomStarts(box, n=settings.starts, seed=settings.seed, fixed=fixed).points(check)
-    corners = np.array([[qd1, q2, 0.0, dq2, 0.0] for q2 in box["q2"] for dq2 in box["dq2"]])
-    starts = np.concatenate([corners, random])
-    w = box["q2"][1] - math.pi
-    paper = ij.Gains()
-    k12_sq = float(paper.k1 * paper.k2 * ij.Rig().a2 / ij.Rig().a3) * float(rig.a3 / rig.a2)
+    starts = check_starts(d.box, float(exp.qd1), settings, check)
+    w = d.box["q2"][1] - math.pi
+    k12_sq = _PAPER_A1_RATIO * float(rig.a3 / rig.a2)
 
     def converged(pf, r, km, fp, fv):
         prod = k12_sq * pf
@@ -65,9 +55,7 @@ def search(case: dict) -> dict:
         scaled = {**PAPER_SCALED, "k1": math.sqrt(prod * r), "k2": math.sqrt(prod / r)}
         scaled.update(kp=PAPER_SCALED["kp"] * fp, kv=PAPER_SCALED["kv"] * fv)
         g = units.unscaled(scaled)
-        eps = float(ij.admissibility(rig, g, 0.15).epsilon)
-        delta = 0.15 if 0.15 < 0.6 * eps else eps / 3.0  # the design's δ
-        adm = ij.admissibility(rig, g, delta)
+        adm = ij.admissibility(rig, g, _delta(rig, g, None))  # the design's δ
         if not adm.delta_valid:
             return None
         g = g.replace(k3=max(float(g.k3), km * adm.k3_bound))

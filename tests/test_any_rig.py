@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import idapbc_jax as ij
-from benchmarks.design_rigs import draw_rigs, independent_fraction
+from benchmarks.design_rigs import case_system, draw_rigs, independent_fraction
 from idapbc_jax.cli import main
 from tuning import PAPER_SCALED, DesignSettings, design_gains, natural_units
 
@@ -120,14 +120,8 @@ def test_random_rigs_are_stabilised_or_reported(tmp_path):
     its own twin and then in the independent numba twin too, or says that it is not."""
     settings = DesignSettings(starts=16, factors=(1.0, 0.5, 2.0, 0.25))
     for case in draw_rigs(4, 11):
-        rig = ij.Rig(**case["rig"])
-        exp = ij.Experiment(
-            sample_period=case["sample_period"],
-            counts_arm=case["counts"],
-            counts_pendulum=case["counts"],
-            torque_limit=case["torque_limit"],
-        )
-        d = design_gains(rig, exp, ij.System(rig=rig, friction=ij.Dahl(**case["friction"])), settings)
+        system, exp = case_system(case)
+        d = design_gains(system.rig, exp, system, settings)
         if d.ok:
             tol = d.tolerance
             ind = independent_fraction(

@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
+from test_any_rig import DESKTOP
 from test_pendulum_damping import constants, lagrange_rate
 
 import idapbc_jax as ij
@@ -25,30 +26,10 @@ from idapbc_jax.cli import main
 RIG = ij.Rig(l1=0.085, m1=0.095, lc1=0.0425, I1=5.72e-5, l2=0.129, m2=0.024, lc2=0.0645, I2=3.33e-5, b2=3.6e-5)
 FRICTION = ij.Dahl(sigma0=7.4, fc=0.002, fv=0.0015)
 MOTOR = {"kt": 0.042, "km": 0.042, "R": 8.4, "gear": 1.0, "voltage_limit": 10.0}
-DESKTOP_TOML = """[rig]
-l1 = 0.085
-m1 = 0.095
-lc1 = 0.0425
-I1 = 5.72e-5
-l2 = 0.129
-m2 = 0.024
-lc2 = 0.0645
-I2 = 3.33e-5
-b2 = 3.6e-5
-[friction]
-sigma0 = 7.4
-fc = 0.002
-fv = 0.0015
-[experiment]
-sample_period = 0.005
-counts_arm = 2048
-counts_pendulum = 2048
-[motor]
-kt = 0.042
-km = 0.042
-R = 8.4
-voltage_limit = 10.0
-"""
+DESKTOP_TOML = (
+    DESKTOP.replace("I2 = 3.33e-5\n", "I2 = 3.33e-5\nb2 = 3.6e-5\n").replace("torque_limit = 0.1\n", "")
+    + "[motor]\nkt = 0.042\nkm = 0.042\nR = 8.4\nvoltage_limit = 10.0\n"
+)  # test_any_rig's desktop rig, its pendulum damped and driven by its motor (the torque limit is the motor's)
 
 
 def voltage_rig(rig, friction, motor: dict, volts, dt, y0, saturate=True):

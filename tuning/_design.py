@@ -44,6 +44,7 @@ __all__ = [
     "natural_units",
     "design_gains",
     "check_fidelity",
+    "check_starts",
     "rig_tolerance",
     "PAPER_SCALED",
 ]
@@ -259,6 +260,15 @@ def _admissible(rig: Rig, scaled: dict[str, float], units: NaturalUnits, setting
     return gains.replace(k3=k3), delta
 
 
+def check_starts(box: dict, qd1: float, settings: DesignSettings, check_exp: Experiment) -> np.ndarray:
+    """The starts (4 + ``settings.starts``, 5) the design checks its gains from: the corners of
+    the (q2, q̇2) ``box`` and its random starts (seed ``settings.seed``), the arm at rest at qd1."""
+    fixed = {"q1": qd1, "dq1": 0.0, "z": 0.0}
+    random = RandomStarts(box, n=settings.starts, seed=settings.seed, fixed=fixed).points(check_exp)
+    corners = np.array([[qd1, q2, 0.0, dq2, 0.0] for q2 in box["q2"] for dq2 in box["dq2"]])
+    return np.concatenate([corners, random])
+
+
 def design_gains(
     rig: Rig,
     experiment: Experiment | None = None,
@@ -297,10 +307,7 @@ def design_gains(
         "dq2": (-settings.box_rate * w * units.rate, settings.box_rate * w * units.rate),
     }
     tolerance = rig_tolerance(units, experiment) if settings.tolerance is None else settings.tolerance
-    fixed = {"q1": qd1, "dq1": 0.0, "z": 0.0}
-    random = RandomStarts(box, n=settings.starts, seed=settings.seed, fixed=fixed).points(check_exp)
-    corners = np.array([[qd1, q2, 0.0, dq2, 0.0] for q2 in box["q2"] for dq2 in box["dq2"]])
-    starts = np.concatenate([corners, random])
+    starts = check_starts(box, qd1, settings, check_exp)
     order = sorted(
         ((fp, fv) for fp in settings.factors for fv in settings.factors),
         key=lambda f: (abs(math.log(f[0])) + abs(math.log(f[1])), abs(math.log(f[1]))),
