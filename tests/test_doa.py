@@ -453,7 +453,7 @@ def test_a_million_starts_run_in_bounded_memory():
     keeps only a trajectory-free carry per start."""
     code = textwrap.dedent(
         """
-        import resource, jax
+        import jax
         jax.config.update("jax_enable_x64", True)
         import idapbc_jax as ij
         from idapbc_jax.doa import RandomStarts, Tolerance, sweep
@@ -461,14 +461,15 @@ def test_a_million_starts_run_in_bounded_memory():
         starts = RandomStarts({"q2": (2.8, 3.5), "dq2": (-1, 1)}, n=1_000_000).points(exp)
         res = sweep(ij.System(), exp, starts, 2 * exp.sample_period, Tolerance(window=exp.sample_period))
         assert res.converged.shape == (1_000_000,) and res.finite.all()
-        print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+        # this process's own peak (VmHWM, kB): ru_maxrss keeps the forking pytest worker's across exec
+        print(next(line.split()[1] for line in open("/proc/self/status") if line.startswith("VmHWM:")))
         """
     )
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     env["JAX_PLATFORMS"] = "cpu"  # host devices, also where a GPU build of jax is installed
     proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    rss_gb = int(proc.stdout.strip().splitlines()[-1]) / 1024**2  # ru_maxrss is in KiB on Linux
+    rss_gb = int(proc.stdout.strip().splitlines()[-1]) / 1024**2  # kB
     assert rss_gb < 4.0, rss_gb
 
 
