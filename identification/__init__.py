@@ -72,6 +72,7 @@ from ._result import FitResult as FitResult
 from ._result import FitSettings as FitSettings
 from ._solvers import LBFGS as LBFGS
 from ._solvers import RESULTS as RESULTS
+from ._solvers import JacobianLBFGS as JacobianLBFGS
 from ._solvers import LevenbergMarquardt as LevenbergMarquardt
 from ._solvers import Solution as Solution
 from ._solvers import WindowStates as WindowStates

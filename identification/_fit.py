@@ -16,7 +16,8 @@ a loss near 1 is a fit down to the noise).
 The stages (:func:`~identification.plan`, decided before any work): in closed loop a prefit of
 the other parameters with σ0 held; the comparison of σ0 candidates about its start (batched with
 ``jax.vmap``, each scored with the window states profiled); the windows (their states profiled,
-:class:`~identification.LBFGS`, :class:`~identification.LevenbergMarquardt`); and, for models
+L-BFGS (:class:`~identification.JacobianLBFGS` or :class:`~identification.LBFGS`, by the
+problem's shape), :class:`~identification.LevenbergMarquardt`); and, for models
 stable in open loop, the **output error** on the benchmark protocol's own criterion: the whole log
 simulated from the initial state fitted on its first samples, in the global parameters alone
 (the Jacobian through the state fit), from the windows' values and from σ0 a decade either side,
@@ -74,7 +75,7 @@ from ._problem import (
 )
 from ._programs import program, release
 from ._result import OBJECTIVES, REPROFILE_CLOSED_LOOP, RESULT_KIND, FitResult, FitSettings
-from ._solvers import LBFGS, RESULTS, LevenbergMarquardt, Solution, WindowStates, iterate
+from ._solvers import LBFGS, RESULTS, JacobianLBFGS, LevenbergMarquardt, Solution, WindowStates, iterate
 from ._stages import CompareSigma0, MultipleShooting, OutputError, Plan, Prefit, plan
 from ._uncertainty import Uncertainty, covariance, identifiability
 
@@ -109,7 +110,15 @@ def _lm(rtol: float) -> LevenbergMarquardt:
     return LevenbergMarquardt(residuals, jacobian, rtol=rtol)
 
 
-def _lbfgs(settings: FitSettings) -> LBFGS:
+def _lbfgs(settings: FitSettings, args: Windows) -> LBFGS | JacobianLBFGS:
+    """The L-BFGS stage's solver: :class:`~identification.JacobianLBFGS` where the problem has no
+    more global parameters than free start-state components per window, so that its gradient
+    (n_g + n_s forward-mode products, the Jacobian the Levenberg–Marquardt stage compiles anyway)
+    costs about a reverse pass; otherwise :class:`~identification.LBFGS`, whose own step program
+    (the reverse-mode line search) pays its compilation back on the many-parameter fits (measured:
+    BENCHMARKS.md, "Identification timings")."""
+    if len(args.names) <= args.state_size:
+        return JacobianLBFGS(residuals, jacobian, rtol=settings.rtol, gtol=settings.gtol)
     return LBFGS(loss, residuals, jacobian, rtol=settings.rtol, gtol=settings.gtol)
 
 
@@ -159,14 +168,14 @@ def _multiple_shooting(prob: WindowedLog, theta0, stage: MultipleShooting, ctx: 
     converged = False
     stopped = "no L-BFGS"
     if stage.max_iter > 0:
-        sol = _checked(
-            iterate(_lbfgs(s), theta, prob.args, stage.max_iter, progress, "L-BFGS iter", every=10), "L-BFGS"
-        )
+        lbfgs = _lbfgs(s, prob.args)
+        sol = _checked(iterate(lbfgs, theta, prob.args, stage.max_iter, progress, "L-BFGS iter", every=10), "L-BFGS")
         history.extend(sol.history)
         progress(f"L-BFGS stopped ({sol.result.value}) after {sol.steps} iterations, loss {sol.loss:.6e}")
         theta, converged = sol.value, sol.result.converged
         stopped = "max_iter" if sol.result is RESULTS.max_steps else sol.result.value
-        solvers.append({"solver": "L-BFGS", "result": sol.result.value, "steps": sol.steps})
+        gradient = "jacobian" if isinstance(lbfgs, JacobianLBFGS) else "reverse mode"
+        solvers.append({"solver": "L-BFGS", "gradient": gradient, "result": sol.result.value, "steps": sol.steps})
     if stage.gn_iter > 0:
         if stage.reprofile > 0:
             # L-BFGS moves the few parameters and the many window states together and leaves the

@@ -39,7 +39,7 @@ from ._logs import Log
 from ._loop import ClosedLoop, LoopData
 from ._models import ALL_PARAMETERS, POSITIVE, Model, _pytree
 from ._noise import MeasurementNoise, measurement_noise
-from ._programs import program, strong_leaves
+from ._programs import mean_square, program, strong_leaves
 from ._start import SMOOTHING_S, local_velocity
 
 __all__ = [
@@ -216,10 +216,10 @@ def residuals_finer(theta, w: Windows):
     return _residuals(theta, replace(w, substeps=2 * w.substeps))
 
 
-@program
 def loss(theta, w: Windows):
-    """L(θ) = mean(r²), in squared reading-error stds (1: a fit down to the noise)."""
-    return jnp.mean(_residuals(theta, w) ** 2)
+    """L(θ) = mean(r²), in squared reading-error stds (1: a fit down to the noise); from the
+    compiled :func:`residuals`, so it compiles nothing of its own (and traces inside other programs)."""
+    return mean_square(residuals(theta, w))
 
 
 @program

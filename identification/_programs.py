@@ -15,7 +15,7 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
-__all__ = ["PROGRAM_LIMIT", "program", "held", "release", "strong_leaves"]
+__all__ = ["PROGRAM_LIMIT", "program", "held", "release", "strong_leaves", "mean_square"]
 
 PROGRAM_LIMIT = 64
 """Compiled programs (one per function and shape) held before :func:`release` frees them: a fit
@@ -56,3 +56,10 @@ def strong_leaves(tree):
     compiled for one call's leaves is then the one for the next call's of the same shapes (optax's
     weakly typed initial line-search state once made the whole L-BFGS step compile twice)."""
     return jax.tree.map(lambda x: jnp.asarray(x, dtype=jnp.result_type(x)), tree)
+
+
+@program
+def mean_square(r):
+    """mean(r²): a loss from residuals that a compiled program already computed (a loss program
+    of its own would compile the whole simulation again)."""
+    return jnp.mean(r**2)

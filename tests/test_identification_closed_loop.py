@@ -155,6 +155,13 @@ def test_closed_loop_fit_recovers_a_friction_that_is_not_the_papers(tmp_path, ca
     assert "closed loop: controller replayed" in out
     r = json.loads((tmp_path / "o" / "result.json").read_text())
     assert list(r["stages"]) == ["windows"]
+    # three global parameters and three start-state components per window: L-BFGS on the Jacobian
+    assert r["stages"]["windows"]["solvers"][0] == {
+        "solver": "L-BFGS",
+        "gradient": "jacobian",
+        "result": "max_steps",
+        "steps": 20,
+    }
     assert r["loop"]["loop"] == "closed" and r["loop"]["gains"] == ij.Gains().as_dict()
     assert r["loop"]["feedback"] == idn.FEEDBACK and r["loop"]["velocity_feedback"] is False
     assert r["loop"]["compensation_switches_s"][-1] == pytest.approx(3.0, abs=0.05)

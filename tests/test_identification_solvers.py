@@ -26,11 +26,6 @@ def rosenbrock_jacobian(y, args):
 
 
 @jax.jit
-def rosenbrock_loss(y, args):
-    return jnp.mean(rosenbrock(y, args) ** 2)
-
-
-@jax.jit
 def decay(y, args):
     """Residuals of an exponential decay c·exp(−k t) against data: minimum at the data's (c, k)."""
     return y[0] * jnp.exp(-y[1] * args["t"]) - args["data"]
@@ -73,11 +68,20 @@ def test_a_start_where_the_residuals_are_not_finite_is_reported_as_such():
     assert sol.result is idn.RESULTS.nonfinite and not sol.result.converged
 
 
-def test_lbfgs_finds_rosenbrocks_minimum():
-    solver = idn.LBFGS(rosenbrock_loss, rosenbrock, rosenbrock_jacobian, rtol=1e-16, gtol=1e-10)
+@jax.jit
+def rosenbrock_loss(y, args):
+    return jnp.mean(rosenbrock(y, args) ** 2)
+
+
+@pytest.mark.parametrize("kind", ["LBFGS", "JacobianLBFGS"])
+def test_lbfgs_finds_rosenbrocks_minimum(kind):
+    if kind == "LBFGS":
+        solver = idn.LBFGS(rosenbrock_loss, rosenbrock, rosenbrock_jacobian, rtol=1e-16, gtol=1e-10)
+    else:
+        solver = idn.JacobianLBFGS(rosenbrock, rosenbrock_jacobian, rtol=1e-16, gtol=1e-10)
     sol = idn.iterate(solver, jnp.asarray([-1.2, 1.0]), ARGS, 300)
     np.testing.assert_allclose(np.asarray(sol.value), [1.0, 1.0], atol=1e-4)
-    assert sol.result in (idn.RESULTS.gtol, idn.RESULTS.rtol) and sol.steps < 300
+    assert sol.result in (idn.RESULTS.gtol, idn.RESULTS.rtol, idn.RESULTS.no_decrease) and sol.steps < 300
 
 
 def test_lbfgs_stops_on_rtol_after_patience_calm_steps():
@@ -86,21 +90,71 @@ def test_lbfgs_stops_on_rtol_after_patience_calm_steps():
     assert sol.result is idn.RESULTS.rtol and 3 <= sol.steps < 50
 
 
+def test_jacobian_lbfgs_stops_on_rtol_after_patience_calm_steps():
+    t = jnp.linspace(0.0, 3.0, 31)
+    args = {"t": t, "data": 2.0 * jnp.exp(-0.7 * t) + 0.05 * jnp.sin(7.0 * t)}  # a minimum above 0
+    solver = idn.JacobianLBFGS(decay, decay_jacobian, rtol=1e-2, gtol=0.0, patience=3)
+    sol = idn.iterate(solver, jnp.asarray([2.0, 0.7]), args, 50)  # near the minimum: the steps are calm
+    assert sol.result is idn.RESULTS.rtol and 3 <= sol.steps < 50
+
+
+def test_jacobian_lbfgs_steps_satisfy_the_strong_wolfe_conditions_and_reach_scipys_minimum():
+    """Every accepted step of JacobianLBFGS on the decay fit lowers the loss by the sufficient-decrease
+    condition and flattens the slope by the curvature condition, and the end is the minimum
+    scipy's own L-BFGS-B finds on the same loss."""
+    import scipy.optimize
+
+    t = jnp.linspace(0.0, 3.0, 31)
+    args = {"t": t, "data": 2.0 * jnp.exp(-0.7 * t) + 0.05 * jnp.sin(7.0 * t)}
+    solver = idn.JacobianLBFGS(decay, decay_jacobian, rtol=1e-15, gtol=1e-12)
+    y, state = jnp.asarray([0.5, 3.0]), solver.init(jnp.asarray([0.5, 3.0]), args)
+    for _ in range(60):
+        if solver.terminate(y, args, state)[0]:
+            break
+        y_new, new = solver.step(y, args, state)
+        s = np.asarray(y_new - y)
+        g0, g1 = np.asarray(state.grad), np.asarray(new.grad)
+        assert new.value <= state.value + solver.c1 * (g0 @ s)
+        assert abs(g1 @ s) <= solver.c2 * abs(g0 @ s) + 1e-15
+        y, state = y_new, new
+
+    def loss(v):
+        return float(np.mean(np.asarray(decay(jnp.asarray(v), args)) ** 2))
+
+    ref = scipy.optimize.minimize(loss, [0.5, 3.0], method="L-BFGS-B", options={"ftol": 1e-15, "gtol": 1e-12})
+    np.testing.assert_allclose(np.asarray(y), ref.x, rtol=1e-5)
+    assert state.value <= ref.fun * (1 + 1e-9)
+
+
+def test_jacobian_lbfgs_that_cannot_lower_the_loss_says_so():
+    """A direction along which every trial is worse (a loss that is NaN off the start) ends the
+    run with ``no_decrease`` and keeps the start."""
+    args = {"t": jnp.linspace(0.0, 1.0, 5), "data": jnp.ones(5)}
+
+    @jax.jit
+    def cliff(y, a):
+        r = decay(y, a)
+        return jnp.where(jnp.all(y == jnp.asarray([1.0, 0.5])), r, jnp.nan)
+
+    sol = idn.iterate(idn.JacobianLBFGS(cliff, decay_jacobian), jnp.asarray([1.0, 0.5]), args, 10)
+    assert sol.result is idn.RESULTS.no_decrease and sol.steps == 1
+    np.testing.assert_array_equal(np.asarray(sol.value), [1.0, 0.5])
+
+
 def test_solvers_compile_once_for_the_same_shapes(caplog):
     """A second run of a solver on other data of the same shapes compiles nothing."""
     import logging
     import re
 
-    lm = idn.LevenbergMarquardt(decay, decay_jacobian)
+    solvers = (idn.LevenbergMarquardt(decay, decay_jacobian), idn.JacobianLBFGS(decay, decay_jacobian))
     t = jnp.linspace(0.0, 2.0, 17)
-    idn.iterate(lm, jnp.asarray([1.0, 0.5]), {"t": t, "data": 2.0 * jnp.exp(-1.0 * t)}, 20)
+    for solver in solvers:
+        idn.iterate(solver, jnp.asarray([1.0, 0.5]), {"t": t, "data": 2.0 * jnp.exp(-1.0 * t)}, 20)
     with jax.log_compiles(True), caplog.at_level(logging.WARNING):
-        idn.iterate(lm, jnp.asarray([1.5, 0.2]), {"t": t + 1.0, "data": 3.0 * jnp.exp(-0.3 * t)}, 20)
-    compiled = [
-        r.getMessage()
-        for r in caplog.records
-        if re.match(r"Compiling jit\((?:_normal|_damped|_accept|decay|decay_jacobian)\)", r.getMessage())
-    ]
+        for solver in solvers:
+            idn.iterate(solver, jnp.asarray([1.5, 0.2]), {"t": t + 1.0, "data": 3.0 * jnp.exp(-0.3 * t)}, 20)
+    pattern = r"Compiling jit\((?:_normal|_damped|_accept|_value_grad|mean_square|_direction|_remember|decay|decay_jacobian)\)"
+    compiled = [r.getMessage() for r in caplog.records if re.match(pattern, r.getMessage())]
     assert compiled == []
 
 

@@ -216,11 +216,11 @@ IDENTIFY = [
 1. A log from the **sampled-data twin**: the rig in open loop, driven by the excitation profile of
    `idapbc excite` (presliding, slow reversals, sliding), with encoder quantisation and noise. The plant's
    friction (σ0 = 2000, fc = 0.6, fv = 0.2) is not the paper's, and the fit starts from the paper's values.
-2. The **EMPS benchmark**'s measured log (a real prismatic drive): the joint model fitted against the
-   benchmark's published reference.
+2. The **EMPS benchmark**'s measured log (a real prismatic drive): the joint model fitted on the
+   benchmark protocol's own criterion (the whole log's free run), beside the benchmark's published reference.
 
 The fit is multiple shooting: windows of the log, each simulated from its own estimated start state, with
-optax's L-BFGS and a Gauss–Newton polish; standard errors from the Gauss–Newton information.
+L-BFGS and a Gauss–Newton polish; standard errors from the Gauss–Newton information.
 
 **Data:** part 1 simulates its log here (no file needed). Part 2 reads `DATA_EMPS.mat` of the EMPS benchmark
 (A. Janot, M. Gautier, M. Brunot, *Data set and reference models of EMPS*, Nonlinear System Identification
@@ -241,7 +241,7 @@ import idapbc_jax as ij
 import identification as idn
 
 FAST = bool(os.environ.get("IDAPBC_NOTEBOOK_FAST"))
-DURATION, ITERS, GN = (4.0, 10, 5) if FAST else (16.0, 60, 40)  # the full log: the CLI's caps
+DURATION, ITERS, GN = (4.0, 30, 10) if FAST else (16.0, 60, 40)  # the full log: the CLI's caps
 truth = ij.Dahl(sigma0=2000.0, fc=0.6, fv=0.2)
 exp = ij.Experiment(substeps=10, noise_arm=0.5 * 2 * np.pi / 655360, noise_pendulum=2e-4)
 t, u = idn.excitation_profile(DURATION, exp.sample_period, truth.fc)
@@ -259,11 +259,13 @@ for k in res.names:
     print(f"{k:>7}: {res.values[k]:.5g} ± {res.std[k]:.2g}   (truth {getattr(truth, k):.5g})")
 print("warnings:", res.warnings)
 # the headline: fc and fv within 1 % (3 % on the suite's 4 s log) and within 3 standard errors of the
-# truth; sigma0 within 10 % on the full log, while the short log's few reversals cannot show it, which the fit says
+# truth; sigma0 within 10 % on the full log, while on the short log's few reversals it is covered by its
+# 3 standard errors or the fit says that the log cannot show it
 for k, tol in (("fc", 0.03 if FAST else 0.01), ("fv", 0.03 if FAST else 0.01)) + ((("sigma0", 0.10),) if not FAST else ()):
     err = abs(res.values[k] - getattr(truth, k))
     assert err < tol * getattr(truth, k) and err < 3 * res.std[k], k
-assert not FAST or any("sigma0" in w for w in res.warnings)""",
+flagged = any(w.startswith("sigma0 is practically unidentifiable") for w in res.warnings)
+assert not FAST or flagged or abs(res.values["sigma0"] - truth.sigma0) < 3 * res.std["sigma0"]""",
     ),
     (
         "code",
@@ -280,15 +282,18 @@ if FAST:  # the EMPS fit itself is covered by the test suite; here only its line
     start = idn.initial_guess(emps)
     print("initial (inverse-model least squares):", start)
     assert all(abs(start.values[k] / v - 1) < 0.03 for k, v in ref.items())
-else:
+else:  # the benchmark protocol's own criterion: the whole log's free run from a state fitted on its first samples
     r = idn.fit(emps, idn.JointModel(), ("inertia", "fc", "fv", "offset", "sigma0"),
-                settings=idn.FitSettings(window=1.0, substeps=1, max_iter=5 if FAST else 40, gn_iter=GN), progress=lambda m: None)
+                settings=idn.FitSettings(window=1.0, substeps=1, objective="simulation"), progress=lambda m: None)
     for k in r.names:
         print(f"{k:>8}: {r.values[k]:.5g} ± {r.std[k]:.2g}" + (f"   (reference {ref[k]})" if k in ref else ""))
+    print(f"free-run RMSE on DATA_EMPS: {1e3 * r.training_free_run['rmse']:.3f} mm")
     print("warnings:", r.warnings)
-    # the fit lands within 5 % of the reference's J, fc and fv, and its offset within 0.5 N
-    assert all(abs(r.values[k] / ref[k] - 1) < 0.05 for k in ("inertia", "fc", "fv"))
-    assert abs(r.values["offset"] - ref["offset"]) < 0.5""",
+    # the free run follows DATA_EMPS to under 3.1 mm; J within 5 % of the reference and the offset within 0.5 N.
+    # fc and fv trade against each other along this log: the free-run minimum has fc about 16 % above the
+    # reference and fv 15 % below it (the reference minimises the inverse model's force error, not the free run)
+    assert r.training_free_run["rmse"] < 3.1e-3
+    assert abs(r.values["inertia"] / ref["inertia"] - 1) < 0.05 and abs(r.values["offset"] - ref["offset"]) < 0.5""",
     ),
 ]
 

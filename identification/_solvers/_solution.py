@@ -23,7 +23,8 @@ class RESULTS(enum.Enum):
     """The decrease a full Gauss–Newton step predicts is below a tenth of one residual's variance:
     the minimum lies within about a third of a standard error in every direction."""
     no_decrease = "no_decrease"
-    """No damped step lowered the loss: a minimum to working precision."""
+    """No damped step (Levenberg–Marquardt) or line-search trial (L-BFGS) lowered the loss: a
+    minimum to working precision."""
     steps = "steps"
     """A solver of a fixed number of steps made them all."""
     max_steps = "max_steps"
