@@ -141,6 +141,21 @@ def test_jacobian_lbfgs_that_cannot_lower_the_loss_says_so():
     np.testing.assert_array_equal(np.asarray(sol.value), [1.0, 0.5])
 
 
+def test_jacobian_lbfgs_does_not_step_where_the_gradient_is_not_finite():
+    """Residuals finite everywhere but a Jacobian that is NaN off the start: no trial is taken,
+    and the run ends with ``no_decrease`` at the start rather than carrying a NaN gradient on."""
+    args = {"t": jnp.linspace(0.0, 1.0, 5), "data": jnp.ones(5)}
+
+    @jax.jit
+    def broken_jacobian(y, a):
+        J = decay_jacobian(y, a)
+        return jnp.where(jnp.all(y == jnp.asarray([1.0, 0.5])), J, jnp.nan)
+
+    sol = idn.iterate(idn.JacobianLBFGS(decay, broken_jacobian), jnp.asarray([1.0, 0.5]), args, 10)
+    assert sol.result is idn.RESULTS.no_decrease and sol.steps == 1
+    np.testing.assert_array_equal(np.asarray(sol.value), [1.0, 0.5])
+
+
 def test_solvers_compile_once_for_the_same_shapes(caplog):
     """A second run of a solver on other data of the same shapes compiles nothing."""
     import logging

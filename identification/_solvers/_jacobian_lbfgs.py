@@ -47,7 +47,8 @@ class JacobianLBFGS:
     from α = 1, doubling while the loss falls and the slope is negative, and zooming by safeguarded
     quadratic interpolation once a bracket is found; at most ``max_evaluations`` losses. A trial
     point that fails the first condition costs ``residuals`` alone; ``jacobian`` runs only where it
-    holds. A pair with sᵀΔ∇L ≤ 0 is not kept. If no trial lowers the loss, the step keeps y.
+    holds, and a trial whose gradient is not finite counts as a step too far. A pair with
+    sᵀΔ∇L ≤ 0 is not kept. If no trial lowers the loss, the step keeps y.
 
     **Terminates** (:class:`RESULTS`): ``rtol`` when the loss changed by less than ``rtol``
     relatively in ``patience`` steps in a row; ``gtol`` when ‖∇L‖∞ < ``gtol``; ``no_decrease``
@@ -113,15 +114,18 @@ class JacobianLBFGS:
             else:
                 _, grad, gmax = _value_grad(r, self.jacobian(y + a * d, args))
                 g = float(grad @ d)
-                if best is None or f < best[1]:
-                    best = (a, f, grad, float(gmax))
-                if abs(g) <= -self.c2 * slope0:
-                    return a, f, grad, float(gmax)
-                if hi is not None and g * (hi - lo) >= 0:
-                    hi, f_hi = lo, f_lo
-                elif hi is None and g >= 0:
-                    hi, f_hi = lo, f_lo
-                lo, f_lo, g_lo = a, f, g
+                if not math.isfinite(g):  # a gradient that is not finite: treated as a step too far
+                    hi, f_hi = a, math.inf
+                else:
+                    if best is None or f < best[1]:
+                        best = (a, f, grad, float(gmax))
+                    if abs(g) <= -self.c2 * slope0:
+                        return a, f, grad, float(gmax)
+                    if hi is not None and g * (hi - lo) >= 0:
+                        hi, f_hi = lo, f_lo
+                    elif hi is None and g >= 0:
+                        hi, f_hi = lo, f_lo
+                    lo, f_lo, g_lo = a, f, g
             if hi is None:
                 a = 2.0 * a  # the loss still falls and the slope is negative: go further
                 continue
