@@ -126,34 +126,30 @@ def test_jacobian_lbfgs_steps_satisfy_the_strong_wolfe_conditions_and_reach_scip
     assert state.value <= ref.fun * (1 + 1e-9)
 
 
-def test_jacobian_lbfgs_that_cannot_lower_the_loss_says_so():
-    """A direction along which every trial is worse (a loss that is NaN off the start) ends the
-    run with ``no_decrease`` and keeps the start."""
-    args = {"t": jnp.linspace(0.0, 1.0, 5), "data": jnp.ones(5)}
+def _only_at(start, f):
+    """``f``, NaN everywhere but at ``start``."""
 
     @jax.jit
-    def cliff(y, a):
-        r = decay(y, a)
-        return jnp.where(jnp.all(y == jnp.asarray([1.0, 0.5])), r, jnp.nan)
+    def g(y, a):
+        return jnp.where(jnp.all(y == jnp.asarray(start)), f(y, a), jnp.nan)
 
-    sol = idn.iterate(idn.JacobianLBFGS(cliff, decay_jacobian), jnp.asarray([1.0, 0.5]), args, 10)
-    assert sol.result is idn.RESULTS.no_decrease and sol.steps == 1
-    np.testing.assert_array_equal(np.asarray(sol.value), [1.0, 0.5])
+    return g
 
 
-def test_jacobian_lbfgs_does_not_step_where_the_gradient_is_not_finite():
-    """Residuals finite everywhere but a Jacobian that is NaN off the start: no trial is taken,
-    and the run ends with ``no_decrease`` at the start rather than carrying a NaN gradient on."""
+@pytest.mark.parametrize("broken", ["residuals", "jacobian"])
+def test_jacobian_lbfgs_that_cannot_lower_the_loss_says_so(broken):
+    """A direction along which every trial is worse (residuals NaN off the start), or where no
+    trial has a finite gradient (residuals finite, the Jacobian NaN off the start): no trial is
+    taken, and the run ends with ``no_decrease`` at the start rather than carrying a NaN on."""
     args = {"t": jnp.linspace(0.0, 1.0, 5), "data": jnp.ones(5)}
-
-    @jax.jit
-    def broken_jacobian(y, a):
-        J = decay_jacobian(y, a)
-        return jnp.where(jnp.all(y == jnp.asarray([1.0, 0.5])), J, jnp.nan)
-
-    sol = idn.iterate(idn.JacobianLBFGS(decay, broken_jacobian), jnp.asarray([1.0, 0.5]), args, 10)
+    start = [1.0, 0.5]
+    if broken == "residuals":
+        solver = idn.JacobianLBFGS(_only_at(start, decay), decay_jacobian)
+    else:
+        solver = idn.JacobianLBFGS(decay, _only_at(start, decay_jacobian))
+    sol = idn.iterate(solver, jnp.asarray(start), args, 10)
     assert sol.result is idn.RESULTS.no_decrease and sol.steps == 1
-    np.testing.assert_array_equal(np.asarray(sol.value), [1.0, 0.5])
+    np.testing.assert_array_equal(np.asarray(sol.value), start)
 
 
 def test_solvers_compile_once_for_the_same_shapes(caplog):
@@ -168,7 +164,9 @@ def test_solvers_compile_once_for_the_same_shapes(caplog):
     with jax.log_compiles(True), caplog.at_level(logging.WARNING):
         for solver in solvers:
             idn.iterate(solver, jnp.asarray([1.5, 0.2]), {"t": t + 1.0, "data": 3.0 * jnp.exp(-0.3 * t)}, 20)
-    pattern = r"Compiling jit\((?:_normal|_damped|_accept|_value_grad|mean_square|_direction|_remember|decay|decay_jacobian)\)"
+    pattern = (
+        r"Compiling jit\((?:_normal|_damped|_accept|_gradient|mean_square|_direction|_remember|decay|decay_jacobian)\)"
+    )
     compiled = [r.getMessage() for r in caplog.records if re.match(pattern, r.getMessage())]
     assert compiled == []
 

@@ -22,7 +22,6 @@ class _State(NamedTuple):
     S: Any  # the last `memory` steps s = y_{k+1} − y_k (m, P), newest last
     Y: Any  # their gradient changes (m, P)
     pairs: int  # how many of the m rows hold a pair
-    previous: float  # L before the last step
     gmax: float  # ‖∇L(y)‖∞
     calm: int  # steps in a row with a relative change of L below rtol
     stalled: bool  # the last line search found no lower loss
@@ -65,15 +64,11 @@ class JacobianLBFGS:
     c2: float = 0.9
     max_evaluations: int = 20
 
-    def _value_grad(self, y, args):
-        r = self.residuals(y, args)
-        value, grad, gmax = _value_grad(r, self.jacobian(y, args))
-        return float(value), grad, float(gmax)
-
     def init(self, y, args) -> _State:
-        value, grad, gmax = self._value_grad(y, args)
+        r = self.residuals(y, args)
+        grad, gmax = _gradient(r, self.jacobian(y, args))
         empty = jnp.zeros((self.memory, y.size), dtype=y.dtype)
-        return _State(value, grad, empty, empty, 0, math.inf, gmax, 0, False)
+        return _State(float(mean_square(r)), grad, empty, empty, 0, float(gmax), 0, False)
 
     def step(self, y, args, state: _State):
         s = state
@@ -85,12 +80,12 @@ class JacobianLBFGS:
             slope = float(slope)
         found = self._line_search(y, args, d, s.value, slope)
         if found is None:
-            return y, s._replace(previous=s.value, calm=0, stalled=True)
+            return y, s._replace(calm=0, stalled=True)
         alpha, value, grad, gmax = found
         y_new = y + alpha * d
         S, Y, pairs = _remember(s.S, s.Y, alpha * d, grad - s.grad, s.pairs)
         calm = s.calm + 1 if abs(s.value - value) <= self.rtol * max(abs(value), 1e-300) else 0
-        return y_new, _State(value, grad, S, Y, int(pairs), s.value, gmax, calm, False)
+        return y_new, _State(value, grad, S, Y, int(pairs), gmax, calm, False)
 
     def _line_search(self, y, args, d, f0: float, slope0: float):
         """(α, L, ∇L, ‖∇L‖∞) at a step that satisfies the strong Wolfe conditions, or the lowest
@@ -112,7 +107,7 @@ class JacobianLBFGS:
             if not armijo(a, f) or f >= f_lo:
                 hi, f_hi = a, f
             else:
-                _, grad, gmax = _value_grad(r, self.jacobian(y + a * d, args))
+                grad, gmax = _gradient(r, self.jacobian(y + a * d, args))
                 g = float(grad @ d)
                 if not math.isfinite(g):  # a gradient that is not finite: treated as a step too far
                     hi, f_hi = a, math.inf
@@ -157,16 +152,16 @@ class JacobianLBFGS:
 
 
 @program
-def _value_grad(r, J):
-    """(L = mean(r²), ∇L = 2Jᵀr/M, ‖∇L‖∞)."""
+def _gradient(r, J):
+    """(∇L = 2Jᵀr/M of L = mean(r²), ‖∇L‖∞)."""
     grad = 2.0 * (J.T @ r) / r.size
-    return jnp.mean(r**2), grad, jnp.max(jnp.abs(grad))
+    return grad, jnp.max(jnp.abs(grad))
 
 
 @program
 def _direction(g, S, Y, pairs):
-    """(d = −H∇L by the two-loop recursion over the rows of S and Y that hold pairs, ∇Lᵀd); the
-    first step −∇L/‖∇L‖₂."""
+    """(d = −H∇L by the two-loop recursion over the rows of S and Y that hold pairs, ∇Lᵀd); with
+    no pair, the first step −∇L·min(1, 1/‖∇L‖₂)."""
     m = S.shape[0]
     held = jnp.arange(m) >= m - pairs  # the newest pairs are the last rows
     sy = jnp.sum(S * Y, axis=1)
