@@ -77,6 +77,7 @@ from ._solvers import LevenbergMarquardt as LevenbergMarquardt
 from ._solvers import Solution as Solution
 from ._solvers import WindowStates as WindowStates
 from ._solvers import iterate as iterate
+from ._solvers import race as race
 from ._stages import CompareSigma0 as CompareSigma0
 from ._stages import MultipleShooting as MultipleShooting
 from ._stages import OutputError as OutputError

@@ -25,8 +25,8 @@ which weighs the slow drift that short windows cannot see. (A whole-log fit with
 free is another minimum, whose bristle state leaves its saturation and whose free run is worse:
 BENCHMARKS.md, "The EMPS benchmark".) A fit that ends above
 :data:`MISFIT_LOSS` runs its stages again from up to ``restarts`` of the next σ0 candidates and
-keeps the lowest final loss; a restart that ends in an earlier run's minimum (losses and parameters
-within :data:`SAME_MINIMUM`) stops them, since the misfit is then not a local minimum. Each solver returns a :class:`~identification.Solution` whose
+keeps the lowest final loss (two σ0 starts that end in the same minimum say nothing of the next:
+BENCHMARKS.md, "Identification on logs it never saw"). Each solver returns a :class:`~identification.Solution` whose
 ``result`` (:class:`~identification.RESULTS`) says how it stopped; a stage that a cap stopped
 says so in the warnings, with the setting to raise.
 
@@ -75,7 +75,7 @@ from ._problem import (
 )
 from ._programs import program, release
 from ._result import OBJECTIVES, REPROFILE_CLOSED_LOOP, RESULT_KIND, FitResult, FitSettings
-from ._solvers import LBFGS, RESULTS, JacobianLBFGS, LevenbergMarquardt, Solution, WindowStates, iterate
+from ._solvers import LBFGS, RESULTS, JacobianLBFGS, LevenbergMarquardt, Solution, WindowStates, iterate, race
 from ._stages import CompareSigma0, MultipleShooting, OutputError, Plan, Prefit, plan
 from ._uncertainty import Uncertainty, covariance, identifiability
 
@@ -207,9 +207,8 @@ def _output_error(
     starts = [dict(start)] + [dict(o) for o in others]
     for d in stage.sigma0_decades:
         starts.append({**start, "sigma0": start["sigma0"] * 10.0**d})
-    runs: list[dict[str, Any]] = []
-    best = None
-    for k, values in enumerate(starts):
+    problems = []
+    for values in starts:
         problem, whole = free_run_problem(
             ctx.log,
             ctx.model,
@@ -221,11 +220,17 @@ def _output_error(
             loop=ctx.loop,
             loop_data=ctx.loop_data,
         )
-        g0 = whole.theta0()[: len(ctx.names)]
-        lm = LevenbergMarquardt(free_run_residuals, free_run_jacobian, rtol=s.rtol)
-        label = "output error" if k == 0 else f"output error, start {k + 1}/{len(starts)}"
-        sol = _checked(iterate(lm, g0, problem, stage.max_steps, progress, label), "output error")
-        theta = free_run_theta(sol.value, problem)
+        problems.append((whole.theta0()[: len(ctx.names)], problem, whole))
+    lm = LevenbergMarquardt(free_run_residuals, free_run_jacobian, rtol=s.rtol)
+    labels = (
+        ["output error"]
+        if len(starts) == 1
+        else [f"output error, start {k + 1}/{len(starts)}" for k in range(len(starts))]
+    )
+    # several starts race (successive halving): the worse half stops every RACE_RUNG steps
+    sols = race(lm, [(g0, problem) for g0, problem, _ in problems], stage.max_steps, progress=progress, labels=labels)
+    runs: list[dict[str, Any]] = []
+    for values, (_, problem, whole), sol in zip(starts, problems, sols, strict=True):
         run = {
             "sigma0_start": values["sigma0"],
             "loss": sol.loss,
@@ -233,13 +238,17 @@ def _output_error(
             "result": sol.result.value,
             "history": sol.history,
             "whole": whole,
-            "theta": theta,
+            "theta": free_run_theta(sol.value, problem),
             "converged": sol.result.converged,
+            "solution": sol,
         }
         runs.append(run)
-        if best is None or sol.loss < best["loss"]:
-            best = run
-    assert best is not None
+    # the lowest loss of the starts that ran to their end (a NaN only when every one diverged)
+    best = min(
+        (r for r in runs if r["solution"].result is not RESULTS.raced),
+        key=lambda r: (not math.isfinite(r["loss"]), r["loss"]),
+    )
+    _checked(best["solution"], "output error")  # every start diverged
     history.extend(best["history"])
     if len(runs) > 1:
         progress(f"output error: kept the run from sigma0 {best['sigma0_start']:.4g} (loss {best['loss']:.6e})")
@@ -418,33 +427,10 @@ def _restarts(ctx: _Context, prob: WindowedLog, attempts: Sequence, stage: Multi
                 f"restart {k}/{len(attempts) - 1}: the windows ended at a loss of {lowest:.4g} (residuals "
                 f"{math.sqrt(lowest):.3g} reading errors); again from sigma0 {_sigma0_of(prob, th0):.4g}"
             )
-        run = _windows_run(ctx, prob, th0, stage)
-        same = next((j for j, r in enumerate(runs) if _same_minimum(r, run)), None)
-        runs.append(run)
+        runs.append(_windows_run(ctx, prob, th0, stage))
         if min(r.final for r in runs) <= MISFIT_LOSS:
             break
-        if same is not None and k < len(attempts) - 1:
-            ctx.progress(
-                f"restart {k}/{len(attempts) - 1} ended in the minimum of run {same + 1} (every parameter within "
-                f"{100 * SAME_MINIMUM:.3g} %): the misfit is not a local minimum, no further restarts"
-            )
-            break
     return runs
-
-
-SAME_MINIMUM = 0.01
-"""Two runs of the windows whose final losses and fitted global parameters agree to this fraction
-ended in the same minimum: restarting from further σ0 candidates would find it again."""
-
-
-def _same_minimum(a: _Run, b: _Run) -> bool:
-    """Whether runs ``a`` and ``b`` ended in the same minimum (:data:`SAME_MINIMUM`)."""
-    if abs(a.final - b.final) > SAME_MINIMUM * max(a.final, b.final):
-        return False
-    pa, pb = a.prob.params(a.theta), b.prob.params(b.theta)
-    return all(
-        abs(float(pa[k]) - float(pb[k])) <= SAME_MINIMUM * max(abs(float(pa[k])), abs(float(pb[k])), 1e-300) for k in pa
-    )
 
 
 def _after_windows(

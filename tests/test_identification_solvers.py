@@ -171,6 +171,52 @@ def test_solvers_compile_once_for_the_same_shapes(caplog):
     assert compiled == []
 
 
+# --- several starts raced: successive halving ---------------------------------------------------
+@jax.jit
+def double_well(y, args):
+    """Residuals (y² − 4, w (y − c)): two local minima near y = ±2; with c = −3 the one near −2
+    is the lower (Σr² ≈ w² against ≈ 25 w²)."""
+    return jnp.stack([y[0] ** 2 - 4.0, args["w"] * (y[0] - args["c"])]) * args["s"]
+
+
+@jax.jit
+def double_well_jacobian(y, args):
+    return jax.jacfwd(double_well)(y, args)
+
+
+def test_a_race_of_starts_keeps_the_lowest_minimum_and_stops_the_others_early():
+    lm = idn.LevenbergMarquardt(
+        double_well, double_well_jacobian, rtol=1e-14, predicted_fraction=0.0, mu0=30.0
+    )  # slow: the race acts
+    args = {"w": jnp.asarray(0.3), "c": jnp.asarray(-3.0), "s": jnp.asarray(1.0)}
+    y0s = [3.0, 1.2, -0.8, -3.5, 2.5]
+    alone = [idn.iterate(lm, jnp.asarray([y]), args, 200) for y in y0s]
+    raced = idn.race(lm, [(jnp.asarray([y]), args) for y in y0s], 200, rung=2)
+    assert len(raced) == len(y0s)
+    finished = [s for s in raced if s.result is not idn.RESULTS.raced]
+    stopped = [s for s in raced if s.result is idn.RESULTS.raced]
+    assert len(finished) >= 1 and len(stopped) >= 2 and not any(s.result.converged for s in stopped)
+    best = min(finished, key=lambda s: s.loss)
+    assert best.loss == pytest.approx(min(s.loss for s in alone), rel=1e-9)
+    assert float(best.value[0]) < 0  # the lower of the two wells
+    assert sum(s.steps for s in raced) < sum(s.steps for s in alone)
+    # the winner ran as it would have alone: the same steps, the same end
+    k = raced.index(best)
+    assert best.steps == alone[k].steps and best.result is alone[k].result
+    np.testing.assert_allclose(np.asarray(best.value), np.asarray(alone[k].value), rtol=1e-12)
+
+
+def test_a_race_of_one_is_iterate_and_a_diverged_start_never_wins():
+    lm = idn.LevenbergMarquardt(double_well, double_well_jacobian, rtol=1e-14, predicted_fraction=0.0, mu0=30.0)
+    args = {"w": jnp.asarray(0.3), "c": jnp.asarray(-3.0), "s": jnp.asarray(1.0)}
+    (one,) = idn.race(lm, [(jnp.asarray([2.5]), args)], 50)
+    ref = idn.iterate(lm, jnp.asarray([2.5]), args, 50)
+    assert one.steps == ref.steps and one.result is ref.result and one.loss == ref.loss
+    bad = {**args, "s": jnp.asarray(jnp.nan)}
+    sols = idn.race(lm, [(jnp.asarray([2.5]), bad), (jnp.asarray([2.5]), args)], 50, rung=1)
+    assert sols[0].result is idn.RESULTS.nonfinite and sols[1].result is ref.result and sols[1].steps == ref.steps
+
+
 # --- the window-state profile on a real (small) problem -----------------------------------------
 def _joint_log(seed=0, n=401, dt=1e-3):
     rng = np.random.default_rng(seed)
@@ -353,7 +399,7 @@ def test_the_fits_programs_are_released_when_too_many_are_held():
     assert release(limit=2) and held() == 0
 
 
-# --- restarts: a run that ends in an earlier run's minimum stops them ---------------------------
+# --- restarts: they stop at the noise, and only there ---------------------------------------------
 class _Params:
     """A stand-in for a run's problem: its ``params(theta)`` are ``theta`` itself."""
 
@@ -369,27 +415,17 @@ def _run_at(final, sigma0, fc=0.5, fv=0.2):
     return _Run(final, _Params(), (sigma0, fc, fv), (final,), {}, "rtol", (), sigma0)
 
 
-def test_two_runs_are_in_the_same_minimum_only_when_loss_and_every_parameter_agree():
-    from identification._fit import SAME_MINIMUM, _same_minimum
-
-    a = _run_at(58.5, 1800.0)
-    assert _same_minimum(a, _run_at(58.5 * (1 + SAME_MINIMUM / 2), 1800.0 * (1 - SAME_MINIMUM / 2)))
-    # the study's case 11: losses 0.4 % apart, but sigma0 8.6e5 against 1.1e6 (another minimum)
-    assert not _same_minimum(_run_at(4989.0, 8.6e5), _run_at(5009.0, 1.1e6))
-    assert not _same_minimum(a, _run_at(58.5 * (1 + 3 * SAME_MINIMUM), 1800.0))
-    assert not _same_minimum(a, _run_at(58.5, 1800.0, fv=0.2 * (1 + 3 * SAME_MINIMUM)))
-
-
 @pytest.mark.parametrize(
     ("finals", "expected"),
     [
-        ([(58.5, 1800.0), (58.6, 1801.0), (58.5, 1800.0)], 2),  # the second found the first's minimum
+        # the 3 s study's case 11: the first two σ0 starts end in one minimum, the third at the noise
+        ([(2628.0, 1.23e6), (2630.0, 1.23e6), (1.14, 1.8e6)], 3),
         ([(4989.0, 8.6e5), (5009.0, 1.1e6), (1.14, 1.5e6)], 3),  # another minimum each time, then the noise
         ([(219.0, 1e3), (21.4, 2e3), (21.37, 2.0e3)], 3),  # the last start is run in any case
         ([(1.2, 1e3), (1.2, 1e3)], 1),  # at the noise: no restart
     ],
 )
-def test_restarts_stop_at_the_noise_or_when_a_run_finds_an_earlier_minimum(monkeypatch, finals, expected):
+def test_restarts_stop_at_the_noise_and_only_there(monkeypatch, finals, expected):
     from identification import _fit
     from identification._stages import MultipleShooting
 
@@ -403,7 +439,7 @@ def test_restarts_stop_at_the_noise_or_when_a_run_finds_an_earlier_minimum(monke
     attempts = [np.log([s, 0.5, 0.2]) for _, s in finals]
     runs = _fit._restarts(Ctx(), _Params(), attempts, MultipleShooting(1, 1, 0))
     assert len(runs) == expected
-    assert any("no further restarts" in m for m in lines) == (expected == 2)
+    assert sum(m.startswith("restart ") for m in lines) == expected - 1
 
 
 def test_a_start_whose_positive_parameter_underflowed_to_zero_is_a_finite_theta():

@@ -5,15 +5,20 @@ from __future__ import annotations
 import enum
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-__all__ = ["RESULTS", "Solution", "Solver", "iterate"]
+__all__ = ["RESULTS", "RACE_RUNG", "Solution", "Solver", "iterate", "race"]
+
+RACE_RUNG = 5
+"""Steps each start of :func:`race` makes before the worse half stops (BENCHMARKS.md, "The EMPS
+benchmark": on DATA_EMPS the start ahead after 5 Levenberg–Marquardt steps of the output error
+ends in the lowest minimum of the five)."""
 
 
 class RESULTS(enum.Enum):
-    """How a solver stopped. ``converged`` is True for every member but ``max_steps`` and ``nonfinite``."""
+    """How a solver stopped. ``converged`` is True for every member but ``max_steps``, ``nonfinite`` and ``raced``."""
 
     rtol = "rtol"
     """The loss changed by less than ``rtol`` relatively (for ``patience`` steps in a row)."""
@@ -31,10 +36,12 @@ class RESULTS(enum.Enum):
     """The step cap was reached before a criterion was met."""
     nonfinite = "nonfinite"
     """The loss became NaN or infinite."""
+    raced = "raced"
+    """One of several starts (:func:`race`), stopped because others had lower losses."""
 
     @property
     def converged(self) -> bool:
-        return self not in (RESULTS.max_steps, RESULTS.nonfinite)
+        return self not in (RESULTS.max_steps, RESULTS.nonfinite, RESULTS.raced)
 
 
 @dataclass(frozen=True)
@@ -76,6 +83,62 @@ class Solver(Protocol):
     def loss(self, state) -> float: ...
 
 
+class _Run:
+    """One solver's run from ``y0``, advanced a few steps at a time (:func:`iterate`, :func:`race`)."""
+
+    def __init__(self, solver: Solver, y0, args, max_steps: int, progress, label: str, every: int):
+        self.solver, self.args, self.max_steps = solver, args, max_steps
+        self.progress, self.label, self.every = progress, label, every
+        self.t0 = time.perf_counter()
+        self.state = solver.init(y0, args)
+        self.y = y0
+        self.history: list[float] = []
+        self.result: RESULTS | None = None
+        self.t_steps: float | None = None
+
+    def advance(self, steps: int) -> None:
+        """At most ``steps`` more steps, fewer where the solver terminates or the cap is reached."""
+        solver, args = self.solver, self.args
+        for _ in range(steps):
+            if self.result is not None:
+                return
+            k = len(self.history)
+            if k >= self.max_steps:
+                done, why = solver.terminate(self.y, args, self.state)
+                self.result = why if done and why is not None else RESULTS.max_steps
+                return
+            done, why = solver.terminate(self.y, args, self.state)
+            if done:
+                self.result = why if why is not None else RESULTS.rtol
+                return
+            if k == 1:
+                self.t_steps = time.perf_counter()
+            self.y, self.state = solver.step(self.y, args, self.state)
+            value = solver.loss(self.state)
+            self.history.append(value)
+            if not math.isfinite(value):
+                self.result = RESULTS.nonfinite
+                return
+            if self.progress is not None and (k % self.every == 0 or k == self.max_steps - 1):
+                left = ""
+                if self.t_steps is not None and k > 1:
+                    per = (time.perf_counter() - self.t_steps) / (k - 1)
+                    left = f", at most ~{per * (self.max_steps - k - 1):.0f} s left"
+                self.progress(f"{self.label} {k + 1}/{self.max_steps}: loss {value:.6e}{left}")
+
+    def loss(self) -> float:
+        return self.solver.loss(self.state)
+
+    def solution(self, result: RESULTS | None = None) -> Solution:
+        stats = {
+            "steps": len(self.history),
+            "loss": self.loss(),
+            "history": tuple(self.history),
+            "seconds": time.perf_counter() - self.t0,
+        }
+        return Solution(self.y, result or self.result or RESULTS.max_steps, stats)
+
+
 def iterate(
     solver: Solver,
     y0,
@@ -92,39 +155,50 @@ def iterate(
 
     **Returns:** a :class:`Solution`; ``result`` :attr:`RESULTS.max_steps` when the cap stopped it.
     """
-    t0 = time.perf_counter()
-    state = solver.init(y0, args)
-    y = y0
-    history: list[float] = []
-    result = RESULTS.max_steps
-    t_steps = None
-    for k in range(max_steps):
-        done, why = solver.terminate(y, args, state)
-        if done:
-            result = why if why is not None else RESULTS.rtol
+    run = _Run(solver, y0, args, max_steps, progress, label, every)
+    run.advance(max_steps + 1)
+    return run.solution()
+
+
+def race(
+    solver: Solver,
+    starts: Sequence[tuple[Any, Any]],
+    max_steps: int,
+    rung: int = RACE_RUNG,
+    progress: Callable[[str], None] | None = None,
+    labels: Sequence[str] | None = None,
+) -> list[Solution]:
+    """Successive halving over several starts of one solver (Jamieson & Talwalkar 2016): every
+    start still running makes ``rung`` steps, then the half with the higher losses (rounded
+    down) stops, until one is left, which runs on to its own end as :func:`iterate` would.
+
+    **Arguments:** ``starts``, (y0, args) pairs; ``max_steps``, each start's cap; ``labels``, one
+    per start for the progress lines.
+
+    **Returns:** one :class:`Solution` per start, in order; a start stopped by the race has
+    ``result`` :attr:`RESULTS.raced`. A start that terminated on its own keeps its ``result``
+    and is never stopped.
+    """
+    labels = labels if labels is not None else [f"start {k + 1}" for k in range(len(starts))]
+    runs = [_Run(solver, y0, args, max_steps, progress, labels[k], 1) for k, (y0, args) in enumerate(starts)]
+    raced: set[int] = set()
+    live = list(range(len(runs)))
+    while len(live) > 1:
+        for k in live:
+            runs[k].advance(rung)
+        live = [k for k in live if runs[k].result is None]
+        if len(live) <= 1:
             break
-        if k == 1:
-            t_steps = time.perf_counter()
-        y, state = solver.step(y, args, state)
-        value = solver.loss(state)
-        history.append(value)
-        if not math.isfinite(value):
-            result = RESULTS.nonfinite
-            break
-        if progress is not None and (k % every == 0 or k == max_steps - 1):
-            left = ""
-            if t_steps is not None and k > 1:
-                per = (time.perf_counter() - t_steps) / (k - 1)
-                left = f", at most ~{per * (max_steps - k - 1):.0f} s left"
-            progress(f"{label} {k + 1}/{max_steps}: loss {value:.6e}{left}")
-    else:
-        done, why = solver.terminate(y, args, state)
-        if done and why is not None:
-            result = why
-    stats = {
-        "steps": len(history),
-        "loss": solver.loss(state),
-        "history": tuple(history),
-        "seconds": time.perf_counter() - t0,
-    }
-    return Solution(y, result, stats)
+        ranked = sorted(live, key=lambda k: (not math.isfinite(runs[k].loss()), runs[k].loss()))
+        keep = ranked[: (len(ranked) + 1) // 2]
+        stop = [k for k in live if k not in keep]
+        raced.update(stop)
+        live = keep
+        if progress is not None:
+            progress(
+                f"race: {labels[keep[0]]} leads; {', '.join(labels[k] for k in stop)} stopped after "
+                f"{len(runs[stop[0]].history)} steps"
+            )
+    for k in live:
+        runs[k].advance(max_steps + 1)
+    return [r.solution(RESULTS.raced if k in raced else None) for k, r in enumerate(runs)]
