@@ -39,6 +39,7 @@ from ._loop import torque_noise as torque_noise
 from ._models import ALL_PARAMETERS as ALL_PARAMETERS
 from ._models import ASYMMETRIC_PARAMETERS as ASYMMETRIC_PARAMETERS
 from ._models import FRICTION_MODELS as FRICTION_MODELS
+from ._models import JOINT_KINDS as JOINT_KINDS
 from ._models import LUGRE_PARAMETERS as LUGRE_PARAMETERS
 from ._models import MODELS as MODELS
 from ._models import NONNEGATIVE as NONNEGATIVE

@@ -66,6 +66,7 @@ __all__ = [
     "FurutaModel",
     "MODELS",
     "FRICTION_MODELS",
+    "JOINT_KINDS",
     "joint_model",
 ]
 
@@ -145,6 +146,8 @@ UNITS_PRISMATIC = {
     "fc_neg": "N",
 }
 """The unit of each parameter of a prismatic joint."""
+JOINT_KINDS = ("rotary", "prismatic", "rotary or prismatic")
+"""The kinds of actuated joint a model can have; the last where it is not known."""
 _QUANTITY_UNITS = {
     "rotary": {"position": "rad", "velocity": "rad/s", "force": "N m", **UNITS_ROTARY},
     "prismatic": {"position": "m", "velocity": "m/s", "force": "N", **UNITS_PRISMATIC},
@@ -187,8 +190,9 @@ class Model:
     """``unroll`` of :meth:`sample_step` in forward-mode products (the fit's Jacobians): chosen
     per model by measurement (BENCHMARKS.md, "Identification on logs it never saw")."""
     joint: ClassVar[str] = "rotary or prismatic"
-    """The kind of the actuated joint, which sets the units: 'rotary', 'prismatic', or 'rotary or
-    prismatic' where the model cannot know (a joint model: the log's units decide)."""
+    """The kind of the actuated joint a model of this class has, which sets the units: 'rotary',
+    'prismatic', or 'rotary or prismatic' where the class cannot know (a joint model, unless its
+    ``kind`` says: :attr:`joint_kind`)."""
     sigma0: Any = Dahl().sigma0
     fc: Any = Dahl().fc
     fv: Any = Dahl().fv
@@ -217,11 +221,16 @@ class Model:
         ]
 
     @property
+    def joint_kind(self) -> str:
+        """This model's actuated joint: one of :data:`JOINT_KINDS`."""
+        return self.joint
+
+    @property
     def units(self) -> dict[str, str]:
         """The unit of the position, velocity and force (torque) of the actuated joint, and of each
-        of :attr:`parameter_names`, by :attr:`joint` (rotary: rad, rad/s, N m, N m/rad, ...;
+        of :attr:`parameter_names`, by :attr:`joint_kind` (rotary: rad, rad/s, N m, N m/rad, ...;
         prismatic: m, m/s, N, N/m, ...)."""
-        table = _QUANTITY_UNITS[self.joint]
+        table = _QUANTITY_UNITS[self.joint_kind]
         return {k: table[k] for k in ("position", "velocity", "force", *self.parameter_names)}
 
     def parameters(self) -> dict[str, Any]:
@@ -278,12 +287,24 @@ class JointModel(Model):
     """One actuated joint with Dahl friction; state (q, q̇, z).
 
     ``asymmetric`` (static): the Coulomb level is ``fc`` for q̇ ≥ 0 and ``fc_neg`` for q̇ < 0.
+    ``kind`` (static): 'rotary' (rad, N m), 'prismatic' (m, N), or 'rotary or prismatic' (the
+    default: the log's units, which the model does not know); it sets the units of the results
+    and figures, not the dynamics.
     """
 
     name: ClassVar[str] = "joint"
     n_joints: ClassVar[int] = 1
     fc_neg: Any = Dahl().fc
     asymmetric: bool = field(default=False, metadata={"static": True})
+    kind: str = field(default="rotary or prismatic", metadata={"static": True})
+
+    def __post_init__(self):
+        if self.kind not in JOINT_KINDS:
+            raise ParameterError(f"a joint is one of {', '.join(map(repr, JOINT_KINDS))}, got {self.kind!r}")
+
+    @property
+    def joint_kind(self) -> str:
+        return self.kind
 
     @property
     def asymmetric_coulomb(self) -> bool:
@@ -473,9 +494,12 @@ FRICTION_MODELS = ("dahl", "lugre")
 """The friction models of the joint (the command line's ``--friction-model``); the Furuta plant's is Dahl."""
 
 
-def joint_model(friction_model: str = "dahl", asymmetric: bool = False) -> JointModel:
-    """The joint model with the named friction model (one of :data:`FRICTION_MODELS`)."""
+def joint_model(
+    friction_model: str = "dahl", asymmetric: bool = False, kind: str = "rotary or prismatic"
+) -> JointModel:
+    """The joint model with the named friction model (one of :data:`FRICTION_MODELS`) and joint
+    ``kind`` (one of :data:`JOINT_KINDS`)."""
     classes = {"dahl": JointModel, "lugre": LuGreJointModel}
     if friction_model not in classes:
         raise ParameterError(f"friction model must be one of {', '.join(FRICTION_MODELS)}, got {friction_model!r}")
-    return classes[friction_model](asymmetric=asymmetric)
+    return classes[friction_model](asymmetric=asymmetric, kind=kind)

@@ -14,7 +14,7 @@ import numpy as np
 from idapbc_jax import ParameterError, Rig
 from idapbc_jax.io import ResultError, json_ready, kind_text, read_json, result_kind, same_values, write_json
 
-from ._models import MODELS, FurutaModel, JointModel, Model, joint_model
+from ._models import JOINT_KINDS, MODELS, FurutaModel, JointModel, Model, joint_model
 from ._noise import MeasurementNoise
 
 __all__ = ["FitSettings", "FitResult", "RESULT_KIND", "OBJECTIVES", "REPROFILE_CLOSED_LOOP"]
@@ -175,7 +175,7 @@ class FitResult:
     def units(self) -> dict[str, str]:
         """The units of result.json's numbers, by model (:attr:`Model.units`)."""
         m = self.model
-        known = m.joint != "rotary or prismatic"
+        known = m.joint_kind != "rotary or prismatic"
         return {
             "position": m.units["position"] if known else "rad (rotary) or m (prismatic), as in the log",
             "rms": m.units["position"] if known else "the log's position units",
@@ -187,7 +187,7 @@ class FitResult:
         """The contents of result.json (plain JSON values; non-finite numbers as None).
 
         **Returns:** a dict: ``kind`` ("identify"), ``model``, ``friction_model``, ``asymmetric``,
-        ``log``, ``params`` ({name: {value, std, identifiable}}), ``fixed``, ``correlation``
+        ``joint`` (rotary, prismatic, or rotary or prismatic: the units), ``log``, ``params`` ({name: {value, std, identifiable}}), ``fixed``, ``correlation``
         ({names, matrix}), ``loss``, ``rms``, ``r2``, ``iterations``, ``stopped``, ``warnings``,
         ``objective``, ``loop``, ``stages``, ``noise``, ``start``, ``units``, ``settings``,
         ``window_s``, ``windows``, ``seconds``, ``history`` (the loss per iteration), ``rig``
@@ -200,6 +200,7 @@ class FitResult:
             "model": m.name,
             "friction_model": m.friction_model,
             "asymmetric": m.asymmetric_coulomb,
+            "joint": m.joint_kind,
             "log": self.source,
             "params": {
                 k: {"value": self.values[k], "std": self.std[k], "identifiable": self.identifiable.get(k, False)}
@@ -276,7 +277,7 @@ class FitResult:
     def _read(cls, doc: Mapping[str, Any]) -> FitResult:
         model: Model
         if doc["model"] == JointModel.name:
-            model = joint_model(doc["friction_model"], bool(doc["asymmetric"]))
+            model = joint_model(doc["friction_model"], bool(doc["asymmetric"]), str(doc.get("joint", JOINT_KINDS[-1])))
         elif doc["model"] == FurutaModel.name:
             if doc["friction_model"] != "dahl" or doc["asymmetric"]:
                 raise ParameterError("the Furuta model's friction is the symmetric Dahl model")

@@ -267,9 +267,17 @@ def test_a_fit_that_predicts_the_validation_log_worse_than_its_start_values_says
     assert main([*argv, "--validate-horizon", "2", "--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err
     assert "longer than" in err and len(err.strip().splitlines()) == 1 and not (tmp_path / "x").exists()
-    assert main([*argv, "--validate-horizon", "0.25", "--out", str(tmp_path / "o")]) == 0
+    assert main([*argv, "--model", "furuta", "--joint", "rotary", "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert (
+        "--joint is for --model joint" in err and len(err.strip().splitlines()) == 1 and not (tmp_path / "x").exists()
+    )
+    assert main([*argv, "--validate-horizon", "0.25", "--joint", "rotary", "--out", str(tmp_path / "o")]) == 0
     captured = capsys.readouterr()
     r = json.loads((tmp_path / "o" / "result.json").read_text())
+    assert (
+        r["joint"] == "rotary" and r["units"]["fc"] == "N m" and r["units"]["position"] == "rad"
+    )  # --joint names them
     assert r["params"]["fc"]["value"] == pytest.approx(a.fc, rel=0.02)  # the fit found A
     v = r["validation"]
     assert v["steps"] == 250 and v["windows"] == 5 and v["horizon_s"] == pytest.approx(0.25)

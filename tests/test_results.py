@@ -216,6 +216,19 @@ def test_units_are_those_of_the_model():
     assert not (set(rotary.model.units.values()) & {"N m or N", "rad or m"})
 
 
+@pytest.mark.parametrize(("kind", "fc", "position"), [("prismatic", "N", "m"), ("rotary", "N m", "rad")])
+def test_a_joint_model_told_its_kind_gives_its_units_and_reads_back_as_itself(kind, fc, position):
+    model = idn.JointModel(kind=kind).with_parameters(sigma0=1234.5, fc=0.512, fv=0.0875, inertia=0.031, offset=0.0)
+    res = fit_result(model=model)
+    doc = res.to_json()
+    assert doc["joint"] == kind and doc["units"]["fc"] == fc and doc["units"]["position"] == position
+    back = idn.FitResult.from_json(json.loads(json.dumps(doc)))
+    assert back.model.joint_kind == kind and back == res
+    assert idn.FitResult.from_json(fit_result().to_json()).model.joint_kind == "rotary or prismatic"
+    with pytest.raises(ij.ParameterError, match="a joint is one of"):
+        idn.JointModel(kind="linear")
+
+
 def test_the_loss_legend_names_only_the_stages_that_ran():
     windows = fit_result()  # windows alone, L-BFGS then Levenberg-Marquardt
     assert _stages_text(windows) == "L-BFGS, then Levenberg-Marquardt"

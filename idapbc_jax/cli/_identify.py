@@ -15,6 +15,7 @@ from identification import (
     ALL_PARAMETERS,
     ASYMMETRIC_PARAMETERS,
     FRICTION_MODELS,
+    JOINT_KINDS,
     LUGRE_PARAMETERS,
     MODELS,
     OBJECTIVES,
@@ -77,6 +78,13 @@ def _identify_args(p: argparse.ArgumentParser) -> None:
         "--asymmetric",
         action="store_true",
         help="a Coulomb level of its own for negative velocities (parameter fc_neg; fc is then fc+); joint model only",
+    )
+    p.add_argument(
+        "--joint",
+        choices=("rotary", "prismatic"),
+        default=None,
+        help="the joint's kind, which sets the units of the results and figures (rotary: rad, N m; prismatic: m, "
+        "N); joint model only (default: the log's units, not named)",
     )
     p.add_argument(
         "--fit",
@@ -173,13 +181,16 @@ def _columns(text: str) -> dict[str, str]:
 def _models(args: argparse.Namespace, system) -> list[Model]:
     """The models to fit, checked against --fit and --set before any work."""
     if args.model == "joint":
-        models: list[Model] = [joint_model(f, args.asymmetric) for f in args.friction_model]
+        kind = args.joint or JOINT_KINDS[-1]
+        models: list[Model] = [joint_model(f, args.asymmetric, kind) for f in args.friction_model]
     else:
         if args.friction_model != ("dahl",) or args.asymmetric:
             raise CliError(
                 "--friction-model lugre and --asymmetric are for --model joint: the Furuta plant's friction is the "
                 "core's symmetric Dahl model"
             )
+        if args.joint is not None:
+            raise CliError("--joint is for --model joint: the Furuta plant's joints are rotary")
         models = [FurutaModel.of(system)]  # the config's rig and friction: the fit's start
     if args.loop == "closed" and args.model != "furuta":
         raise CliError("--loop closed is for --model furuta: a log recorded under the IDA-PBC controller")
