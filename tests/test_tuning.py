@@ -327,6 +327,11 @@ def test_random_streams_are_independent_named_and_reproducible():
         for k in ("training_starts", "held_out_starts")
     )
     assert not np.isclose(train[:, None, :4], held_out[None, :, :4]).all(axis=2).any()
+    drawn = tn.draw_starts(
+        exp, {"training_starts": (tn.TRAINING_RANGES, 8), "held_out_starts": (tn.TRAINING_RANGES, 8)}, 3
+    )
+    np.testing.assert_array_equal(drawn["training_starts"], train)  # the set's name is its stream
+    np.testing.assert_array_equal(drawn["held_out_starts"], held_out)
     with pytest.raises(ij.ParameterError, match="seed"):
         tn.stream_seed(-1, "dither")
     with pytest.raises(ij.ParameterError, match="friction"):
@@ -405,3 +410,16 @@ def test_a_second_tune_of_the_same_shapes_reuses_the_compiled_objective(monkeypa
     # a different structure (a gain fixed) is another program
     tn.tune(SYS, exp, runs[0][1], tn.TuneSettings(**{**vars(settings), "fixed": ("k3",)}), progress=lambda m: None)
     assert len(traced) == 2
+
+
+def test_tuning_starts_from_a_design_where_the_rig_is_not_the_papers_and_the_gains_are():
+    """``auto``: the paper's rig keeps its gains; another rig with the paper's gains (which are
+    the paper's rig's) gets a design; another rig with gains of its own keeps them."""
+    other = ij.Rig(I1=2 * RIG.I1)
+    assert not tn.designs_initial_gains(SYS) and tn.designs_initial_gains(SYS.replace(rig=other))
+    assert not tn.designs_initial_gains(SYS.replace(rig=other, gains=ij.Gains(kp=0.5)))
+    assert tn.designs_initial_gains(SYS, "design") and not tn.designs_initial_gains(SYS.replace(rig=other), "config")
+    system, record, warnings = tn.initial_gains(SYS, ij.Experiment())
+    assert system is SYS and record == {"from": "config"} and warnings == ()
+    with pytest.raises(ij.ParameterError, match="initial gains come from one of auto, config, design"):
+        tn.designs_initial_gains(SYS, "paper")

@@ -13,11 +13,14 @@ from ._descent import Descent as Descent
 from ._descent import OptimiserSettings as OptimiserSettings
 from ._descent import admissible_step as admissible_step
 from ._descent import descend as descend
+from ._design import INITIAL_GAINS as INITIAL_GAINS
 from ._design import PAPER_SCALED as PAPER_SCALED
 from ._design import DesignSettings as DesignSettings
 from ._design import GainDesign as GainDesign
 from ._design import NaturalUnits as NaturalUnits
 from ._design import design_gains as design_gains
+from ._design import designs_initial_gains as designs_initial_gains
+from ._design import initial_gains as initial_gains
 from ._design import natural_units as natural_units
 from ._evaluate import HELD_OUT_PLANTS as HELD_OUT_PLANTS
 from ._evaluate import REACH_DURATION as REACH_DURATION
@@ -56,6 +59,7 @@ from ._plants import PlantSpread as PlantSpread
 from ._plants import SensorDraws as SensorDraws
 from ._plants import Worst as Worst
 from ._plants import draw_plants as draw_plants
+from ._plants import draw_starts as draw_starts
 from ._plants import friction_draws as friction_draws
 from ._plants import rig_draws as rig_draws
 from ._plants import sensor_draws as sensor_draws

@@ -43,6 +43,9 @@ __all__ = [
     "GainDesign",
     "natural_units",
     "design_gains",
+    "INITIAL_GAINS",
+    "designs_initial_gains",
+    "initial_gains",
     "check_fidelity",
     "check_starts",
     "rig_tolerance",
@@ -348,3 +351,42 @@ def design_gains(
         tolerance=tolerance,
         warnings=tuple(warns),
     )
+
+
+INITIAL_GAINS = ("auto", "config", "design")
+"""Where tuning's initial gains come from: the system's own (``config``), a design for the rig
+(``design``, :func:`design_gains`), or ``auto``: the design where the rig is not the paper's and
+the gains are the paper's."""
+
+
+def designs_initial_gains(system: System, initial: str = "auto") -> bool:
+    """Whether tuning starts from a design for the rig (:data:`INITIAL_GAINS`): asked for, or
+    (``auto``) a rig that is not the paper's with the paper's gains, which are the paper's rig's
+    and may not hold it up."""
+    if initial not in INITIAL_GAINS:
+        raise ParameterError(f"the initial gains come from one of {', '.join(INITIAL_GAINS)}, got {initial!r}")
+    if initial == "auto":
+        return system.rig != Rig() and system.gains == Gains()
+    return initial == "design"
+
+
+def initial_gains(
+    system: System, experiment: Experiment, initial: str = "auto", progress=None
+) -> tuple[System, dict, tuple[str, ...]]:
+    """The system tuning starts from, by :data:`INITIAL_GAINS` (``initial``).
+
+    **Returns:** (the system with its initial gains, a record for the result file: ``from``
+    ("config" or "design") and, for a design, ``design_status`` and
+    ``design_converged_fraction``, the design's warnings).
+    """
+    if not designs_initial_gains(system, initial):
+        return system, {"from": "config"}, ()
+    if progress is not None:
+        progress("designing the initial gains for the rig (as idapbc design) ...")
+    d = design_gains(system.rig, experiment, system)
+    record = {"from": "design", "design_status": d.status, "design_converged_fraction": d.converged_fraction}
+    if progress is not None:
+        progress(
+            "initial gains, designed for the rig: " + ", ".join(f"{k} = {v:.4g}" for k, v in d.gains.as_dict().items())
+        )
+    return system.replace(gains=d.gains), record, d.warnings

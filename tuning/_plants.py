@@ -21,12 +21,14 @@ import numpy as np
 from jax import Array
 
 from idapbc_jax import Dahl, Experiment, ParameterError, Rig, System
+from idapbc_jax.doa import RandomStarts
 
 __all__ = [
     "STREAM_NAMES",
     "stream_seed",
     "stream_key",
     "streams",
+    "draw_starts",
     "friction_draws",
     "RIG_DRAWN",
     "rig_draws",
@@ -72,6 +74,22 @@ def stream_seed(seed: int, name: str) -> int:
         raise ParameterError(f"the seed must be a whole number >= 0, got {seed!r}")
     ss = np.random.SeedSequence(int(seed), spawn_key=(zlib.crc32(name.encode()),))
     return int(ss.generate_state(1, np.uint32)[0])
+
+
+def draw_starts(experiment: Experiment, sets: dict[str, tuple[dict, int]], seed: int) -> dict[str, np.ndarray]:
+    """Random starts of each named set, each from its own stream of ``seed`` (:func:`stream_seed`
+    of the set's name: ``training_starts``, ``held_out_starts``, ... of :data:`STREAM_NAMES`).
+
+    **Arguments:** ``sets``, {name: (box, n)}: the box {q1, q2, dq1, dq2: (lo, hi)} of deviations
+    from the target [rad, rad/s] (:class:`idapbc_jax.doa.RandomStarts` with ``relative=True``) and
+    the number of starts; ``seed``, the run's one seed.
+
+    **Returns:** {name: (n, 4) starts (q1, q2, q̇1, q̇2) [rad, rad/s]}.
+    """
+    return {
+        k: RandomStarts(box, n=n, seed=stream_seed(seed, k), relative=True).points(experiment)
+        for k, (box, n) in sets.items()
+    }
 
 
 def stream_key(seed: int, name: str) -> Array:

@@ -5,11 +5,10 @@ from __future__ import annotations
 
 import argparse
 import math
-from pathlib import Path
 
 import tuning as tn
-from idapbc_jax import GAIN_NAMES, MODES, Gains, Rig, System
-from idapbc_jax.doa import START_NAMES, RandomStarts, initial_states
+from idapbc_jax import GAIN_NAMES, MODES
+from idapbc_jax.doa import START_NAMES, initial_states
 from idapbc_jax.io import save_figure
 from idapbc_jax.plots import summary_page
 
@@ -60,7 +59,7 @@ def _args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--allow-unstable", action="store_true", help="exit 0 even when no held-out start converges")
     p.add_argument(
         "--initial",
-        choices=INITIAL_GAINS,
+        choices=tn.INITIAL_GAINS,
         default="auto",
         help="the gains tuning starts from: the configuration's (--gains, [gains]), a design for the rig (as idapbc "
         "design), or auto (default): the design where the rig is not the paper's and no gains are given",
@@ -69,7 +68,9 @@ def _args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fix", type=ty.names_list(GAIN_NAMES, "gain"), default=(), help="gains to keep fixed, e.g. k1,k2")
     p.add_argument("--halfwidth", type=ty.angle(1.0, "--halfwidth"), default=None, help="Md > 0 on |q2 - pi| <= this")
     c.add_qd1_option(p)
-    p.add_argument("--out", type=Path, required=True, help="output directory (made once the input is accepted)")
+    p.add_argument(
+        "--out", type=ty.output_dir, required=True, help="output directory (made once the input is accepted)"
+    )
     c.add_system_options(p)  # the initial gains (--gains FILE continues a tuning), the plant's friction
     c.add_experiment_options(p)
 
@@ -112,23 +113,11 @@ def _settings(args) -> tuple[tn.TuneSettings, tn.PlantSpread | None]:
     return tn.TuneSettings(optimiser, objective, robustness, constraints, args.fix, args.seed), spread
 
 
-INITIAL_GAINS = ("auto", "config", "design")
-"""Where tune's initial gains come from (--initial)."""
-
-
-def _designs(args: argparse.Namespace, system: System) -> bool:
-    """Whether the initial gains are a design for the rig: asked, or (auto) a rig that is not the
-    paper's with the paper's gains, which are the paper's rig's and may not hold it up."""
-    if args.initial == "auto":
-        return system.rig != Rig() and system.gains == Gains()
-    return args.initial == "design"
-
-
 def _run(args: argparse.Namespace) -> int:
     _check_flags(args)
     system, experiment = c.build_system(args), c.build_experiment(args)
     settings, spread = _settings(args)  # a ParameterError (exit 2) before anything is written
-    designed = _designs(args, system)
+    designed = tn.designs_initial_gains(system, args.initial)
     settings.check(system, experiment, gains=not designed)  # the designed gains are admissible by construction
     warned: list[str] = []  # each warning goes to stderr and into result.json
 
@@ -136,18 +125,10 @@ def _run(args: argparse.Namespace) -> int:
         warned.append(msg)
         c.warn(msg)
 
-    initial: dict = {"from": "design" if designed else "config"}
-    if designed:
-        c.progress("designing the initial gains for the rig (as idapbc design) ...")
-        d = tn.design_gains(system.rig, experiment, system)
-        system = system.replace(gains=d.gains)
-        settings.check(system, experiment)
-        initial.update(design_status=d.status, design_converged_fraction=d.converged_fraction)
-        c.progress(
-            "initial gains, designed for the rig: " + ", ".join(f"{k} = {v:.4g}" for k, v in d.gains.as_dict().items())
-        )
-        for msg in d.warnings:
-            warn(f"the initial design: {msg}")
+    system, initial, design_warnings = tn.initial_gains(system, experiment, args.initial, progress=c.progress)
+    settings.check(system, experiment)
+    for msg in design_warnings:
+        warn(f"the initial design: {msg}")
 
     box = dict(tn.TRAINING_RANGES) if args.box is None else c.unique_names(args.box, "--box")
     reach_box = dict(tn.REACH_RANGES) if args.reach_box is None else c.unique_names(args.reach_box, "--reach-box")
@@ -157,15 +138,9 @@ def _run(args: argparse.Namespace) -> int:
     sizes = {"training_starts": (box, args.ics), "held_out_starts": (box, args.test_ics)}
     sizes.update({"reach_starts": (reach_box, args.reach_ics)} if args.sampled_reach_weight > 0 else {})
     sizes.update({"held_out_reach_starts": (reach_box, args.reach_test_ics)} if reach else {})
-    drawn = {
-        k: RandomStarts(b, n=n, seed=tn.stream_seed(args.seed, k), relative=True).points(experiment)
-        for k, (b, n) in sizes.items()
-    }
+    drawn = tn.draw_starts(experiment, sizes, args.seed)
     train, test = initial_states(system, drawn["training_starts"]), initial_states(system, drawn["held_out_starts"])
-    try:
-        out = ty.output_dir(str(args.out))
-    except ty.Bad as e:
-        raise c.CliError(str(e)) from None
+    out = args.out
     train_exp = experiment.replace(substeps=args.train_substeps)
     recorded = dict(ics=args.ics, test_ics=args.test_ics, box=box, reach_box=reach_box, reach_ics=args.reach_ics)
     recorded.update(delta=args.delta, train_substeps=args.train_substeps, evaluation_substeps=experiment.substeps)
