@@ -10,7 +10,9 @@ torque a4 = m2 g lc2 [N m] and the time τ = √(a2/a4) [s] (eq. 28). In them th
 
 and a rig a hundred times lighter gets gains a hundred times smaller, not the paper's. The design
 keeps (A1)'s margin of the paper (k1 k2 = 0.476 a3/a2), raises k3 above (A3)'s bound where the rig
-needs it, and then checks the sampled loop (the rig's Ts, encoders, torque limit and friction) from
+needs it, softens kp' by (a1/a2)/2.03 where the arm is lighter, relative to the pendulum, than
+Table I's (a1/a2 = 2.03; measured on the random rigs of BENCHMARKS.md, "Gains for any rig"), and
+then checks the sampled loop (the rig's Ts, encoders, torque limit and friction) from
 a start box scaled to the rig. Where the scaled gains do not stabilise 90 % of the box (``required``), it
 searches kp' and kv' over factors of 2 around them (closest first) and keeps the first that does,
 or the best; a design that stabilises nothing, or only part of the box, says so.
@@ -90,6 +92,7 @@ def natural_units(rig: Rig) -> NaturalUnits:
 
 PAPER_SCALED = natural_units(Rig()).scaled(Gains())
 """Table I's gains in Table I's rig's natural units (k3' ≈ 13.8, kp' ≈ 0.343, kv' ≈ 163)."""
+_PAPER_ARM_RATIO = float(Rig().a1 / Rig().a2)  # a1/a2 of Table I's rig, 2.03
 _PAPER_A1_RATIO = float(Gains().k1 * Gains().k2 * Rig().a2 / Rig().a3)  # k1 k2 / (a3/a2) of Table I
 
 
@@ -297,6 +300,9 @@ def design_gains(
     base = dict(PAPER_SCALED)
     k12 = math.sqrt(_PAPER_A1_RATIO * float(rig.a3 / rig.a2))  # (A1) k1 k2 < a3/a2 with the paper's margin
     base["k1"] = base["k2"] = k12
+    # an arm lighter (a1/a2) than the paper's: kp' in proportion (light-arm rigs of the random draw
+    # need it, BENCHMARKS.md "Gains for any rig"; kv' scaled too was measured and is worse)
+    base["kp"] *= min(1.0, float(rig.a1 / rig.a2) / _PAPER_ARM_RATIO)
     check_exp = check_fidelity(experiment, units).apply(
         experiment.replace(noise_arm=0.0, noise_pendulum=0.0, sample_jitter=0.0)
     )
