@@ -84,7 +84,8 @@ def draw_starts(experiment: Experiment, sets: dict[str, tuple[dict, int]], seed:
     from the target [rad, rad/s] (:class:`idapbc_jax.doa.RandomStarts` with ``relative=True``) and
     the number of starts; ``seed``, the run's one seed.
 
-    **Returns:** {name: (n, 4) starts (q1, q2, q̇1, q̇2) [rad, rad/s]}.
+    **Returns:** {name: (n, 5) absolute starts, the columns of ``START_NAMES`` (q1, q2 [rad],
+    q̇1, q̇2 [rad/s], the bristle state z)}.
     """
     return {
         k: RandomStarts(box, n=n, seed=stream_seed(seed, k), relative=True).points(experiment)

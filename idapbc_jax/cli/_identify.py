@@ -81,7 +81,7 @@ def _identify_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--joint",
-        choices=("rotary", "prismatic"),
+        choices=JOINT_KINDS[:2],
         default=None,
         help="the joint's kind, which sets the units of the results and figures (rotary: rad, N m; prismatic: m, "
         "N); joint model only (default: the log's units, not named)",

@@ -126,7 +126,8 @@ def _run(args: argparse.Namespace) -> int:
         c.warn(msg)
 
     system, initial, design_warnings = tn.initial_gains(system, experiment, args.initial, progress=c.progress)
-    settings.check(system, experiment)
+    if designed:
+        settings.check(system, experiment)  # the designed gains, as the config's were above
     for msg in design_warnings:
         warn(f"the initial design: {msg}")
 

@@ -89,25 +89,32 @@ class _Run:
     def __init__(self, solver: Solver, y0, args, max_steps: int, progress, label: str, every: int):
         self.solver, self.args, self.max_steps = solver, args, max_steps
         self.progress, self.label, self.every = progress, label, every
-        self.t0 = time.perf_counter()
+        t0 = time.perf_counter()
         self.state = solver.init(y0, args)
         self.y = y0
         self.history: list[float] = []
         self.result: RESULTS | None = None
         self.t_steps: float | None = None
+        self.seconds = time.perf_counter() - t0  # this run's own time, not its rivals' in a race
 
     def advance(self, steps: int) -> None:
         """At most ``steps`` more steps, fewer where the solver terminates or the cap is reached."""
+        t0 = time.perf_counter()
+        try:
+            self._advance(steps)
+        finally:
+            self.seconds += time.perf_counter() - t0
+
+    def _advance(self, steps: int) -> None:
         solver, args = self.solver, self.args
         for _ in range(steps):
             if self.result is not None:
                 return
             k = len(self.history)
-            if k >= self.max_steps:
-                done, why = solver.terminate(self.y, args, self.state)
+            done, why = solver.terminate(self.y, args, self.state)
+            if k >= self.max_steps:  # the cap: a criterion met at the last step still says which
                 self.result = why if done and why is not None else RESULTS.max_steps
                 return
-            done, why = solver.terminate(self.y, args, self.state)
             if done:
                 self.result = why if why is not None else RESULTS.rtol
                 return
@@ -134,7 +141,7 @@ class _Run:
             "steps": len(self.history),
             "loss": self.loss(),
             "history": tuple(self.history),
-            "seconds": time.perf_counter() - self.t0,
+            "seconds": self.seconds,
         }
         return Solution(self.y, result or self.result or RESULTS.max_steps, stats)
 
