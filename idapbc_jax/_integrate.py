@@ -175,9 +175,10 @@ def etdrk4_step(
     With decay = 0 and no coupling this is classical RK4.
 
     ``unroll=False`` runs the four stages in a ``lax.scan``: the vector field appears
-    once in the compiled graph, and reverse-mode gradients compile ~5x faster.
-    ``unroll=True`` writes the stages out: the same numbers (to rounding), about
-    twice as fast batched forward, for sweeps that need no gradient.
+    once in the compiled graph (forward-mode Jacobians, as identification takes them, are
+    faster so). ``unroll=True`` writes the stages out: the same numbers (to rounding),
+    about twice as fast batched forward, and in reverse mode too when each sub-step is
+    checkpointed, as :func:`idapbc_jax.rollout` does (BENCHMARKS.md, "Gradient cost").
     """
     n = x.shape[0]
     if isinstance(decay, tuple):

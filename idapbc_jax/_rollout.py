@@ -68,6 +68,7 @@ def closed_loop_stepper(
     measure: Callable[[Array, Array], Array] | None = None,
     unroll: bool = False,
     periods: Array | None = None,
+    remat: bool = False,
 ) -> LoopStepper:
     """The closed loop of ``mode`` (see the module docstring) as a :class:`LoopStepper`.
 
@@ -76,7 +77,8 @@ def closed_loop_stepper(
       encoders of the experiment, :func:`encoder_model`);
     - ``unroll``: write the ETDRK4 stages out (faster forward sweeps, slower to differentiate);
     - ``periods``: the holds' true lengths (N,) [s] under sample-period jitter (sampled mode,
-      :func:`sample_periods`); None: every hold lasts Ts.
+      :func:`sample_periods`); None: every hold lasts Ts;
+    - ``remat``: checkpoint each plant sub-step, for reverse mode (see :func:`rollout`).
     """
     check_mode(mode)
     if mode == "sampled":
@@ -85,7 +87,7 @@ def closed_loop_stepper(
             def measure(q, k):  # noise-free encoders in the dtype of the state
                 return encoder_model(experiment, None, 1, q.dtype)(q, 0)
 
-        body = sampled_loop_step(system, experiment, measure, unroll=unroll, periods=periods)
+        body = sampled_loop_step(system, experiment, measure, unroll=unroll, periods=periods, remat=remat)
 
         def step(c, k):
             c, (_, u, _, _) = body(c, k)
@@ -100,14 +102,15 @@ def closed_loop_stepper(
 
     h = experiment.sample_period / experiment.substeps
 
+    def sub(v, _):
+        return closed_loop_step(system, experiment, v, h, unroll=unroll), None
+
+    if remat:
+        sub = jax.checkpoint(sub)
+
     def step_continuous(x, k):
         u = closed_loop_torque(system, experiment, x)
-        x, _ = jax.lax.scan(
-            lambda v, _: (closed_loop_step(system, experiment, v, h, unroll=unroll), None),
-            x,
-            None,
-            length=experiment.substeps,
-        )
+        x, _ = jax.lax.scan(sub, x, None, length=experiment.substeps)
         return x, u
 
     return LoopStepper(init=lambda x0: x0, step=step_continuous, plant=lambda x: x, state=lambda x: x)
@@ -139,8 +142,11 @@ def rollout(
     """Run the closed loop of ``mode`` for ``n_samples`` sample periods from x0 (6,).
 
     ``key`` turns on the experiment's measurement noise and sample-period jitter (sampled mode
-    only; ``t`` stays the nominal k·Ts); ``remat``
-    checkpoints each sample for reverse-mode gradients over long horizons. Pure and jit-able with
+    only; ``t`` stays the nominal k·Ts); ``remat`` checkpoints each sample and, inside it, each
+    plant sub-step, for reverse-mode gradients: the memory of one carry per sample whatever the
+    horizon, and no stack of a sample's sub-step intermediates (measured in BENCHMARKS.md,
+    "Gradient cost": the gradient about 5x the forward rollout). The ETDRK4 stages are written
+    out (``unroll`` of :func:`closed_loop_stepper`): faster both ways. Pure and jit-able with
     ``n_samples`` and ``mode`` static; batch over starts with :func:`jax.vmap`.
 
     Gradients of the sampled mode: differentiate ``experiment.differentiable()`` (or
@@ -154,7 +160,7 @@ def rollout(
             raise ParameterError("measurement noise (a PRNG key) applies to the sampled mode only")
         measure = encoder_model(experiment, key, n_samples, x0.dtype)
         periods = sample_periods(experiment, key, n_samples, x0.dtype)
-    loop = closed_loop_stepper(system, experiment, mode, measure, periods=periods)
+    loop = closed_loop_stepper(system, experiment, mode, measure, unroll=True, periods=periods, remat=remat)
 
     def body(c, k):
         x = loop.state(c)

@@ -113,12 +113,20 @@ def quantize(angle: Array, counts: int | None) -> Array:
 
 
 def plant_sample_step(
-    system: System, experiment: Experiment, y: Array, u: Array, unroll: bool = False, period: Array | None = None
+    system: System,
+    experiment: Experiment,
+    y: Array,
+    u: Array,
+    unroll: bool = False,
+    period: Array | None = None,
+    remat: bool = False,
 ) -> Array:
     """Plant state after one sample with the torque u held (``substeps`` steps of ``experiment.integrator``).
 
-    ``unroll``: write the ETDRK4 stages out (faster forward, see :func:`etdrk4_step`); ``period``:
-    the hold's true length [s] where it is not Ts (sample-period jitter, :func:`sample_periods`).
+    ``unroll``: write the ETDRK4 stages out (see :func:`etdrk4_step`); ``period``: the hold's true
+    length [s] where it is not Ts (sample-period jitter, :func:`sample_periods`); ``remat``:
+    checkpoint each sub-step (``jax.checkpoint``), so that reverse mode keeps one plant state per
+    sub-step, not the stages' intermediates (see :func:`rollout_sampled`).
     """
     h = (experiment.sample_period if period is None else period) / experiment.substeps
     coupling = friction_coupling(system, 5)
@@ -132,6 +140,8 @@ def plant_sample_step(
             lambda v: plant_rate(system.rig, system.plant_friction, v, u), yy, decay, h, coupling, unroll
         ), None
 
+    if remat:
+        sub = jax.checkpoint(sub)
     y_new, _ = jax.lax.scan(sub, y, None, length=experiment.substeps)
     return y_new
 
@@ -274,7 +284,12 @@ def replay_controller(
 
 
 def sampled_loop_step(
-    system: System, experiment: Experiment, measure, unroll: bool = False, periods: Array | None = None
+    system: System,
+    experiment: Experiment,
+    measure,
+    unroll: bool = False,
+    periods: Array | None = None,
+    remat: bool = False,
 ):
     """One sample of the twin as a ``lax.scan`` body: (carry, k) -> (carry, (x_k, u_k, q_meas_k, dq_est_k)).
 
@@ -282,7 +297,8 @@ def sampled_loop_step(
     (:func:`controller_update`: the velocities, the saturated torque, the observer update), and
     advances the plant by one sample (of length ``periods[k]`` where given, :func:`sample_periods`;
     the controller computes with Ts). Shared by :func:`rollout_sampled` and the
-    domain-of-attraction sweep (which passes ``unroll=True``, see :func:`plant_sample_step`).
+    domain-of-attraction sweep (which passes ``unroll=True``, see :func:`plant_sample_step`);
+    ``remat`` checkpoints each plant sub-step (:func:`plant_sample_step`).
     """
     rig = system.rig
 
@@ -291,7 +307,7 @@ def sampled_loop_step(
         q_m = measure(y[:2], k)
         v_true = velocities(rig, y[:2], y[2:4]) if experiment.velocity_estimator == "exact" else None
         u, new, v_est = controller_update(system, experiment, ControllerState(q_prev, v_filt, zhat), q_m, k, v_true)
-        y_new = plant_sample_step(system, experiment, y, u, unroll, None if periods is None else periods[k])
+        y_new = plant_sample_step(system, experiment, y, u, unroll, None if periods is None else periods[k], remat)
         out = (jnp.concatenate([y, zhat[None]]), u, q_m, v_est)
         return (y_new, new.q_prev, new.v_filt, new.zhat), out
 
@@ -313,9 +329,13 @@ def rollout_sampled(
     sample-period jitter of ``experiment.sample_jitter`` (``t`` stays the nominal
     k·Ts); without it the measurements are noise-free (still quantised). Pure and jit-able
     with ``n_samples`` static; batch over starts with :func:`jax.vmap`.
-    ``remat=True`` checkpoints each sample (``jax.checkpoint``): reverse-mode
-    gradients then store one carry per sample instead of every sub-step's
-    intermediates, so memory stays bounded for long horizons.
+    ``remat=True`` checkpoints each sample and, inside it, each plant sub-step
+    (``jax.checkpoint`` nested): reverse-mode gradients then store one carry per
+    sample, so memory stays bounded for long horizons, and recompute a sample's
+    sub-steps one at a time, so no sub-step's intermediates are stacked. The
+    ETDRK4 stages are written out (``unroll``). Measured (BENCHMARKS.md, "Gradient
+    cost"): the gradient costs about 5x the forward rollout, with the memory of
+    the forward carries only.
 
     Gradients: differentiate ``experiment.differentiable()`` (ideal encoders), or
     ``experiment.differentiable(dither=True)`` with a ``key``. Through the default rounding
@@ -324,7 +344,8 @@ def rollout_sampled(
     once (:class:`RoundingGradientWarning`).
     """
     measure = encoder_model(experiment, key, n_samples, x0.dtype)
-    step = sampled_loop_step(system, experiment, measure, periods=sample_periods(experiment, key, n_samples, x0.dtype))
+    periods = sample_periods(experiment, key, n_samples, x0.dtype)
+    step = sampled_loop_step(system, experiment, measure, unroll=True, periods=periods, remat=remat)
     if remat:
         step = jax.checkpoint(step)
     (y_f, _, _, zhat_f), (xs, us, qms, vs) = jax.lax.scan(step, sampled_loop_carry(x0), jnp.arange(n_samples))

@@ -142,3 +142,27 @@ def test_gradient_through_rounding_encoders_is_not_the_derivative_and_warns():
     assert rounded.min() > 0.05 and rounded[0] > 10, rounded
     ideal = errors(Experiment().differentiable())
     assert ideal.max() < 1e-4, ideal
+
+
+def test_checkpointed_rollout_gives_the_gradient_of_the_plain_one():
+    """rollout(remat=True) checkpoints each sample and each plant sub-step inside it (the tuning
+    objective's gradient path): recomputation, not approximation, so its gradient in the gains
+    equals that of the uncheckpointed rollout to rounding, on the dithered twin with noise and
+    jitter. (The continuous mode checkpoints its sub-steps with the same ``jax.checkpoint``; a
+    second mode would add half a minute of compilation to the suite.)"""
+    exp = Experiment(substeps=5, noise_arm=1e-4, sample_jitter=0.1).differentiable(dither=True)
+    keys = jax.random.split(jax.random.PRNGKey(3), STARTS.shape[0])
+
+    def cost(gains, remat):
+        def one(x0, k):
+            ro = ij.rollout(SYS.replace(gains=gains), exp, x0, 60, key=k, remat=remat)
+            return jnp.sum((ro.x[:, 1] - jnp.pi) ** 2) + 1e-3 * jnp.sum(ro.u**2)
+
+        return jnp.sum(jax.vmap(one)(STARTS, keys))
+
+    plain = jax.jit(jax.grad(lambda g: cost(g, False)))(SYS.gains)
+    ckpt = jax.jit(jax.grad(lambda g: cost(g, True)))(SYS.gains)
+    a = np.array([float(v) for v in jax.tree_util.tree_leaves(plain)])
+    b = np.array([float(v) for v in jax.tree_util.tree_leaves(ckpt)])
+    assert np.all(a != 0)
+    np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-12 * np.abs(a).max())
