@@ -41,6 +41,10 @@ import tuning as tn  # noqa: E402
 from idapbc_jax.certificate import certified_reach  # noqa: E402
 from idapbc_jax.doa import RandomStarts, SweepFidelity, Tolerance, initial_states, sweep, wilson_interval  # noqa: E402
 
+TRAINING = ("etdrk4", 5)
+"""The plant scheme the tables of BENCHMARKS.md ("Tuning's trade-offs") were trained in (tuning's
+default is now tuning.TRAINING_SCHEME; these tables keep theirs, to rerun as measured)."""
+
 RIG_ERRORS = (
     {},
     {"m2": 1.08},
@@ -122,7 +126,7 @@ def _settings(steps: int, spread: tn.PlantSpread | None = None, **objective) -> 
     """Adam for ``steps`` from Table I, 5 s horizons, over the plants of ``spread`` (None: nominal)."""
     return tn.TuneSettings(
         optimiser=tn.OptimiserSettings(steps=steps),
-        objective=tn.ObjectiveSettings(horizon=5.0, **objective),
+        objective=tn.ObjectiveSettings(horizon=5.0, training=TRAINING, **objective),
         robustness=tn.Robustness(spread),
     )
 
@@ -191,7 +195,8 @@ def sampled_reach_term(system, exp, weights, json_out=None, steps=15) -> dict:
     for w in (0.0, *weights):
         t0 = time.perf_counter()
         settings = tn.TuneSettings(
-            optimiser=tn.OptimiserSettings(steps=steps), objective=tn.ObjectiveSettings(sampled_reach_weight=w)
+            optimiser=tn.OptimiserSettings(steps=steps),
+            objective=tn.ObjectiveSettings(sampled_reach_weight=w, training=TRAINING),
         )
         res = tn.tune(system, exp.replace(substeps=5), train, settings, progress=lambda m: None, reach_starts=reach)
         sets[f"w = {w:g}"] = (res.tuned, time.perf_counter() - t0)

@@ -390,14 +390,14 @@ def test_every_config_key_reaches_the_identification_or_is_said_unused(tmp_path,
 
 
 def test_every_config_key_reaches_the_tuning_and_its_evaluation(tmp_path, capsys, monkeypatch):
-    """What tune is given, for each key: the training twin (its sub-steps are --train-substeps)
-    and the held-out evaluation's twin (the file's sub-steps) both carry the key's value."""
+    """What tune is given, for each key: the training twin (its plant scheme is --train-integrator
+    and --train-substeps) and the held-out evaluation's twin (the file's) both carry the key's value."""
     import tuning as tn
 
     seen: dict = {}
 
     def capture_tune(system, experiment, starts, settings, progress=None, reach_starts=None):
-        seen.update(system=system, train=experiment)
+        seen.update(system=system, train=tn.training_experiment(experiment, settings.objective))
         return object()
 
     def capture_evaluate(res, spec):
@@ -420,7 +420,7 @@ def test_every_config_key_reaches_the_tuning_and_its_evaluation(tmp_path, capsys
         if table == "experiment":
             want = None if key.startswith("counts_") and recorded == 0 else recorded
             ok = _same(getattr(spec.experiment, key), want)
-            train_want = 3 if key == "substeps" else want  # --train-substeps
+            train_want = {"substeps": 3, "integrator": tn.TRAINING_SCHEME[0]}.get(key, want)  # --train-*
             ok = ok and _same(getattr(seen["train"], key), train_want)
         else:
             obj = {"model_rig": "controller_rig", "model_friction": "controller_friction"}.get(table, table)

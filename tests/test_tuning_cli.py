@@ -203,7 +203,7 @@ def test_tune_cli_sampled_reach_term_and_its_held_out_sweep(tmp_path, capsys):
     exp = ij.Experiment()
     box = RandomStarts(tn.REACH_RANGES, n=4, seed=tn.stream_seed(0, "reach_starts"), relative=True)
     reach = initial_states(SYS, box.points(exp))
-    train = exp.replace(substeps=5, quantization="dither")
+    train = tn.training_experiment(exp, tn.ObjectiveSettings()).replace(quantization="dither")
     s0, _ = tn.sampled_reach(SYS, train, reach, 600, key=tn.stream_key(0, "reach_dither"))
     assert len(smooth) == 2 and smooth[0] == pytest.approx(float(s0), rel=1e-9) and 0 < smooth[0] < 1
     sr = r["sampled_reach"]

@@ -27,7 +27,7 @@ def test_robust_tuning_lowers_held_out_cost_and_survives_friction_and_rig_errors
         objective=tn.ObjectiveSettings(horizon=5.0),
         robustness=tn.Robustness(tn.PlantSpread(friction=(0.2, 0.2, 0.2), rig=0.1)),
     )
-    res = tn.tune(SYS, exp.replace(substeps=5), train, settings, progress=lambda m: None)
+    res = tn.tune(SYS, exp, train, settings, progress=lambda m: None)  # trained in tuning.TRAINING_SCHEME
     n = 2000
     for h in res.history:
         assert tn.satisfies(RIG, ij.Gains(**{k: h[k] for k in ij.GAIN_NAMES}), settings.constraints)
@@ -62,7 +62,7 @@ def test_sampled_reach_term_enlarges_the_held_out_domain_of_attraction():
     settings = tn.TuneSettings(
         optimiser=tn.OptimiserSettings(steps=10), objective=tn.ObjectiveSettings(sampled_reach_weight=5.0)
     )
-    res = tn.tune(SYS, exp.replace(substeps=5), train, settings, progress=lambda m: None, reach_starts=reach)
+    res = tn.tune(SYS, exp, train, settings, progress=lambda m: None, reach_starts=reach)
     assert all(0 < h["sampled_reach"] < 1 for h in res.history)
     held = RandomStarts(tn.REACH_RANGES, n=512, seed=9, relative=True).points(exp)
     ci, conv = {}, {}

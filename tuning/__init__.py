@@ -40,10 +40,12 @@ from ._objective import cost_report as cost_report
 from ._objective import rollout_costs as rollout_costs
 from ._objective import sampled_reach as sampled_reach
 from ._optimise import CUTOFF_RANGE as CUTOFF_RANGE
+from ._optimise import TRAINING_SCHEME as TRAINING_SCHEME
 from ._optimise import ObjectiveSettings as ObjectiveSettings
 from ._optimise import Robustness as Robustness
 from ._optimise import TuneResult as TuneResult
 from ._optimise import TuneSettings as TuneSettings
+from ._optimise import training_experiment as training_experiment
 from ._optimise import tune as tune
 from ._pareto import PARETO_OBJECTIVES as PARETO_OBJECTIVES
 from ._pareto import ParetoFront as ParetoFront

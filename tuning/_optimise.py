@@ -21,6 +21,7 @@ import jax.numpy as jnp
 
 from idapbc_jax import GAIN_NAMES, Experiment, Gains, ParameterError, System, sample_count
 from idapbc_jax.certificate import certified_reach
+from idapbc_jax.integrate import INTEGRATORS
 from idapbc_jax.programs import cached_jit, program_cache_dir
 from idapbc_jax.twin import check_mode
 
@@ -35,12 +36,22 @@ __all__ = [
     "Robustness",
     "TuneSettings",
     "TuneResult",
+    "TRAINING_SCHEME",
+    "training_experiment",
     "training_twin",
     "tune",
 ]
 
 CUTOFF_RANGE = (1.0, 0.9)
 """The tunable velocity-filter corner: from 1 rad/s to 0.9 of the Nyquist frequency π/Ts [rad/s]."""
+
+
+TRAINING_SCHEME = ("midpoint", 3)
+"""The plant scheme tuning trains on by default, (integrator, sub-steps per sample): the sweep's.
+Chosen by measurement (BENCHMARKS.md, "Gradient cost"): of ETDRK4 x 25 (the exact twin), ETDRK4
+x 5 and midpoint x 3, the cheapest, whose tuned gains judged in the exact twin did as well as
+those trained on the exact twin itself (mean -44.5 % against -35.6 % of Table I's held-out cost
+over four seeds, within +4.2 % of them on every seed) at a seventh of the time per tune."""
 
 
 @dataclass(frozen=True)
@@ -57,7 +68,10 @@ class ObjectiveSettings:
     fraction of the wide-box reach starts over ``sampled_reach_horizon`` [s]
     (:func:`tuning.sampled_reach`, its tolerance ``reach_tolerance``), on the nominal plant;
     ``tune_cutoff``: also tune the corner of the ``"filtered"`` velocity estimator within
-    (CUTOFF_RANGE[0], CUTOFF_RANGE[1]·π/Ts), by a logistic of a free parameter.
+    (CUTOFF_RANGE[0], CUTOFF_RANGE[1]·π/Ts), by a logistic of a free parameter; ``training`` the
+    plant scheme of the twin trained on, (integrator, sub-steps per sample) (default
+    :data:`TRAINING_SCHEME`), or None to train on the experiment given as it is; the experiment
+    given is what the certificate and the held-out judgement use (:func:`training_experiment`).
     """
 
     horizon: float = 5.0
@@ -69,9 +83,18 @@ class ObjectiveSettings:
     sampled_reach_horizon: float = 4.0
     reach_tolerance: ReachTolerance = ReachTolerance()
     tune_cutoff: bool = False
+    training: tuple[str, int] | None = TRAINING_SCHEME
 
     def __post_init__(self) -> None:
         check_mode(self.mode)
+        if self.training is not None:
+            integrator, substeps = self.training
+            if integrator not in INTEGRATORS:
+                raise ParameterError(
+                    f"the training integrator must be one of {', '.join(INTEGRATORS)}, got {integrator!r}"
+                )
+            if not (isinstance(substeps, int) and not isinstance(substeps, bool) and substeps > 0):
+                raise ParameterError(f"the training sub-steps must be a whole number > 0, got {substeps!r}")
         for name in ("horizon", "sampled_reach_horizon"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
@@ -96,6 +119,7 @@ class ObjectiveSettings:
             "sampled_reach_horizon_s": self.sampled_reach_horizon,
             "reach_tolerance": self.reach_tolerance._asdict(),
             "tune_cutoff": self.tune_cutoff,
+            "training": None if self.training is None else dict(zip(("integrator", "substeps"), self.training)),
         }
 
 
@@ -197,11 +221,21 @@ class _CutoffMap:
         return obj
 
 
-def training_twin(experiment: Experiment, mode: str, dither: bool, seed: int):
-    """(experiment, key) to train on: in the sampled twin with encoders and ``dither``, their rounding
-    replaced by one count of uniform noise driven by the ``dither`` stream of ``seed``; else the
-    experiment itself, no key."""
-    if mode == "sampled" and dither and (experiment.counts_arm or experiment.counts_pendulum):
+def training_experiment(experiment: Experiment, objective: ObjectiveSettings) -> Experiment:
+    """``experiment`` with the plant scheme of ``objective.training`` (integrator, sub-steps), or
+    unchanged where that is None: everything else (rig, encoders, noise, Ts) as given."""
+    if objective.training is None:
+        return experiment
+    integrator, substeps = objective.training
+    return experiment.replace(integrator=integrator, substeps=substeps)
+
+
+def training_twin(experiment: Experiment, objective: ObjectiveSettings, seed: int):
+    """(experiment, key) to train on: :func:`training_experiment`, and in the sampled twin with
+    encoders and ``objective.dither``, their rounding replaced by one count of uniform noise driven
+    by the ``dither`` stream of ``seed``; else no key."""
+    experiment = training_experiment(experiment, objective)
+    if objective.mode == "sampled" and objective.dither and (experiment.counts_arm or experiment.counts_pendulum):
         return experiment.replace(quantization="dither"), stream_key(seed, "dither")
     return experiment, None
 
@@ -425,7 +459,8 @@ def tune(
     """Minimise the batch cost over the free gains; every iterate is admissible.
 
     **Arguments:** ``system`` the nominal closed loop and its initial gains; ``experiment`` the
-    twin to train on; ``starts`` (B, 6) the training starts of the tracking cost; ``reach_starts``
+    twin, trained on in the plant scheme of ``settings.objective.training`` (midpoint x 3 by
+    default, :func:`training_experiment`; None: as given), judged on as given; ``starts`` (B, 6) the training starts of the tracking cost; ``reach_starts``
     (R, 6) those of the sampled-reach term (a wide box, e.g. :data:`REACH_RANGES`; needed when
     ``settings.objective.sampled_reach_weight`` > 0); ``progress`` one line per iteration (stderr
     by default).
@@ -452,7 +487,7 @@ def tune(
         spread = settings.robustness.spread
         assert spread is not None
         used += ["plant_friction", "plant_rig"] + (["plant_sensors"] if spread.sensors else [])
-    train_exp, key = training_twin(experiment, obj.mode, obj.dither, settings.seed)
+    train_exp, key = training_twin(experiment, obj, settings.seed)
     used += [] if key is None else ["dither"]
     if ensemble is not None and ensemble.sensors is not None and key is None:
         key, used = stream_key(settings.seed, "noise"), [*used, "noise"]

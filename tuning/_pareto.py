@@ -189,7 +189,8 @@ def pareto_tune(
     """Tune one gain set per weight vector, all at once (see the module docstring).
 
     **Arguments:** ``starts`` (B, 6) training states; ``held_out`` (B', 6) states the front is judged
-    on, in ``evaluation`` (default ``experiment``: train on a cheaper one, e.g. fewer sub-steps);
+    on, in ``evaluation`` (default ``experiment``); training runs in the plant scheme of
+    ``settings.objective.training`` (:func:`tuning.training_experiment`);
     ``objectives``; ``points`` or explicit ``weight_vectors`` (N, k).
     **Returns:** a :class:`ParetoFront`.
     """
@@ -210,7 +211,7 @@ def pareto_tune(
         raise ValueError(f"weight vectors must be (N, {len(objectives)}) and non-negative, got shape {w.shape}")
     n = sample_count(obj.horizon, experiment.sample_period)
     gmap = GainMap(system.rig, system.gains, settings.constraints, ())
-    train_exp, key = training_twin(experiment, obj.mode, obj.dither, settings.seed)
+    train_exp, key = training_twin(experiment, obj, settings.seed)
     starts = jnp.asarray(starts)
     raw0 = _objective_values(system, train_exp, starts, n, obj.weights, obj.mode, key)
     ref = {k: float(v) for k, v in raw0.items()}

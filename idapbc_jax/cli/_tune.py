@@ -9,6 +9,7 @@ import math
 import tuning as tn
 from idapbc_jax import GAIN_NAMES, MODES
 from idapbc_jax.doa import START_NAMES, initial_states
+from idapbc_jax.integrate import INTEGRATORS
 from idapbc_jax.io import save_figure
 from idapbc_jax.plots import summary_page
 
@@ -41,7 +42,7 @@ _OPTIONS = (  # flag, type, default, help (the defaults are the library's)
     ("--points", ty.positive_int, 8, "weightings on the --pareto front"),
     ("--horizon", ty.positive_float, 5.0, "rollout length [s]"),
     ("--lr", ty.positive_float, 0.05, "Adam learning rate"),
-    ("--train-substeps", ty.positive_int, 5, "plant sub-steps while training"),
+    ("--train-substeps", ty.positive_int, tn.TRAINING_SCHEME[1], "plant sub-steps while training"),
     *((f"--w-{k}", ty.nonneg_float, getattr(tn.CostWeights(), k), f"weight of {k}") for k in _WEIGHTS),
 )
 
@@ -65,6 +66,7 @@ def _args(p: argparse.ArgumentParser) -> None:
         "design), or auto (default): the design where the rig is not the paper's and no gains are given",
     )
     p.add_argument("--mode", choices=MODES, default="sampled")
+    p.add_argument("--train-integrator", choices=INTEGRATORS, default=tn.TRAINING_SCHEME[0], help="while training")
     p.add_argument("--fix", type=ty.names_list(GAIN_NAMES, "gain"), default=(), help="gains to keep fixed, e.g. k1,k2")
     p.add_argument("--halfwidth", type=ty.angle(1.0, "--halfwidth"), default=None, help="Md > 0 on |q2 - pi| <= this")
     c.add_qd1_option(p)
@@ -105,6 +107,7 @@ def _settings(args) -> tuple[tn.TuneSettings, tn.PlantSpread | None]:
         weights,
         sampled_reach_horizon=args.reach_horizon,
         tune_cutoff=args.tune_cutoff,
+        training=(args.train_integrator, args.train_substeps),
         **reach,
     )
     optimiser = tn.OptimiserSettings(steps=args.steps, learning_rate=args.lr)
@@ -142,15 +145,14 @@ def _run(args: argparse.Namespace) -> int:
     drawn = tn.draw_starts(experiment, sizes, args.seed)
     train, test = initial_states(system, drawn["training_starts"]), initial_states(system, drawn["held_out_starts"])
     out = args.out
-    train_exp = experiment.replace(substeps=args.train_substeps)
     recorded = dict(ics=args.ics, test_ics=args.test_ics, box=box, reach_box=reach_box, reach_ics=args.reach_ics)
     recorded.update(delta=args.delta, train_substeps=args.train_substeps, evaluation_substeps=experiment.substeps)
     recorded.update(initial_gains=initial)
     if args.pareto is not None:
-        return _run_pareto(args, system, experiment, train_exp, train, test, settings, recorded, warned)
+        return _run_pareto(args, system, experiment, train, test, settings, recorded, warned)
     reach_starts = initial_states(system, drawn["reach_starts"]) if "reach_starts" in drawn else None
     c.progress(f"tuning on {args.ics} starts ({args.horizon:g} s each{', robust' if args.robust else ''}) ...")
-    res = tn.tune(system, train_exp, train, settings, progress=c.progress, reach_starts=reach_starts)
+    res = tn.tune(system, experiment, train, settings, progress=c.progress, reach_starts=reach_starts)
     c.progress("evaluating on the training and held-out starts in the sampled-data twin ...")
     o = settings.objective
     held = None if spread is None else spread.replace(draws=tn.HELD_OUT_PLANTS)
@@ -178,12 +180,10 @@ def _run(args: argparse.Namespace) -> int:
     return 0 if report["stabilised"] or args.allow_unstable else UNSTABLE_EXIT
 
 
-def _run_pareto(args, system, experiment, train_exp, train, test, settings, recorded, warned) -> int:
+def _run_pareto(args, system, experiment, train, test, settings, recorded, warned) -> int:
     ps = tn.ParetoSettings(settings.optimiser, settings.objective, settings.constraints, settings.seed)
     c.progress(f"tuning a front of {args.points} weightings of {', '.join(args.pareto)} on {args.ics} starts ...")
-    front = tn.pareto_tune(
-        system, train_exp, train, test, args.pareto, args.points, ps, progress=c.progress, evaluation=experiment
-    )
+    front = tn.pareto_tune(system, experiment, train, test, args.pareto, args.points, ps, progress=c.progress)
     report = {"result": "tune-pareto", "pareto": front.as_dict(), "settings": {**recorded, "points": args.points}}
     report["units"] = {"accuracy": "held-out tracking cost without effort", "reach": "rad^2/s", "effort": "N^2 m^2 s"}
     seeds = {"seed": args.seed, "streams": ["training_starts", "held_out_starts", "dither", "pareto_weights"]}
