@@ -44,7 +44,7 @@ import numpy as np  # noqa: E402
 import idapbc_jax as ij  # noqa: E402
 import tuning as tn  # noqa: E402
 from idapbc_jax.doa import RandomStarts, initial_states  # noqa: E402
-from idapbc_jax.twin import closed_loop_stepper, encoder_model, sample_periods  # noqa: E402
+from idapbc_jax.twin import closed_loop_stepper, encoder_model, run_stepper, sample_periods  # noqa: E402
 
 SCHEMES = (("etdrk4", 25), ("etdrk4", 5), ("midpoint", 3))
 
@@ -76,15 +76,7 @@ def _before_ise(system, exp, starts, n, key, remat: bool):
             unroll=False,
             periods=sample_periods(exp, k, n, x0.dtype),
         )
-
-        def body(c, kk):
-            x = loop.state(c)
-            c, u = loop.step(c, kk)
-            return c, (x, u)
-
-        if remat:
-            body = jax.checkpoint(body)
-        _, (xs, us) = jax.lax.scan(body, loop.init(x0), jnp.arange(n))
+        xs, us, _ = run_stepper(loop, x0, n, remat)
         e1, e2 = xs[:, 0] - exp.qd1, xs[:, 1] - jnp.pi
         return exp.sample_period * jnp.sum(e1**2 + 4.0 * e2**2 + 0.01 * us**2)
 

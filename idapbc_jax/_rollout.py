@@ -25,7 +25,16 @@ from ._integrate import closed_loop_step
 from ._params import Experiment, ParameterError, System
 from ._twin import encoder_model, sample_periods, sampled_loop_carry, sampled_loop_step
 
-__all__ = ["MODES", "check_mode", "sample_count", "LoopStepper", "closed_loop_stepper", "Trajectory", "rollout"]
+__all__ = [
+    "MODES",
+    "check_mode",
+    "sample_count",
+    "LoopStepper",
+    "closed_loop_stepper",
+    "run_stepper",
+    "Trajectory",
+    "rollout",
+]
 
 MODES = ("sampled", "continuous")
 """The closed loops: the sampled-data twin of the rig, or continuous time."""
@@ -161,6 +170,14 @@ def rollout(
         measure = encoder_model(experiment, key, n_samples, x0.dtype)
         periods = sample_periods(experiment, key, n_samples, x0.dtype)
     loop = closed_loop_stepper(system, experiment, mode, measure, unroll=True, periods=periods, remat=remat)
+    xs, us, x_final = run_stepper(loop, x0, n_samples, remat)
+    t = jnp.arange(n_samples, dtype=x0.dtype) * experiment.sample_period
+    return Trajectory(t=t, x=xs, u=us, x_final=x_final)
+
+
+def run_stepper(loop: LoopStepper, x0: Array, n_samples: int, remat: bool = False) -> tuple[Array, Array, Array]:
+    """``loop`` scanned over ``n_samples`` samples from x0 (6,): the states (N, 6) at t_k, the
+    torques (N,) [N m] and the final state (6,); ``remat`` checkpoints each sample."""
 
     def body(c, k):
         x = loop.state(c)
@@ -170,5 +187,4 @@ def rollout(
     if remat:
         body = jax.checkpoint(body)
     c, (xs, us) = jax.lax.scan(body, loop.init(x0), jnp.arange(n_samples))
-    t = jnp.arange(n_samples, dtype=x0.dtype) * experiment.sample_period
-    return Trajectory(t=t, x=xs, u=us, x_final=loop.state(c))
+    return xs, us, loop.state(c)

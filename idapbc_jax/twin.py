@@ -5,6 +5,7 @@ as a scan body, the plant over one held sample, and the loop stepper shared by e
 from ._rollout import LoopStepper as LoopStepper
 from ._rollout import check_mode as check_mode
 from ._rollout import closed_loop_stepper as closed_loop_stepper
+from ._rollout import run_stepper as run_stepper
 from ._twin import ControllerReplay as ControllerReplay
 from ._twin import ControllerState as ControllerState
 from ._twin import RoundingGradientWarning as RoundingGradientWarning
