@@ -288,6 +288,26 @@ def test_reach_weight_enlarges_the_certified_estimate():
         tn.ObjectiveSettings(reach_weight=-1)
 
 
+def test_the_training_scheme_is_a_setting_checked_and_recorded():
+    """Tuning trains in ObjectiveSettings.training (default tuning.TRAINING_SCHEME): the experiment
+    given with only its integrator and sub-steps changed; None keeps it as given; a bad scheme is a
+    ParameterError naming what is wrong; result.json's settings record it."""
+    exp = ij.Experiment(sample_period=0.004, noise_arm=1e-4, counts_arm=4096)
+    default = tn.ObjectiveSettings()
+    assert default.training == tn.TRAINING_SCHEME
+    trained = tn.training_experiment(exp, default)
+    assert (trained.integrator, trained.substeps) == tn.TRAINING_SCHEME
+    assert trained.replace(integrator=exp.integrator, substeps=exp.substeps) == exp
+    assert tn.training_experiment(exp, tn.ObjectiveSettings(training=None)) is exp
+    own = tn.ObjectiveSettings(training=("etdrk4", 7))
+    assert tn.training_experiment(exp, own).substeps == 7
+    assert own.describe()["training"] == {"integrator": "etdrk4", "substeps": 7}
+    assert tn.ObjectiveSettings(training=None).describe()["training"] is None
+    for bad, words in ((("rk45", 3), "integrator"), (("midpoint", 0), "sub-steps"), (("midpoint",), "training")):
+        with pytest.raises(ij.ParameterError, match=words):
+            tn.ObjectiveSettings(training=bad)
+
+
 def test_random_streams_are_independent_named_and_reproducible():
     """Each factor of the plant draws comes from its own stream: over 1000 draws no two of the
     friction (σ0, fc, fv), rig (m1, I1, m2, I2) and sensor (noise arm, pendulum, jitter) factors

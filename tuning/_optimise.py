@@ -88,6 +88,8 @@ class ObjectiveSettings:
     def __post_init__(self) -> None:
         check_mode(self.mode)
         if self.training is not None:
+            if not (isinstance(self.training, tuple) and len(self.training) == 2):
+                raise ParameterError(f"training must be (integrator, sub-steps) or None, got {self.training!r}")
             integrator, substeps = self.training
             if integrator not in INTEGRATORS:
                 raise ParameterError(
