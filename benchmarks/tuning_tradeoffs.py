@@ -41,7 +41,7 @@ import tuning as tn  # noqa: E402
 from idapbc_jax.certificate import certified_reach  # noqa: E402
 from idapbc_jax.doa import RandomStarts, SweepFidelity, Tolerance, initial_states, sweep, wilson_interval  # noqa: E402
 
-TRAINING = ("etdrk4", 5)
+TRAINING = SweepFidelity("etdrk4", 5)
 """The plant scheme the tables of BENCHMARKS.md ("Tuning's trade-offs") were trained in (tuning's
 default is now tuning.TRAINING_SCHEME; these tables keep theirs, to rerun as measured)."""
 

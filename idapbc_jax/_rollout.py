@@ -84,7 +84,7 @@ def closed_loop_stepper(
     **Arguments:**
     - ``measure(q, k)``: the encoder readings at sample k (sampled mode; default the noise-free
       encoders of the experiment, :func:`encoder_model`);
-    - ``unroll``: write the ETDRK4 stages out (faster forward sweeps, slower to differentiate);
+    - ``unroll``: write the ETDRK4 stages out (faster forward, and in reverse mode with ``remat``);
     - ``periods``: the holds' true lengths (N,) [s] under sample-period jitter (sampled mode,
       :func:`sample_periods`); None: every hold lasts Ts;
     - ``remat``: checkpoint each plant sub-step, for reverse mode (see :func:`rollout`).

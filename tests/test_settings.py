@@ -420,7 +420,7 @@ def test_every_config_key_reaches_the_tuning_and_its_evaluation(tmp_path, capsys
         if table == "experiment":
             want = None if key.startswith("counts_") and recorded == 0 else recorded
             ok = _same(getattr(spec.experiment, key), want)
-            train_want = {"substeps": 3, "integrator": tn.TRAINING_SCHEME[0]}.get(key, want)  # --train-*
+            train_want = {"substeps": 3, "integrator": tn.TRAINING_SCHEME.integrator}.get(key, want)  # --train-*
             ok = ok and _same(getattr(seen["train"], key), train_want)
         else:
             obj = {"model_rig": "controller_rig", "model_friction": "controller_friction"}.get(table, table)

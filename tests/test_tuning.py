@@ -2,6 +2,7 @@
 test_tuning_cli.py, the improvement it must show in test_tuning_improvement.py)."""
 
 import math
+from dataclasses import astuple
 
 import jax
 import jax.numpy as jnp
@@ -10,7 +11,7 @@ import pytest
 
 import idapbc_jax as ij
 import tuning as tn
-from idapbc_jax.doa import RandomStarts, initial_states
+from idapbc_jax.doa import RandomStarts, SweepFidelity, initial_states
 
 SYS = ij.System()
 RIG = SYS.rig
@@ -291,21 +292,24 @@ def test_reach_weight_enlarges_the_certified_estimate():
 def test_the_training_scheme_is_a_setting_checked_and_recorded():
     """Tuning trains in ObjectiveSettings.training (default tuning.TRAINING_SCHEME): the experiment
     given with only its integrator and sub-steps changed; None keeps it as given; a bad scheme is a
-    ParameterError naming what is wrong; result.json's settings record it."""
+    ParameterError naming what is wrong (the scheme is a SweepFidelity, checked as one); result.json's
+    settings record it."""
     exp = ij.Experiment(sample_period=0.004, noise_arm=1e-4, counts_arm=4096)
     default = tn.ObjectiveSettings()
     assert default.training == tn.TRAINING_SCHEME
     trained = tn.training_experiment(exp, default)
-    assert (trained.integrator, trained.substeps) == tn.TRAINING_SCHEME
+    assert (trained.integrator, trained.substeps) == ("midpoint", 3) == astuple(tn.TRAINING_SCHEME)
     assert trained.replace(integrator=exp.integrator, substeps=exp.substeps) == exp
     assert tn.training_experiment(exp, tn.ObjectiveSettings(training=None)) is exp
-    own = tn.ObjectiveSettings(training=("etdrk4", 7))
+    own = tn.ObjectiveSettings(training=SweepFidelity("etdrk4", 7))
     assert tn.training_experiment(exp, own).substeps == 7
     assert own.describe()["training"] == {"integrator": "etdrk4", "substeps": 7}
     assert tn.ObjectiveSettings(training=None).describe()["training"] is None
-    for bad, words in ((("rk45", 3), "integrator"), (("midpoint", 0), "sub-steps"), (("midpoint",), "training")):
+    for bad, words in ((("rk45", 3), "integrator"), (("midpoint", 0), "substeps")):
         with pytest.raises(ij.ParameterError, match=words):
-            tn.ObjectiveSettings(training=bad)
+            SweepFidelity(*bad)
+    with pytest.raises(ij.ParameterError, match="training"):
+        tn.ObjectiveSettings(training=("midpoint", 3))
 
 
 def test_random_streams_are_independent_named_and_reproducible():

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 
 from idapbc_jax import GAIN_NAMES, Experiment, Gains, ParameterError, System, sample_count
 from idapbc_jax.certificate import certified_reach
-from idapbc_jax.integrate import INTEGRATORS
+from idapbc_jax.doa import SweepFidelity
 from idapbc_jax.programs import cached_jit, program_cache_dir
 from idapbc_jax.twin import check_mode
 
@@ -46,8 +46,9 @@ CUTOFF_RANGE = (1.0, 0.9)
 """The tunable velocity-filter corner: from 1 rad/s to 0.9 of the Nyquist frequency π/Ts [rad/s]."""
 
 
-TRAINING_SCHEME = ("midpoint", 3)
-"""The plant scheme tuning trains on by default, (integrator, sub-steps per sample): the sweep's.
+TRAINING_SCHEME = SweepFidelity()
+"""The plant scheme tuning trains on by default (integrator and sub-steps per sample): the sweep's,
+midpoint x 3.
 Chosen by measurement (BENCHMARKS.md, "Gradient cost"): of ETDRK4 x 25 (the exact twin), ETDRK4
 x 5 and midpoint x 3, the cheapest, whose tuned gains judged in the exact twin did as well as
 those trained on the exact twin itself (mean -44.5 % against -35.6 % of Table I's held-out cost
@@ -69,8 +70,9 @@ class ObjectiveSettings:
     (:func:`tuning.sampled_reach`, its tolerance ``reach_tolerance``), on the nominal plant;
     ``tune_cutoff``: also tune the corner of the ``"filtered"`` velocity estimator within
     (CUTOFF_RANGE[0], CUTOFF_RANGE[1]·π/Ts), by a logistic of a free parameter; ``training`` the
-    plant scheme of the twin trained on, (integrator, sub-steps per sample) (default
-    :data:`TRAINING_SCHEME`), or None to train on the experiment given as it is; the experiment
+    plant scheme of the twin trained on, a :class:`idapbc_jax.doa.SweepFidelity` (integrator and
+    sub-steps per sample; default :data:`TRAINING_SCHEME`), or None to train on the experiment
+    given as it is; the experiment
     given is what the certificate and the held-out judgement use (:func:`training_experiment`).
     """
 
@@ -83,20 +85,12 @@ class ObjectiveSettings:
     sampled_reach_horizon: float = 4.0
     reach_tolerance: ReachTolerance = ReachTolerance()
     tune_cutoff: bool = False
-    training: tuple[str, int] | None = TRAINING_SCHEME
+    training: SweepFidelity | None = TRAINING_SCHEME
 
     def __post_init__(self) -> None:
         check_mode(self.mode)
-        if self.training is not None:
-            if not (isinstance(self.training, tuple) and len(self.training) == 2):
-                raise ParameterError(f"training must be (integrator, sub-steps) or None, got {self.training!r}")
-            integrator, substeps = self.training
-            if integrator not in INTEGRATORS:
-                raise ParameterError(
-                    f"the training integrator must be one of {', '.join(INTEGRATORS)}, got {integrator!r}"
-                )
-            if not (isinstance(substeps, int) and not isinstance(substeps, bool) and substeps > 0):
-                raise ParameterError(f"the training sub-steps must be a whole number > 0, got {substeps!r}")
+        if self.training is not None and not isinstance(self.training, SweepFidelity):
+            raise ParameterError(f"training must be an idapbc_jax.doa.SweepFidelity or None, got {self.training!r}")
         for name in ("horizon", "sampled_reach_horizon"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
@@ -121,7 +115,7 @@ class ObjectiveSettings:
             "sampled_reach_horizon_s": self.sampled_reach_horizon,
             "reach_tolerance": self.reach_tolerance._asdict(),
             "tune_cutoff": self.tune_cutoff,
-            "training": None if self.training is None else dict(zip(("integrator", "substeps"), self.training)),
+            "training": None if self.training is None else dataclasses.asdict(self.training),
         }
 
 
@@ -226,10 +220,7 @@ class _CutoffMap:
 def training_experiment(experiment: Experiment, objective: ObjectiveSettings) -> Experiment:
     """``experiment`` with the plant scheme of ``objective.training`` (integrator, sub-steps), or
     unchanged where that is None: everything else (rig, encoders, noise, Ts) as given."""
-    if objective.training is None:
-        return experiment
-    integrator, substeps = objective.training
-    return experiment.replace(integrator=integrator, substeps=substeps)
+    return experiment if objective.training is None else objective.training.apply(experiment)
 
 
 def training_twin(experiment: Experiment, objective: ObjectiveSettings, seed: int):
@@ -462,7 +453,8 @@ def tune(
 
     **Arguments:** ``system`` the nominal closed loop and its initial gains; ``experiment`` the
     twin, trained on in the plant scheme of ``settings.objective.training`` (midpoint x 3 by
-    default, :func:`training_experiment`; None: as given), judged on as given; ``starts`` (B, 6) the training starts of the tracking cost; ``reach_starts``
+    default, :func:`training_experiment`; None: as given), judged on as given; ``starts`` (B, 6)
+    the training starts of the tracking cost; ``reach_starts``
     (R, 6) those of the sampled-reach term (a wide box, e.g. :data:`REACH_RANGES`; needed when
     ``settings.objective.sampled_reach_weight`` > 0); ``progress`` one line per iteration (stderr
     by default).

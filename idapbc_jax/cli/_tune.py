@@ -8,7 +8,7 @@ import math
 
 import tuning as tn
 from idapbc_jax import GAIN_NAMES, MODES
-from idapbc_jax.doa import START_NAMES, initial_states
+from idapbc_jax.doa import START_NAMES, SweepFidelity, initial_states
 from idapbc_jax.integrate import INTEGRATORS
 from idapbc_jax.io import save_figure
 from idapbc_jax.plots import summary_page
@@ -42,7 +42,7 @@ _OPTIONS = (  # flag, type, default, help (the defaults are the library's)
     ("--points", ty.positive_int, 8, "weightings on the --pareto front"),
     ("--horizon", ty.positive_float, 5.0, "rollout length [s]"),
     ("--lr", ty.positive_float, 0.05, "Adam learning rate"),
-    ("--train-substeps", ty.positive_int, tn.TRAINING_SCHEME[1], "plant sub-steps while training"),
+    ("--train-substeps", ty.positive_int, tn.TRAINING_SCHEME.substeps, "plant sub-steps while training"),
     *((f"--w-{k}", ty.nonneg_float, getattr(tn.CostWeights(), k), f"weight of {k}") for k in _WEIGHTS),
 )
 
@@ -66,7 +66,9 @@ def _args(p: argparse.ArgumentParser) -> None:
         "design), or auto (default): the design where the rig is not the paper's and no gains are given",
     )
     p.add_argument("--mode", choices=MODES, default="sampled")
-    p.add_argument("--train-integrator", choices=INTEGRATORS, default=tn.TRAINING_SCHEME[0], help="while training")
+    p.add_argument(
+        "--train-integrator", choices=INTEGRATORS, default=tn.TRAINING_SCHEME.integrator, help="while training"
+    )
     p.add_argument("--fix", type=ty.names_list(GAIN_NAMES, "gain"), default=(), help="gains to keep fixed, e.g. k1,k2")
     p.add_argument("--halfwidth", type=ty.angle(1.0, "--halfwidth"), default=None, help="Md > 0 on |q2 - pi| <= this")
     c.add_qd1_option(p)
@@ -107,7 +109,7 @@ def _settings(args) -> tuple[tn.TuneSettings, tn.PlantSpread | None]:
         weights,
         sampled_reach_horizon=args.reach_horizon,
         tune_cutoff=args.tune_cutoff,
-        training=(args.train_integrator, args.train_substeps),
+        training=SweepFidelity(args.train_integrator, args.train_substeps),
         **reach,
     )
     optimiser = tn.OptimiserSettings(steps=args.steps, learning_rate=args.lr)
