@@ -56,7 +56,7 @@ from idapbc_jax import ParameterError
 
 from ._logs import Log, join_logs
 from ._loop import ClosedLoop, LoopData
-from ._models import POSITIVE, JointModel, Model, check_start_value
+from ._models import JOINT_KINDS, POSITIVE, JointModel, Model, check_start_value
 from ._noise import MeasurementNoise
 from ._problem import (
     WindowedLog,
@@ -294,7 +294,8 @@ def fit(
     **Arguments:** ``log``, one log or several experiments on the same rig (a sequence, or a
     :func:`~identification.join_logs` of them: their windows never span two experiments; the fit
     then stays on the windows, since the output-error stage simulates one whole log, and the joint
-    model's start estimate is made on the longest experiment); ``model``; ``fit_names``, the parameters to free; ``values``, the
+    model's start estimate is made on the longest experiment); ``model`` (a :class:`JointModel` of kind
+    'rotary or prismatic' takes the kind the log's format names, :attr:`Log.joint`); ``fit_names``, the parameters to free; ``values``, the
     starting values of the fitted parameters and the fixed values of the others (missing entries
     come from :meth:`Model.start_values`: for the joint, IDIM-LS and the presliding; for the
     Furuta plant, the model's own values, the paper's by default); ``settings``; ``progress``,
@@ -322,6 +323,8 @@ def fit(
         if k not in names_ok:
             raise ParameterError(f"{k!r} is not a parameter of the {model.friction_label} {model.name} model")
     log = log if isinstance(log, Log) else join_logs(log)
+    if isinstance(model, JointModel) and model.kind == JOINT_KINDS[-1] and log.joint is not None:
+        model = replace(model, kind=log.joint)  # the units the log's format names (EMPS: m, N)
     several = len(log.segments) > 1
     if several:
         if loop is not None:
@@ -624,7 +627,7 @@ def _longest(log: Log) -> Log:
     """The longest experiment of a joined log, as a log of its own."""
     a, b = max(log.segments, key=lambda ab: ab[1] - ab[0])
     source = log.sources[log.segments.index((a, b))]
-    return Log(t=log.t[a:b], q=log.q[a:b], u=log.u[a:b], dt=log.dt, source=source)
+    return Log(t=log.t[a:b], q=log.q[a:b], u=log.u[a:b], dt=log.dt, source=source, joint=log.joint)
 
 
 def _sigma0_of(prob, theta) -> float:

@@ -53,7 +53,10 @@ def _position_names(cols: Mapping[str, Any], joints: int, source: str) -> list[s
 class Log(NamedTuple):
     """t (N,) [s], q (N, n_joints) [rad or m], u (N,) [N m or N], dt [s], source path; ``breaks``,
     for several experiments joined into one log (:func:`join_logs`), the first sample of each one
-    after the first (a window of a fit never spans a break), and ``parts`` their sources."""
+    after the first (a window of a fit never spans a break), and ``parts`` their sources;
+    ``joint``, the joint's kind where the file's format names it ('prismatic' for the EMPS
+    benchmark's .mat files: m and N), else None (a joint model's fit then takes its units from it
+    when the model's own kind is 'rotary or prismatic')."""
 
     t: np.ndarray
     q: np.ndarray
@@ -62,6 +65,7 @@ class Log(NamedTuple):
     source: str
     breaks: tuple[int, ...] = ()
     parts: tuple[str, ...] = ()
+    joint: str | None = None
 
     @property
     def joints(self) -> int:
@@ -247,7 +251,12 @@ def _mat_variable(name: str, v: Any, out: dict[str, np.ndarray]) -> None:
         out[name] = a.astype(float).ravel()
 
 
-def _columns_from_mat(path: Path) -> dict[str, np.ndarray]:
+EMPS_KEYS = frozenset({"qm", "vir", "gtau", "t"})
+"""The variables by which a .mat file is recognised as the EMPS benchmark's (a prismatic drive)."""
+
+
+def _columns_from_mat(path: Path) -> tuple[dict[str, np.ndarray], str | None]:
+    """The file's columns, and the joint's kind where the file is the EMPS benchmark's (prismatic)."""
     try:
         from scipy.io import loadmat
     except ImportError:
@@ -257,20 +266,20 @@ def _columns_from_mat(path: Path) -> dict[str, np.ndarray]:
     except Exception as e:  # noqa: BLE001
         raise LogError(f"{path}: cannot read as a MATLAB file ({e})") from None
     keys = sorted(k for k in d if not k.startswith("__"))
-    if {"qm", "vir", "gtau", "t"} <= set(keys):  # the EMPS benchmark: force = gtau * vir, position qm
+    if EMPS_KEYS <= set(keys):  # the EMPS benchmark: force = gtau * vir, position qm
         gtau = float(np.asarray(d["gtau"]).ravel()[0])
         return {
             "t": np.asarray(d["t"], dtype=float).ravel(),
             "q": np.asarray(d["qm"], dtype=float).ravel(),
             "u": gtau * np.asarray(d["vir"], dtype=float).ravel(),
-        }
+        }, "prismatic"
     out: dict[str, np.ndarray] = {}
     for k in (k for k in keys if k in ("t", "time")):  # a time vector of its own comes first
         _mat_variable("t", d[k], out)
     for k in keys:
         if k not in ("t", "time"):
             _mat_variable(k, d[k], out)
-    return out
+    return out, None
 
 
 def _columns_from_tdms(path: Path) -> dict[str, np.ndarray]:
@@ -324,17 +333,19 @@ def load_log(path: str | Path, joints: int = 1, columns: Mapping[str, str] | Non
     if not path.exists():
         raise LogError(f"{path}: no such file")
     suffix = path.suffix.lower()
+    joint: str | None = None
     if suffix == ".csv":
         cols = _columns_from_csv(path)
     elif suffix == ".npz":
         cols = _columns_from_npz(path)
     elif suffix == ".mat":
-        cols = _columns_from_mat(path)
+        cols, joint = _columns_from_mat(path)
     elif suffix == ".tdms":
         cols = _columns_from_tdms(path)
     else:
         raise LogError(f"{path}: unknown log format {suffix!r} (use .csv, .npz, .mat or .tdms)")
-    return Log.from_mapping(cols, joints, columns, str(path))
+    log = Log.from_mapping(cols, joints, columns, str(path))
+    return log if joint is None else log._replace(joint=joint)
 
 
 _JOINED = " + "
@@ -355,7 +366,8 @@ def join_logs(logs) -> Log:
     the previous one's end, and :attr:`Log.breaks` marks where each begins.
 
     **Arguments:** ``logs``, a sequence of :class:`Log` (a single one is returned as it is).
-    **Returns:** a :class:`Log` with ``source`` the experiments' sources joined by " + ".
+    **Returns:** a :class:`Log` with ``source`` the experiments' sources joined by " + ", and
+    ``joint`` theirs where they agree (else None).
     **Raises:** :class:`LogError` if the logs differ in their position columns or sample period
     (more than 0.1 %), or a log is itself already joined.
     """
@@ -393,6 +405,7 @@ def join_logs(logs) -> Log:
         source=_JOINED.join(lg.source for lg in logs),
         breaks=tuple(breaks),
         parts=tuple(lg.source for lg in logs),
+        joint=first.joint if all(lg.joint == first.joint for lg in logs) else None,
     )
 
 

@@ -238,6 +238,8 @@ def test_emps_output_error_reaches_the_free_run_minimum_through_the_cli(shared_d
     train, pulses = r["training_free_run"]["rmse"], r["validation"]["free_run"]["rmse"]
     assert train <= 3.1e-3 and pulses <= 5.5e-3, (train, pulses)  # measured 2.767 and 5.10 mm
     assert f"RMSE {pulses:.4g}" in out and f"RMSE {train:.4g}" in out
+    # no --joint: the EMPS files name a prismatic joint, and the results are in its units
+    assert r["joint"] == "prismatic" and r["units"]["position"] == "m" and r["units"]["fc"] == "N"
     emps = pytest.importorskip("benchmarks.emps_independent")
     p = {k: v["value"] for k, v in r["params"].items()}
     kind, *_ = emps.MODELS["dahl"]

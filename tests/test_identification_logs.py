@@ -28,10 +28,17 @@ def test_csv_npz_roundtrip(tmp_path):
     assert log.q.shape == (200, 1)
 
 
-def test_emps_mat_detected(shared_dir):
-    log = idn.load_log(shared_dir / "data" / "emps" / "DATA_EMPS.mat", joints=1)
+def test_emps_mat_detected(shared_dir, tmp_path):
+    emps = shared_dir / "data" / "emps"
+    log = idn.load_log(emps / "DATA_EMPS.mat", joints=1)
     assert log.q.shape[0] == 24841 and log.dt == pytest.approx(1e-3, rel=1e-4)
     assert np.abs(log.u).max() > 100  # force = gtau * vir, in N
+    # a prismatic drive (m, N): the format names the joint, and experiments joined keep it where they agree
+    assert log.joint == "prismatic"
+    assert idn.join_logs([log, idn.load_log(emps / "DATA_EMPS_PULSES.mat")]).joint == "prismatic"
+    idn.save_log_csv(tmp_path / "a.csv", log.t[:200], log.q[:200, 0], log.u[:200])
+    csv = idn.load_log(tmp_path / "a.csv")
+    assert csv.joint is None and idn.join_logs([log, csv]).joint is None
 
 
 @pytest.mark.parametrize(

@@ -84,7 +84,8 @@ def _identify_args(p: argparse.ArgumentParser) -> None:
         choices=JOINT_KINDS[:2],
         default=None,
         help="the joint's kind, which sets the units of the results and figures (rotary: rad, N m; prismatic: m, "
-        "N); joint model only (default: the log's units, not named)",
+        "N); joint model only (default: the kind the log's format names, prismatic for the EMPS benchmark's .mat "
+        "files; else the log's units, not named)",
     )
     p.add_argument(
         "--fit",
@@ -295,6 +296,9 @@ def _identify(args: argparse.Namespace) -> int:
             )
     except LogError as e:
         raise CliError(str(e)) from None
+    if args.model == "joint" and args.joint is None and log.joint is not None:  # the units the format names
+        models = [joint_model(f, args.asymmetric, log.joint) for f in args.friction_model]
+        model = models[0]
     if args.input == "voltage":  # volts to the torque command g V; the model of the rig adds the back-EMF
         log = torque_from_voltage(log, system.motor)
         val_log = None if val_log is None else torque_from_voltage(val_log, system.motor)
