@@ -67,9 +67,9 @@ def _against_measured(ax):
     return ax.figure, [ax, ax.twinx()]
 
 
-def _finish(fig, axes, own: bool, nj: int, title: str, error_label: str) -> Figure:
+def _finish(fig, axes, own: bool, nj: int, title: str, error_label: str, unit: str) -> Figure:
     """Labels, legend, title and grid of :func:`_against_measured`'s panels; returns ``fig``."""
-    axes[0].set_ylabel(_joint_label(0, nj))
+    axes[0].set_ylabel(_joint_label(0, nj, unit))
     axes[0].legend(loc="upper right", fontsize=8)
     axes[0].set_title(title, fontsize=9)
     axes[1].set_ylabel(error_label)
@@ -80,8 +80,13 @@ def _finish(fig, axes, own: bool, nj: int, title: str, error_label: str) -> Figu
     return fig
 
 
-def plot_free_run(run: FreeRun, ax=None) -> Figure:
-    """The benchmark protocol's free run against the measurement (and its error); returns the figure."""
+def plot_free_run(run: FreeRun, ax=None, unit: str = "rad or m") -> Figure:
+    """The benchmark protocol's free run against the measurement (and its error); returns the figure.
+
+    **Arguments:** ``run`` of :func:`~identification.free_run`; ``ax``, an axes to draw the
+    positions on (the errors on a twin axis); ``unit``, a single joint's position unit (a model's
+    ``units["position"]``: rad, m; a Furuta log's angles are rad).
+    """
     nj = run.q_meas.shape[-1]
     fig, axes = _against_measured(ax)
     for j in range(nj):
@@ -92,15 +97,15 @@ def plot_free_run(run: FreeRun, ax=None) -> Figure:
         f"free run of {run.source}, state fitted on the first {run.state_samples} samples: "
         f"RMSE {run.rmse:.4g}, fit {run.fit_percent:.2f} %, R² {run.r2:.5f}"
     )
-    return _finish(fig, axes, ax is None, nj, title, "free run - measured")
+    return _finish(fig, axes, ax is None, nj, title, "free run - measured", unit)
 
 
-def plot_prediction(*predictions: Prediction, ax=None) -> Figure:
+def plot_prediction(*predictions: Prediction, ax=None, unit: str = "rad or m") -> Figure:
     """The k-step-ahead predictions of a log (:func:`~identification.predict`), each window from
     its measured start, against the measurement, and their errors; returns the figure.
 
     **Arguments:** one or more predictions of the same log (the fit's, the start values'); ``ax``,
-    an axes to draw the positions on (the errors on a twin axis).
+    an axes to draw the positions on (the errors on a twin axis); ``unit``, as in :func:`plot_free_run`.
     """
     first = predictions[0]
     nj = first.q_meas.shape[-1]
@@ -124,7 +129,7 @@ def plot_prediction(*predictions: Prediction, ax=None) -> Figure:
         f"{first.steps}-step-ahead prediction of {Path(first.source).name} ({first.steps * first.dt:.3g} s windows, "
         "each from its measured start)"
     )
-    return _finish(fig, axes, ax is None, nj, title, "predicted - measured")
+    return _finish(fig, axes, ax is None, nj, title, "predicted - measured", unit)
 
 
 def _window_marks(ax, starts) -> None:
@@ -214,11 +219,11 @@ def write_report(
     res.save(out / "result.json")
     figures = plot_fit(res)
     if run is not None:
-        figures["free_run"] = plot_free_run(run)
+        figures["free_run"] = plot_free_run(run, unit=res.model.units["position"])
     if comparison is not None:
         figures["comparison"] = plot_comparison(comparison)
     if predictions:
-        figures["prediction"] = plot_prediction(*predictions)
+        figures["prediction"] = plot_prediction(*predictions, unit=res.model.units["position"])
     paths = [out / "result.json"] + [save_figure(f, out / f"{k}.png") for k, f in figures.items()]
     lines = [f"{k:>8} = {fmt(res.values[k], 6)} ± {fmt(res.std[k], 3)}" for k in res.names]
     lines.append(f"RMS error {res.rms:.4g}, R² {res.r2:.6f}, {len(res.history) - 1} iterations ({res.stopped})")

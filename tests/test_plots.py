@@ -128,3 +128,18 @@ def test_info_errata_name_the_rig_they_were_computed_from():
     other = erratum(ij.Rig(m2=0.4, lc2=0.15))
     assert other["used"].endswith("from the configured rig") and "Table I" not in other["used"]
     assert "agrees" not in other["why"]  # the printed bound is Table I's: not compared with this rig's
+
+
+def test_free_run_figure_names_the_joints_unit():
+    """identify's free_run.png labels the position in the fitted model's unit (m for the EMPS
+    drive), and a Furuta log's two angles in rad; without a unit, the joint's is not known."""
+    import identification as idn
+
+    t = np.linspace(0.0, 1.0, 50)
+    q = np.sin(t)[:, None]
+    run = idn.FreeRun(1e-3, 99.0, 0.999, 20, t, q, q + 1e-3, "log.mat")
+    assert idn.plot_free_run(run, unit="m").axes[0].get_ylabel() == "q [m]"
+    assert idn.plot_free_run(run).axes[0].get_ylabel() == "q [rad or m]"
+    two = idn.FreeRun(1e-3, 99.0, 0.999, 20, t, np.hstack([q, q]), np.hstack([q, q]), "furuta.csv")
+    assert idn.plot_free_run(two, unit="m").axes[0].get_ylabel() == "q1 [rad]"
+    assert idn.JointModel(kind="prismatic").units["position"] == "m"
