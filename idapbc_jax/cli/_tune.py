@@ -148,9 +148,8 @@ def _run(args: argparse.Namespace) -> int:
     train, test = initial_states(system, drawn["training_starts"]), initial_states(system, drawn["held_out_starts"])
     out = args.out
     recorded = dict(ics=args.ics, test_ics=args.test_ics, box=box, reach_box=reach_box, reach_ics=args.reach_ics)
-    recorded.update(
-        delta=args.delta, evaluation_substeps=experiment.substeps
-    )  # the training scheme: objective.training
+    # the training scheme is recorded once, as objective.training
+    recorded.update(delta=args.delta, evaluation_substeps=experiment.substeps)
     recorded.update(initial_gains=initial)
     if args.pareto is not None:
         return _run_pareto(args, system, experiment, train, test, settings, recorded, warned)
