@@ -157,9 +157,9 @@ def main() -> int:
         record(f"numba ({numba.get_num_threads()} threads)", len(x0s), time.perf_counter() - t0)
     if nm is not None:
         P = nm.pack(system, cheap)
-        nm.rollout_batch(P, x0s[:4], 4, fid.substeps, nm.SCHEMES[fid.integrator])  # compile
+        nm.rollout_batch(P, x0s[:4], 4, fid.substeps, nm.SCHEMES[fid.integrator.name])  # compile
         t0 = time.perf_counter()
-        nm.rollout_batch(P, x0s, n_samples, fid.substeps, nm.SCHEMES[fid.integrator])
+        nm.rollout_batch(P, x0s, n_samples, fid.substeps, nm.SCHEMES[fid.integrator.name])
         secs = time.perf_counter() - t0
         name = f"numba ({numba.get_num_threads()} threads), {fid.integrator} x {fid.substeps}"
         record(name, len(x0s), secs)

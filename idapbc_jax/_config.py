@@ -26,11 +26,9 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Any, NamedTuple
 
+from ._methods import METHOD_KINDS, method_names
 from ._params import (
     GAIN_NAMES,
-    INTEGRATORS,
-    OBSERVER_DISCRETIZATIONS,
-    VELOCITY_ESTIMATORS,
     Dahl,
     Experiment,
     Gains,
@@ -122,20 +120,20 @@ CONFIG_KEYS: dict[str, dict[str, ConfigKey]] = {
         "qd1": ConfigKey("angle", "rad", 'desired arm angle (a number in rad, or a string such as "-90deg")'),
         "sample_period": ConfigKey("number", "s", "controller sample period Ts"),
         "substeps": ConfigKey("whole", "-", "plant integrator steps per sample"),
-        "integrator": ConfigKey("choice", "-", "the plant integrator", INTEGRATORS),
+        "integrator": ConfigKey("choice", "-", "the plant integrator", method_names("integrator")),
         "counts_arm": ConfigKey("counts", "counts/rev", "encoder counts/rev of the arm, 0 = ideal"),
         "counts_pendulum": ConfigKey("counts", "counts/rev", "encoder counts/rev of the pendulum, 0 = ideal"),
         "torque_limit": ConfigKey("number", "N m", "torque limit (with a [motor]: its gear kt voltage_limit / R)"),
         "saturate": ConfigKey("bool", "-", "clip the torque at the limit"),
         "compensation": ConfigKey("bool", "-", "friction compensation on"),
-        "velocity_estimator": ConfigKey("choice", "-", "the velocity estimator", VELOCITY_ESTIMATORS),
+        "velocity_estimator": ConfigKey("choice", "-", "the velocity estimator", method_names("velocity_estimator")),
         "velocity_cutoff": ConfigKey("number", "rad/s", "corner of the filtered estimator"),
-        "observer": ConfigKey("choice", "-", "discretisation of the observer", OBSERVER_DISCRETIZATIONS),
+        "observer": ConfigKey("choice", "-", "discretisation of the observer", method_names("observer")),
         "noise_arm": ConfigKey("number", "rad", "std of the arm's position noise"),
         "noise_pendulum": ConfigKey("number", "rad", "std of the pendulum's position noise"),
         "sample_jitter": ConfigKey("number", "-", "fraction of Ts, amplitude of the uniform sample-period jitter"),
         "quantization": ConfigKey(
-            "choice", "-", "the encoders' rounding or its dithered surrogate", ("round", "dither")
+            "choice", "-", "the encoders' rounding or its dithered surrogate", method_names("quantization")
         ),
     },
 }
@@ -194,6 +192,8 @@ def config_dict(system: System, experiment: Experiment) -> dict[str, dict[str, A
         v = getattr(experiment, key)
         if key.startswith("counts_"):
             v = 0 if v is None else int(v)
+        elif key in METHOD_KINDS:
+            v = v.name  # a method is written by its name in the registry
         out["experiment"][key] = _plain(v)
     return out
 

@@ -74,8 +74,8 @@ def reproduce_experiment(
         "substeps": experiment.substeps,
         "counts_arm": experiment.counts_arm,
         "counts_pendulum": experiment.counts_pendulum,
-        "velocity_estimator": experiment.velocity_estimator,
-        "observer": experiment.observer,
+        "velocity_estimator": experiment.velocity_estimator.name,
+        "observer": experiment.observer.name,
         "torque_limit": float(experiment.torque_limit),
     }
     return out

@@ -32,15 +32,16 @@ verdicts against a fine ETDRK4 reference, BENCHMARKS.md); simulation keeps ETDRK
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
 from jax import Array
 
-from ._closed_loop import closed_loop_rate, closed_loop_torque, controller_passive_output
+from ._closed_loop import closed_loop_rate, closed_loop_torque, controller_passive_output, plant_rate
 from ._dahl import dahl_bristle_update, dahl_decay_rate
 from ._observer import observer_step_exact
 from ._params import Dahl, Experiment, Rig, System
@@ -52,7 +53,10 @@ __all__ = [
     "closed_loop_step",
     "semi_implicit_plant_step",
     "midpoint_plant_step",
-    "PLANT_STEPS",
+    "PlantStep",
+    "ETDRK4",
+    "Midpoint",
+    "SemiImplicit",
     "ContinuousRollout",
     "rollout_continuous",
     "DEFAULT_DT",
@@ -314,41 +318,117 @@ def semi_implicit_plant_step(rig: Rig, friction: Dahl, y: Array, u: Array, h: fl
     return jnp.stack([q1 + h * dq1_new, q2 + h * dq2_new, p1_new, p2_new, z_new])
 
 
-PLANT_STEPS = {"semi-implicit": semi_implicit_plant_step, "midpoint": midpoint_plant_step}
-"""The plant steps of the cheap integrators, by ``Experiment.integrator`` (ETDRK4 is :func:`etdrk4_step`)."""
+@dataclasses.dataclass(frozen=True)
+class PlantStep:
+    """A plant integrator: the value of ``Experiment.integrator`` (named ``name`` in configuration
+    files and provenance; see :data:`idapbc_jax.twin.METHODS`).
+
+    ``plant_step(system, y, u, h)``: the plant y = (q1, q2, p1, p2, z) after one step h [s] under
+    the held torque u; ``closed_loop_step(system, experiment, x, h)``: the continuous-time closed
+    loop x = (q1, q2, p1, p2, z, ẑ) (eq. 30) after one step h. ``order`` is the order in h and
+    ``evaluations`` the evaluations of the mechanics per step. Instances are immutable and compare
+    equal by type, so an :class:`Experiment` holding one stays a static, hashable setting.
+    """
+
+    name: ClassVar[str] = ""
+    order: ClassVar[int] = 0
+    evaluations: ClassVar[int] = 0
+
+    def plant_step(self, system: System, y: Array, u: Array, h, unroll: bool = False) -> Array:
+        raise NotImplementedError
+
+    def closed_loop_step(self, system: System, experiment: Experiment, x: Array, h, unroll: bool = False) -> Array:
+        raise NotImplementedError
+
+    def __str__(self) -> str:
+        return self.name
 
 
-def _closed_loop_cheap(system: System, experiment: Experiment, x: Array, h: float) -> Array:
-    """The continuous-time loop over h with u, q̇1 and the passive output held (first order in u)."""
-    u = closed_loop_torque(system, experiment, x)
-    dq1 = velocities(system.rig, x[:2], x[2:4])[0]
-    w = controller_passive_output(system, x)
-    y = PLANT_STEPS[experiment.integrator](system.rig, system.plant_friction, x[:5], u, h)
-    zhat = observer_step_exact(system.controller_friction, x[5], dq1, w, h)
-    return jnp.concatenate([y, zhat[None]])
+@dataclasses.dataclass(frozen=True)
+class ETDRK4(PlantStep):
+    """Cox and Matthews' fourth-order exponential Runge–Kutta step (:func:`etdrk4_step`), the
+    bristle decay and its coupling into ṗ1 treated exactly: the default of simulation.
+
+    ``unroll`` writes the stages out (faster forward, see :func:`etdrk4_step`).
+    """
+
+    name: ClassVar[str] = "etdrk4"
+    order: ClassVar[int] = 4
+    evaluations: ClassVar[int] = 4
+
+    def plant_step(self, system: System, y: Array, u: Array, h, unroll: bool = False) -> Array:
+        coupling = friction_coupling(system, 5)
+        dq1, _ = velocity_components(system.rig, y[1], y[2], y[3])
+        decay = ((4, dahl_decay_rate(system.plant_friction, dq1)),)
+        return etdrk4_step(lambda v: plant_rate(system.rig, system.plant_friction, v, u), y, decay, h, coupling, unroll)
+
+    def closed_loop_step(self, system: System, experiment: Experiment, x: Array, h, unroll: bool = False) -> Array:
+        dq1 = velocities(system.rig, x[:2], x[2:4])[0]
+        lam = dahl_decay_rate(system.plant_friction, dq1)
+        lam_hat = dahl_decay_rate(system.controller_friction, dq1)
+        zero = 0.0 * lam
+        decay = ((4, lam), (5, lam_hat))
+        gain = None
+        if experiment.compensation:
+            # u_fric = ... + σ0 ẑ enters ṗ1 linearly unless the torque saturates
+            gain = jnp.asarray(system.controller_friction.sigma0) + zero
+            if experiment.saturate:
+                u = closed_loop_torque(system, experiment.replace(saturate=False), x)
+                gain = jnp.where(jnp.abs(u) < system.torque_limit(experiment), gain, zero)
+        coupling = friction_coupling(system, 6, gain)
+        return etdrk4_step(lambda v: closed_loop_rate(system, experiment, v), x, decay, h, coupling, unroll)
+
+
+@dataclasses.dataclass(frozen=True)
+class _HeldRatesStep(PlantStep):
+    """A cheap step of the plant with the bristle exact (``plant_function`` below); in continuous
+    time the torque, q̇1 and the passive output are held over the step (first order in u)."""
+
+    @staticmethod
+    def plant_function(rig: Rig, friction: Dahl, y: Array, u: Array, h) -> Array:
+        raise NotImplementedError
+
+    def plant_step(self, system: System, y: Array, u: Array, h, unroll: bool = False) -> Array:
+        return self.plant_function(system.rig, system.plant_friction, y, u, h)
+
+    def closed_loop_step(self, system: System, experiment: Experiment, x: Array, h, unroll: bool = False) -> Array:
+        u = closed_loop_torque(system, experiment, x)
+        dq1 = velocities(system.rig, x[:2], x[2:4])[0]
+        w = controller_passive_output(system, x)
+        y = self.plant_function(system.rig, system.plant_friction, x[:5], u, h)
+        zhat = observer_step_exact(system.controller_friction, x[5], dq1, w, h)
+        return jnp.concatenate([y, zhat[None]])
+
+
+@dataclasses.dataclass(frozen=True)
+class Midpoint(_HeldRatesStep):
+    """The exponential-midpoint step (:func:`midpoint_plant_step`): second order, two evaluations,
+    the bristle exact; the domain-of-attraction sweep's default."""
+
+    name: ClassVar[str] = "midpoint"
+    order: ClassVar[int] = 2
+    evaluations: ClassVar[int] = 2
+    plant_function = staticmethod(midpoint_plant_step)
+
+
+@dataclasses.dataclass(frozen=True)
+class SemiImplicit(_HeldRatesStep):
+    """The semi-implicit step (:func:`semi_implicit_plant_step`): first order, one evaluation,
+    the bristle exact."""
+
+    name: ClassVar[str] = "semi-implicit"
+    order: ClassVar[int] = 1
+    evaluations: ClassVar[int] = 1
+    plant_function = staticmethod(semi_implicit_plant_step)
 
 
 def closed_loop_step(system: System, experiment: Experiment, x: Array, h: float, unroll: bool = False) -> Array:
-    """One step of the continuous-time closed loop, state shape (6,), by ``experiment.integrator``.
+    """One step of the continuous-time closed loop, state shape (6,), by ``experiment.integrator``
+    (a :class:`PlantStep`).
 
     ``unroll``: the ETDRK4 stages written out (faster forward, see :func:`etdrk4_step`).
     """
-    if experiment.integrator in PLANT_STEPS:
-        return _closed_loop_cheap(system, experiment, x, h)
-    dq1 = velocities(system.rig, x[:2], x[2:4])[0]
-    lam = dahl_decay_rate(system.plant_friction, dq1)
-    lam_hat = dahl_decay_rate(system.controller_friction, dq1)
-    zero = 0.0 * lam
-    decay = ((4, lam), (5, lam_hat))
-    gain = None
-    if experiment.compensation:
-        # u_fric = ... + σ0 ẑ enters ṗ1 linearly unless the torque saturates
-        gain = jnp.asarray(system.controller_friction.sigma0) + zero
-        if experiment.saturate:
-            u = closed_loop_torque(system, experiment.replace(saturate=False), x)
-            gain = jnp.where(jnp.abs(u) < system.torque_limit(experiment), gain, zero)
-    coupling = friction_coupling(system, 6, gain)
-    return etdrk4_step(lambda v: closed_loop_rate(system, experiment, v), x, decay, h, coupling, unroll)
+    return experiment.integrator.closed_loop_step(system, experiment, x, h, unroll)
 
 
 class ContinuousRollout(NamedTuple):

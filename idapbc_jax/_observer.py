@@ -13,13 +13,24 @@ i.e. |q̇1| > 2fc/(σ0Ts) ≈ 0.22 rad/s on the rig (SPEC).
 
 from __future__ import annotations
 
+import dataclasses
+from typing import ClassVar
+
 import jax.numpy as jnp
 from jax import Array
 
 from ._dahl import dahl_decay_rate
 from ._params import Dahl
 
-__all__ = ["phi1", "observer_rate", "observer_step_exact", "observer_step_euler"]
+__all__ = [
+    "phi1",
+    "observer_rate",
+    "observer_step_exact",
+    "observer_step_euler",
+    "ObserverStep",
+    "ExactObserver",
+    "EulerObserver",
+]
 
 
 def phi1(x: Array) -> Array:
@@ -44,3 +55,41 @@ def observer_step_exact(friction: Dahl, zhat: Array, dq1: Array, y: Array, ts: f
 def observer_step_euler(friction: Dahl, zhat: Array, dq1: Array, y: Array, ts: float) -> Array:
     """ẑ after one sample by forward Euler (diverges on this rig; kept to show why)."""
     return zhat + ts * observer_rate(friction, zhat, dq1, y)
+
+
+@dataclasses.dataclass(frozen=True)
+class ObserverStep:
+    """The sampled controller's update of its observer ẑ over one sample: the value of
+    ``Experiment.observer`` (named ``name`` in configuration files and provenance).
+
+    ``step(friction, zhat, dq1, y, ts)``: ẑ after one sample of ts [s] with the velocity
+    estimate dq1 [rad/s] and the passive output y held (eq. 31).
+    """
+
+    name: ClassVar[str] = ""
+
+    def step(self, friction: Dahl, zhat: Array, dq1: Array, y: Array, ts) -> Array:
+        raise NotImplementedError
+
+    def __str__(self) -> str:
+        return self.name
+
+
+@dataclasses.dataclass(frozen=True)
+class ExactObserver(ObserverStep):
+    """The exact update for held inputs (:func:`observer_step_exact`): the default."""
+
+    name: ClassVar[str] = "exact"
+
+    def step(self, friction: Dahl, zhat: Array, dq1: Array, y: Array, ts) -> Array:
+        return observer_step_exact(friction, zhat, dq1, y, ts)
+
+
+@dataclasses.dataclass(frozen=True)
+class EulerObserver(ObserverStep):
+    """Forward Euler (:func:`observer_step_euler`; diverges on the paper's rig, kept to show why)."""
+
+    name: ClassVar[str] = "euler"
+
+    def step(self, friction: Dahl, zhat: Array, dq1: Array, y: Array, ts) -> Array:
+        return observer_step_euler(friction, zhat, dq1, y, ts)

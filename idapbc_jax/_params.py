@@ -29,15 +29,7 @@ __all__ = [
     "System",
     "Motor",
     "ParameterError",
-    "VELOCITY_ESTIMATORS",
-    "INTEGRATORS",
-    "OBSERVER_DISCRETIZATIONS",
 ]
-
-VELOCITY_ESTIMATORS = ("backward", "filtered", "exact")
-INTEGRATORS = ("etdrk4", "midpoint", "semi-implicit")
-"""The plant integrators of :class:`Experiment` (see :mod:`idapbc_jax._integrate`)."""
-OBSERVER_DISCRETIZATIONS = ("exact", "euler")
 
 
 class ParameterError(ValueError):
@@ -374,24 +366,31 @@ class Experiment(_Replace):
     used only when a PRNG key is given (see :func:`idapbc_jax.twin.sample_periods`).
 
     Static: ``sample_period`` Ts [s] (2.5 ms); ``substeps`` plant integrator
-    steps per sample (25: a 0.1 ms step, as in continuous time); ``integrator`` the plant
-    step, one of :data:`INTEGRATORS`: ``"etdrk4"`` (fourth order, the bristle exact; the default
-    of simulation), ``"midpoint"`` (second order, two evaluations per step) or ``"semi-implicit"``
-    (first order, one evaluation), the bristle exact in both: the cheap steps of the
-    domain-of-attraction sweep, see :mod:`idapbc_jax._integrate`; ``counts_arm`` / ``counts_pendulum`` encoder counts per
-    revolution (``None`` = no quantisation). The paper gives no resolutions;
-    the defaults are our choice and documented in the README: 655 360
+    steps per sample (25: a 0.1 ms step, as in continuous time); ``counts_arm`` /
+    ``counts_pendulum`` encoder counts per revolution (``None`` = no quantisation). The paper
+    gives no resolutions; the defaults are our choice and documented in the README: 655 360
     counts/rev on the arm (the DM1004-C direct-drive's built-in encoder) and
     4 096 counts/rev (a 1024-line quadrature encoder) on the pendulum.
-    ``velocity_estimator`` one of ``"backward"`` (the paper's backward
-    difference), ``"filtered"`` (backward difference through a first-order
-    low-pass, Tustin), ``"exact"`` (true velocity, an idealisation).
-    ``observer`` ``"exact"`` (exponential update over a sample) or ``"euler"``.
     ``compensation`` switches the friction compensation u_fric on/off.
     ``saturate`` clips the torque at ±torque_limit.
-    ``quantization`` ``"round"`` (the encoders' exact rounding) or ``"dither"``, a differentiable
-    surrogate that adds uniform noise of one count instead (needs a PRNG key; used to train gains,
-    whose cost must see the quantisation noise that the derivative of rounding cannot).
+
+    Numerical methods (static; each an object, or its name, resolved on construction by the
+    registry :data:`idapbc_jax.twin.METHODS`, and recorded by name in provenance):
+    ``integrator`` the plant step, a :class:`idapbc_jax.integrate.PlantStep`: ``ETDRK4()``
+    (``"etdrk4"``, fourth order, the bristle exact; the default of simulation), ``Midpoint()``
+    (``"midpoint"``, second order, two evaluations per step) or ``SemiImplicit()``
+    (``"semi-implicit"``, first order, one evaluation), the bristle exact in both: the cheap steps
+    of the domain-of-attraction sweep, see :mod:`idapbc_jax._integrate`;
+    ``velocity_estimator`` a :class:`idapbc_jax.twin.VelocityEstimator`: ``BackwardDifference()``
+    (``"backward"``, the paper's backward difference), ``FilteredDifference()`` (``"filtered"``,
+    the backward difference through a first-order low-pass of corner ``velocity_cutoff``) or
+    ``ExactVelocity()`` (``"exact"``, the true velocity, an idealisation);
+    ``observer`` an :class:`idapbc_jax.twin.ObserverStep`: ``ExactObserver()`` (``"exact"``,
+    exponential update over a sample) or ``EulerObserver()`` (``"euler"``);
+    ``quantization`` a :class:`idapbc_jax.twin.Quantiser`: ``Rounding()`` (``"round"``, the
+    encoders' exact rounding) or ``Dither()`` (``"dither"``), a differentiable surrogate that adds
+    uniform noise of one count instead (needs a PRNG key; used to train gains, whose cost must see
+    the quantisation noise that the derivative of rounding cannot).
 
     Gradients: with ``"round"`` and encoder counts set (the default), ``jax.grad`` of a cost
     of the sampled twin is *not* its derivative. The sampled cost is piecewise constant between
@@ -411,14 +410,14 @@ class Experiment(_Replace):
     sample_jitter: Any = 0.0
     sample_period: float = 2.5e-3
     substeps: int = 25
-    integrator: str = "etdrk4"
+    integrator: Any = "etdrk4"
     counts_arm: int | None = 655360
     counts_pendulum: int | None = 4096
-    velocity_estimator: str = "backward"
-    observer: str = "exact"
+    velocity_estimator: Any = "backward"
+    observer: Any = "exact"
     compensation: bool = True
     saturate: bool = True
-    quantization: str = "round"
+    quantization: Any = "round"
 
     def __post_init__(self) -> None:
         _check(self, "qd1")
@@ -436,20 +435,14 @@ class Experiment(_Replace):
             raise ParameterError(f"{name}.sample_period must be a positive number, got {ts!r}")
         if not isinstance(self.substeps, int) or self.substeps < 1:
             raise ParameterError(f"{name}.substeps must be an integer >= 1, got {self.substeps!r}")
-        if self.integrator not in INTEGRATORS:
-            raise ParameterError(f"{name}.integrator must be one of {INTEGRATORS}, got {self.integrator!r}")
+        from ._methods import METHOD_KINDS, method  # the registry sits above the methods, which use these pytrees
+
+        for kind in METHOD_KINDS:
+            object.__setattr__(self, kind, method(kind, getattr(self, kind)))
         for c in ("counts_arm", "counts_pendulum"):
             v = getattr(self, c)
             if v is not None and (not isinstance(v, int) or v < 2):
                 raise ParameterError(f"{name}.{c} must be None or an integer >= 2, got {v!r}")
-        if self.velocity_estimator not in VELOCITY_ESTIMATORS:
-            raise ParameterError(
-                f"{name}.velocity_estimator must be one of {VELOCITY_ESTIMATORS}, got {self.velocity_estimator!r}"
-            )
-        if self.quantization not in ("round", "dither"):
-            raise ParameterError(f"{name}.quantization must be 'round' or 'dither', got {self.quantization!r}")
-        if self.observer not in OBSERVER_DISCRETIZATIONS:
-            raise ParameterError(f"{name}.observer must be one of {OBSERVER_DISCRETIZATIONS}, got {self.observer!r}")
 
     def differentiable(self, dither: bool = False) -> Experiment:
         """This experiment as a twin whose sampled costs ``jax.grad`` differentiates exactly.

@@ -105,8 +105,8 @@ def closed_loop_stepper(
         return LoopStepper(
             init=sampled_loop_carry,
             step=step,
-            plant=lambda c: c[0],
-            state=lambda c: jnp.concatenate([c[0], c[3][None]]),
+            plant=lambda c: c.plant,
+            state=lambda c: c.state(),
         )
 
     h = experiment.sample_period / experiment.substeps

@@ -16,28 +16,34 @@ velocity (as on the rig, started at rest).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import warnings
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
 from jax import Array
 
-from ._closed_loop import control_torque, plant_rate
-from ._dahl import dahl_decay_rate
+from ._closed_loop import control_torque
 from ._furuta_design import passive_output
-from ._integrate import PLANT_STEPS, etdrk4_step, friction_coupling
-from ._observer import observer_step_euler, observer_step_exact
 from ._params import Experiment, System
-from ._plant import momenta, velocities, velocity_components
+from ._plant import momenta, velocities
 
 __all__ = [
     "SampledRollout",
     "quantize",
+    "Quantiser",
+    "Rounding",
+    "Dither",
+    "VelocityEstimator",
+    "BackwardDifference",
+    "FilteredDifference",
+    "ExactVelocity",
     "RoundingGradientWarning",
     "encoder_model",
     "sample_periods",
+    "SampledCarry",
     "sampled_loop_carry",
     "ControllerState",
     "controller_update",
@@ -112,6 +118,118 @@ def quantize(angle: Array, counts: int | None) -> Array:
     return _round_straight_through(angle, 2.0 * jnp.pi / counts)
 
 
+@dataclasses.dataclass(frozen=True)
+class Quantiser:
+    """How the encoders turn angles into readings: the value of ``Experiment.quantization``
+    (named ``name`` in configuration files and provenance).
+
+    ``added_noise(key, experiment, n, dtype)``: noise (n, 2) [rad] the quantiser adds to the n
+    samples' angles before ``read``, or None; ``read(q, experiment)``: the readings (2,) [rad] of
+    the angles q (2,). ``needs_key``: every rollout needs a PRNG key.
+    """
+
+    name: ClassVar[str] = ""
+    needs_key: ClassVar[bool] = False
+
+    def added_noise(self, key: Array, experiment: Experiment, n: int, dtype) -> Array | None:
+        return None
+
+    def read(self, q: Array, experiment: Experiment) -> Array:
+        raise NotImplementedError
+
+    def __str__(self) -> str:
+        return self.name
+
+
+@dataclasses.dataclass(frozen=True)
+class Rounding(Quantiser):
+    """The encoders' exact rounding to ``counts_arm``/``counts_pendulum`` steps per revolution
+    (:func:`quantize`; its derivative is the straight-through one): the default."""
+
+    name: ClassVar[str] = "round"
+
+    def read(self, q: Array, experiment: Experiment) -> Array:
+        return jnp.stack([quantize(q[0], experiment.counts_arm), quantize(q[1], experiment.counts_pendulum)])
+
+
+@dataclasses.dataclass(frozen=True)
+class Dither(Quantiser):
+    """A differentiable surrogate of the rounding: uniform noise of one count per sample instead
+    (needs a PRNG key; the gradient is that of the cost for the key's draw)."""
+
+    name: ClassVar[str] = "dither"
+    needs_key: ClassVar[bool] = True
+
+    def added_noise(self, key: Array, experiment: Experiment, n: int, dtype) -> Array | None:
+        steps = jnp.asarray(
+            [0.0 if c is None else 2 * jnp.pi / c for c in (experiment.counts_arm, experiment.counts_pendulum)],
+            dtype=dtype,
+        )
+        return jax.random.uniform(key, (n, 2), dtype=dtype, minval=-0.5, maxval=0.5) * steps[None, :]
+
+    def read(self, q: Array, experiment: Experiment) -> Array:
+        return q
+
+
+@dataclasses.dataclass(frozen=True)
+class VelocityEstimator:
+    """How the sampled controller estimates the velocities: the value of
+    ``Experiment.velocity_estimator`` (named ``name`` in configuration files and provenance).
+
+    ``estimate(experiment, v_raw, v_prev, k, v_true)``: the estimate (2,) [rad/s] at sample k from
+    the backward difference v_raw = (q_k − q_{k−1})/Ts, the previous estimate v_prev and, where
+    ``needs_true_velocity``, the true velocities v_true (such an estimator cannot be replayed
+    from a log's readings); ``uses_cutoff``: it reads ``Experiment.velocity_cutoff``.
+    """
+
+    name: ClassVar[str] = ""
+    needs_true_velocity: ClassVar[bool] = False
+    uses_cutoff: ClassVar[bool] = False
+
+    def estimate(self, experiment: Experiment, v_raw: Array, v_prev: Array, k: Array, v_true: Array | None) -> Array:
+        raise NotImplementedError
+
+    def __str__(self) -> str:
+        return self.name
+
+
+@dataclasses.dataclass(frozen=True)
+class BackwardDifference(VelocityEstimator):
+    """The paper's backward difference (q_k − q_{k−1})/Ts: the default."""
+
+    name: ClassVar[str] = "backward"
+
+    def estimate(self, experiment: Experiment, v_raw: Array, v_prev: Array, k: Array, v_true: Array | None) -> Array:
+        return v_raw
+
+
+@dataclasses.dataclass(frozen=True)
+class FilteredDifference(VelocityEstimator):
+    """The backward difference through a first-order low-pass of corner
+    ``Experiment.velocity_cutoff`` [rad/s] (a differentiable leaf): v̂_k = α v̂_{k−1} + (1 − α) v_raw,
+    α = exp(−cutoff·Ts), started at the raw difference."""
+
+    name: ClassVar[str] = "filtered"
+    uses_cutoff: ClassVar[bool] = True
+
+    def estimate(self, experiment: Experiment, v_raw: Array, v_prev: Array, k: Array, v_true: Array | None) -> Array:
+        alpha = jnp.exp(-experiment.velocity_cutoff * experiment.sample_period)
+        return jnp.where(k == 0, v_raw, alpha * v_prev + (1.0 - alpha) * v_raw)
+
+
+@dataclasses.dataclass(frozen=True)
+class ExactVelocity(VelocityEstimator):
+    """The true velocities (an idealisation; cannot be replayed from a log's readings)."""
+
+    name: ClassVar[str] = "exact"
+    needs_true_velocity: ClassVar[bool] = True
+
+    def estimate(self, experiment: Experiment, v_raw: Array, v_prev: Array, k: Array, v_true: Array | None) -> Array:
+        if v_true is None:
+            raise ValueError("velocity_estimator='exact' needs the true velocities (v_true)")
+        return v_true
+
+
 def plant_sample_step(
     system: System,
     experiment: Experiment,
@@ -129,16 +247,10 @@ def plant_sample_step(
     sub-step, not the stages' intermediates (see :func:`rollout_sampled`).
     """
     h = (experiment.sample_period if period is None else period) / experiment.substeps
-    coupling = friction_coupling(system, 5)
+    integrator = experiment.integrator
 
     def sub(yy, _):
-        if experiment.integrator in PLANT_STEPS:
-            return PLANT_STEPS[experiment.integrator](system.rig, system.plant_friction, yy, u, h), None
-        dq1, _ = velocity_components(system.rig, yy[1], yy[2], yy[3])
-        decay = ((4, dahl_decay_rate(system.plant_friction, dq1)),)
-        return etdrk4_step(
-            lambda v: plant_rate(system.rig, system.plant_friction, v, u), yy, decay, h, coupling, unroll
-        ), None
+        return integrator.plant_step(system, yy, u, h, unroll), None
 
     if remat:
         sub = jax.checkpoint(sub)
@@ -152,27 +264,21 @@ def encoder_model(experiment: Experiment, key: Array | None, n: int, dtype):
     Gaussian noise of the experiment's size when a PRNG key is given, then the encoders'
     rounding, or with ``quantization="dither"`` one count of uniform noise instead.
     """
-    dither = experiment.quantization == "dither"
+    quantiser = experiment.quantization
     if key is None:
-        if dither:
-            raise ValueError("Experiment(quantization='dither') needs a PRNG key")
+        if quantiser.needs_key:
+            raise ValueError(f"Experiment(quantization={quantiser.name!r}) needs a PRNG key")
         noise = jnp.zeros((n, 2), dtype=dtype)
     else:
-        k_noise, k_dither = jax.random.split(key)
+        k_noise, k_quantiser = jax.random.split(key)
         std = jnp.stack([jnp.asarray(experiment.noise_arm), jnp.asarray(experiment.noise_pendulum)])
         noise = jax.random.normal(k_noise, (n, 2), dtype=dtype) * std[None, :]
-        if dither:
-            steps = jnp.asarray(
-                [0.0 if c is None else 2 * jnp.pi / c for c in (experiment.counts_arm, experiment.counts_pendulum)],
-                dtype=dtype,
-            )
-            noise = noise + jax.random.uniform(k_dither, (n, 2), dtype=dtype, minval=-0.5, maxval=0.5) * steps[None, :]
+        added = quantiser.added_noise(k_quantiser, experiment, n, dtype)
+        if added is not None:
+            noise = noise + added
 
     def measure(q, k):
-        qn = q + noise[k]
-        if dither:
-            return qn
-        return jnp.stack([quantize(qn[0], experiment.counts_arm), quantize(qn[1], experiment.counts_pendulum)])
+        return quantiser.read(q + noise[k], experiment)
 
     return measure
 
@@ -188,9 +294,22 @@ def sample_periods(experiment: Experiment, key: Array | None, n: int, dtype) -> 
     return experiment.sample_period * (1.0 + jnp.asarray(jitter, dtype=dtype) * eps)
 
 
-def sampled_loop_carry(x0: Array) -> tuple[Array, Array, Array, Array]:
-    """The twin's scan carry at t = 0 from x0 = (q1, q2, p1, p2, z, ẑ): (plant y, previous reading, velocity filter, ẑ)."""
-    return (x0[:5], x0[:2], jnp.zeros(2, dtype=x0.dtype), x0[5])
+class SampledCarry(NamedTuple):
+    """What the sampled loop carries from one sample to the next: the true ``plant`` state
+    y = (q1, q2, p1, p2, z) (5,) and the ``controller``'s :class:`ControllerState`."""
+
+    plant: Array
+    controller: ControllerState
+
+    def state(self) -> Array:
+        """The full state (q1, q2, p1, p2, z, ẑ) (6,), ẑ the controller's estimate."""
+        return jnp.concatenate([self.plant, self.controller.zhat[None]])
+
+
+def sampled_loop_carry(x0: Array) -> SampledCarry:
+    """The twin's scan carry at t = 0 from x0 = (q1, q2, p1, p2, z, ẑ): the plant x0[:5], and a
+    controller whose previous reading is x0[:2], velocity filter zero and observer ẑ = x0[5]."""
+    return SampledCarry(x0[:5], ControllerState(x0[:2], jnp.zeros(2, dtype=x0.dtype), x0[5]))
 
 
 class ControllerState(NamedTuple):
@@ -224,23 +343,12 @@ def controller_update(
     gains, model = system.gains, system.controller_rig
     q_prev = jnp.where(k == 0, q_m, state.q_prev)
     v_raw = (q_m - q_prev) / ts
-    if experiment.velocity_estimator == "backward":
-        v_est = v_raw
-    elif experiment.velocity_estimator == "filtered":
-        alpha = jnp.exp(-experiment.velocity_cutoff * ts)
-        v_est = jnp.where(k == 0, v_raw, alpha * state.v_filt + (1.0 - alpha) * v_raw)
-    else:  # "exact"
-        if v_true is None:
-            raise ValueError("velocity_estimator='exact' needs the true velocities (v_true)")
-        v_est = v_true
+    v_est = experiment.velocity_estimator.estimate(experiment, v_raw, state.v_filt, k, v_true)
     p_est = momenta(model, q_m, v_est)
     zhat = state.zhat
     u = control_torque(system, experiment, q_m, p_est, zhat, compensate)
     w = passive_output(model, gains, q_m, p_est)
-    if experiment.observer == "exact":
-        zhat_new = observer_step_exact(system.controller_friction, zhat, v_est[0], w, ts)
-    else:
-        zhat_new = observer_step_euler(system.controller_friction, zhat, v_est[0], w, ts)
+    zhat_new = experiment.observer.step(system.controller_friction, zhat, v_est[0], w, ts)
     return u, ControllerState(q_m, v_est, zhat_new), v_est
 
 
@@ -268,8 +376,10 @@ def replay_controller(
     multiplier of u_fric (:func:`control_torque`). ``velocity_estimator="exact"`` cannot be
     replayed (the true velocities are not in a log).
     """
-    if experiment.velocity_estimator == "exact":
-        raise ValueError("the 'exact' velocity estimator cannot be replayed from readings")
+    if experiment.velocity_estimator.needs_true_velocity:
+        raise ValueError(
+            f"the {experiment.velocity_estimator.name!r} velocity estimator cannot be replayed from readings"
+        )
     n = q_meas.shape[0]
     comp = jnp.ones(n, dtype=q_meas.dtype) if compensate is None else jnp.asarray(compensate, dtype=q_meas.dtype)
     state0 = ControllerState(q_meas[0], jnp.zeros(2, dtype=q_meas.dtype), jnp.asarray(zhat0, dtype=q_meas.dtype))
@@ -302,14 +412,14 @@ def sampled_loop_step(
     """
     rig = system.rig
 
-    def step(carry, k):
-        y, q_prev, v_filt, zhat = carry
+    def step(carry: SampledCarry, k):
+        y = carry.plant
         q_m = measure(y[:2], k)
-        v_true = velocities(rig, y[:2], y[2:4]) if experiment.velocity_estimator == "exact" else None
-        u, new, v_est = controller_update(system, experiment, ControllerState(q_prev, v_filt, zhat), q_m, k, v_true)
+        v_true = velocities(rig, y[:2], y[2:4]) if experiment.velocity_estimator.needs_true_velocity else None
+        u, new, v_est = controller_update(system, experiment, carry.controller, q_m, k, v_true)
         y_new = plant_sample_step(system, experiment, y, u, unroll, None if periods is None else periods[k], remat)
-        out = (jnp.concatenate([y, zhat[None]]), u, q_m, v_est)
-        return (y_new, new.q_prev, new.v_filt, new.zhat), out
+        out = (carry.state(), u, q_m, v_est)
+        return SampledCarry(y_new, new), out
 
     return step
 
@@ -348,9 +458,9 @@ def rollout_sampled(
     step = sampled_loop_step(system, experiment, measure, unroll=True, periods=periods, remat=remat)
     if remat:
         step = jax.checkpoint(step)
-    (y_f, _, _, zhat_f), (xs, us, qms, vs) = jax.lax.scan(step, sampled_loop_carry(x0), jnp.arange(n_samples))
+    final, (xs, us, qms, vs) = jax.lax.scan(step, sampled_loop_carry(x0), jnp.arange(n_samples))
     t = jnp.arange(n_samples, dtype=x0.dtype) * experiment.sample_period
-    return SampledRollout(t=t, x=xs, u=us, q_meas=qms, dq_est=vs, x_final=jnp.concatenate([y_f, zhat_f[None]]))
+    return SampledRollout(t=t, x=xs, u=us, q_meas=qms, dq_est=vs, x_final=final.state())
 
 
 def rollout_open_loop(

@@ -163,8 +163,8 @@ class ClosedLoop:
             "sample_period": float(e.sample_period),
             "counts_arm": e.counts_arm,
             "counts_pendulum": e.counts_pendulum,
-            "velocity_estimator": e.velocity_estimator,
-            "observer": e.observer,
+            "velocity_estimator": e.velocity_estimator.name,
+            "observer": e.observer.name,
             "compensation": e.compensation,
             "saturate": e.saturate,
             "torque_limit": float(e.torque_limit),
@@ -187,9 +187,10 @@ class ClosedLoop:
         """
         if log.joints != 2:
             raise ParameterError(f"{log.source}: closed-loop identification needs the Furuta log's q1 and q2")
-        if self.experiment.velocity_estimator == "exact":
+        if self.experiment.velocity_estimator.needs_true_velocity:
             raise ParameterError(
-                "the 'exact' velocity estimator cannot be replayed from a log: choose backward or filtered"
+                f"the {self.experiment.velocity_estimator.name!r} velocity estimator cannot be replayed from a log: "
+                "choose backward or filtered"
             )
         loop = self.for_log(log)
         q = jnp.asarray(log.q)

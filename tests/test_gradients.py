@@ -94,7 +94,7 @@ def test_differentiable_twin_changes_only_the_encoders():
     ideal, dithered = exp.differentiable(), exp.differentiable(dither=True)
     assert ideal == exp.replace(counts_arm=None, counts_pendulum=None)
     assert dithered == exp.replace(quantization="dither")
-    assert Experiment(quantization="dither").differentiable().quantization == "round"  # nothing left to dither
+    assert Experiment(quantization="dither").differentiable().quantization.name == "round"  # nothing left to dither
     with pytest.raises(ValueError, match="PRNG key"):
         ij.rollout_sampled(SYS, dithered, README_STARTS[0], 2)
 

@@ -280,7 +280,7 @@ def test_every_config_key_reaches_the_doa_sweep(tmp_path, capsys, monkeypatch):
         else:
             got = getattr(getattr(seen["system"], obj or table), key)
             want = recorded
-        if not (got == (pytest.approx(want) if isinstance(want, float) else want)):
+        if not _same(got, want):
             problems.append((table, key, got, want))
     assert not problems, problems
     # the sweep's own fidelity from the file's [doa] table
@@ -288,7 +288,7 @@ def test_every_config_key_reaches_the_doa_sweep(tmp_path, capsys, monkeypatch):
     conf.write_text(toml({"doa": {"integrator": "etdrk4", "substeps": 7}}))
     seen.clear()
     assert main(["doa", "--config", str(conf), "--grid", "q2=3:3.3:2", "--out", str(tmp_path / "d")]) == 1
-    assert (seen["fidelity"].integrator, seen["fidelity"].substeps) == ("etdrk4", 7)
+    assert (seen["fidelity"].integrator.name, seen["fidelity"].substeps) == ("etdrk4", 7)
     assert not (tmp_path / "d").exists()
     capsys.readouterr()
 
@@ -305,6 +305,8 @@ def _furuta_log(tmp_path):
 
 
 def _same(got, want) -> bool:
+    if isinstance(want, str) and hasattr(got, "name"):
+        got = got.name  # a numerical method, recorded by its name in the registry
     return bool(got == (pytest.approx(want) if isinstance(want, float) else want))
 
 

@@ -2,7 +2,6 @@
 test_tuning_cli.py, the improvement it must show in test_tuning_improvement.py)."""
 
 import math
-from dataclasses import astuple
 
 import jax
 import jax.numpy as jnp
@@ -298,7 +297,8 @@ def test_the_training_scheme_is_a_setting_checked_and_recorded():
     default = tn.ObjectiveSettings()
     assert default.training == tn.TRAINING_SCHEME
     trained = tn.training_experiment(exp, default)
-    assert (trained.integrator, trained.substeps) == ("midpoint", 3) == astuple(tn.TRAINING_SCHEME)
+    assert (trained.integrator.name, trained.substeps) == ("midpoint", 3)
+    assert tn.TRAINING_SCHEME.as_dict() == {"integrator": "midpoint", "substeps": 3}
     assert trained.replace(integrator=exp.integrator, substeps=exp.substeps) == exp
     assert tn.training_experiment(exp, tn.ObjectiveSettings(training=None)) is exp
     own = tn.ObjectiveSettings(training=SweepFidelity("etdrk4", 7))

@@ -112,7 +112,7 @@ def _held_out_reach(spec: HeldOut, result: TuneResult) -> dict:
     out: dict = {
         "starts": int(starts.shape[0]),
         "duration_s": spec.reach_duration,
-        "fidelity": {"integrator": fidelity.integrator, "substeps": fidelity.substeps},
+        "fidelity": fidelity.as_dict(),
         "tolerance": dataclasses.asdict(Tolerance()),
     }
     for label, g in result.gain_sets():

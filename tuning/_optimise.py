@@ -23,7 +23,7 @@ from idapbc_jax import GAIN_NAMES, Experiment, Gains, ParameterError, System, sa
 from idapbc_jax.certificate import certified_reach
 from idapbc_jax.doa import SweepFidelity
 from idapbc_jax.programs import cached_jit, program_cache_dir
-from idapbc_jax.twin import check_mode
+from idapbc_jax.twin import Dither, check_mode
 
 from ._constraints import GainConstraints, GainMap, constraint_margins, satisfies
 from ._descent import OptimiserSettings, descend
@@ -115,7 +115,7 @@ class ObjectiveSettings:
             "sampled_reach_horizon_s": self.sampled_reach_horizon,
             "reach_tolerance": self.reach_tolerance._asdict(),
             "tune_cutoff": self.tune_cutoff,
-            "training": None if self.training is None else dataclasses.asdict(self.training),
+            "training": None if self.training is None else self.training.as_dict(),
         }
 
 
@@ -195,7 +195,7 @@ class _CutoffMap:
     (a pytree of lo and hi, so that one compiled objective serves every sample period)."""
 
     def __init__(self, experiment: Experiment):
-        if experiment.velocity_estimator != "filtered":
+        if not experiment.velocity_estimator.uses_cutoff:
             raise ParameterError("tune_cutoff needs the sampled twin with the 'filtered' velocity estimator")
         self.lo, self.hi = CUTOFF_RANGE[0], CUTOFF_RANGE[1] * math.pi / experiment.sample_period
         c0 = float(experiment.velocity_cutoff)
@@ -229,7 +229,7 @@ def training_twin(experiment: Experiment, objective: ObjectiveSettings, seed: in
     by the ``dither`` stream of ``seed``; else no key."""
     experiment = training_experiment(experiment, objective)
     if objective.mode == "sampled" and objective.dither and (experiment.counts_arm or experiment.counts_pendulum):
-        return experiment.replace(quantization="dither"), stream_key(seed, "dither")
+        return experiment.replace(quantization=Dither()), stream_key(seed, "dither")
     return experiment, None
 
 

@@ -26,6 +26,7 @@ import idapbc_jax
 from idapbc_jax import GAIN_NAMES, Dahl, Experiment, Gains, System, admissibility, admissible_q2_halfwidth
 from idapbc_jax.integrate import INTEGRATORS
 from idapbc_jax.io import ConfigError, ResultError, config_dict, load_config, read_config, resolve_config, result_kind
+from idapbc_jax.twin import method_names
 from identification import FitResult
 from tuning import GainDesign
 
@@ -187,7 +188,7 @@ def add_experiment_options(p: argparse.ArgumentParser, fidelity: bool = True) ->
         type=encoder_counts,
         help="pendulum encoder counts/rev, 0 = ideal (default 4096)",
     )
-    flag("velocity_estimator", "--velocity", choices=("backward", "filtered", "exact"), help="velocity estimator")
+    flag("velocity_estimator", "--velocity", choices=method_names("velocity_estimator"), help="velocity estimator")
     flag("torque_limit", "--torque-limit", type=positive_float, help="torque limit [N m] (default 4)")
     flag("saturate", "--no-saturation", value=False, action="store_true", default=None, help="do not clip the torque")
     flag("noise_arm", "--noise-arm", type=nonneg_float, help="arm position noise std [rad] (default 0)")
@@ -359,7 +360,7 @@ def noise_key(args: argparse.Namespace, experiment: Experiment):
     """A PRNG key of ``--seed`` when the experiment draws anything (measurement noise, sample-period
     jitter, dithered quantisation), else None."""
     noisy = float(experiment.noise_arm) > 0 or float(experiment.noise_pendulum) > 0
-    if noisy or float(experiment.sample_jitter) > 0 or experiment.quantization == "dither":
+    if noisy or float(experiment.sample_jitter) > 0 or experiment.quantization.needs_key:
         import jax
 
         return jax.random.PRNGKey(args.seed)

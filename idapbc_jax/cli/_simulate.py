@@ -29,6 +29,7 @@ from idapbc_jax import (
 )
 from idapbc_jax.io import config_toml, json_ready, read_table_csv, save_figure, write_table_csv
 from idapbc_jax.plots import fmt, plot_reproduction, plot_trajectory, summary_page
+from idapbc_jax.twin import method_names
 
 from ._common import (
     CliError,
@@ -92,7 +93,7 @@ def _simulate_args(p: argparse.ArgumentParser) -> None:
     add_compensation_option(p)
     physical(
         p.add_argument(
-            "--observer", choices=("exact", "euler"), default=None, help="observer discretisation (sampled)"
+            "--observer", choices=method_names("observer"), default=None, help="observer discretisation (sampled)"
         ),
         "experiment",
         "observer",

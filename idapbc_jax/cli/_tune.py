@@ -67,7 +67,7 @@ def _args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--mode", choices=MODES, default="sampled")
     p.add_argument(
-        "--train-integrator", choices=INTEGRATORS, default=tn.TRAINING_SCHEME.integrator, help="while training"
+        "--train-integrator", choices=INTEGRATORS, default=tn.TRAINING_SCHEME.integrator.name, help="while training"
     )
     p.add_argument("--fix", type=ty.names_list(GAIN_NAMES, "gain"), default=(), help="gains to keep fixed, e.g. k1,k2")
     p.add_argument("--halfwidth", type=ty.angle(1.0, "--halfwidth"), default=None, help="Md > 0 on |q2 - pi| <= this")

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from idapbc_jax import Experiment, ParameterError, System
+from idapbc_jax.integrate import ETDRK4, Midpoint
 
 from ._starts import START_NAMES
 from ._sweep import DoaResult, Tolerance, sweep
@@ -81,7 +82,7 @@ def perturbations(
         finer = experiment.replace(substeps=2 * experiment.substeps)
         out.append((f"{finer.substeps} sub-steps", finer, np.zeros(len(START_NAMES))))
     elif certify.other_integrator:
-        other = "midpoint" if experiment.integrator == "etdrk4" else "etdrk4"
+        other = Midpoint() if isinstance(experiment.integrator, ETDRK4) else ETDRK4()
         out.append((f"{other} integrator", experiment.replace(integrator=other), np.zeros(len(START_NAMES))))
     return out
 

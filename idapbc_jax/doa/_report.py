@@ -309,7 +309,7 @@ def domain_of_attraction(
         "saturate": bool(experiment.saturate),
         "compensation": bool(experiment.compensation),
         "sample_period_s": experiment.sample_period,
-        "integrator": run_exp.integrator,
+        "integrator": run_exp.integrator.name,
         "substeps": run_exp.substeps,
         "early_exit": early_exit,
         "certify": None if cert is None else {"counts": cert.counts, "other_integrator": cert.other_integrator},

@@ -44,7 +44,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -84,18 +84,26 @@ _LANES = 256
 
 @dataclass(frozen=True)
 class SweepFidelity:
-    """How finely a sweep integrates the plant: ``integrator`` (one of ``INTEGRATORS``) and ``substeps`` per sample.
+    """How finely a sweep integrates the plant: ``integrator`` (a :class:`idapbc_jax.integrate.PlantStep`, or
+    its name, one of ``INTEGRATORS``) and ``substeps`` per sample.
 
     The default is the cheapest setting whose verdicts agree with a 100-sub-step ETDRK4 reference
     on at least 98.5 % of the starts, with the converged fraction inside its statistical error
     (``benchmarks/doa_convergence.py``, BENCHMARKS.md); simulation keeps ETDRK4 at 25.
     """
 
-    integrator: str = "midpoint"
+    integrator: Any = "midpoint"
     substeps: int = 3
 
     def __post_init__(self) -> None:
-        Experiment(integrator=self.integrator, substeps=self.substeps)  # the experiment's own checks
+        # the experiment's own checks, and the name resolved to its method
+        object.__setattr__(
+            self, "integrator", Experiment(integrator=self.integrator, substeps=self.substeps).integrator
+        )
+
+    def as_dict(self) -> dict[str, Any]:
+        """``{"integrator": its name, "substeps": n}``, as result files record it."""
+        return {"integrator": self.integrator.name, "substeps": self.substeps}
 
     def apply(self, experiment: Experiment) -> Experiment:
         """``experiment`` with this integrator and sub-step count."""

@@ -1,0 +1,140 @@
+"""The twin's numerical methods are objects: names resolve once, in one registry, and the code that
+runs calls the objects (it never compares names)."""
+
+import ast
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import REPO
+
+import idapbc_jax as ij
+from idapbc_jax import integrate, twin
+from idapbc_jax.io import config_dict, load_config
+
+X0 = jnp.array([0.0, np.pi - 0.17, 0.0, 0.0, 0.0, 0.0])
+KINDS = tuple(twin.METHOD_KINDS)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_every_name_resolves_to_its_own_method(kind):
+    """Each registered name gives an instance of the kind's base class that carries that name, the
+    same Experiment whether given by name or by object (equal, same hash: one compiled program),
+    and a name outside the registry is a ParameterError that lists the known ones."""
+    base = twin.METHOD_KINDS[kind]
+    for name, m in twin.METHODS[kind].items():
+        assert isinstance(m, base) and m.name == name == str(m)
+        by_name, by_object = ij.Experiment(**{kind: name}), ij.Experiment(**{kind: m})
+        assert getattr(by_name, kind) is m
+        assert by_name == by_object and hash(by_name) == hash(by_object)
+        assert config_dict(ij.System(), by_object)["experiment"][kind] == name
+    with pytest.raises(ij.ParameterError) as e:
+        ij.Experiment(**{kind: "no-such-method"})
+    assert all(repr(n) in str(e.value) for n in twin.METHODS[kind])
+    with pytest.raises(ij.ParameterError):
+        ij.Experiment(**{kind: 3})
+
+
+def test_methods_are_static_settings_not_leaves():
+    """A method is part of the tree's structure: the leaves are the physical values alone, and
+    replacing a method changes the structure (a recompile), as changing a name did."""
+    e = ij.Experiment()
+    leaves, tree = jax.tree_util.tree_flatten(e)
+    assert not any(isinstance(v, tuple(twin.METHOD_KINDS.values())) for v in leaves)
+    other = jax.tree_util.tree_structure(e.replace(integrator=integrate.Midpoint()))
+    assert tree != other
+    rebuilt = jax.tree_util.tree_unflatten(tree, leaves)
+    assert isinstance(rebuilt.observer, twin.ExactObserver)
+
+
+def test_a_configuration_file_gives_the_methods_it_names(tmp_path):
+    """The config edge: names in [experiment] come out as the registry's objects, and the resolved
+    configuration writes them back by name."""
+    path = tmp_path / "c.toml"
+    path.write_text(
+        '[experiment]\nintegrator = "semi-implicit"\nvelocity_estimator = "filtered"\n'
+        'observer = "euler"\nquantization = "dither"\n'
+    )
+    _, exp = load_config(path)
+    assert isinstance(exp.integrator, integrate.SemiImplicit)
+    assert isinstance(exp.velocity_estimator, twin.FilteredDifference)
+    assert isinstance(exp.observer, twin.EulerObserver)
+    assert isinstance(exp.quantization, twin.Dither)
+    written = config_dict(ij.System(), exp)["experiment"]
+    assert [written[k] for k in KINDS] == ["semi-implicit", "filtered", "euler", "dither"]
+
+
+@dataclasses.dataclass(frozen=True)
+class HalvedDifference(twin.VelocityEstimator):
+    """A user's own estimator: half the backward difference (deliberately wrong)."""
+
+    name = "halved"
+
+    def estimate(self, experiment, v_raw, v_prev, k, v_true):
+        return 0.5 * v_raw
+
+
+@dataclasses.dataclass(frozen=True)
+class CountingEuler(integrate.PlantStep):
+    """A user's own plant step: explicit Euler on the plant's rate (the bristle not exact)."""
+
+    name = "explicit-euler"
+
+    def plant_step(self, system, y, u, h, unroll=False):
+        from idapbc_jax.dynamics import plant_rate
+
+        return y + h * plant_rate(system.rig, system.plant_friction, y, u)
+
+
+def test_a_users_own_method_runs_in_the_twin():
+    """A method is any object of the kind's class: the twin calls it, so a user's estimator or plant
+    step changes the run (nothing in the loop dispatches on a name)."""
+    system = ij.System()
+    base = twin.rollout_sampled(system, ij.Experiment(), X0, 200)
+    halved = twin.rollout_sampled(system, ij.Experiment(velocity_estimator=HalvedDifference()), X0, 200)
+    k = 50
+    assert not np.allclose(np.asarray(base.dq_est[k]), np.asarray(halved.dq_est[k]))
+    # sample 1's estimate is half the difference of the first two readings (equal in both runs)
+    q = np.asarray(halved.q_meas)
+    np.testing.assert_allclose(np.asarray(halved.dq_est[1]), 0.5 * (q[1] - q[0]) / 2.5e-3, rtol=1e-12)
+    # a fine explicit Euler agrees with ETDRK4 to its first order over 0.1 s of the loop
+    fine = ij.Experiment(integrator=CountingEuler(), substeps=400, counts_arm=None, counts_pendulum=None)
+    ref = twin.rollout_sampled(system, ij.Experiment(counts_arm=None, counts_pendulum=None), X0, 40)
+    euler = twin.rollout_sampled(system, fine, X0, 40)
+    err = np.max(np.abs(np.asarray(euler.x[:, :2]) - np.asarray(ref.x[:, :2])))
+    assert 0 < err < 1e-3
+
+
+METHOD_FIELDS = set(KINDS)
+ALL_NAMES = {n for ms in twin.METHODS.values() for n in ms}
+
+
+def _compares_a_method_to_a_name(node: ast.Compare) -> bool:
+    sides = [node.left, *node.comparators]
+    named = any(isinstance(s, ast.Attribute) and s.attr in METHOD_FIELDS for s in sides)
+    texts = set()
+    for s in sides:
+        if isinstance(s, ast.Constant) and isinstance(s.value, str):
+            texts.add(s.value)
+        if isinstance(s, ast.Tuple | ast.List | ast.Set):
+            texts |= {e.value for e in s.elts if isinstance(e, ast.Constant) and isinstance(e.value, str)}
+    return named and bool(texts & ALL_NAMES)
+
+
+def test_no_library_code_dispatches_on_a_methods_name():
+    """Statically: no comparison of an experiment's method field with a registered name anywhere
+    in the packages (the CLI included), and no table of methods by name outside the registry."""
+    found = []
+    for pkg in ("idapbc_jax", "identification", "tuning"):
+        for path in sorted((REPO / pkg).rglob("*.py")):
+            tree = ast.parse(path.read_text())
+            for node in ast.walk(tree):
+                if isinstance(node, ast.Compare) and _compares_a_method_to_a_name(node):
+                    found.append(f"{path.relative_to(REPO)}:{node.lineno}")
+                if isinstance(node, ast.Dict) and path.name != "_methods.py":
+                    keys = {k.value for k in node.keys if isinstance(k, ast.Constant) and isinstance(k.value, str)}
+                    if len(keys & set(integrate.INTEGRATORS)) >= 2:
+                        found.append(f"{path.relative_to(REPO)}:{node.lineno} (a table of integrators by name)")
+    assert not found, found
