@@ -14,16 +14,20 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 
 from ._closed_loop import closed_loop_torque
 from ._integrate import closed_loop_step
 from ._params import Experiment, ParameterError, System
 from ._twin import encoder_model, sample_periods, sampled_loop_carry, sampled_loop_step
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 __all__ = [
     "MODES",
@@ -136,6 +140,34 @@ class Trajectory(NamedTuple):
     x: Array
     u: Array
     x_final: Array
+
+    def to_table(self, system: System, experiment: Experiment) -> dict[str, np.ndarray]:
+        """The columns of :data:`idapbc_jax.TABLE_COLUMNS` (t [s], q1, q2 [rad], dq1, dq2 [rad/s],
+        u [N m], z, ẑ [rad], Hd [J]) as numpy arrays, one row per sample, for the ``system`` and
+        ``experiment`` that ran (the velocities and Hd_total are computed from the states); with a
+        :class:`~idapbc_jax.Motor`, also ``"V"`` [V], the driver's voltage u/g.
+
+        **Raises:** :class:`~idapbc_jax.ParameterError` for a batch of trajectories (index one).
+        """
+        from ._simulate import trajectory_columns  # the columns sit above the rollout
+
+        if np.ndim(self.u) != 1:
+            raise ParameterError(f"to_table takes one trajectory; this one has u of shape {np.shape(self.u)}: index it")
+        cols = {k: np.asarray(v) for k, v in trajectory_columns(system, experiment, self.t, self.x, self.u).items()}
+        if system.motor is not None:
+            cols["V"] = cols["u"] / float(system.motor.torque_per_volt)
+        return cols
+
+    def plot(self, system: System, experiment: Experiment, title: str = "", fig: Figure | None = None) -> Figure:
+        """q1, q2, the torque (the limit dashed) and Hd_total against t
+        (:func:`idapbc_jax.plots.plot_trajectory` of :meth:`to_table`); ``fig``: an empty figure to
+        draw into. **Returns:** the figure."""
+        from ._plots import plot_trajectory
+
+        limit = float(system.torque_limit(experiment))
+        return plot_trajectory(
+            self.to_table(system, experiment), title, qd1=float(experiment.qd1), fig=fig, torque_limit=limit
+        )
 
 
 def rollout(

@@ -292,3 +292,24 @@ def test_controller_replayed_on_the_readings_gives_the_twin_torque(estimator):
     np.testing.assert_allclose(np.asarray(rep_off.u), np.asarray(off.u), rtol=0, atol=1e-12)
     with pytest.raises(ValueError, match="exact"):
         twin.replay_controller(SYS, exp.replace(velocity_estimator="exact"), r.q_meas)
+
+
+def test_a_trajectory_gives_simulates_table_and_its_figure():
+    """rollout's Trajectory turns into the same table as simulate (every column, bitwise, sampled
+    mode, the motor's voltage included) and draws it; a batch of trajectories is refused."""
+    system = SYS.replace(motor=ij.Motor(kt=0.5, km=0.5, R=2.0, gear=1.0, voltage_limit=12.0))
+    exp = Experiment()
+    traj = jax.jit(lambda s: ij.rollout(s, exp, X0, 400))(system)
+    table = traj.to_table(system, exp)
+    ref = ij.simulate(system, exp, (0.0, math.pi - 0.2, 0.0, 0.0), 400 * exp.sample_period, check=False)
+    assert set(table) == set(ref) and "V" in ref
+    for k in ref:
+        np.testing.assert_array_equal(table[k], ref[k], err_msg=k)
+    fig = traj.plot(system, exp, title="a motor-driven rig")
+    assert len(fig.axes) == 4 and fig.axes[2].get_ylabel().startswith("u")
+    levels = [abs(float(line.get_ydata()[0])) for line in fig.axes[2].get_lines()]
+    assert float(system.torque_limit(exp)) in levels  # the motor's limit, not the experiment's 4 N m
+    assert float(system.torque_limit(exp)) != float(exp.torque_limit)
+    batch = jax.vmap(lambda x: ij.rollout(SYS, Experiment(), x, 10))(jnp.stack([X0, X0]))
+    with pytest.raises(ij.ParameterError, match="one trajectory"):
+        batch.to_table(SYS, Experiment())
