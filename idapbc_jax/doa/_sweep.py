@@ -192,6 +192,33 @@ def _error(experiment: Experiment, system: System, y: Array) -> Array:
     return jnp.stack([q[0] - experiment.qd1, e2, dq[0], dq[1]])
 
 
+class StartCarry(NamedTuple):
+    """What a sweep carries for one start from one check to the next: the ``loop``'s own carry
+    (a :class:`idapbc_jax.twin.SampledCarry`, or the state in continuous mode), the check
+    ``last_outside`` at which the error last left the tolerance, the verdict ``status`` (UNDECIDED,
+    CONVERGED or FAILED), the check ``decided`` at which it was reached (n_checks until then),
+    whether every state so far was ``finite``, and the ``error`` (4,) at the last active check."""
+
+    loop: Any
+    last_outside: Array
+    status: Array
+    decided: Array
+    finite: Array
+    error: Array
+
+
+class StartVerdict(NamedTuple):
+    """A start's verdict: ``converged``, the ``settling_time`` [s] (NaN where it did not converge),
+    whether the run stayed ``finite``, the ``error`` (4,) (q1 − qd1, wrap(q2 − π) [rad], q̇1, q̇2
+    [rad/s]) at the verdict, and ``decided_at`` [s], the time of the verdict."""
+
+    converged: Array
+    settling_time: Array
+    finite: Array
+    error: Array
+    decided_at: Array
+
+
 class _Verdicts(NamedTuple):
     """The per-start pieces of a sweep: init(start) -> carry, step(carry, k) -> carry, finish."""
 
@@ -213,9 +240,9 @@ def _verdicts(system, experiment, limits: Array, n_window, n_checks: int, mode: 
         c = loop.init(x0)
         zero = jnp.zeros((), jnp.int32)
         err = _error(experiment, system, loop.plant(c))
-        return (c, zero, zero, jnp.full((), n_checks, jnp.int32), jnp.ones((), bool), err)
+        return StartCarry(c, zero, zero, jnp.full((), n_checks, jnp.int32), jnp.ones((), bool), err)
 
-    def step(carry, k):
+    def step(carry: StartCarry, k) -> StartCarry:
         c, last_out, status, decided, finite, err = carry
         active = (status == UNDECIDED) & (k < n_checks)
         c_new, _ = loop.step(c, k)
@@ -229,7 +256,7 @@ def _verdicts(system, experiment, limits: Array, n_window, n_checks: int, mode: 
         verdict = jnp.where(out, FAILED, jnp.where(inside & (now - last >= n_window), CONVERGED, UNDECIDED))
         keep = lambda new, old: jnp.where(active, new, old)  # noqa: E731
         c = c_new  # the verdict fields below are frozen; the state itself need not be
-        return (
+        return StartCarry(
             c,
             keep(last, last_out),
             keep(verdict.astype(jnp.int32), status),
@@ -238,12 +265,11 @@ def _verdicts(system, experiment, limits: Array, n_window, n_checks: int, mode: 
             keep(e, err),
         )
 
-    def finish(carry):
-        _, last_out, status, decided, finite, err = carry
-        converged = status == CONVERGED
-        dtype = err.dtype
-        settle = jnp.where(converged, last_out.astype(dtype) * ts, jnp.nan)
-        return converged, settle, finite, err, decided.astype(dtype) * ts
+    def finish(carry: StartCarry) -> StartVerdict:
+        converged = carry.status == CONVERGED
+        dtype = carry.error.dtype
+        settle = jnp.where(converged, carry.last_outside.astype(dtype) * ts, jnp.nan)
+        return StartVerdict(converged, settle, carry.finite, carry.error, carry.decided.astype(dtype) * ts)
 
     return _Verdicts(init, step, finish)
 
@@ -301,7 +327,7 @@ def _classify_queue(system, experiment, starts, limits, n_window, n_checks, mode
             return (step(c, kk), kk + 1), None
 
         (carry, k), _ = jax.lax.scan(one, (carry, k), None, length=blk)
-        done = (carry[2] != UNDECIDED) | (k >= n_checks)
+        done = (carry.status != UNDECIDED) | (k >= n_checks)
         res = jax.vmap(v.finish)(carry)
         dest = jnp.where(done & (idx < m), idx, m)  # m is out of bounds: dropped
         outs = tuple(o.at[dest].set(r, mode="drop") for o, r in zip(outs, res))
@@ -337,7 +363,7 @@ def _classify_local(system, experiment, starts, limits, n_window, n_checks, mode
         k0, carry = state
         going = k0 < n_checks
         if early_exit:
-            going = going & jnp.any(carry[2] == UNDECIDED)
+            going = going & jnp.any(carry.status == UNDECIDED)
         return going
 
     k_end, carry = jax.lax.while_loop(more, block, (jnp.zeros((), jnp.int32), jax.vmap(v.init)(starts)))
