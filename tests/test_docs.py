@@ -136,6 +136,16 @@ for path, code in zip(sys.argv[1::2], sys.argv[2::2]):
     if path.endswith("python.md"):  # it opens with the README's block (test_readme.py): its results
         import jax.numpy as jnp
         assert jnp.isfinite(names["grads"].gains.k1) and jnp.isfinite(names["batch"]).all()
+        # the gradient it takes is the derivative: central differences in kv agree (measured: to 4e-6 at
+        # this step; the saturation and the friction's kinks make steps below 1e-5 kv noisy)
+        import jax
+
+        system, cost = names["system"], jax.jit(names["cost"])
+        kv, eps = float(system.gains.kv), 1e-4 * float(system.gains.kv)
+        at = lambda v: float(cost(system.replace(gains=system.gains.replace(kv=v))))  # noqa: E731
+        fd, ad = (at(kv + eps) - at(kv - eps)) / (2 * eps), float(names["grads"].gains.kv)
+        assert abs(ad - fd) <= 1e-3 * abs(fd), (ad, fd)
+        print("README gradient", ad, "central difference", fd, flush=True)
         print("README OK", flush=True)
 print("DOCS OK")
 """
