@@ -149,14 +149,11 @@ class Trajectory(NamedTuple):
 
         **Raises:** :class:`~idapbc_jax.ParameterError` for a batch of trajectories (index one).
         """
-        from ._simulate import trajectory_columns  # the columns sit above the rollout
+        from ._simulate import table_with_voltage, trajectory_columns  # the columns sit above the rollout
 
         if np.ndim(self.u) != 1:
             raise ParameterError(f"to_table takes one trajectory; this one has u of shape {np.shape(self.u)}: index it")
-        cols = {k: np.asarray(v) for k, v in trajectory_columns(system, experiment, self.t, self.x, self.u).items()}
-        if system.motor is not None:
-            cols["V"] = cols["u"] / float(system.motor.torque_per_volt)
-        return cols
+        return table_with_voltage(system, trajectory_columns(system, experiment, self.t, self.x, self.u))
 
     def plot(self, system: System, experiment: Experiment, title: str = "", fig: Figure | None = None) -> Figure:
         """q1, q2, the torque (the limit dashed) and Hd_total against t

@@ -48,6 +48,14 @@ def trajectory_columns(system: System, experiment: Experiment, t: Array, x: Arra
     }
 
 
+def table_with_voltage(system: System, columns: dict) -> dict[str, np.ndarray]:
+    """``columns`` as numpy arrays, with a :class:`~idapbc_jax.Motor` also ``"V"``, the driver's voltage u/g [V]."""
+    cols = {k: np.asarray(v) for k, v in columns.items()}
+    if system.motor is not None:
+        cols["V"] = cols["u"] / float(system.motor.torque_per_volt)
+    return cols
+
+
 class LoopWarning(UserWarning):
     """The simulated closed loop did not do what the controller is for (:class:`LoopVerdict`)."""
 
@@ -175,9 +183,7 @@ def simulate(
         h = experiment.sample_period / experiment.substeps
         experiment = experiment.replace(sample_period=output_dt, substeps=sample_count(output_dt, h))
     n = sample_count(duration, experiment.sample_period)
-    cols = {k: np.asarray(v) for k, v in _table(system, experiment, state, n, mode, key).items()}
-    if system.motor is not None:  # the driver's voltage, u / g
-        cols["V"] = cols["u"] / float(system.motor.torque_per_volt)
+    cols = table_with_voltage(system, _table(system, experiment, state, n, mode, key))
     if check:
         for msg in loop_verdict(system, cols).messages():
             warnings.warn(msg, LoopWarning, stacklevel=2)
