@@ -121,3 +121,14 @@ def test_the_top_level_is_the_user_tier():
     assert len(public) < 60
     for old in ("energy_error", "settling", "cast_parameters", "phi_doubling", "md_rows_of_md_minv"):
         assert not hasattr(ij, old), old
+
+
+def test_the_tune_command_is_an_adapter():
+    """``idapbc tune`` parses, resolves and calls the library (tuning.tune, evaluate, write_outputs,
+    ParetoFront.save):
+    its module stays under 200 lines, and writes no figure or CSV itself."""
+    path = REPO / "idapbc_jax" / "cli" / "_tune.py"
+    text = path.read_text()
+    assert len(text.splitlines()) < 200
+    for writer in ("write_history_csv", "tune_figures", "plot_pareto_front", "save_figure", "summary_page"):
+        assert writer not in text, writer

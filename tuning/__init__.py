@@ -23,6 +23,7 @@ from ._design import designs_initial_gains as designs_initial_gains
 from ._design import initial_gains as initial_gains
 from ._design import natural_units as natural_units
 from ._evaluate import HELD_OUT_PLANTS as HELD_OUT_PLANTS
+from ._evaluate import OUTPUT_FILES as OUTPUT_FILES
 from ._evaluate import REACH_DURATION as REACH_DURATION
 from ._evaluate import HeldOut as HeldOut
 from ._evaluate import evaluate as evaluate
@@ -31,6 +32,7 @@ from ._evaluate import responses as responses
 from ._evaluate import setup_warnings as setup_warnings
 from ._evaluate import stabilised as stabilised
 from ._evaluate import tune_figures as tune_figures
+from ._evaluate import write_outputs as write_outputs
 from ._objective import REACH_RANGES as REACH_RANGES
 from ._objective import TRAINING_RANGES as TRAINING_RANGES
 from ._objective import CostWeights as CostWeights
@@ -65,6 +67,7 @@ from ._plants import draw_starts as draw_starts
 from ._plants import friction_draws as friction_draws
 from ._plants import rig_draws as rig_draws
 from ._plants import sensor_draws as sensor_draws
+from ._plants import start_sets as start_sets
 from ._plants import stream_key as stream_key
 from ._plants import stream_seed as stream_seed
 from ._plants import streams as streams

@@ -27,6 +27,7 @@ __all__ = [
     "evaluate",
     "responses",
     "tune_figures",
+    "write_outputs",
     "evaluation_warnings",
 ]
 
@@ -207,6 +208,32 @@ def tune_figures(result: TuneResult, spec: HeldOut) -> dict:
         "held_out_costs": plot_cost_distribution(ho["initial_per_start"], ho["tuned_per_start"], initial_label=label),
         "responses": plot_responses(t, runs, float(spec.experiment.qd1)),
     }
+
+
+OUTPUT_FILES = ("history.csv", "cost_history.png", "responses.png", "held_out_costs.png", "summary.png")
+"""The files :func:`write_outputs` writes beside result.json."""
+
+
+def write_outputs(out, report: dict, result: TuneResult, spec: HeldOut, title: str = "idapbc tune") -> list[str]:
+    """Write an evaluated result's files into the folder ``out`` (:data:`OUTPUT_FILES`: the
+    iterations as CSV, the three figures of :func:`tune_figures` and a summary page of them with
+    ``report``'s lines) and return those lines (:func:`tuning.summary_lines` of ``report``, the
+    dict that ``idapbc tune`` writes as result.json)."""
+    from pathlib import Path
+
+    from idapbc_jax.io import save_figure
+    from idapbc_jax.plots import summary_page
+
+    from ._report import summary_lines, write_history_csv
+
+    out = Path(out)
+    write_history_csv(out / "history.csv", result.history)
+    figures = tune_figures(result, spec)
+    for name, fig in figures.items():
+        save_figure(fig, out / f"{name}.png")
+    lines = summary_lines(report)
+    save_figure(summary_page(title, lines, list(figures.values())), out / "summary.png")
+    return lines
 
 
 MIN_HORIZON = 2.0

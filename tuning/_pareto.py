@@ -82,6 +82,21 @@ class ParetoFront:
     seconds: float
     history: list[list[float]] = field(default_factory=list)
 
+    def save(self, out, title: str = "idapbc tune --pareto") -> list[str]:
+        """Write the front's figure (pareto.png, :func:`tuning.plot_pareto_front`) and a summary
+        page of it (summary.png) into the folder ``out``, and return the front's lines."""
+        from pathlib import Path
+
+        from idapbc_jax.io import save_figure
+        from idapbc_jax.plots import summary_page
+
+        from ._report import plot_pareto_front
+
+        fig = plot_pareto_front(self)
+        save_figure(fig, Path(out) / "pareto.png")
+        save_figure(summary_page(title, self.lines()[-1:], [fig]), Path(out) / "summary.png")
+        return self.lines()
+
     def lines(self) -> list[str]:
         """The front as text: a header, the initial gains' objectives, one line per point (its
         objectives and gains), and whether the initial gains are dominated."""

@@ -29,6 +29,7 @@ __all__ = [
     "stream_key",
     "streams",
     "draw_starts",
+    "start_sets",
     "friction_draws",
     "RIG_DRAWN",
     "rig_draws",
@@ -91,6 +92,25 @@ def draw_starts(experiment: Experiment, sets: dict[str, tuple[dict, int]], seed:
         k: RandomStarts(box, n=n, seed=stream_seed(seed, k), relative=True).points(experiment)
         for k, (box, n) in sets.items()
     }
+
+
+def start_sets(
+    box: dict,
+    reach_box: dict,
+    counts: dict[str, int],
+    sampled_reach: bool = False,
+    reach: bool = False,
+) -> dict[str, tuple[dict, int]]:
+    """The start sets a tuning run draws, as :func:`draw_starts` takes them: ``training_starts``
+    and ``held_out_starts`` of ``box``; with a sampled-reach term (``sampled_reach``) its
+    ``reach_starts`` of ``reach_box``; with either reach term (``reach``) ``held_out_reach_starts``
+    of ``reach_box``. ``counts``: {set name: number of starts} for the sets drawn."""
+    sets = {"training_starts": box, "held_out_starts": box}
+    if sampled_reach:
+        sets["reach_starts"] = reach_box
+    if reach or sampled_reach:
+        sets["held_out_reach_starts"] = reach_box
+    return {name: (b, int(counts[name])) for name, b in sets.items()}
 
 
 def stream_key(seed: int, name: str) -> Array:

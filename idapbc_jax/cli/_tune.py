@@ -9,9 +9,7 @@ import math
 import tuning as tn
 from idapbc_jax import GAIN_NAMES, MODES
 from idapbc_jax.doa import START_NAMES, SweepFidelity, initial_states
-from idapbc_jax.integrate import INTEGRATORS
-from idapbc_jax.io import save_figure
-from idapbc_jax.plots import summary_page
+from idapbc_jax.twin import method_names
 
 from . import _common as c
 from . import _types as ty
@@ -67,7 +65,10 @@ def _args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--mode", choices=MODES, default="sampled")
     p.add_argument(
-        "--train-integrator", choices=INTEGRATORS, default=tn.TRAINING_SCHEME.integrator.name, help="while training"
+        "--train-integrator",
+        choices=method_names("integrator"),
+        default=tn.TRAINING_SCHEME.integrator.name,
+        help="while training",
     )
     p.add_argument("--fix", type=ty.names_list(GAIN_NAMES, "gain"), default=(), help="gains to keep fixed, e.g. k1,k2")
     p.add_argument("--halfwidth", type=ty.angle(1.0, "--halfwidth"), default=None, help="Md > 0 on |q2 - pi| <= this")
@@ -140,11 +141,10 @@ def _run(args: argparse.Namespace) -> int:
     reach_box = dict(tn.REACH_RANGES) if args.reach_box is None else c.unique_names(args.reach_box, "--reach-box")
     for msg in tn.setup_warnings(system, box, args.horizon):
         warn(msg)
-    reach = args.reach_weight > 0 or args.sampled_reach_weight > 0
-    sizes = {"training_starts": (box, args.ics), "held_out_starts": (box, args.test_ics)}
-    sizes.update({"reach_starts": (reach_box, args.reach_ics)} if args.sampled_reach_weight > 0 else {})
-    sizes.update({"held_out_reach_starts": (reach_box, args.reach_test_ics)} if reach else {})
-    drawn = tn.draw_starts(experiment, sizes, args.seed)
+    counts = dict(training_starts=args.ics, held_out_starts=args.test_ics, reach_starts=args.reach_ics)
+    counts.update(held_out_reach_starts=args.reach_test_ics)
+    sets = tn.start_sets(box, reach_box, counts, args.sampled_reach_weight > 0, args.reach_weight > 0)
+    drawn = tn.draw_starts(experiment, sets, args.seed)
     train, test = initial_states(system, drawn["training_starts"]), initial_states(system, drawn["held_out_starts"])
     out = args.out
     recorded = dict(ics=args.ics, test_ics=args.test_ics, box=box, reach_box=reach_box, reach_ics=args.reach_ics)
@@ -171,15 +171,10 @@ def _run(args: argparse.Namespace) -> int:
         c.provenance(args, system, experiment, report["seeds"]), warnings=warned, stabilised=tn.stabilised(res)
     )
     c.write_result(out / "result.json", report)
-    tn.write_history_csv(out / "history.csv", res.history)
-    figures = tn.tune_figures(res, spec)
-    for name, fig in figures.items():
-        save_figure(fig, out / f"{name}.png")
-    lines = tn.summary_lines(report)
-    save_figure(summary_page("idapbc tune", lines, list(figures.values())), out / "summary.png")
+    lines = tn.write_outputs(out, report, res, spec)
     print("\n".join(line for line in lines if not line.startswith(("initial gains", "tuned gains"))))
     print("tuned gains: " + ", ".join(f"{k} = {v:.4g}" for k, v in res.tuned.as_dict().items()))
-    print(f"wrote {out}/result.json, history.csv, cost_history.png, responses.png, held_out_costs.png, summary.png")
+    print(f"wrote {out}/" + ", ".join(("result.json", *tn.OUTPUT_FILES)))
     return 0 if report["stabilised"] or args.allow_unstable else UNSTABLE_EXIT
 
 
@@ -192,10 +187,7 @@ def _run_pareto(args, system, experiment, train, test, settings, recorded, warne
     seeds = {"seed": args.seed, "streams": ["training_starts", "held_out_starts", "dither", "pareto_weights"]}
     report.update(c.provenance(args, system, experiment, seeds), warnings=warned)
     c.write_result(args.out / "pareto.json", report)
-    fig = tn.plot_pareto_front(front)
-    save_figure(fig, args.out / "pareto.png")
-    save_figure(summary_page("idapbc tune --pareto", front.lines()[-1:], [fig]), args.out / "summary.png")
-    print("\n".join(front.lines()) + f"\nwrote {args.out}/pareto.json, pareto.png, summary.png")
+    print("\n".join(front.save(args.out)) + f"\nwrote {args.out}/pareto.json, pareto.png, summary.png")
     return 0
 
 
