@@ -55,8 +55,11 @@ from ._params import is_paper_rig as is_paper_rig
 from ._plant import momenta as momenta
 from ._plant import velocities as velocities
 from ._rollout import MODES as MODES
+from ._rollout import SampledRollout as SampledRollout
 from ._rollout import Trajectory as Trajectory
 from ._rollout import rollout as rollout
+from ._rollout import rollout_open_loop as rollout_open_loop
+from ._rollout import rollout_sampled as rollout_sampled
 from ._rollout import sample_count as sample_count
 from ._simulate import TABLE_COLUMNS as TABLE_COLUMNS
 from ._simulate import LoopVerdict as LoopVerdict
@@ -64,8 +67,5 @@ from ._simulate import LoopWarning as LoopWarning
 from ._simulate import loop_verdict as loop_verdict
 from ._simulate import simulate as simulate
 from ._simulate import trajectory_columns as trajectory_columns
-from ._twin import SampledRollout as SampledRollout
-from ._twin import rollout_open_loop as rollout_open_loop
-from ._twin import rollout_sampled as rollout_sampled
 
 __version__ = "0.1.0"

@@ -26,7 +26,7 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from ._methods import METHOD_KINDS, method_names
+from ._methods import METHOD_KINDS, METHODS, method_names
 from ._params import (
     GAIN_NAMES,
     Dahl,
@@ -66,13 +66,20 @@ class ConfigKey(NamedTuple):
     ``kind``: ``"number"`` (a finite int or float), ``"angle"`` (a number in rad, or a string with
     the unit, ``"-90deg"`` / ``"1.5rad"``), ``"bool"`` (true/false, never a string), ``"counts"``
     (encoder counts/rev: 0 = ideal, else a whole number >= 2), ``"whole"`` (a whole number >= 1),
-    ``"choice"`` (one of ``choices``).
+    ``"choice"`` (one of ``choices``; for a numerical method, ``method`` names its kind of
+    :data:`~idapbc_jax.twin.METHOD_KINDS`, and the choices are the registry's names when the file
+    is read, those registered included).
     """
 
     kind: str
     unit: str
     doc: str
     choices: tuple[str, ...] = ()
+    method: str = ""
+
+    def allowed(self) -> tuple[str, ...]:
+        """The values a ``"choice"`` key takes now."""
+        return method_names(self.method) if self.method else self.choices
 
 
 def _rig_keys(doc: bool, plant: bool = True) -> dict[str, ConfigKey]:
@@ -102,6 +109,8 @@ def _friction_keys(doc: bool) -> dict[str, ConfigKey]:
     return {k: ConfigKey("number", u, d if doc else "") for k, (u, d) in spec.items()}
 
 
+_BUILT_IN = {kind: tuple(METHODS[kind]) for kind in METHOD_KINDS}  # the built-in ones, for the schema's text
+
 CONFIG_KEYS: dict[str, dict[str, ConfigKey]] = {
     "rig": _rig_keys(True),
     "friction": _friction_keys(True),
@@ -120,20 +129,26 @@ CONFIG_KEYS: dict[str, dict[str, ConfigKey]] = {
         "qd1": ConfigKey("angle", "rad", 'desired arm angle (a number in rad, or a string such as "-90deg")'),
         "sample_period": ConfigKey("number", "s", "controller sample period Ts"),
         "substeps": ConfigKey("whole", "-", "plant integrator steps per sample"),
-        "integrator": ConfigKey("choice", "-", "the plant integrator", method_names("integrator")),
+        "integrator": ConfigKey("choice", "-", "the plant integrator", _BUILT_IN["integrator"], "integrator"),
         "counts_arm": ConfigKey("counts", "counts/rev", "encoder counts/rev of the arm, 0 = ideal"),
         "counts_pendulum": ConfigKey("counts", "counts/rev", "encoder counts/rev of the pendulum, 0 = ideal"),
         "torque_limit": ConfigKey("number", "N m", "torque limit (with a [motor]: its gear kt voltage_limit / R)"),
         "saturate": ConfigKey("bool", "-", "clip the torque at the limit"),
         "compensation": ConfigKey("bool", "-", "friction compensation on"),
-        "velocity_estimator": ConfigKey("choice", "-", "the velocity estimator", method_names("velocity_estimator")),
+        "velocity_estimator": ConfigKey(
+            "choice", "-", "the velocity estimator", _BUILT_IN["velocity_estimator"], "velocity_estimator"
+        ),
         "velocity_cutoff": ConfigKey("number", "rad/s", "corner of the filtered estimator"),
-        "observer": ConfigKey("choice", "-", "discretisation of the observer", method_names("observer")),
+        "observer": ConfigKey("choice", "-", "discretisation of the observer", _BUILT_IN["observer"], "observer"),
         "noise_arm": ConfigKey("number", "rad", "std of the arm's position noise"),
         "noise_pendulum": ConfigKey("number", "rad", "std of the pendulum's position noise"),
         "sample_jitter": ConfigKey("number", "-", "fraction of Ts, amplitude of the uniform sample-period jitter"),
         "quantization": ConfigKey(
-            "choice", "-", "the encoders' rounding or its dithered surrogate", method_names("quantization")
+            "choice",
+            "-",
+            "the encoders' rounding or its dithered surrogate",
+            _BUILT_IN["quantization"],
+            "quantization",
         ),
     },
 }
@@ -227,8 +242,8 @@ def _value(table: str, key: str, value: Any, source: str) -> Any:
         if not isinstance(value, int) or isinstance(value, bool) or value < 1:
             raise ConfigError(f"{where} must be a whole number >= 1, got {value!r}")
         return value
-    if not isinstance(value, str) or value not in spec.choices:
-        raise ConfigError(f"{where} must be one of {', '.join(map(repr, spec.choices))}, got {value!r}")
+    if not isinstance(value, str) or value not in spec.allowed():
+        raise ConfigError(f"{where} must be one of {', '.join(map(repr, spec.allowed()))}, got {value!r}")
     return value
 
 

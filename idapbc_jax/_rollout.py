@@ -1,9 +1,12 @@
-"""One closed-loop rollout, sampled or continuous: the single place where the mode is chosen.
+"""One rollout of the rig: the single place where the loop is chosen.
 
 ``mode="sampled"`` is the sampled-data twin of the rig (encoders, velocity estimate, saturated
 ZOH torque, the observer updated once per sample; :mod:`idapbc_jax._twin`); ``"continuous"`` is
 the continuous-time closed loop of eq. (30) (:func:`closed_loop_step`), checked at the same
-instants t_k = k·Ts. In both, the plant is integrated with steps h = Ts/substeps.
+instants t_k = k·Ts; a recorded ``torque`` profile instead of the controller drives the sampled
+rig open loop (what a data logger records for identification). In all, the plant is integrated
+with steps h = Ts/substeps. :func:`rollout_sampled` and :func:`rollout_open_loop` are
+:func:`rollout` with those options.
 
 The stepper (:func:`closed_loop_stepper`) is what a ``lax.scan`` over samples needs; rollouts that
 keep only statistics (the domain-of-attraction sweep) use it directly, and :func:`rollout` stacks
@@ -24,7 +27,7 @@ from jax import Array
 from ._closed_loop import closed_loop_torque
 from ._integrate import closed_loop_step
 from ._params import Experiment, ParameterError, System
-from ._twin import encoder_model, sample_periods, sampled_loop_carry, sampled_loop_step
+from ._twin import encoder_model, plant_sample_step, sample_periods, sampled_loop_carry, sampled_loop_step
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -37,7 +40,10 @@ __all__ = [
     "closed_loop_stepper",
     "run_stepper",
     "Trajectory",
+    "SampledRollout",
     "rollout",
+    "rollout_sampled",
+    "rollout_open_loop",
 ]
 
 MODES = ("sampled", "continuous")
@@ -132,14 +138,20 @@ def closed_loop_stepper(
 class Trajectory(NamedTuple):
     """Output of :func:`rollout`, one row per sample k = 0..N−1.
 
-    t (N,) [s]; x (N, 6) state (q1, q2, p1, p2, z, ẑ) at t_k; u (N,) the torque at t_k [N m]
-    (held over the sample in sampled mode); x_final (6,) the state at t_N = N·Ts.
+    t (N,) [s]; x (N, 6) state (q1, q2, p1, p2, z, ẑ) at t_k, ẑ the controller's estimate used
+    at t_k (open loop: no observer runs, ẑ stays x0[5]); u (N,) the torque at t_k [N m], held
+    over [t_k, t_k + Ts) in the sampled and open loops (there the saturated torque the plant
+    felt); x_final (6,) the state at t_N = N·Ts; q_meas (N, 2) the encoder readings [rad] and
+    dq_est (N, 2) the controller's velocity estimates [rad/s] of the sampled loop (the open loop
+    has readings and no estimates; the continuous loop neither: None).
     """
 
     t: Array
     x: Array
     u: Array
     x_final: Array
+    q_meas: Array | None = None
+    dq_est: Array | None = None
 
     def to_table(self, system: System, experiment: Experiment) -> dict[str, np.ndarray]:
         """The columns of :data:`idapbc_jax.TABLE_COLUMNS` (t [s], q1, q2 [rad], dq1, dq2 [rad/s],
@@ -176,32 +188,123 @@ def rollout(
     *,
     key: Array | None = None,
     remat: bool = False,
+    torque: Array | None = None,
 ) -> Trajectory:
-    """Run the closed loop of ``mode`` for ``n_samples`` sample periods from x0 (6,).
+    """Run the rig for ``n_samples`` sample periods from x0 = (q1, q2, p1, p2, z, ẑ) (6,): the
+    closed loop of ``mode``, or open loop under a recorded ``torque``.
 
-    ``key`` turns on the experiment's measurement noise and sample-period jitter (sampled mode
-    only; ``t`` stays the nominal k·Ts); ``remat`` checkpoints each sample and, inside it, each
-    plant sub-step, for reverse-mode gradients: the memory of one carry per sample whatever the
-    horizon, and no stack of a sample's sub-step intermediates (measured in BENCHMARKS.md,
-    "Gradient cost": the gradient about 5x the forward rollout). The ETDRK4 stages are written
-    out (``unroll`` of :func:`closed_loop_stepper`): faster both ways. Pure and jit-able with
-    ``n_samples`` and ``mode`` static; batch over starts with :func:`jax.vmap`.
+    **Arguments:**
+    - ``mode``: ``"sampled"``, the sampled-data twin (encoders, velocity estimate, saturated ZOH
+      torque, the observer once per sample), or ``"continuous"``, the loop of eq. (30);
+    - ``key``: turns on the experiment's measurement noise and sample-period jitter (sampled and
+      open loop; ``t`` stays the nominal k·Ts); without it the readings are noise-free (still
+      quantised);
+    - ``remat``: checkpoint each sample and, inside it, each plant sub-step, for reverse-mode
+      gradients: the memory of one carry per sample whatever the horizon, and no stack of a
+      sample's sub-step intermediates (BENCHMARKS.md, "Gradient cost": the gradient about 5x the
+      forward rollout);
+    - ``torque``: (N,) [N m], one value per sample, N = ``n_samples``: the plant is driven by this
+      profile instead of the controller (ZOH, saturated at the system's limit if the experiment
+      saturates; with a :class:`~idapbc_jax.Motor` it is the torque command g·V of a recorded
+      voltage V, and the plant feels the back-EMF). Sampled mode only.
+
+    **Returns:** a :class:`Trajectory`.
+
+    The ETDRK4 stages are written out (``unroll`` of :func:`closed_loop_stepper`): faster both
+    ways. Pure and jit-able with ``n_samples`` and ``mode`` static; batch over starts with
+    :func:`jax.vmap`.
 
     Gradients of the sampled mode: differentiate ``experiment.differentiable()`` (or
     ``experiment.differentiable(dither=True)`` with a ``key``); through the default rounding
     encoders ``jax.grad`` is not the derivative of the sampled cost (see
     :meth:`Experiment.differentiable`) and warns once. The continuous mode has no encoders.
     """
-    measure = periods = None
-    if key is not None:
-        if mode != "sampled":
-            raise ParameterError("measurement noise (a PRNG key) applies to the sampled mode only")
-        measure = encoder_model(experiment, key, n_samples, x0.dtype)
-        periods = sample_periods(experiment, key, n_samples, x0.dtype)
-    loop = closed_loop_stepper(system, experiment, mode, measure, unroll=True, periods=periods, remat=remat)
-    xs, us, x_final = run_stepper(loop, x0, n_samples, remat)
+    check_mode(mode)
     t = jnp.arange(n_samples, dtype=x0.dtype) * experiment.sample_period
-    return Trajectory(t=t, x=xs, u=us, x_final=x_final)
+    if mode == "continuous":
+        if key is not None or torque is not None:
+            raise ParameterError("measurement noise (a PRNG key) and a torque profile apply to the sampled mode only")
+        loop = closed_loop_stepper(system, experiment, mode, unroll=True, remat=remat)
+        xs, us, x_final = run_stepper(loop, x0, n_samples, remat)
+        return Trajectory(t=t, x=xs, u=us, x_final=x_final)
+    measure = encoder_model(experiment, key, n_samples if key is not None else 1, x0.dtype)
+    if key is None:  # noise-free readings, as the sweep's stepper takes them
+
+        def measure(q, k, noise_free=measure):
+            return noise_free(q, 0)
+
+    periods = sample_periods(experiment, key, n_samples, x0.dtype)
+    if torque is not None:
+        return _open_loop(system, experiment, x0, torque, n_samples, measure, periods, remat, t)
+    step = sampled_loop_step(system, experiment, measure, unroll=True, periods=periods, remat=remat)
+    if remat:
+        step = jax.checkpoint(step)
+    final, (xs, us, qms, vs) = jax.lax.scan(step, sampled_loop_carry(x0), jnp.arange(n_samples))
+    return Trajectory(t=t, x=xs, u=us, x_final=final.state(), q_meas=qms, dq_est=vs)
+
+
+def _open_loop(system, experiment, x0, torque, n_samples, measure, periods, remat, t) -> Trajectory:
+    torque = jnp.asarray(torque)
+    if torque.shape != (n_samples,):
+        raise ParameterError(f"torque must have one value per sample, shape ({n_samples},), got {torque.shape}")
+    if experiment.saturate:
+        limit = system.torque_limit(experiment)
+        torque = jnp.clip(torque, -limit, limit)
+
+    def step(y, k):
+        period = None if periods is None else periods[k]
+        y_new = plant_sample_step(system, experiment, y, torque[k], period=period, remat=remat)
+        return y_new, (y, measure(y[:2], k))
+
+    if remat:
+        step = jax.checkpoint(step)
+    final, (ys, qms) = jax.lax.scan(step, x0[:5], jnp.arange(n_samples))
+    zhat = jnp.broadcast_to(x0[5], (n_samples, 1))
+    xs = jnp.concatenate([ys, zhat], axis=1)
+    return Trajectory(t=t, x=xs, u=torque, x_final=jnp.concatenate([final, x0[5:6]]), q_meas=qms)
+
+
+SampledRollout = Trajectory
+"""The output of :func:`rollout_sampled`: a :class:`Trajectory` with its readings and estimates."""
+
+
+def rollout_sampled(
+    system: System,
+    experiment: Experiment,
+    x0: Array,
+    n_samples: int,
+    key: Array | None = None,
+    remat: bool = False,
+) -> Trajectory:
+    """The sampled-data twin for ``n_samples`` samples from x0 (6,), ``x0[5]`` the observer's
+    initial ẑ: :func:`rollout` in its sampled mode (``key`` and ``remat`` as there), whose
+    :class:`Trajectory` holds the encoder readings ``q_meas`` (N, 2) [rad] and the velocity
+    estimates ``dq_est`` (N, 2) [rad/s] beside the states.
+
+    Gradients: differentiate ``experiment.differentiable()`` (ideal encoders), or
+    ``experiment.differentiable(dither=True)`` with a ``key``. Through the default rounding
+    encoders ``jax.grad`` gives the straight-through derivative of :func:`quantize`, not the
+    derivative of the sampled cost (finite differences disagree at every step size), and warns
+    once (:class:`RoundingGradientWarning`).
+    """
+    return rollout(system, experiment, x0, n_samples, key=key, remat=remat)
+
+
+def rollout_open_loop(
+    system: System, experiment: Experiment, y0: Array, torque: Array, key: Array | None = None
+) -> tuple[Array, Array]:
+    """The rig driven by a recorded torque profile: :func:`rollout` with ``torque``, from the
+    plant state y0 = (q1, q2, p1, p2, z) (5,), torque (N,) [N m] one value per sample.
+
+    **Returns:** (states (N, 5) at the sample instants, encoder readings (N, 2) [rad]): what a
+    data logger on the rig would record, with the experiment's quantisation and (with ``key``)
+    noise. The states are differentiable; the readings through rounding encoders have the
+    straight-through derivative of :func:`quantize`, not that of the rounded values.
+    """
+    x0 = jnp.concatenate([y0, jnp.zeros(1, dtype=y0.dtype)])
+    tr = rollout(system, experiment, x0, torque.shape[0], key=key, torque=torque)
+    assert tr.q_meas is not None
+    return tr.x[:, :5], tr.q_meas
 
 
 def run_stepper(loop: LoopStepper, x0: Array, n_samples: int, remat: bool = False) -> tuple[Array, Array, Array]:

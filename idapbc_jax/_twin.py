@@ -31,7 +31,6 @@ from ._params import Experiment, System
 from ._plant import momenta, velocities
 
 __all__ = [
-    "SampledRollout",
     "quantize",
     "Quantiser",
     "Rounding",
@@ -50,27 +49,8 @@ __all__ = [
     "ControllerReplay",
     "replay_controller",
     "sampled_loop_step",
-    "rollout_sampled",
     "plant_sample_step",
-    "rollout_open_loop",
 ]
-
-
-class SampledRollout(NamedTuple):
-    """Output of :func:`rollout_sampled`, one row per sample k = 0..N−1.
-
-    t (N,) [s]; x (N, 6) true state (q1, q2, p1, p2, z, ẑ) at t_k, ẑ the
-    controller's estimate used at t_k; u (N,) torque applied over
-    [t_k, t_k + Ts) [N m]; q_meas (N, 2) encoder readings [rad]; dq_est (N, 2)
-    velocity estimates [rad/s]; x_final (6,) state at t_N = N Ts.
-    """
-
-    t: Array
-    x: Array
-    u: Array
-    q_meas: Array
-    dq_est: Array
-    x_final: Array
 
 
 class RoundingGradientWarning(UserWarning):
@@ -244,7 +224,7 @@ def plant_sample_step(
     ``unroll``: write the ETDRK4 stages out (see :func:`etdrk4_step`); ``period``: the hold's true
     length [s] where it is not Ts (sample-period jitter, :func:`sample_periods`); ``remat``:
     checkpoint each sub-step (``jax.checkpoint``), so that reverse mode keeps one plant state per
-    sub-step, not the stages' intermediates (see :func:`rollout_sampled`).
+    sub-step, not the stages' intermediates (see :func:`idapbc_jax.rollout`).
     """
     h = (experiment.sample_period if period is None else period) / experiment.substeps
     integrator = experiment.integrator
@@ -406,7 +386,7 @@ def sampled_loop_step(
     Reads the encoders (``measure(q, k)``, see :func:`encoder_model`), runs the controller
     (:func:`controller_update`: the velocities, the saturated torque, the observer update), and
     advances the plant by one sample (of length ``periods[k]`` where given, :func:`sample_periods`;
-    the controller computes with Ts). Shared by :func:`rollout_sampled` and the
+    the controller computes with Ts). Shared by :func:`idapbc_jax.rollout` and the
     domain-of-attraction sweep (which passes ``unroll=True``, see :func:`plant_sample_step`);
     ``remat`` checkpoints each plant sub-step (:func:`plant_sample_step`).
     """
@@ -422,71 +402,3 @@ def sampled_loop_step(
         return SampledCarry(y_new, new), out
 
     return step
-
-
-def rollout_sampled(
-    system: System,
-    experiment: Experiment,
-    x0: Array,
-    n_samples: int,
-    key: Array | None = None,
-    remat: bool = False,
-) -> SampledRollout:
-    """Run the sampled-data twin for ``n_samples`` samples from x0 (shape (6,)).
-
-    ``x0[5]`` is the observer's initial ẑ. ``key`` (a PRNG key) turns on the
-    measurement noise of ``experiment.noise_arm``/``noise_pendulum`` and the
-    sample-period jitter of ``experiment.sample_jitter`` (``t`` stays the nominal
-    k·Ts); without it the measurements are noise-free (still quantised). Pure and jit-able
-    with ``n_samples`` static; batch over starts with :func:`jax.vmap`.
-    ``remat=True`` checkpoints each sample and, inside it, each plant sub-step
-    (``jax.checkpoint`` nested): reverse-mode gradients then store one carry per
-    sample, so memory stays bounded for long horizons, and recompute a sample's
-    sub-steps one at a time, so no sub-step's intermediates are stacked. The
-    ETDRK4 stages are written out (``unroll``). Measured (BENCHMARKS.md, "Gradient
-    cost"): the gradient costs about 5x the forward rollout, with the memory of
-    the forward carries only.
-
-    Gradients: differentiate ``experiment.differentiable()`` (ideal encoders), or
-    ``experiment.differentiable(dither=True)`` with a ``key``. Through the default rounding
-    encoders ``jax.grad`` gives the straight-through derivative of :func:`quantize`, not the
-    derivative of the sampled cost (finite differences disagree at every step size), and warns
-    once (:class:`RoundingGradientWarning`).
-    """
-    measure = encoder_model(experiment, key, n_samples, x0.dtype)
-    periods = sample_periods(experiment, key, n_samples, x0.dtype)
-    step = sampled_loop_step(system, experiment, measure, unroll=True, periods=periods, remat=remat)
-    if remat:
-        step = jax.checkpoint(step)
-    final, (xs, us, qms, vs) = jax.lax.scan(step, sampled_loop_carry(x0), jnp.arange(n_samples))
-    t = jnp.arange(n_samples, dtype=x0.dtype) * experiment.sample_period
-    return SampledRollout(t=t, x=xs, u=us, q_meas=qms, dq_est=vs, x_final=final.state())
-
-
-def rollout_open_loop(
-    system: System, experiment: Experiment, y0: Array, torque: Array, key: Array | None = None
-) -> tuple[Array, Array]:
-    """The rig driven by a recorded torque profile (ZOH, saturated if the experiment says so).
-
-    With a motor (``system.motor``) the profile is the torque command g·V of the recorded voltage
-    V (:attr:`Motor.torque_per_volt`), saturated at the motor's limit; the plant feels the back-EMF.
-
-    y0: plant state (q1, q2, p1, p2, z), shape (5,); torque: (N,) [N m], one value per sample.
-    Returns (states (N, 5) at the sample instants, encoder readings (N, 2)) — what a data logger
-    on the rig would record, with the experiment's quantisation and (with ``key``) noise. The
-    states are differentiable; the readings through rounding encoders have the straight-through
-    derivative of :func:`quantize`, not that of the rounded values.
-    """
-    n = torque.shape[0]
-    measure = encoder_model(experiment, key, n, y0.dtype)
-    periods = sample_periods(experiment, key, n, y0.dtype)
-    if experiment.saturate:
-        limit = system.torque_limit(experiment)
-        torque = jnp.clip(torque, -limit, limit)
-
-    def step(y, k):
-        period = None if periods is None else periods[k]
-        return plant_sample_step(system, experiment, y, torque[k], period=period), (y, measure(y[:2], k))
-
-    _, (ys, qms) = jax.lax.scan(step, y0, jnp.arange(n))
-    return ys, qms

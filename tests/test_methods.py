@@ -107,6 +107,89 @@ def test_a_users_own_method_runs_in_the_twin():
     assert 0 < err < 1e-3
 
 
+def test_a_registered_method_is_named_like_the_built_in_ones(tmp_path, monkeypatch):
+    """register() puts a user's method in the one registry: Experiment, a configuration file and
+    the resolved configuration then name it; a name taken by another method, or an object that is
+    no method, is refused in one line."""
+    for kind in KINDS:  # the registry as it was, after the test
+        monkeypatch.setitem(twin.METHODS, kind, dict(twin.METHODS[kind]))
+    m = twin.register(HalvedDifference)
+    assert isinstance(m, HalvedDifference) and "halved" in twin.method_names("velocity_estimator")
+    assert ij.Experiment(velocity_estimator="halved").velocity_estimator == m
+    assert twin.register(HalvedDifference()) == m  # the same method again: nothing changes
+    path = tmp_path / "c.toml"
+    path.write_text('[experiment]\nvelocity_estimator = "halved"\n')
+    _, exp = load_config(path)
+    assert exp.velocity_estimator == m
+    assert config_dict(ij.System(), exp)["experiment"]["velocity_estimator"] == "halved"
+
+    @dataclasses.dataclass(frozen=True)
+    class Other(twin.VelocityEstimator):
+        name = "halved"
+
+        def estimate(self, experiment, v_raw, v_prev, k, v_true):
+            return v_raw
+
+    with pytest.raises(ij.ParameterError, match="taken"):
+        twin.register(Other())
+    with pytest.raises(ij.ParameterError, match="not a method"):
+        twin.register(object())
+
+
+USER_PACKAGE = """
+import dataclasses
+from idapbc_jax import twin
+
+
+@dataclasses.dataclass(frozen=True)
+class Halved(twin.VelocityEstimator):
+    name = "halved"
+
+    def estimate(self, experiment, v_raw, v_prev, k, v_true):
+        return 0.5 * v_raw
+"""
+
+
+def test_an_installed_packages_methods_reach_the_command_line(tmp_path):
+    """A package that declares its method as an entry point of idapbc_jax.methods (here a
+    distribution on the path, as pip installs one) makes it a name for the command line: a
+    configuration naming it runs (the table equals the library's run with the object), and the
+    provenance records the name."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from idapbc_jax.io import read_table_csv
+
+    site = tmp_path / "site"
+    (site / "usermethods-0.1.dist-info").mkdir(parents=True)
+    (site / "usermethods.py").write_text(USER_PACKAGE)
+    (site / "usermethods-0.1.dist-info" / "METADATA").write_text(
+        "Metadata-Version: 2.1\nName: usermethods\nVersion: 0.1\n"
+    )
+    (site / "usermethods-0.1.dist-info" / "entry_points.txt").write_text(
+        f"[{twin.ENTRY_POINTS}]\nhalved = usermethods:Halved\n"
+    )
+    (tmp_path / "c.toml").write_text('[experiment]\nvelocity_estimator = "halved"\n')
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(site), os.environ.get("PYTHONPATH", "")])}
+    argv = ["simulate", "--config", "c.toml", "--x0", "0,170deg,0,0", "--duration", "0.5", "--out", "h.csv"]
+    r = subprocess.run(
+        [sys.executable, "-m", "idapbc_jax", *argv], capture_output=True, text=True, cwd=tmp_path, env=env
+    )
+    assert r.returncode == 0, r.stderr
+    meta = json.loads((tmp_path / "h.meta.json").read_text())
+    assert meta["config"]["experiment"]["velocity_estimator"] == "halved"
+    table = read_table_csv(tmp_path / "h.csv")
+    ref = ij.simulate(
+        ij.System(), ij.Experiment(velocity_estimator=HalvedDifference()), (0.0, np.radians(170), 0.0, 0.0), 0.5,
+        check=False,
+    )  # fmt: skip
+    np.testing.assert_allclose(table["q1"], ref["q1"], rtol=0, atol=1e-9)
+    base = ij.simulate(ij.System(), ij.Experiment(), (0.0, np.radians(170), 0.0, 0.0), 0.5, check=False)
+    assert np.abs(base["q1"] - ref["q1"]).max() > 1e-6  # the estimator changed the run
+
+
 METHOD_FIELDS = set(KINDS)
 ALL_NAMES = {n for ms in twin.METHODS.values() for n in ms}
 

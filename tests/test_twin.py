@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from reference import radau
+from scipy.integrate import solve_ivp
 
 import idapbc_jax as ij
 from idapbc_jax import Dahl, Experiment, System, dynamics, twin
@@ -313,3 +314,46 @@ def test_a_trajectory_gives_simulates_table_and_its_figure():
     batch = jax.vmap(lambda x: ij.rollout(SYS, Experiment(), x, 10))(jnp.stack([X0, X0]))
     with pytest.raises(ij.ParameterError, match="one trajectory"):
         batch.to_table(SYS, Experiment())
+
+
+def test_one_rollout_runs_the_sampled_loop_the_open_loop_and_continuous_time():
+    """rollout_sampled and rollout_open_loop are rollout's options: the same arrays, bit for bit.
+    The open loop under a recorded torque: scipy's Radau on the plant's field over each hold (the torque
+    clipped at the limit by hand) within 1e-6,
+    the readings quantised, u the torque the plant felt; a wrong-length profile or a torque in
+    continuous time is refused."""
+    exp = Experiment()
+    key = jax.random.PRNGKey(5)
+    a, b = ij.rollout(SYS, exp, X0, 120, key=key), ij.rollout_sampled(SYS, exp, X0, 120, key=key)
+    for name in ("x", "u", "q_meas", "dq_est", "x_final"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    assert ij.rollout(SYS, exp, X0, 10, "continuous").q_meas is None
+
+    n, ts = 120, exp.sample_period
+    torque = 6.0 * np.sin(np.arange(n) * ts * 2 * np.pi * 4.0)  # beyond the 4 N m limit at its peaks
+    tr = jax.jit(lambda u: ij.rollout(SYS, exp, X0, n, torque=u))(jnp.asarray(torque))
+    ys, qm = ij.rollout_open_loop(SYS, exp, X0[:5], jnp.asarray(torque))
+    np.testing.assert_array_equal(np.asarray(tr.x[:, :5]), np.asarray(ys))
+    np.testing.assert_array_equal(np.asarray(tr.q_meas), np.asarray(qm))
+    applied = np.clip(torque, -exp.torque_limit, exp.torque_limit)
+    np.testing.assert_array_equal(np.asarray(tr.u), applied)
+    assert np.all(np.asarray(tr.x[:, 5]) == float(X0[5]))  # no observer runs open loop
+
+    field = jax.jit(lambda y, u: dynamics.plant_rate(SYS.rig, SYS.friction, y, u))  # eq. (5)
+    jac = jax.jit(jax.jacfwd(lambda y, u: dynamics.plant_rate(SYS.rig, SYS.friction, y, u)))
+    y, ref = np.asarray(X0[:5]), []
+    for k in range(n):  # scipy's Radau over each hold, the torque clipped by hand
+        ref.append(y)
+        u = applied[k]
+        sol = solve_ivp(
+            lambda t, v, u=u: np.asarray(field(jnp.asarray(v), u)), (0.0, ts), y, method="Radau",
+            rtol=1e-10, atol=1e-13, jac=lambda t, v, u=u: np.asarray(jac(jnp.asarray(v), u)),
+        )  # fmt: skip
+        y = sol.y[:, -1]
+    np.testing.assert_allclose(np.asarray(tr.x[:, :4]), np.array(ref)[:, :4], rtol=0, atol=1e-6)
+    step = 2 * np.pi / exp.counts_arm
+    assert np.abs(np.asarray(tr.q_meas[:, 0]) / step - np.round(np.asarray(tr.q_meas[:, 0]) / step)).max() < 1e-6
+    with pytest.raises(ij.ParameterError, match="one value per sample"):
+        ij.rollout(SYS, exp, X0, n + 1, torque=jnp.asarray(torque))
+    with pytest.raises(ij.ParameterError, match="sampled mode only"):
+        ij.rollout(SYS, exp, X0, n, "continuous", torque=jnp.asarray(torque))

@@ -24,7 +24,6 @@ from typing import Any, NamedTuple
 
 import idapbc_jax
 from idapbc_jax import GAIN_NAMES, Dahl, Experiment, Gains, System, admissibility, admissible_q2_halfwidth
-from idapbc_jax.integrate import INTEGRATORS
 from idapbc_jax.io import ConfigError, ResultError, config_dict, load_config, read_config, resolve_config, result_kind
 from idapbc_jax.twin import method_names
 from identification import FitResult
@@ -175,7 +174,7 @@ def add_experiment_options(p: argparse.ArgumentParser, fidelity: bool = True) ->
     flag("sample_period", "--ts", type=positive_float, help="sample period [s] (default 0.0025)")
     if fidelity:
         flag("substeps", "--substeps", type=positive_int, help="plant steps per sample (default 25, i.e. 0.1 ms)")
-        flag("integrator", "--integrator", choices=INTEGRATORS, help="plant integrator (default etdrk4)")
+        flag("integrator", "--integrator", choices=method_names("integrator"), help="plant integrator (default etdrk4)")
     flag(
         "counts_arm",
         "--counts-arm",

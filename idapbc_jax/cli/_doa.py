@@ -27,7 +27,7 @@ from idapbc_jax.doa import (
     refined_lattice,
     write_study,
 )
-from idapbc_jax.integrate import INTEGRATORS
+from idapbc_jax.twin import method_names
 
 from ._common import (
     CliError,
@@ -104,7 +104,7 @@ def _args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--integrator",
         dest="sweep_integrator",
-        choices=INTEGRATORS,
+        choices=method_names("integrator"),
         default=None,
         help=f"the sweep's plant integrator (default {SweepFidelity().integrator}, measured: see BENCHMARKS.md); "
         "in --mode continuous, the integrator of the rollouts",

@@ -23,7 +23,7 @@ from idapbc_jax import (
     momenta,
     reproduce_experiment,
     rig_proportions,
-    rollout_open_loop,
+    rollout,
     sample_count,
     simulate,
 )
@@ -124,17 +124,16 @@ def _open_loop(args: argparse.Namespace, system, experiment) -> int:
     if not np.all(np.isfinite(u)):
         raise CliError(f"--torque {args.torque}: the torque has non-finite values")
     check_memory(u.size * _BYTES_PER_ROW, "this run", "use a shorter profile")
-    if experiment.saturate and np.abs(u).max() > float(experiment.torque_limit):
-        warn(f"the profile reaches {np.abs(u).max():.3g} N m and is clipped at the limit {experiment.torque_limit:g}")
+    limit = float(system.torque_limit(experiment))  # the motor's, where there is one
+    if experiment.saturate and np.abs(u).max() > limit:
+        warn(f"the profile reaches {np.abs(u).max():.3g} N m and is clipped at the limit {limit:g} N m")
     x0 = np.zeros(4) if args.x0 is None else np.asarray(args.x0)
-    y0 = jnp.concatenate(
-        [jnp.asarray(x0[:2]), momenta(system.rig, jnp.asarray(x0[:2]), jnp.asarray(x0[2:])), jnp.zeros(1)]
-    )
+    q0 = jnp.asarray(x0[:2])
+    start = jnp.concatenate([q0, momenta(system.rig, q0, jnp.asarray(x0[2:])), jnp.zeros(2)])
     progress(f"driving the rig open loop with {u.size} samples of {args.torque} ...")
     key = noise_key(args, experiment)
-    _, qm = jax.jit(rollout_open_loop)(system, experiment, y0, jnp.asarray(u), key)
-    applied = np.clip(u, -float(experiment.torque_limit), float(experiment.torque_limit)) if experiment.saturate else u
-    qm = np.asarray(qm)
+    run = jax.jit(rollout, static_argnums=(3,))(system, experiment, start, u.size, key=key, torque=jnp.asarray(u))
+    qm, applied = np.asarray(run.q_meas), np.asarray(run.u)  # the readings, and the torque the plant felt
     table = {"t": np.arange(u.size) * dt, "q1": qm[:, 0], "q2": qm[:, 1], "u": applied}
     write_table_csv(args.out, table, LOG_COLUMNS)
     meta = {
