@@ -131,6 +131,8 @@ def test_random_rigs_are_stabilised_or_reported(tmp_path):
         else:
             assert d.warnings and "no gains tried stabilise" in d.warnings[0]
             assert d.status in ("partial", "failed") and d.converged_fraction < 1.0
+            missed = round((1.0 - d.converged_fraction) * (settings.starts + 4))  # 4 corners
+            assert d.fell + d.unsettled == missed and "fell or ran away" in d.warnings[1]
 
 
 def test_a_design_that_fails_exits_3_and_says_so(tmp_path, capsys, monkeypatch):
@@ -142,6 +144,48 @@ def test_a_design_that_fails_exits_3_and_says_so(tmp_path, capsys, monkeypatch):
     d = json.loads((tmp_path / "d" / "result.json").read_text())
     assert rc == 3 and d["status"] in ("partial", "failed") and "no gains tried stabilise" in err, err
     assert math.isfinite(d["converged_fraction"]) and d["converged_fraction"] < 0.99
+    lost = d["not_converged"]  # the pendulum falls: the design says so, not "a limit cycle"
+    assert lost["fell"] > lost["did_not_settle"] and "mostly falls" in err, (lost, err)
+
+
+def test_the_design_tells_a_fall_from_a_loop_that_stays_up_without_settling():
+    """not_converged splits the starts that did not converge by the sweep's own bounds: beyond
+    fail_angle, fail_arm, fail_velocity or not finite is a fall; inside them with no verdict is a
+    start that stayed up (a limit cycle); the warning says which dominates and how large it is."""
+    from idapbc_jax.doa import DoaResult, Tolerance
+    from tuning._design import _failure_text, not_converged
+
+    tol = Tolerance()
+    errors = np.array(
+        [
+            [0.0, 0.0, 0.0, 0.0],  # converged
+            [0.1, 0.04, 0.9, 0.1],  # up, oscillating: did not settle
+            [0.12, 0.03, 0.2, 0.8],  # up, oscillating
+            [0.3, 1.7, 2.0, 9.0],  # beyond fail_angle: fell
+            [7.0, 0.1, 0.3, 0.2],  # the arm ran away
+            [0.0, 0.1, 60.0, 0.0],  # beyond fail_velocity
+            [np.nan, np.nan, np.nan, np.nan],  # not finite
+        ]
+    )
+    n = errors.shape[0]
+    r = DoaResult(
+        starts=np.zeros((n, 5)),
+        converged=np.array([True] + [False] * (n - 1)),
+        settling_time=np.full(n, np.nan),
+        finite=np.array([True] * (n - 1) + [False]),
+        final_error=errors,
+        decided_at=np.full(n, 5.0),
+        seconds=0.0,
+        starts_per_second=0.0,
+    )
+    assert not_converged(r, tol) == (4, 2)
+    assert "mostly falls" in _failure_text(r, tol, 5.0)
+    up = r._replace(
+        finite=np.ones(n, bool), final_error=np.where(np.isnan(errors), 0.05, errors)[[0, 1, 2, 1, 2, 1, 3]]
+    )
+    assert not_converged(up, tol) == (1, 5)
+    text = _failure_text(up, tol, 5.0)
+    assert "limit cycle" in text and f"{math.degrees(0.12):.2g} deg off on the arm" in text, text
 
 
 def test_a_design_result_reads_back_as_itself_and_refuses_others():
@@ -161,6 +205,8 @@ def test_a_design_result_reads_back_as_itself_and_refuses_others():
         tried=({"kp_factor": 1.0, "kv_factor": 1.0, "converged_fraction": 0.75},),
         tolerance=Tolerance(velocity=0.9),
         warnings=("a warning",),
+        fell=3,
+        unsettled=2,
     )
     again = GainDesign.from_json(json.loads(json.dumps(d.to_json())))
     assert again == d

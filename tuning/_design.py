@@ -23,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -144,7 +145,11 @@ class GainDesign:
     :class:`NaturalUnits`; delta: δ of (A3); box: the check box {name: (lo, hi)} [rad, rad/s]
     (q1 at qd1, q̇1 = 0); duration: [s] of each check; converged_fraction: of the box's starts;
     status: ``"stabilised"`` (at least the required fraction), ``"partial"`` or ``"failed"`` (no
-    start converged); tried: every candidate checked, in order, with its fraction; warnings.
+    start converged); tried: every candidate checked, in order, with its fraction; warnings;
+    fell, unsettled: of the best candidate's starts that did not converge, those that fell or ran
+    away (left the sweep's divergence bounds or the finite numbers) and those that stayed inside
+    them without settling within the tolerance by ``duration`` (a limit cycle of the friction, the
+    encoders and the sampling, or a slow approach, rather than a fall).
     """
 
     gains: Gains
@@ -158,6 +163,8 @@ class GainDesign:
     tried: tuple[dict, ...]
     tolerance: Tolerance = field(default_factory=Tolerance)
     warnings: tuple[str, ...] = ()
+    fell: int = 0
+    unsettled: int = 0
 
     @property
     def ok(self) -> bool:
@@ -177,6 +184,7 @@ class GainDesign:
             "duration_s": self.duration,
             "tolerance": dataclasses.asdict(self.tolerance),
             "converged_fraction": self.converged_fraction,
+            "not_converged": {"fell": self.fell, "did_not_settle": self.unsettled},
             "tried": [dict(t) for t in self.tried],
             "warnings": list(self.warnings),
         }
@@ -205,6 +213,8 @@ class GainDesign:
                 tried=tuple(dict(t) for t in doc["tried"]),
                 tolerance=Tolerance(**doc["tolerance"]),
                 warnings=tuple(doc.get("warnings", ())),
+                fell=int(doc.get("not_converged", {}).get("fell", 0)),
+                unsettled=int(doc.get("not_converged", {}).get("did_not_settle", 0)),
             )
         except (KeyError, TypeError, ValueError) as e:
             raise ResultError(f"{source}: a result of idapbc design without a valid {e}") from None
@@ -322,7 +332,7 @@ def design_gains(
         key=lambda f: (abs(math.log(f[0])) + abs(math.log(f[1])), abs(math.log(f[1]))),
     )
     tried: list[dict] = []
-    best: tuple[float, Gains, dict] | None = None
+    best: tuple[float, Gains, Any] | None = None
     for fp, fv in order:
         scaled = {**base, "kp": base["kp"] * fp, "kv": base["kv"] * fv}
         gains, _ = _admissible(rig, scaled, units, settings)
@@ -330,11 +340,12 @@ def design_gains(
         frac = float(np.mean(r.converged))
         tried.append({"kp_factor": fp, "kv_factor": fv, "gains": gains.as_dict(), "converged_fraction": frac})
         if best is None or frac > best[0]:
-            best = (frac, gains, scaled)
+            best = (frac, gains, r)
         if frac >= settings.required:
             break
     assert best is not None
-    frac, gains, _ = best
+    frac, gains, best_sweep = best
+    fell, unsettled = not_converged(best_sweep, tolerance)
     status = "stabilised" if frac >= settings.required else "partial" if frac > 0 else "failed"
     warns = []
     if status != "stabilised":
@@ -344,6 +355,7 @@ def design_gains(
             f"{max(settings.factors):g} of the scaled paper's); check the torque limit, friction and sample period "
             "against the rig's scales (idapbc info)"
         )
+        warns.append(_failure_text(best_sweep, tolerance, duration))
     return GainDesign(
         gains=gains,
         scaled=units.scaled(gains),
@@ -356,6 +368,41 @@ def design_gains(
         tried=tuple(tried),
         tolerance=tolerance,
         warnings=tuple(warns),
+        fell=fell,
+        unsettled=unsettled,
+    )
+
+
+def not_converged(result, tolerance: Tolerance) -> tuple[int, int]:
+    """(fell, did not settle): a sweep's starts that did not converge, split into those that
+    left the ``tolerance``'s divergence bounds (fail_angle, fail_arm, fail_velocity) or the finite
+    numbers, and those that stayed inside them without settling (no verdict by the end)."""
+    failed = ~np.asarray(result.converged)
+    e = np.abs(np.asarray(result.final_error))
+    out = ~np.asarray(result.finite) | ~np.all(np.isfinite(e), axis=1)
+    with np.errstate(invalid="ignore"):
+        out |= (e[:, 1] >= tolerance.fail_angle) | (e[:, 0] >= tolerance.fail_arm)
+        out |= np.max(e[:, 2:], axis=1) >= tolerance.fail_velocity
+    return int(np.sum(failed & out)), int(np.sum(failed & ~out))
+
+
+def _failure_text(result, tolerance: Tolerance, duration: float) -> str:
+    """What a sweep's starts that did not converge did, and what to do about it."""
+    fell, unsettled = not_converged(result, tolerance)
+    text = f"of the best's starts that did not converge, {fell} fell or ran away and {unsettled} stayed up"
+    text += f" without settling within {math.degrees(tolerance.angle):.2g} deg and {tolerance.velocity:.2g} rad/s by {duration:.3g} s"
+    if unsettled > fell:
+        e = np.abs(np.asarray(result.final_error))[~np.asarray(result.converged)]
+        e = e[np.all(np.isfinite(e), axis=1) & (e[:, 1] < tolerance.fail_angle)]
+        return (
+            text + f" (at the end up to {math.degrees(e[:, 0].max()):.2g} deg off on the arm, "
+            f"{math.degrees(e[:, 1].max()):.2g} deg on the pendulum): mostly a limit cycle of the friction, the "
+            "encoders and the sampling near the target, not a fall (a doa with a looser --angle-tol/--velocity-tol, "
+            "or a shorter Ts, shows how large it is)"
+        )
+    return (
+        text + ": mostly falls, so the box is wider than the sampled, saturated loop holds "
+        "(a shorter Ts or a higher torque limit widens it)"
     )
 
 
