@@ -4,6 +4,7 @@ import json
 import math
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -190,6 +191,19 @@ def test_reproduce_shows_what_the_paper_showed(tmp_path, capsys):
         assert (tmp_path / name).stat().st_size > 1000
     tab = read_table_csv(tmp_path / "compensated.csv")
     assert len(tab["t"]) == 8000
+    # the table of docs/twin.md is what this command prints, to the digits it shows
+    rows = {"without compensation": u, "with compensation": c}
+    keys = ("q1_mean_error_deg", "q1_peak_to_peak_deg", "q2_peak_to_peak_deg", "u_max")
+    page = (Path(__file__).resolve().parents[1] / "docs" / "twin.md").read_text()
+    for line in page.splitlines():
+        cells = [x.strip() for x in line.strip("|").split("|")]
+        if cells[0] in rows:
+            for key, cell in zip(keys, cells[1:]):
+                text = cell.replace("°", "").replace("N·m", "").replace("−", "-").strip()
+                half = 0.5 * 10.0 ** -len(text.split(".")[1]) if "." in text else 0.5
+                assert abs(float(text) - rows[cells[0]][key]) <= half + 1e-9, (cells, key)
+            rows.pop(cells[0])
+    assert not rows, f"docs/twin.md has no row for {set(rows)}"
 
 
 def test_console_entry_point_no_traceback(tmp_path):
