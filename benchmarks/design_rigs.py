@@ -13,7 +13,8 @@ written apart from the JAX code) from the design's box corners and random starts
     python -m benchmarks.design_rigs [--rigs 40] [--seed 2026]
 
 Prints one row per rig and a summary: stabilised designs, the independent twin's verdict on them,
-and whether every design that failed said so.
+whether every design that failed said so, how its unconverged starts failed (fell, or stayed up
+without settling) and, where the design suggests the filtered velocity estimator, what that reaches.
 """
 
 from __future__ import annotations
@@ -157,6 +158,9 @@ def run_case(case: dict) -> dict:
         "independent": ind,
         "candidates": len(d.tried),
         "warned": bool(d.warnings),
+        "fell": d.fell,
+        "unsettled": d.unsettled,
+        "suggested": None if d.suggestion is None else d.suggestion["converged_fraction"],
         "gains": d.gains.as_dict(),
         "seconds": seconds,
     }
@@ -173,6 +177,7 @@ def main(argv=None) -> dict:
     rows = []
     print(
         f"{'#':>3} {'base':>8} {'a4 [N m]':>9} {'Ts [ms]':>7} {'counts':>7} {'status':>10} {'own':>5} {'numba':>5} {'cand':>4}"
+        f" {'fell':>4} {'up':>4} {'filtered':>8}"
     )
     for i, case in enumerate(draw_rigs(args.rigs, args.seed)):
         r = run_case(case)
@@ -180,7 +185,8 @@ def main(argv=None) -> dict:
         a4 = inertia_constants(case["rig"])[3]
         print(
             f"{i:>3} {case['base']:>8} {a4:>9.3g} {1e3 * case['sample_period']:>7.2f} {case['counts']:>7} "
-            f"{r['status']:>10} {r['fraction']:>5.2f} {r['independent']:>5.2f} {r['candidates']:>4}",
+            f"{r['status']:>10} {r['fraction']:>5.2f} {r['independent']:>5.2f} {r['candidates']:>4}"
+            f" {r['fell']:>4} {r['unsettled']:>4} {'' if r['suggested'] is None else format(r['suggested'], '.2f'):>8}",
             flush=True,
         )
     stab = [r for r in rows if r["status"] == "stabilised"]
@@ -191,6 +197,7 @@ def main(argv=None) -> dict:
         "independent_mean_on_stabilised": float(np.mean([r["independent"] for r in stab])) if stab else float("nan"),
         "not_stabilised_and_warned": sum(r["warned"] for r in rows if r["status"] != "stabilised"),
         "not_stabilised": len(rows) - len(stab),
+        "stabilised_with_the_suggested_filter": sum((r["suggested"] or 0) >= 0.9 for r in rows),
         "seconds_per_rig": float(np.mean([r["seconds"] for r in rows])),
     }
     print(summary)

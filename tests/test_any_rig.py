@@ -148,6 +148,35 @@ def test_a_design_that_fails_exits_3_and_says_so(tmp_path, capsys, monkeypatch):
     assert lost["fell"] > lost["did_not_settle"] and "mostly falls" in err, (lost, err)
 
 
+def test_a_loop_that_stays_up_unsettled_gets_the_filtered_estimator_suggested():
+    """A rig of the random draw (a light arm, a1/a2 0.26) whose backward-difference loop holds the
+    pendulum up without settling: the design says so, and suggests the filtered estimator at
+    10/tau, with gains that converge from the box; the suggestion is checked here in rollouts of
+    the box's corners (not the design's sweep)."""
+    from tuning import GainDesign
+    from tuning._design import SUGGESTED_CUTOFF_TAU, check_fidelity
+
+    system, exp = case_system(draw_rigs(40, 2026)[22])
+    d = design_gains(system.rig, exp, system)
+    assert d.status == "partial" and d.unsettled > d.fell, (d.status, d.fell, d.unsettled)
+    sg = d.suggestion
+    assert sg is not None and sg["velocity_estimator"] == "filtered" and sg["converged_fraction"] >= 0.9
+    assert sg["velocity_cutoff"] == pytest.approx(SUGGESTED_CUTOFF_TAU / d.units.time)
+    assert "filtered velocity estimator" in d.warnings[-1] and "stabilise the box" in d.warnings[-1]
+    assert GainDesign.from_json(json.loads(json.dumps(d.to_json()))).suggestion == sg
+    filtered = exp.replace(velocity_estimator="filtered", velocity_cutoff=sg["velocity_cutoff"])
+    twin = check_fidelity(filtered, d.units).apply(filtered)
+    sys_f = system.replace(gains=ij.Gains(**sg["gains"]))
+    n = int(round(d.duration / exp.sample_period))
+    for q2 in d.box["q2"]:
+        for dq2 in d.box["dq2"]:
+            x0 = ij.initial_state(sys_f.rig, float(exp.qd1), q2, 0.0, dq2)
+            xf = np.asarray(ij.rollout(sys_f, twin, x0, n).x_final)
+            dq = np.asarray(ij.velocities(sys_f.rig, xf[:2], xf[2:4]))
+            assert abs(xf[0] - float(exp.qd1)) < d.tolerance.angle and abs(xf[1] - math.pi) < d.tolerance.angle
+            assert np.abs(dq).max() < d.tolerance.velocity, (q2, dq2, xf, dq)
+
+
 def test_the_design_tells_a_fall_from_a_loop_that_stays_up_without_settling():
     """not_converged splits the starts that did not converge by the sweep's own bounds: beyond
     fail_angle, fail_arm, fail_velocity or not finite is a fall; inside them with no verdict is a

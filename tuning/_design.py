@@ -21,6 +21,7 @@ or the best; a design that stabilises nothing, or only part of the box, says so.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -108,7 +109,10 @@ class DesignSettings:
     start has converged (None: :func:`rig_tolerance`); required: the converged fraction of the box that
     counts as stabilised (0.9: the share a doa of the box is asked to converge on);
     factors: the multipliers of kp' and kv' searched (closest to 1 first); k3_margin: k3 at least
-    this times (A3)'s bound; delta: δ of (A3) (None: 0.15 rad, or a third of ε where ε is small).
+    this times (A3)'s bound; delta: δ of (A3) (None: 0.15 rad, or a third of ε where ε is small);
+    suggest_filter: where the gains leave most of the box up but unsettled, search again with the
+    filtered velocity estimator at the corner :data:`SUGGESTED_CUTOFF_TAU`/τ and report what it
+    reaches (:attr:`GainDesign.suggestion`).
     """
 
     starts: int = 48
@@ -121,6 +125,7 @@ class DesignSettings:
     k3_margin: float = 1.5
     delta: float | None = None
     tolerance: Tolerance | None = None
+    suggest_filter: bool = True
 
     def __post_init__(self) -> None:
         if int(self.starts) != self.starts or self.starts < 1:
@@ -149,7 +154,10 @@ class GainDesign:
     fell, unsettled: of the best candidate's starts that did not converge, those that fell or ran
     away (left the sweep's divergence bounds or the finite numbers) and those that stayed inside
     them without settling within the tolerance by ``duration`` (a limit cycle of the friction, the
-    encoders and the sampling, or a slow approach, rather than a fall).
+    encoders and the sampling, or a slow approach, rather than a fall); suggestion: where the
+    loop stayed up without settling, the experiment settings that stabilise it instead
+    (``velocity_estimator``, ``velocity_cutoff`` [rad/s]) with their gains, converged fraction and
+    candidates (None where not searched).
     """
 
     gains: Gains
@@ -165,6 +173,7 @@ class GainDesign:
     warnings: tuple[str, ...] = ()
     fell: int = 0
     unsettled: int = 0
+    suggestion: dict | None = None
 
     @property
     def ok(self) -> bool:
@@ -185,6 +194,7 @@ class GainDesign:
             "tolerance": dataclasses.asdict(self.tolerance),
             "converged_fraction": self.converged_fraction,
             "not_converged": {"fell": self.fell, "did_not_settle": self.unsettled},
+            "suggestion": None if self.suggestion is None else dict(self.suggestion),
             "tried": [dict(t) for t in self.tried],
             "warnings": list(self.warnings),
         }
@@ -215,6 +225,7 @@ class GainDesign:
                 warnings=tuple(doc.get("warnings", ())),
                 fell=int(doc.get("not_converged", {}).get("fell", 0)),
                 unsettled=int(doc.get("not_converged", {}).get("did_not_settle", 0)),
+                suggestion=None if doc.get("suggestion") is None else dict(doc["suggestion"]),
             )
         except (KeyError, TypeError, ValueError) as e:
             raise ResultError(f"{source}: a result of idapbc design without a valid {e}") from None
@@ -327,6 +338,75 @@ def design_gains(
     }
     tolerance = rig_tolerance(units, experiment) if settings.tolerance is None else settings.tolerance
     starts = check_starts(box, qd1, settings, check_exp)
+    check = functools.partial(_search, rig, system, base, units, settings, starts, duration, tolerance)
+    frac, gains, best_sweep, tried = check(check_exp)
+    fell, unsettled = not_converged(best_sweep, tolerance)
+    status = "stabilised" if frac >= settings.required else "partial" if frac > 0 else "failed"
+    warns, suggestion = [], None
+    if status != "stabilised":
+        warns.append(
+            f"no gains tried stabilise the check box: the best converges from {100 * frac:.0f} % of its "
+            f"{starts.shape[0]} starts (asked: {100 * settings.required:.0f} %) ({len(tried)} candidates; kp and kv x {min(settings.factors):g} .. "
+            f"{max(settings.factors):g} of the scaled paper's); check the torque limit, friction and sample period "
+            "against the rig's scales (idapbc info)"
+        )
+        warns.append(_failure_text(best_sweep, tolerance, duration))
+        if settings.suggest_filter and unsettled > fell:
+            cutoff = SUGGESTED_CUTOFF_TAU / units.time
+            f_frac, f_gains, _, f_tried = check(
+                check_exp.replace(velocity_estimator="filtered", velocity_cutoff=cutoff)
+            )
+            suggestion = {
+                "velocity_estimator": "filtered",
+                "velocity_cutoff": cutoff,
+                "gains": f_gains.as_dict(),
+                "converged_fraction": f_frac,
+                "candidates": len(f_tried),
+            }
+            verdict = "stabilise" if f_frac >= settings.required else "do not stabilise"
+            warns.append(
+                f'with the filtered velocity estimator (velocity_estimator = "filtered", velocity_cutoff = '
+                f"{cutoff:.3g} rad/s, {SUGGESTED_CUTOFF_TAU:g}/tau, in [experiment]) the best gains ("
+                + ", ".join(f"{k} = {v:.4g}" for k, v in f_gains.as_dict().items())
+                + f") {verdict} the box: {100 * f_frac:.0f} % of its starts converge (result.json: suggestion)"
+            )
+    return GainDesign(
+        gains=gains,
+        scaled=units.scaled(gains),
+        units=units,
+        delta=delta,
+        box=box,
+        duration=duration,
+        converged_fraction=frac,
+        status=status,
+        tried=tuple(tried),
+        tolerance=tolerance,
+        warnings=tuple(warns),
+        fell=fell,
+        unsettled=unsettled,
+        suggestion=suggestion,
+    )
+
+
+SUGGESTED_CUTOFF_TAU = 10.0
+"""The corner of the filtered velocity estimator the design suggests, in units of 1/τ: on the
+random rigs whose loop stays up without settling under backward differences (BENCHMARKS.md,
+"Gains for any rig"), 10/τ stabilised all five, 5/τ and 20/τ four, 2/τ three."""
+
+
+def _search(
+    rig: Rig,
+    system: System,
+    base: dict,
+    units: NaturalUnits,
+    settings: DesignSettings,
+    starts: np.ndarray,
+    duration: float,
+    tolerance: Tolerance,
+    check_exp: Experiment,
+) -> tuple[float, Gains, Any, list[dict]]:
+    """kp' and kv' over the settings' factors (closest to the scaled paper's first) in the twin
+    ``check_exp``: (the best converged fraction, its gains, its sweep, every candidate tried)."""
     order = sorted(
         ((fp, fv) for fp in settings.factors for fv in settings.factors),
         key=lambda f: (abs(math.log(f[0])) + abs(math.log(f[1])), abs(math.log(f[1]))),
@@ -344,33 +424,7 @@ def design_gains(
         if frac >= settings.required:
             break
     assert best is not None
-    frac, gains, best_sweep = best
-    fell, unsettled = not_converged(best_sweep, tolerance)
-    status = "stabilised" if frac >= settings.required else "partial" if frac > 0 else "failed"
-    warns = []
-    if status != "stabilised":
-        warns.append(
-            f"no gains tried stabilise the check box: the best converges from {100 * frac:.0f} % of its "
-            f"{starts.shape[0]} starts (asked: {100 * settings.required:.0f} %) ({len(tried)} candidates; kp and kv x {min(settings.factors):g} .. "
-            f"{max(settings.factors):g} of the scaled paper's); check the torque limit, friction and sample period "
-            "against the rig's scales (idapbc info)"
-        )
-        warns.append(_failure_text(best_sweep, tolerance, duration))
-    return GainDesign(
-        gains=gains,
-        scaled=units.scaled(gains),
-        units=units,
-        delta=delta,
-        box=box,
-        duration=duration,
-        converged_fraction=frac,
-        status=status,
-        tried=tuple(tried),
-        tolerance=tolerance,
-        warnings=tuple(warns),
-        fell=fell,
-        unsettled=unsettled,
-    )
+    return best[0], best[1], best[2], tried
 
 
 def not_converged(result, tolerance: Tolerance) -> tuple[int, int]:
@@ -397,8 +451,8 @@ def _failure_text(result, tolerance: Tolerance, duration: float) -> str:
         return (
             text + f" (at the end up to {math.degrees(e[:, 0].max()):.2g} deg off on the arm, "
             f"{math.degrees(e[:, 1].max()):.2g} deg on the pendulum): mostly a limit cycle of the friction, the "
-            "encoders and the sampling near the target, not a fall (a doa with a looser --angle-tol/--velocity-tol, "
-            "or a shorter Ts, shows how large it is)"
+            "encoders and the sampling near the target, or an approach slower than the check, not a fall (a doa with "
+            "a looser --angle-tol/--velocity-tol or a longer --duration shows which)"
         )
     return (
         text + ": mostly falls, so the box is wider than the sampled, saturated loop holds "
