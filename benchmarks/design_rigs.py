@@ -14,7 +14,8 @@ written apart from the JAX code) from the design's box corners and random starts
 
 Prints one row per rig and a summary: stabilised designs, the independent twin's verdict on them,
 whether every design that failed said so, how its unconverged starts failed (fell, or stayed up
-without settling) and, where the design suggests the filtered velocity estimator, what that reaches.
+without settling) and what the design's suggestion reaches (the filtered velocity estimator, or a
+box half as wide).
 """
 
 from __future__ import annotations
@@ -161,6 +162,7 @@ def run_case(case: dict) -> dict:
         "fell": d.fell,
         "unsettled": d.unsettled,
         "suggested": None if d.suggestion is None else d.suggestion["converged_fraction"],
+        "suggested_what": None if d.suggestion is None else d.suggestion["what"],
         "gains": d.gains.as_dict(),
         "seconds": seconds,
     }
@@ -177,7 +179,7 @@ def main(argv=None) -> dict:
     rows = []
     print(
         f"{'#':>3} {'base':>8} {'a4 [N m]':>9} {'Ts [ms]':>7} {'counts':>7} {'status':>10} {'own':>5} {'numba':>5} {'cand':>4}"
-        f" {'fell':>4} {'up':>4} {'filtered':>8}"
+        f" {'fell':>4} {'up':>4} {'suggested':>12}"
     )
     for i, case in enumerate(draw_rigs(args.rigs, args.seed)):
         r = run_case(case)
@@ -186,7 +188,7 @@ def main(argv=None) -> dict:
         print(
             f"{i:>3} {case['base']:>8} {a4:>9.3g} {1e3 * case['sample_period']:>7.2f} {case['counts']:>7} "
             f"{r['status']:>10} {r['fraction']:>5.2f} {r['independent']:>5.2f} {r['candidates']:>4}"
-            f" {r['fell']:>4} {r['unsettled']:>4} {'' if r['suggested'] is None else format(r['suggested'], '.2f'):>8}",
+            f" {r['fell']:>4} {r['unsettled']:>4} {'' if r['suggested'] is None else r['suggested_what'] + ' ' + format(r['suggested'], '.2f'):>12}",
             flush=True,
         )
     stab = [r for r in rows if r["status"] == "stabilised"]
@@ -197,7 +199,12 @@ def main(argv=None) -> dict:
         "independent_mean_on_stabilised": float(np.mean([r["independent"] for r in stab])) if stab else float("nan"),
         "not_stabilised_and_warned": sum(r["warned"] for r in rows if r["status"] != "stabilised"),
         "not_stabilised": len(rows) - len(stab),
-        "stabilised_with_the_suggested_filter": sum((r["suggested"] or 0) >= 0.9 for r in rows),
+        "stabilised_with_the_suggested_filter": sum(
+            (r["suggested"] or 0) >= 0.9 for r in rows if r["suggested_what"] == "filter"
+        ),
+        "holding_the_suggested_half_box": sum(
+            (r["suggested"] or 0) >= 0.9 for r in rows if r["suggested_what"] == "box"
+        ),
         "seconds_per_rig": float(np.mean([r["seconds"] for r in rows])),
     }
     print(summary)

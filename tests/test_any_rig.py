@@ -146,6 +146,26 @@ def test_a_design_that_fails_exits_3_and_says_so(tmp_path, capsys, monkeypatch):
     assert math.isfinite(d["converged_fraction"]) and d["converged_fraction"] < 0.99
     lost = d["not_converged"]  # the pendulum falls: the design says so, not "a limit cycle"
     assert lost["fell"] > lost["did_not_settle"] and "mostly falls" in err, (lost, err)
+    assert d["suggestion"]["what"] == "box" and "on a box half as wide" in err  # and tries a smaller box
+
+
+def test_a_loop_that_falls_from_the_box_gets_a_smaller_box_that_it_holds():
+    """A rig of the random draw that samples slowly for its pendulum (Ts/tau 0.066): most of its
+    unconverged starts fall, so the design searches a box half as wide, whose gains hold it, and
+    the independent numba twin agrees on that box."""
+    system, exp = case_system(case := draw_rigs(40, 2026)[2])
+    d = design_gains(system.rig, exp, system)
+    assert d.status == "partial" and d.fell > d.unsettled, (d.status, d.fell, d.unsettled)
+    sg = d.suggestion
+    assert sg is not None and sg["what"] == "box" and sg["box_fraction"] == DesignSettings().box_fraction / 2
+    assert sg["converged_fraction"] >= 0.9 and "hold it" in d.warnings[-1]
+    w, w_small = d.box["q2"][1] - math.pi, sg["box"]["q2"][1] - math.pi
+    assert w_small == pytest.approx(w / 2)
+    tol = d.tolerance
+    ind = independent_fraction(
+        case, sg["gains"], sg["box"], d.duration + 4.0, float(exp.qd1), 12, tol.angle, tol.velocity
+    )
+    assert ind >= 0.8, ind
 
 
 def test_a_loop_that_stays_up_unsettled_gets_the_filtered_estimator_suggested():

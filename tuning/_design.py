@@ -112,7 +112,8 @@ class DesignSettings:
     this times (A3)'s bound; delta: δ of (A3) (None: 0.15 rad, or a third of ε where ε is small);
     suggest_filter: where the gains leave most of the box up but unsettled, search again with the
     filtered velocity estimator at the corner :data:`SUGGESTED_CUTOFF_TAU`/τ and report what it
-    reaches (:attr:`GainDesign.suggestion`).
+    reaches (:attr:`GainDesign.suggestion`); suggest_box: where most of the box's unconverged starts
+    fell, search again on a box half as wide and report what it reaches.
     """
 
     starts: int = 48
@@ -126,6 +127,7 @@ class DesignSettings:
     delta: float | None = None
     tolerance: Tolerance | None = None
     suggest_filter: bool = True
+    suggest_box: bool = True
 
     def __post_init__(self) -> None:
         if int(self.starts) != self.starts or self.starts < 1:
@@ -154,10 +156,12 @@ class GainDesign:
     fell, unsettled: of the best candidate's starts that did not converge, those that fell or ran
     away (left the sweep's divergence bounds or the finite numbers) and those that stayed inside
     them without settling within the tolerance by ``duration`` (a limit cycle of the friction, the
-    encoders and the sampling, or a slow approach, rather than a fall); suggestion: where the
-    loop stayed up without settling, the experiment settings that stabilise it instead
-    (``velocity_estimator``, ``velocity_cutoff`` [rad/s]) with their gains, converged fraction and
-    candidates (None where not searched).
+    encoders and the sampling, or a slow approach, rather than a fall); suggestion: the search
+    made again where the box was not stabilised, with its gains, converged fraction and
+    candidates (None where none was made): ``what`` ``"filter"`` where the loop stayed up
+    without settling (``velocity_estimator``, ``velocity_cutoff`` [rad/s]: the experiment's
+    settings that stabilise it instead), ``"box"`` where it fell (``box_fraction``, ``box``: a
+    box half as wide).
     """
 
     gains: Gains
@@ -331,11 +335,15 @@ def design_gains(
     gains0, delta = _admissible(rig, base, units, settings)
     half = float(admissible_q2_halfwidth(rig, gains0))
     qd1 = float(experiment.qd1)
-    w = settings.box_fraction * half  # the box scales with the strip in angle, and in rate by 1/τ
-    box = {
-        "q2": (math.pi - w, math.pi + w),
-        "dq2": (-settings.box_rate * w * units.rate, settings.box_rate * w * units.rate),
-    }
+
+    def box_of(fraction: float) -> dict:  # the box scales with the strip in angle, and in rate by 1/τ
+        w = fraction * half
+        return {
+            "q2": (math.pi - w, math.pi + w),
+            "dq2": (-settings.box_rate * w * units.rate, settings.box_rate * w * units.rate),
+        }
+
+    box = box_of(settings.box_fraction)
     tolerance = rig_tolerance(units, experiment) if settings.tolerance is None else settings.tolerance
     starts = check_starts(box, qd1, settings, check_exp)
     check = functools.partial(_search, rig, system, base, units, settings, starts, duration, tolerance)
@@ -357,6 +365,7 @@ def design_gains(
                 check_exp.replace(velocity_estimator="filtered", velocity_cutoff=cutoff)
             )
             suggestion = {
+                "what": "filter",
                 "velocity_estimator": "filtered",
                 "velocity_cutoff": cutoff,
                 "gains": f_gains.as_dict(),
@@ -369,6 +378,34 @@ def design_gains(
                 f"{cutoff:.3g} rad/s, {SUGGESTED_CUTOFF_TAU:g}/tau, in [experiment]) the best gains ("
                 + ", ".join(f"{k} = {v:.4g}" for k, v in f_gains.as_dict().items())
                 + f") {verdict} the box: {100 * f_frac:.0f} % of its starts converge (result.json: suggestion)"
+            )
+        elif settings.suggest_box and fell >= unsettled and fell > 0:
+            fraction = settings.box_fraction / 2
+            smaller = box_of(fraction)
+            b_starts = check_starts(smaller, qd1, settings, check_exp)
+            b_frac, b_gains, _, b_tried = _search(
+                rig, system, base, units, settings, b_starts, duration, tolerance, check_exp
+            )
+            suggestion = {
+                "what": "box",
+                "box_fraction": fraction,
+                "box": {k: list(v) for k, v in smaller.items()},
+                "gains": b_gains.as_dict(),
+                "converged_fraction": b_frac,
+                "candidates": len(b_tried),
+            }
+            q2w, dq2w = smaller["q2"][1] - math.pi, smaller["dq2"][1]
+            named = ", ".join(f"{k} = {v:.4g}" for k, v in b_gains.as_dict().items())
+            if b_frac >= settings.required:
+                how = (
+                    f"the gains {named} hold it: {100 * b_frac:.0f} % of its starts converge "
+                    f"(idapbc design --box-fraction {fraction:g} designs for it)"
+                )
+            else:
+                how = f"the best gains do not hold it either: {100 * b_frac:.0f} % of its starts converge"
+            warns.append(
+                f"on a box half as wide (q2 within {q2w:.3g} rad of upright, dq2 within {dq2w:.3g} rad/s) "
+                f"{how} (result.json: suggestion)"
             )
     return GainDesign(
         gains=gains,
