@@ -227,12 +227,7 @@ def rollout(
         loop = closed_loop_stepper(system, experiment, mode, unroll=True, remat=remat)
         xs, us, x_final = run_stepper(loop, x0, n_samples, remat)
         return Trajectory(t=t, x=xs, u=us, x_final=x_final)
-    measure = encoder_model(experiment, key, n_samples if key is not None else 1, x0.dtype)
-    if key is None:  # noise-free readings, as the sweep's stepper takes them
-
-        def measure(q, k, noise_free=measure):
-            return noise_free(q, 0)
-
+    measure = encoder_model(experiment, key, n_samples, x0.dtype)
     periods = sample_periods(experiment, key, n_samples, x0.dtype)
     if torque is not None:
         return _open_loop(system, experiment, x0, torque, n_samples, measure, periods, remat, t)

@@ -228,12 +228,12 @@ def test_the_design_tells_a_fall_from_a_loop_that_stays_up_without_settling():
         starts_per_second=0.0,
     )
     assert not_converged(r, tol) == (4, 2)
-    assert "mostly falls" in _failure_text(r, tol, 5.0)
+    assert "mostly falls" in _failure_text(r, *not_converged(r, tol), tol, 5.0)
     up = r._replace(
         finite=np.ones(n, bool), final_error=np.where(np.isnan(errors), 0.05, errors)[[0, 1, 2, 1, 2, 1, 3]]
     )
     assert not_converged(up, tol) == (1, 5)
-    text = _failure_text(up, tol, 5.0)
+    text = _failure_text(up, *not_converged(up, tol), tol, 5.0)
     assert "limit cycle" in text and f"{math.degrees(0.12):.2g} deg off on the arm" in text, text
 
 

@@ -346,8 +346,8 @@ def design_gains(
     box = box_of(settings.box_fraction)
     tolerance = rig_tolerance(units, experiment) if settings.tolerance is None else settings.tolerance
     starts = check_starts(box, qd1, settings, check_exp)
-    check = functools.partial(_search, rig, system, base, units, settings, starts, duration, tolerance)
-    frac, gains, best_sweep, tried = check(check_exp)
+    search = functools.partial(_search, rig, system, base, units, settings, duration=duration, tolerance=tolerance)
+    frac, gains, best_sweep, tried = search(starts, check_exp)
     fell, unsettled = not_converged(best_sweep, tolerance)
     status = "stabilised" if frac >= settings.required else "partial" if frac > 0 else "failed"
     warns, suggestion = [], None
@@ -358,11 +358,11 @@ def design_gains(
             f"{max(settings.factors):g} of the scaled paper's); check the torque limit, friction and sample period "
             "against the rig's scales (idapbc info)"
         )
-        warns.append(_failure_text(best_sweep, tolerance, duration))
+        warns.append(_failure_text(best_sweep, fell, unsettled, tolerance, duration))
         if settings.suggest_filter and unsettled > fell:
             cutoff = SUGGESTED_CUTOFF_TAU / units.time
-            f_frac, f_gains, _, f_tried = check(
-                check_exp.replace(velocity_estimator="filtered", velocity_cutoff=cutoff)
+            f_frac, f_gains, _, f_tried = search(
+                starts, check_exp.replace(velocity_estimator="filtered", velocity_cutoff=cutoff)
             )
             suggestion = {
                 "what": "filter",
@@ -383,9 +383,7 @@ def design_gains(
             fraction = settings.box_fraction / 2
             smaller = box_of(fraction)
             b_starts = check_starts(smaller, qd1, settings, check_exp)
-            b_frac, b_gains, _, b_tried = _search(
-                rig, system, base, units, settings, b_starts, duration, tolerance, check_exp
-            )
+            b_frac, b_gains, _, b_tried = search(b_starts, check_exp)
             suggestion = {
                 "what": "box",
                 "box_fraction": fraction,
@@ -438,9 +436,9 @@ def _search(
     units: NaturalUnits,
     settings: DesignSettings,
     starts: np.ndarray,
+    check_exp: Experiment,
     duration: float,
     tolerance: Tolerance,
-    check_exp: Experiment,
 ) -> tuple[float, Gains, Any, list[dict]]:
     """kp' and kv' over the settings' factors (closest to the scaled paper's first) in the twin
     ``check_exp``: (the best converged fraction, its gains, its sweep, every candidate tried)."""
@@ -477,9 +475,9 @@ def not_converged(result, tolerance: Tolerance) -> tuple[int, int]:
     return int(np.sum(failed & out)), int(np.sum(failed & ~out))
 
 
-def _failure_text(result, tolerance: Tolerance, duration: float) -> str:
-    """What a sweep's starts that did not converge did, and what to do about it."""
-    fell, unsettled = not_converged(result, tolerance)
+def _failure_text(result, fell: int, unsettled: int, tolerance: Tolerance, duration: float) -> str:
+    """What a sweep's starts that did not converge did (``fell``, ``unsettled``: its
+    :func:`not_converged`), and what to do about it."""
     text = f"of the best's starts that did not converge, {fell} fell or ran away and {unsettled} stayed up"
     text += f" without settling within {math.degrees(tolerance.angle):.2g} deg and {tolerance.velocity:.2g} rad/s by {duration:.3g} s"
     if unsettled > fell:
