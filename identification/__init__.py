@@ -13,6 +13,7 @@ from ._compare import plot_comparison as plot_comparison
 from ._excite import excitation_profile as excitation_profile
 from ._excite import excitation_warnings as excitation_warnings
 from ._fit import MISFIT_LOSS as MISFIT_LOSS
+from ._fit import RESTART_CEILING_LOSS as RESTART_CEILING_LOSS
 from ._fit import SENSES as SENSES
 from ._fit import FreeRun as FreeRun
 from ._fit import Prediction as Prediction

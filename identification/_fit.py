@@ -26,7 +26,8 @@ free is another minimum, whose bristle state leaves its saturation and whose fre
 BENCHMARKS.md, "The EMPS benchmark".) A fit that ends above
 :data:`MISFIT_LOSS` runs its stages again from up to ``restarts`` of the next σ0 candidates and
 keeps the lowest final loss (two σ0 starts that end in the same minimum say nothing of the next:
-BENCHMARKS.md, "Identification on logs it never saw"). Each solver returns a :class:`~identification.Solution` whose
+BENCHMARKS.md, "Identification on logs it never saw"); before an output-error stage, not from
+above :data:`RESTART_CEILING_LOSS`, where the model lacks dynamics the log holds. Each solver returns a :class:`~identification.Solution` whose
 ``result`` (:class:`~identification.RESULTS`) says how it stopped; a stage that a cap stopped
 says so in the warnings, with the setting to raise.
 
@@ -100,6 +101,14 @@ __all__ = [
 MISFIT_LOSS = 10.0
 """The final loss (mean squared residual in reading-error stds, 1 for a model that explains the log
 to its noise) above which a fit warns: residuals over √10 ≈ 3.2 times the reading error."""
+
+RESTART_CEILING_LOSS = 1e6
+"""With an output-error stage after the windows, the loss (squared reading errors) above which the
+windows do not run again from the next σ0 candidates: residuals a thousand times the reading error
+are dynamics the model lacks, which no σ0 start cures, and the output error compares σ0 starts
+itself. Measured (BENCHMARKS.md, "The EMPS benchmark"): the restarts that reached the noise on
+twin logs started from losses of 55 to 13 250; EMPS's windows end at 1.5e9, and its two restarts
+(23 s) led the output error to the same minimum as none."""
 
 
 def _default_progress(msg: str) -> None:
@@ -419,13 +428,22 @@ def _windows_run(ctx: _Context, prob: WindowedLog, th0, stage: MultipleShooting)
     return _Run(final, prob, theta, (*history, final), stages, record["stopped"], warnings, sigma0)
 
 
-def _restarts(ctx: _Context, prob: WindowedLog, attempts: Sequence, stage: MultipleShooting) -> list[_Run]:
+def _restarts(
+    ctx: _Context, prob: WindowedLog, attempts: Sequence, stage: MultipleShooting, ceiling: float = math.inf
+) -> list[_Run]:
     """The windows from each start of ``attempts`` in turn, until one ends at or below
-    :data:`MISFIT_LOSS`: every run made."""
+    :data:`MISFIT_LOSS`, or the lowest loss is above ``ceiling`` (:data:`RESTART_CEILING_LOSS`
+    where an output-error stage follows): every run made."""
     runs: list[_Run] = []
     for k, th0 in enumerate(attempts):
         if runs:
             lowest = min(r.final for r in runs)
+            if lowest > ceiling:
+                ctx.progress(
+                    f"no restart: the windows ended at residuals {math.sqrt(lowest):.3g} reading errors, dynamics "
+                    "the model lacks rather than a sigma0 start; the output error compares sigma0 starts itself"
+                )
+                break
             ctx.progress(
                 f"restart {k}/{len(attempts) - 1}: the windows ended at a loss of {lowest:.4g} (residuals "
                 f"{math.sqrt(lowest):.3g} reading errors); again from sigma0 {_sigma0_of(prob, th0):.4g}"
@@ -506,7 +524,14 @@ def _run(ctx: _Context, the_plan: Plan, start, start_info, warnings: list[str], 
     # candidates (the output error after them starts from each, and compares σ0 itself)
     windows: list[_Run] = []
     if windows_prob is not None and isinstance(ms, MultipleShooting):
-        windows = _restarts(ctx, windows_prob, starts[: 1 + max(settings.restarts, 0)], ms)
+        # with the output error after them (which compares σ0 starts itself), not far above the noise
+        oe_starts = isinstance(cont, OutputError) and bool(cont.sigma0_decades)
+        ceiling = RESTART_CEILING_LOSS if oe_starts else math.inf
+        attempts = starts[: 1 + max(settings.restarts, 0)]
+        windows = _restarts(ctx, windows_prob, attempts, ms, ceiling)
+        lowest = min(r.final for r in windows)
+        if len(windows) < len(attempts) and lowest > ceiling:
+            start_info = {**start_info, "no_restart": {"windows_loss": lowest, "ceiling": ceiling}}
     best = min(windows, key=lambda r: r.final) if windows else None
     runs = (
         [{"sigma0_start": r.sigma0_start, "loss": r.final, "kept": r is best} for r in windows]

@@ -40,7 +40,8 @@ class FitSettings:
     start from ``values`` or the model's own is kept); ``restarts``, with ``multistart``: when the
     fit ends above :data:`MISFIT_LOSS` (residuals over 3.2 reading errors, a local minimum or
     dynamics the model lacks), run its stages again from up to this many of the next σ0
-    candidates, best scored first, and keep the run with the lowest final loss; ``reprofile``,
+    candidates, best scored first, and keep the run with the lowest final loss (before an
+    output-error stage, not from above :data:`~identification.RESTART_CEILING_LOSS`); ``reprofile``,
     damped Gauss–Newton steps on every window's start state alone between L-BFGS and
     Levenberg–Marquardt (``None``: :data:`REPROFILE_CLOSED_LOOP` in closed loop, none otherwise);
     ``state_samples``, the samples the output-error stage fits the initial state on (the benchmark

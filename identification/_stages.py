@@ -13,7 +13,9 @@ A fit is a sequence of stages (:class:`Plan`):
    in the global parameters alone, from more than one σ0.
 
 The stages 3–4 run again from the next σ0 candidates when the fit ends above the misfit level
-(``restarts``).
+(``restarts``); before an output-error stage, not when the windows end a thousand reading errors
+above it (``RESTART_CEILING_LOSS``: dynamics the model lacks, and the output error compares σ0
+starts itself).
 """
 
 from __future__ import annotations

@@ -223,7 +223,8 @@ def test_shooting_windows_tile_the_whole_log(n, dt, window):
 
 @pytest.mark.slow
 def test_emps_output_error_reaches_the_free_run_minimum_through_the_cli(shared_dir, tmp_path, capsys):
-    """The EMPS benchmark's protocol, everything chosen on DATA_EMPS: the output-error fit of the
+    """The EMPS benchmark's protocol, everything chosen on DATA_EMPS, the command's defaults (the
+    windows, then the output error; BENCHMARKS.md's command): the output-error fit of the
     protocol's own criterion reaches the free-run minimum an independent least-squares fit finds
     (scipy on a numba simulator: 2.72 mm on DATA_EMPS, BENCHMARKS.md), not the worse minimum of a
     whole-log fit with its state free (6.4 mm): DATA_EMPS ≤ 3.1 mm and the PULSES free run ≤ 5.5 mm,
@@ -231,10 +232,16 @@ def test_emps_output_error_reaches_the_free_run_minimum_through_the_cli(shared_d
     (benchmarks/emps_independent.py, its own initial state) agrees at the package's parameters."""
     emps_dir = shared_dir / "data" / "emps"
     argv = ["identify", str(emps_dir / "DATA_EMPS.mat"), "--model", "joint", "--fit", "inertia,fc,fv,offset,sigma0"]
-    argv += ["--window", "1", "--objective", "simulation", "--validate", str(emps_dir / "DATA_EMPS_PULSES.mat")]
+    argv += ["--window", "1", "--validate", str(emps_dir / "DATA_EMPS_PULSES.mat")]  # the default objective
     assert main([*argv, "--out", str(tmp_path)]) == 0
-    out = capsys.readouterr().out
+    captured = capsys.readouterr()
+    out = captured.out
     r = json.loads((tmp_path / "result.json").read_text())
+    # the windows end far above the noise (residuals ~4e4 reading errors): they are not run again
+    # from other σ0 starts, and the output error after them compares σ0 starts itself
+    assert "no restart: the windows ended at residuals" in captured.err
+    assert "restarts" not in r["start"] and r["objective"] == "both"
+    assert r["start"]["no_restart"]["windows_loss"] > r["start"]["no_restart"]["ceiling"] == idn.RESTART_CEILING_LOSS
     train, pulses = r["training_free_run"]["rmse"], r["validation"]["free_run"]["rmse"]
     assert train <= 3.1e-3 and pulses <= 5.5e-3, (train, pulses)  # measured 2.767 and 5.10 mm
     assert f"RMSE {pulses:.4g}" in out and f"RMSE {train:.4g}" in out

@@ -442,6 +442,33 @@ def test_restarts_stop_at_the_noise_and_only_there(monkeypatch, finals, expected
     assert sum(m.startswith("restart ") for m in lines) == expected - 1
 
 
+@pytest.mark.parametrize(
+    ("finals", "expected"),
+    [
+        ([(1.49e9, 1.07e4), (1.42e9, 1.9e4), (1.47e9, 3.4e4)], 1),  # EMPS: far above the noise, no restart
+        ([(5207.0, 1.2e6), (1.86, 1.8e6)], 2),  # the 3 s study's case 11, below the ceiling: restarted
+        ([(2.0e6, 1e3), (5.0e5, 2e3), (1.1, 3e3)], 1),  # the first run decides
+    ],
+)
+def test_before_the_output_error_the_windows_do_not_restart_far_above_the_noise(monkeypatch, finals, expected):
+    """With an output-error stage after them the windows run again only below
+    :data:`~identification.RESTART_CEILING_LOSS`; the fit's plan passes the ceiling only then."""
+    from identification import _fit
+    from identification._stages import MultipleShooting
+
+    scripted = iter(_run_at(f, s) for f, s in finals)
+    monkeypatch.setattr(_fit, "_windows_run", lambda ctx, prob, th0, stage: next(scripted))
+    lines: list[str] = []
+
+    class Ctx:
+        progress = staticmethod(lines.append)
+
+    attempts = [np.log([s, 0.5, 0.2]) for _, s in finals]
+    runs = _fit._restarts(Ctx(), _Params(), attempts, MultipleShooting(1, 1, 0), idn.RESTART_CEILING_LOSS)
+    assert len(runs) == expected
+    assert any(m.startswith("no restart") for m in lines) == (expected < len(finals))
+
+
 def test_a_start_whose_positive_parameter_underflowed_to_zero_is_a_finite_theta():
     """A positive parameter is exp(θ): a run that ended far below (fv = 0.0 in float64) hands its
     values to the next stage, which starts from log(tiny) instead of failing on log(0)."""

@@ -117,7 +117,8 @@ def _identify_args(p: argparse.ArgumentParser) -> None:
         type=nonneg_int,
         default=2,
         help="when the windows end above 3.2 reading errors, run them again from up to this many of the next "
-        "sigma0 candidates and keep the lowest loss (default 2; 0 turns it off)",
+        "sigma0 candidates and keep the lowest loss; before the output error, not from above 1000 reading "
+        "errors (default 2; 0 turns it off)",
     )
     p.add_argument(
         "--objective",
