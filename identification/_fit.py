@@ -514,7 +514,7 @@ def _run(ctx: _Context, the_plan: Plan, start, start_info, warnings: list[str], 
             warnings.append(
                 f"the last {tail['dropped_tail_s']:.3g} s of the log ({tail['dropped_tail_samples']} samples) are not "
                 f"fitted: they do not fill a whole window of {tail['window_s']:.3g} s ({tail['count']} windows); "
-                "choose a window that divides the log (--window, FitSettings.window)"
+                + _window_advice(windows_prob)
             )
         starts = [windows_prob.theta0()]
         if isinstance(compare, CompareSigma0):
@@ -653,6 +653,18 @@ def _longest(log: Log) -> Log:
     a, b = max(log.segments, key=lambda ab: ab[1] - ab[0])
     source = log.sources[log.segments.index((a, b))]
     return Log(t=log.t[a:b], q=log.q[a:b], u=log.u[a:b], dt=log.dt, source=source, joint=log.joint)
+
+
+def _window_advice(prob: WindowedLog) -> str:
+    """What to set so that the windows leave less of the log out (the end of the tail warning)."""
+    fits = prob.window_that_fits()
+    if fits is None:
+        return "choose a window that divides the log (--window, FitSettings.window)"
+    samples, left = fits
+    return (
+        f"a window of {samples * prob.log.dt:.6g} s ({samples} samples) leaves {left} sample{'s' * (left != 1)} out "
+        "(--window, FitSettings.window)"
+    )
 
 
 def _sigma0_of(prob, theta) -> float:

@@ -496,6 +496,20 @@ class WindowedLog:
             ]
         return out
 
+    def window_that_fits(self, spread: float = 0.25) -> tuple[int, int] | None:
+        """A window within ``spread`` (a fraction) of this one that leaves fewer samples of the log
+        out: (its samples, the samples it leaves out), the fewest left out and, among those, the
+        closest to this window; ``None`` where none leaves fewer out."""
+        segments = self.log.segments
+
+        def left_out(w: int) -> int:
+            return sum((b - a - 1) % w if b - a - 1 >= w else b - a - 1 for a, b in segments)
+
+        now = left_out(self.W)
+        lo, hi = max(2, math.floor(self.W * (1 - spread))), math.ceil(self.W * (1 + spread))
+        best = min(range(lo, hi + 1), key=lambda w: (left_out(w), abs(w - self.W)))
+        return (best, left_out(best)) if left_out(best) < now else None
+
     @property
     def rows_per_window(self) -> int:
         """Residuals per window: W positions of each joint, and W torques in closed loop."""

@@ -258,6 +258,31 @@ def test_the_windows_say_how_much_of_the_log_they_leave_out():
     assert fits.window_info()["dropped_tail_samples"] == 0  # 11 s exactly: nothing left out
 
 
+@pytest.mark.parametrize(("n", "dt", "window"), [(3200, 2.5e-3, 0.5), (1200, 0.01, 1.0), (4001, 1e-3, 0.5)])
+def test_a_window_that_leaves_less_of_the_log_out_is_named_and_does(n, dt, window):
+    """A log of 8 s at 400 Hz (3200 samples, 3199 intervals: no 0.5 s tiling fits it) leaves its last
+    199 samples out of windows of 200; the advice names the window within a quarter of the asked one
+    that leaves the fewest out (found here by brute force over every length), and that window, asked
+    for, leaves that many out. A log the windows tile exactly gets no advice."""
+    t = np.arange(n) * dt
+    log = idn.Log.from_arrays(t, np.sin(t), np.cos(t))
+    model = idn.JointModel()
+    prob = _Problem(log, model, ("fc",), model.start_values(log), idn.FitSettings(window=window))
+    w = prob.W
+    tails = {k: (n - 1) % k for k in range(int(np.floor(w * 0.75)), int(np.ceil(w * 1.25)) + 1)}
+    fits = prob.window_that_fits()
+    if (n - 1) % w == 0:
+        assert fits is None
+        return
+    assert fits is not None and fits[1] == min(tails.values()) < (n - 1) % w
+    samples, left = fits
+    again = _Problem(log, model, ("fc",), prob.start, idn.FitSettings(window=float(f"{samples * dt:.6g}")))
+    assert again.W == samples and again.window_info()["dropped_tail_samples"] == left
+    from identification._fit import _window_advice
+
+    assert f"({samples} samples) leaves {left} sample" in _window_advice(prob)
+
+
 # ---------------------------------------------------------------------------
 # DoaReport
 
