@@ -415,17 +415,9 @@ def _run_at(final, sigma0, fc=0.5, fv=0.2):
     return _Run(final, _Params(), (sigma0, fc, fv), (final,), {}, "rtol", (), sigma0)
 
 
-@pytest.mark.parametrize(
-    ("finals", "expected"),
-    [
-        # the 3 s study's case 11: the first two σ0 starts end in one minimum, the third at the noise
-        ([(2628.0, 1.23e6), (2630.0, 1.23e6), (1.14, 1.8e6)], 3),
-        ([(4989.0, 8.6e5), (5009.0, 1.1e6), (1.14, 1.5e6)], 3),  # another minimum each time, then the noise
-        ([(219.0, 1e3), (21.4, 2e3), (21.37, 2.0e3)], 3),  # the last start is run in any case
-        ([(1.2, 1e3), (1.2, 1e3)], 1),  # at the noise: no restart
-    ],
-)
-def test_restarts_stop_at_the_noise_and_only_there(monkeypatch, finals, expected):
+def _scripted_restarts(monkeypatch, finals, ceiling=math.inf):
+    """The windows' restarts over runs ending at ``finals`` ((loss, σ0 start) each): the runs
+    made and the progress lines."""
     from identification import _fit
     from identification._stages import MultipleShooting
 
@@ -437,7 +429,21 @@ def test_restarts_stop_at_the_noise_and_only_there(monkeypatch, finals, expected
         progress = staticmethod(lines.append)
 
     attempts = [np.log([s, 0.5, 0.2]) for _, s in finals]
-    runs = _fit._restarts(Ctx(), _Params(), attempts, MultipleShooting(1, 1, 0))
+    return _fit._restarts(Ctx(), _Params(), attempts, MultipleShooting(1, 1, 0), ceiling), lines
+
+
+@pytest.mark.parametrize(
+    ("finals", "expected"),
+    [
+        # the 3 s study's case 11: the first two σ0 starts end in one minimum, the third at the noise
+        ([(2628.0, 1.23e6), (2630.0, 1.23e6), (1.14, 1.8e6)], 3),
+        ([(4989.0, 8.6e5), (5009.0, 1.1e6), (1.14, 1.5e6)], 3),  # another minimum each time, then the noise
+        ([(219.0, 1e3), (21.4, 2e3), (21.37, 2.0e3)], 3),  # the last start is run in any case
+        ([(1.2, 1e3), (1.2, 1e3)], 1),  # at the noise: no restart
+    ],
+)
+def test_restarts_stop_at_the_noise_and_only_there(monkeypatch, finals, expected):
+    runs, lines = _scripted_restarts(monkeypatch, finals)
     assert len(runs) == expected
     assert sum(m.startswith("restart ") for m in lines) == expected - 1
 
@@ -452,19 +458,9 @@ def test_restarts_stop_at_the_noise_and_only_there(monkeypatch, finals, expected
 )
 def test_before_the_output_error_the_windows_do_not_restart_far_above_the_noise(monkeypatch, finals, expected):
     """With an output-error stage after them the windows run again only below
-    :data:`~identification.RESTART_CEILING_LOSS`; the fit's plan passes the ceiling only then."""
-    from identification import _fit
-    from identification._stages import MultipleShooting
-
-    scripted = iter(_run_at(f, s) for f, s in finals)
-    monkeypatch.setattr(_fit, "_windows_run", lambda ctx, prob, th0, stage: next(scripted))
-    lines: list[str] = []
-
-    class Ctx:
-        progress = staticmethod(lines.append)
-
-    attempts = [np.log([s, 0.5, 0.2]) for _, s in finals]
-    runs = _fit._restarts(Ctx(), _Params(), attempts, MultipleShooting(1, 1, 0), idn.RESTART_CEILING_LOSS)
+    :data:`~identification.RESTART_CEILING_LOSS` (that the fit passes the ceiling then, and only
+    then, the EMPS command's test and the windows-only restart test check)."""
+    runs, lines = _scripted_restarts(monkeypatch, finals, idn.RESTART_CEILING_LOSS)
     assert len(runs) == expected
     assert any(m.startswith("no restart") for m in lines) == (expected < len(finals))
 
