@@ -323,6 +323,12 @@ def theta0(w: Windows) -> jnp.ndarray:
     return jnp.asarray(np.concatenate([np.asarray(g, dtype=float), s]))
 
 
+def _tails(segments, w: int) -> list[int]:
+    """Samples after the last whole window of ``w`` samples, per (start, end) segment (all of a
+    segment shorter than a window)."""
+    return [(b - a - 1) % w for a, b in segments]
+
+
 class WindowedLog:
     """A log cut into windows of W samples (the whole log as one window when ``samples`` says so),
     each from its own start state: the host's side of a problem (the log, its noise, where the
@@ -481,7 +487,7 @@ class WindowedLog:
         ``dropped_tail_s`` [s]."""
         segments = self.log.segments
         per = [(b - a - 1) // self.W for a, b in segments]
-        tails = [b - a - 1 - k * self.W for (a, b), k in zip(segments, per)]
+        tails = _tails(segments, self.W)
         out: dict[str, Any] = {
             "count": int(self.nwin),
             "samples": int(self.W),
@@ -501,14 +507,10 @@ class WindowedLog:
         out: (its samples, the samples it leaves out), the fewest left out and, among those, the
         closest to this window; ``None`` where none leaves fewer out."""
         segments = self.log.segments
-
-        def left_out(w: int) -> int:
-            return sum((b - a - 1) % w if b - a - 1 >= w else b - a - 1 for a, b in segments)
-
-        now = left_out(self.W)
         lo, hi = max(2, math.floor(self.W * (1 - spread))), math.ceil(self.W * (1 + spread))
-        best = min(range(lo, hi + 1), key=lambda w: (left_out(w), abs(w - self.W)))
-        return (best, left_out(best)) if left_out(best) < now else None
+        best = min(range(lo, hi + 1), key=lambda w: (sum(_tails(segments, w)), abs(w - self.W)))
+        left = sum(_tails(segments, best))
+        return (best, left) if left < sum(_tails(segments, self.W)) else None
 
     @property
     def rows_per_window(self) -> int:

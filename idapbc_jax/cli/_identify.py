@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -17,8 +18,10 @@ from identification import (
     FRICTION_MODELS,
     JOINT_KINDS,
     LUGRE_PARAMETERS,
+    MISFIT_LOSS,
     MODELS,
     OBJECTIVES,
+    RESTART_CEILING_LOSS,
     ClosedLoop,
     FitSettings,
     FurutaModel,
@@ -116,9 +119,9 @@ def _identify_args(p: argparse.ArgumentParser) -> None:
         "--restarts",
         type=nonneg_int,
         default=2,
-        help="when the windows end above 3.2 reading errors, run them again from up to this many of the next "
-        "sigma0 candidates and keep the lowest loss; before the output error, not from above 1000 reading "
-        "errors (default 2; 0 turns it off)",
+        help=f"when the windows end above {math.sqrt(MISFIT_LOSS):.2g} reading errors, run them again from up to "
+        "this many of the next sigma0 candidates and keep the lowest loss; before the output error, not from "
+        f"above {math.sqrt(RESTART_CEILING_LOSS):.0f} reading errors (default 2; 0 turns it off)",
     )
     p.add_argument(
         "--objective",
