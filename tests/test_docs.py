@@ -19,7 +19,7 @@ import zlib
 from pathlib import Path
 
 import pytest
-from conftest import REPO, SHARED
+from conftest import REPO
 from test_readme import blocks
 
 from idapbc_jax.cli import main
@@ -156,8 +156,9 @@ def test_the_python_blocks_of_every_page_run_as_written():
     """Each page's Python blocks together, in one fresh interpreter (the user's JAX defaults, not
     the suite's) from the repository root, each page in a namespace of its own; one interpreter
     for all pages, so that they share its compilations."""
-    if not SHARED.is_dir():
-        pytest.skip(f"the identification guide reads ../shared beside the checkout; it is at {SHARED}")
+    beside = REPO.parent / "shared"
+    if not beside.is_dir():  # the blocks read ../shared as written, wherever IDAPBC_SHARED points
+        pytest.skip(f"the guides' blocks read ../shared beside the checkout, as a user's would: no {beside}")
     argv = [x for p in PY_PAGES for x in (str(p.relative_to(REPO)), "\n\n".join(blocks("python {.run}", p)))]
     r = subprocess.run([sys.executable, "-c", DRIVER, *argv], cwd=REPO, capture_output=True, text=True, timeout=1200)
     assert r.returncode == 0, r.stdout[-500:] + r.stderr[-3000:]
