@@ -14,8 +14,8 @@ quantised log, the white-noise level of a noisy one, or ``noise=``; a weighted l
 a loss near 1 is a fit down to the noise).
 
 The stages (:func:`~identification.plan`, decided before any work): in closed loop a prefit of
-the other parameters with σ0 held; the comparison of σ0 candidates about its start (batched with
-``jax.vmap``, each scored with the window states profiled); the windows (their states profiled,
+the other parameters with σ0 held; the comparison of σ0 candidates about its start (each scored
+with the window states profiled, on the cores the process may use); the windows (their states profiled,
 L-BFGS (:class:`~identification.JacobianLBFGS` or :class:`~identification.LBFGS`, by the
 problem's shape), :class:`~identification.LevenbergMarquardt`); and, for models
 stable in open loop, the **output error** on the benchmark protocol's own criterion: the whole log
@@ -43,13 +43,14 @@ practically unidentifiable parameters.
 from __future__ import annotations
 
 import math
+import re
 import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from functools import partial
 from typing import Any
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -74,9 +75,9 @@ from ._problem import (
     residuals_finer,
     simulated,
 )
-from ._programs import program, release
+from ._programs import release, side_by_side, threads
 from ._result import OBJECTIVES, REPROFILE_CLOSED_LOOP, RESULT_KIND, FitResult, FitSettings
-from ._solvers import LBFGS, RESULTS, JacobianLBFGS, LevenbergMarquardt, Solution, WindowStates, iterate, race
+from ._solvers import LBFGS, RESULTS, JacobianLBFGS, LevenbergMarquardt, Solution, iterate, race
 from ._stages import CompareSigma0, MultipleShooting, OutputError, Plan, Prefit, plan
 from ._uncertainty import Uncertainty, covariance, identifiability
 
@@ -428,29 +429,54 @@ def _windows_run(ctx: _Context, prob: WindowedLog, th0, stage: MultipleShooting)
     return _Run(final, prob, theta, (*history, final), stages, record["stopped"], warnings, sigma0)
 
 
+_ITERATION_LINE = re.compile(r"(L-BFGS iter|gauss-newton) \d+/\d+: ")
+
+
 def _restarts(
     ctx: _Context, prob: WindowedLog, attempts: Sequence, stage: MultipleShooting, ceiling: float = math.inf
 ) -> list[_Run]:
     """The windows from each start of ``attempts`` in turn, until one ends at or below
     :data:`MISFIT_LOSS`, or the lowest loss is above ``ceiling`` (:data:`RESTART_CEILING_LOSS`
-    where an output-error stage follows): every run made."""
-    runs: list[_Run] = []
-    for k, th0 in enumerate(attempts):
-        if runs:
-            lowest = min(r.final for r in runs)
-            if lowest > ceiling:
-                ctx.progress(
-                    f"no restart: the windows ended at residuals {math.sqrt(lowest):.3g} reading errors, dynamics "
-                    "the model lacks rather than a sigma0 start; the output error compares sigma0 starts itself"
-                )
-                break
+    where an output-error stage follows): every run made.
+
+    The restarts run side by side, up to :func:`threads` at once (the first's progress live, the
+    others' stage lines after it); a restart made after one that reached the misfit level is
+    dropped, so the runs are those that one thread makes."""
+    runs = [_windows_run(ctx, prob, attempts[0], stage)] if attempts else []
+    k = 1
+    while k < len(attempts) and min(r.final for r in runs) > MISFIT_LOSS:
+        lowest = min(r.final for r in runs)
+        if lowest > ceiling:
             ctx.progress(
-                f"restart {k}/{len(attempts) - 1}: the windows ended at a loss of {lowest:.4g} (residuals "
-                f"{math.sqrt(lowest):.3g} reading errors); again from sigma0 {_sigma0_of(prob, th0):.4g}"
+                f"no restart: the windows ended at residuals {math.sqrt(lowest):.3g} reading errors, dynamics "
+                "the model lacks rather than a sigma0 start; the output error compares sigma0 starts itself"
             )
-        runs.append(_windows_run(ctx, prob, th0, stage))
-        if min(r.final for r in runs) <= MISFIT_LOSS:
             break
+        batch = list(range(k, min(len(attempts), k + threads())))
+        for j in batch:
+            ctx.progress(
+                f"restart {j}/{len(attempts) - 1}: the windows ended at a loss of {lowest:.4g} (residuals "
+                f"{math.sqrt(lowest):.3g} reading errors); again from sigma0 {_sigma0_of(prob, attempts[j]):.4g}"
+                + (f" (side by side with restart {batch[0]})" if j != batch[0] else "")
+            )
+        lines: list[list[str]] = [[] for _ in batch]
+        tasks = [
+            partial(_windows_run, ctx if n == 0 else replace(ctx, progress=lines[n].append), prob, attempts[j], stage)
+            for n, j in enumerate(batch)
+        ]
+        made = side_by_side(tasks)
+        for n, run in enumerate(made):
+            if n:
+                for line in lines[n]:
+                    if not _ITERATION_LINE.match(line):
+                        ctx.progress(f"restart {batch[n]}: {line}")
+            runs.append(run)
+            if run.final <= MISFIT_LOSS:
+                if n + 1 < len(made):
+                    later = ", ".join(str(j) for j in batch[n + 1 :])
+                    ctx.progress(f"restart {later} dropped: restart {batch[n]} reached the noise")
+                break
+        k = batch[-1] + 1
     return runs
 
 
@@ -677,39 +703,37 @@ def _stage_quality(prob: WindowedLog, theta) -> dict:
     return {"rms": rms, "r2": r2}
 
 
-@program(static_argnames="index")
-def _sigma0_scores(cands, theta, args: Windows, index: int):
-    """The loss of θ with σ0 (component ``index``) at each candidate, the window states profiled."""
-
-    def score(c):
-        th = theta.at[index].set(c)
-        return loss(WindowStates().run(th, args), args)
-
-    return jax.vmap(score)(cands)
-
-
 def _sigma0_candidates(prob: WindowedLog, theta, progress, decades) -> list:
     """θ with σ0 on a grid over ``decades`` about its value (four per decade, at least 5), best
-    first: each candidate scored by the loss with the window start states profiled out
-    (:class:`~identification.WindowStates`), the candidates run as one vmapped call on at most 8
-    of the windows, spread over the log. Candidates whose score is not finite are left out (if all
-    are, the first of the grid is returned alone)."""
+    first: each candidate scored by the loss with the window start states profiled out (4 steps of
+    :class:`~identification.WindowStates`) on every window, with the problem's own compiled
+    programs (a vmapped program of its own cost more to compile than the candidates take to run:
+    BENCHMARKS.md, "Identification timings"), the candidates split over :func:`threads`.
+    Candidates whose score is not finite are left out (if all are, the first of the grid is
+    returned alone)."""
     i = prob.names.index("sigma0")
     lo, hi = min(decades), max(decades)
-    cands = theta[i] + math.log(10.0) * jnp.linspace(lo, hi, max(5, int(round(4 * (hi - lo))) + 1))
-    ng, ns = len(prob.names), prob.nj + 1
-    pick = np.unique(np.linspace(0, prob.nwin - 1, min(prob.nwin, 8)).round().astype(int))
-    sub = prob.only(pick)
-    w = theta[ng:].reshape(prob.nwin, ns)
-    losses = np.asarray(_sigma0_scores(cands, jnp.concatenate([theta[:ng], w[pick].ravel()]), sub.args, index=i))
+    cands = [
+        theta.at[i].set(c)
+        for c in theta[i] + math.log(10.0) * jnp.linspace(lo, hi, max(5, int(round(4 * (hi - lo))) + 1))
+    ]
+
+    def scores(chunk) -> list[float]:
+        return [float(loss(profile_states(th, prob.args), prob.args)) for th in chunk]
+
+    first = scores(cands[:1])  # compiles what the others share, on this thread alone
+    rest = cands[1:]
+    n = max(1, min(threads(), len(rest)))
+    chunks = [rest[k * len(rest) // n : (k + 1) * len(rest) // n] for k in range(n)]
+    losses = np.asarray(first + [v for part in side_by_side([partial(scores, c) for c in chunks], n) for v in part])
     losses = np.where(np.isfinite(losses), losses, np.inf)
     j = int(np.argmin(losses))
     progress(
-        f"sigma0 start: best of {cands.size} from {math.exp(float(cands[0])):.3g} to {math.exp(float(cands[-1])):.3g}"
-        f" -> {math.exp(float(cands[j])):.4g} (profiled loss on {pick.size} windows {losses[j]:.4g})"
+        f"sigma0 start: best of {len(cands)} from {_sigma0_of(prob, cands[0]):.3g} to {_sigma0_of(prob, cands[-1]):.3g}"
+        f" -> {_sigma0_of(prob, cands[j]):.4g} (profiled loss on {prob.nwin} windows {losses[j]:.4g})"
     )
     ranked = [k for k in np.argsort(losses, kind="stable") if np.isfinite(losses[k])] or [j]
-    return [theta.at[i].set(cands[k]) for k in ranked]
+    return [cands[k] for k in ranked]
 
 
 def _summarise(

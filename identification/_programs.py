@@ -10,12 +10,25 @@ calls it before it starts.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import os
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 
-__all__ = ["PROGRAM_LIMIT", "program", "held", "release", "strong_leaves", "mean_square"]
+__all__ = [
+    "PROGRAM_LIMIT",
+    "THREADS",
+    "program",
+    "held",
+    "release",
+    "strong_leaves",
+    "mean_square",
+    "threads",
+    "side_by_side",
+]
 
 PROGRAM_LIMIT = 64
 """Compiled programs (one per function and shape) held before :func:`release` frees them: a fit
@@ -63,3 +76,43 @@ def mean_square(r):
     """mean(r²): a loss from residuals that a compiled program already computed (a loss program
     of its own would compile the whole simulation again)."""
     return jnp.mean(r**2)
+
+
+THREADS: int | None = None
+"""The threads on which a fit runs its independent pieces of work at once (the σ0 candidates, the
+restarts); ``None``: the cores this process may use (``os.sched_getaffinity``), at most 8. XLA's
+CPU runtime runs each of the fit's programs on one core (measured: two window-state profiles in two
+threads took 4.9 s against 9.4 s one after the other on two cores, and 9.7 s on one core), so a
+second core halves the wall time of independent runs. The results do not depend on it: each run is
+the same computation, and the runs are taken in the order a single thread makes them."""
+
+
+def threads() -> int:
+    """The threads :func:`side_by_side` uses: :data:`THREADS`, or the cores this process may use."""
+    if THREADS is not None:
+        return max(1, int(THREADS))
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        cores = os.cpu_count() or 1
+    return max(1, min(cores, 8))
+
+
+def side_by_side(tasks: Sequence[Callable[[], Any]], workers: int | None = None) -> list[Any]:
+    """Each of ``tasks`` called, the results in order: the first on this thread, the others at once
+    on up to ``workers`` − 1 more (:func:`threads` by default); one after the other with one worker.
+    The tasks must not compile what another compiles at the same time (compile it first): two
+    threads that miss the same program's cache both compile it."""
+    workers = threads() if workers is None else workers
+    if workers <= 1 or len(tasks) <= 1:
+        return [t() for t in tasks]
+    with ThreadPoolExecutor(max_workers=min(workers - 1, len(tasks) - 1)) as pool:
+        futures = [pool.submit(t) for t in tasks[1:]]
+        try:
+            first = tasks[0]()
+        finally:
+            rest = [f.exception() for f in futures]  # wait for every task, whatever the first did
+        for err in rest:
+            if err is not None:
+                raise err
+        return [first, *(f.result() for f in futures)]

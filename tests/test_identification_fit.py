@@ -95,7 +95,7 @@ def test_sigma0_the_data_cannot_see_is_flagged_by_its_standard_error(caplog):
     # each stage's program compiles once per shape: within a fit, and across fits (a second
     # compilation of one function for the same input types is a retrace: optax's weakly typed
     # initial line-search state once made the whole L-BFGS step compile again, about 10 s a fit)
-    pattern = r"Compiling (jit\((?:_lbfgs_step|_lbfgs_init|_normal|_damped|_accept|residuals|jacobian|simulated|_profile_states|_sigma0_scores|free_run_residuals|free_run_jacobian)\) with .*)"
+    pattern = r"Compiling (jit\((?:_lbfgs_step|_lbfgs_init|_normal|_damped|_accept|residuals|jacobian|simulated|_profile_states|free_run_residuals|free_run_jacobian)\) with .*)"
     compiled = [m.group(1) for rec in caplog.records if (m := re.match(pattern, rec.getMessage()))]
     second = [m.group(1) for rec in caplog.records[n_first:] if (m := re.match(pattern, rec.getMessage()))]
     assert any(c.startswith("jit(_lbfgs_step)") for c in compiled), compiled  # 3 globals, 2 states: optax's

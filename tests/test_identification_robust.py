@@ -162,19 +162,32 @@ def test_randomised_recovery_on_logs_from_an_independent_simulator(seed):
     assert all(v["flag_ok"].values()), (case.describe(), v["flag_ok"], r.warnings)
 
 
-def test_a_fit_that_ends_above_the_noise_restarts_from_the_next_sigma0_candidates_and_keeps_the_lowest():
+def test_a_fit_that_ends_above_the_noise_restarts_from_the_next_sigma0_candidates_and_keeps_the_lowest(monkeypatch):
     """A log with an encoder interpolation error the model lacks (as in
     test_a_model_that_cannot_explain_the_log_says_so) ends above the misfit threshold from any
     start, on any machine: the fit runs again from the next σ0 candidates, records every run's
-    start and final loss, keeps the lowest, and still warns."""
+    start and final loss, keeps the lowest, and still warns. The σ0 candidates and the restarts
+    run side by side on two threads, and the fit is the one a single thread makes, to the bit."""
     rng = np.random.default_rng(4)
     t, y, u = _sine_log(rng, ROTARY, 1e-3, 1.0, 2 * np.pi / 2**18, 0.0)
     log = idn.Log.from_arrays(t, y + 5e-5 * np.sin(8 * y), u)
-    lines: list[str] = []
     settings = idn.FitSettings(window=0.5, max_iter=10, gn_iter=5, objective="windows", restarts=2)
-    r = idn.fit(
-        log, idn.JointModel(inertia=ROTARY.inertia), ("sigma0", "fc", "fv"), settings=settings, progress=lines.append
-    )
+    fits, said = {}, {}
+    for threads in (2, 1):
+        monkeypatch.setattr("identification._programs.THREADS", threads)
+        said[threads] = []
+        fits[threads] = idn.fit(
+            log,
+            idn.JointModel(inertia=ROTARY.inertia),
+            ("sigma0", "fc", "fv"),
+            settings=settings,
+            progress=said[threads].append,
+        )
+    r, lines = fits[2], said[2]
+    assert r.values == fits[1].values and r.std == fits[1].std and r.loss == fits[1].loss
+    assert r.start["restarts"] == fits[1].start["restarts"]
+    assert any("side by side with restart 1" in m for m in lines)
+    assert not any("side by side" in m for m in said[1])
     runs = r.start["restarts"]
     assert len(runs) == 3 and all(x["loss"] > idn.MISFIT_LOSS for x in runs)
     best_scored = float(next(m for m in lines if m.startswith("sigma0 start:")).rsplit("-> ", 1)[1].split()[0])
@@ -184,7 +197,7 @@ def test_a_fit_that_ends_above_the_noise_restarts_from_the_next_sigma0_candidate
     kept = next(x for x in runs if x["kept"])
     assert kept["loss"] == min(x["loss"] for x in runs) == pytest.approx(r.loss, rel=1e-12)
     assert r.stopped.endswith("+restarts(2)")
-    assert sum(m.startswith("restart ") for m in lines) == 2
+    assert sum(m.startswith("restart ") and "again from sigma0" in m for m in lines) == 2
     assert any("times the reading error" in w for w in r.warnings)
 
 

@@ -4,6 +4,8 @@ plan, and the uncertainty on linear problems with closed-form covariances. Secon
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
@@ -421,14 +423,15 @@ def _scripted_restarts(monkeypatch, finals, ceiling=math.inf):
     from identification import _fit
     from identification._stages import MultipleShooting
 
-    scripted = iter(_run_at(f, s) for f, s in finals)
-    monkeypatch.setattr(_fit, "_windows_run", lambda ctx, prob, th0, stage: next(scripted))
+    attempts = [np.log([s, 0.5, 0.2]) for _, s in finals]
+    scripted = {id(a): _run_at(f, s) for a, (f, s) in zip(attempts, finals, strict=True)}
+    monkeypatch.setattr(_fit, "_windows_run", lambda ctx, prob, th0, stage: scripted[id(th0)])
     lines: list[str] = []
 
+    @dataclass(frozen=True)
     class Ctx:
-        progress = staticmethod(lines.append)
+        progress: Callable[[str], None] = lines.append
 
-    attempts = [np.log([s, 0.5, 0.2]) for _, s in finals]
     return _fit._restarts(Ctx(), _Params(), attempts, MultipleShooting(1, 1, 0), ceiling), lines
 
 
@@ -442,10 +445,24 @@ def _scripted_restarts(monkeypatch, finals, ceiling=math.inf):
         ([(1.2, 1e3), (1.2, 1e3)], 1),  # at the noise: no restart
     ],
 )
-def test_restarts_stop_at_the_noise_and_only_there(monkeypatch, finals, expected):
+@pytest.mark.parametrize("threads", [1, 2, 3])
+def test_restarts_stop_at_the_noise_and_only_there(monkeypatch, finals, expected, threads):
+    """The same runs whether the restarts run one after the other or side by side."""
+    monkeypatch.setattr("identification._programs.THREADS", threads)
     runs, lines = _scripted_restarts(monkeypatch, finals)
-    assert len(runs) == expected
-    assert sum(m.startswith("restart ") for m in lines) == expected - 1
+    assert [r.final for r in runs] == [f for f, _ in finals[:expected]]
+    announced = [m for m in lines if m.startswith("restart ") and "again from sigma0" in m]
+    # one thread announces each restart it makes; side by side, the batch (here all) is announced
+    side_by_side = min(len(finals) - 1, threads) if expected > 1 else 0
+    assert len(announced) == (expected - 1 if threads == 1 else side_by_side)
+
+
+def test_a_restart_side_by_side_with_one_that_reaches_the_noise_is_dropped_and_said_so(monkeypatch):
+    monkeypatch.setattr("identification._programs.THREADS", 2)
+    runs, lines = _scripted_restarts(monkeypatch, [(219.0, 1e3), (1.1, 2e3), (0.9, 4e3)])
+    assert [r.final for r in runs] == [219.0, 1.1]  # one thread would not have run the third
+    assert "restart 2 dropped: restart 1 reached the noise" in lines
+    assert sum("side by side with restart 1" in m for m in lines) == 1
 
 
 @pytest.mark.parametrize(
