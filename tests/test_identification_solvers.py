@@ -186,7 +186,10 @@ def double_well_jacobian(y, args):
     return jax.jacfwd(double_well)(y, args)
 
 
-def test_a_race_of_starts_keeps_the_lowest_minimum_and_stops_the_others_early():
+@pytest.mark.parametrize("threads", [1, 2])
+def test_a_race_of_starts_keeps_the_lowest_minimum_and_stops_the_others_early(monkeypatch, threads):
+    """Alone, or each rung's starts side by side on two threads: the same race, to the bit."""
+    monkeypatch.setattr("identification._programs.THREADS", threads)
     lm = idn.LevenbergMarquardt(
         double_well, double_well_jacobian, rtol=1e-14, predicted_fraction=0.0, mu0=30.0
     )  # slow: the race acts
@@ -206,6 +209,8 @@ def test_a_race_of_starts_keeps_the_lowest_minimum_and_stops_the_others_early():
     k = raced.index(best)
     assert best.steps == alone[k].steps and best.result is alone[k].result
     np.testing.assert_allclose(np.asarray(best.value), np.asarray(alone[k].value), rtol=1e-12)
+    for s, a in zip(raced, alone, strict=True):  # every start's steps are those it makes alone
+        assert s.history == a.history[: len(s.history)]
 
 
 def test_a_race_of_one_is_iterate_and_a_diverged_start_never_wins():

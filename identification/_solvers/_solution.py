@@ -7,7 +7,10 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Any, Protocol
+
+from .._programs import side_by_side
 
 __all__ = ["RESULTS", "RACE_RUNG", "Solution", "Solver", "iterate", "race"]
 
@@ -177,7 +180,9 @@ def race(
 ) -> list[Solution]:
     """Successive halving over several starts of one solver (Jamieson & Talwalkar 2016): every
     start still running makes ``rung`` steps, then the half with the higher losses (rounded
-    down) stops, until one is left, which runs on to its own end as :func:`iterate` would.
+    down) stops, until one is left, which runs on to its own end as :func:`iterate` would. The
+    starts of a rung run side by side (:func:`~identification._programs.side_by_side`); each is
+    the computation it would be alone.
 
     **Arguments:** ``starts``, (y0, args) pairs; ``max_steps``, each start's cap; ``labels``, one
     per start for the progress lines.
@@ -190,9 +195,16 @@ def race(
     runs = [_Run(solver, y0, args, max_steps, progress, labels[k], 1) for k, (y0, args) in enumerate(starts)]
     raced: set[int] = set()
     live = list(range(len(runs)))
+    first = True
     while len(live) > 1:
-        for k in live:
-            runs[k].advance(rung)
+        # the live starts' steps side by side (the progress lines carry their labels); the very
+        # first step alone, since it compiles the step program the others share
+        steps = {k: rung for k in live}
+        if first:
+            runs[live[0]].advance(1)
+            steps[live[0]] -= 1
+            first = False
+        side_by_side([partial(runs[k].advance, steps[k]) for k in live])
         live = [k for k in live if runs[k].result is None]
         if len(live) <= 1:
             break
