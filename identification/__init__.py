@@ -63,6 +63,7 @@ from ._noise import measurement_noise as measurement_noise
 from ._problem import WindowedLog as WindowedLog
 from ._problem import Windows as Windows
 from ._problem import noise_of as noise_of
+from ._programs import threads as threads
 from ._report import plot_fit as plot_fit
 from ._report import plot_free_run as plot_free_run
 from ._report import plot_prediction as plot_prediction

@@ -80,7 +80,8 @@ def mean_square(r):
 
 THREADS: int | None = None
 """The threads on which a fit runs its independent pieces of work at once (the σ0 candidates, the
-restarts); ``None``: the cores this process may use (``os.sched_getaffinity``), at most 8. XLA's
+restarts); ``None``: the environment's ``IDAPBC_THREADS``, else the cores this process may use
+(``os.sched_getaffinity``), at most 8. XLA's
 CPU runtime runs each of the fit's programs on one core (measured: two window-state profiles in two
 threads took 4.9 s against 9.4 s one after the other on two cores, and 9.7 s on one core), so a
 second core halves the wall time of independent runs. The results do not depend on it: each run is
@@ -91,6 +92,13 @@ def threads() -> int:
     """The threads :func:`side_by_side` uses: :data:`THREADS`, or the cores this process may use."""
     if THREADS is not None:
         return max(1, int(THREADS))
+    given = os.environ.get("IDAPBC_THREADS", "").strip()
+    if given:
+        if not given.isdigit() or int(given) < 1:
+            from idapbc_jax import ParameterError
+
+            raise ParameterError(f"IDAPBC_THREADS must be a whole number of threads, at least 1; got {given!r}")
+        return int(given)
     try:
         cores = len(os.sched_getaffinity(0))
     except AttributeError:  # not on Linux

@@ -276,6 +276,14 @@ def test_a_fit_that_predicts_the_validation_log_worse_than_its_start_values_says
     assert main([*argv, "--validate-horizon", "2", "--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err
     assert "longer than" in err and len(err.strip().splitlines()) == 1 and not (tmp_path / "x").exists()
+    with pytest.MonkeyPatch.context() as mp:  # the threads a fit may use, from the environment
+        mp.setenv("IDAPBC_THREADS", "two")
+        assert main([*argv, "--out", str(tmp_path / "x")]) == 2
+        err = capsys.readouterr().err
+        assert "IDAPBC_THREADS must be a whole number" in err and len(err.strip().splitlines()) == 1
+        assert not (tmp_path / "x").exists()
+        mp.setenv("IDAPBC_THREADS", "3")
+        assert idn.threads() == 3
     assert main([*argv, "--model", "furuta", "--joint", "rotary", "--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err
     assert (

@@ -39,6 +39,7 @@ from identification import (
     parse_columns,
     predict,
     prediction_horizon,
+    threads,
     torque_from_voltage,
     write_report,
 )
@@ -279,6 +280,10 @@ def _unused_settings(system: System, experiment: Experiment, model: Model, close
 
 
 def _identify(args: argparse.Namespace) -> int:
+    try:
+        threads()  # IDAPBC_THREADS, checked before any work
+    except ParameterError as e:
+        raise CliError(str(e)) from None
     system, experiment = configured(args)
     models = _models(args, system)
     model = models[0]
