@@ -16,11 +16,6 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ and not os.environ.get("IDAPBC_
     os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE
     atexit.register(shutil.rmtree, _CACHE, ignore_errors=True)
 
-if int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) > 1:
-    # the workers already use the cores: a fit's runs side by side would only oversubscribe them
-    # (the tests of the side-by-side runs set identification._programs.THREADS themselves)
-    os.environ.setdefault("IDAPBC_THREADS", "1")
-
 import jax  # noqa: E402
 import pytest  # noqa: E402
 
