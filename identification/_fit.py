@@ -444,8 +444,10 @@ def _restarts(
     dropped, so the runs are those that one thread makes."""
     runs = [_windows_run(ctx, prob, attempts[0], stage)] if attempts else []
     k = 1
-    while k < len(attempts) and min(r.final for r in runs) > MISFIT_LOSS:
+    while k < len(attempts):
         lowest = min(r.final for r in runs)
+        if lowest <= MISFIT_LOSS:
+            break
         if lowest > ceiling:
             ctx.progress(
                 f"no restart: the windows ended at residuals {math.sqrt(lowest):.3g} reading errors, dynamics "

@@ -134,19 +134,6 @@ class Windows:
         """Free start-state components per window: the velocities and ζ."""
         return self.n_joints + 1
 
-    def take(self, pick) -> Windows:
-        """The same problem on the windows ``pick`` (indices) alone."""
-        pick = jnp.asarray(pick)
-        sliced = {
-            "q0": self.q0[pick],
-            "u": self.u[pick],
-            "q_meas": self.q_meas[pick],
-            "v_start": self.v_start[pick],
-            "zeta_start": self.zeta_start[pick],
-            "reference": None if self.reference is None else tuple(a[pick] for a in self.reference),
-        }
-        return replace(self, **sliced)
-
 
 def parameters(theta, w: Windows) -> dict[str, Any]:
     """Every parameter of the model at θ: the fitted ones from θ, the others the model's."""
@@ -472,14 +459,6 @@ class WindowedLog:
     def simulate(self, theta):
         q, xs, _ = simulated(theta, self.args)
         return q, xs
-
-    def only(self, pick: np.ndarray) -> WindowedLog:
-        """The same problem on the windows ``pick`` (indices) alone."""
-        sub = WindowedLog.__new__(WindowedLog)
-        sub.__dict__.update(self.__dict__)
-        sub.nwin, sub.starts = pick.size, self.starts[pick]
-        sub.args = self.args.take(pick)
-        return sub
 
     def window_info(self) -> dict[str, Any]:
         """The windows, for the report: ``count``, ``samples`` each, ``window_s`` [s], and the

@@ -33,7 +33,7 @@ class WindowStates:
 
     A solver of a fixed number of steps: ``terminate`` after ``steps`` (:attr:`RESULTS.steps`);
     :meth:`run` makes them in one program (a ``fori_loop``, so the step compiles once whatever
-    ``steps`` is), for use inside other programs (``jax.vmap`` over σ0 candidates).
+    ``steps`` is), for use inside other programs (the problem's ``profile_states``).
     """
 
     steps: int = 4
