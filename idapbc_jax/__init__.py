@@ -55,6 +55,7 @@ from ._params import is_paper_rig as is_paper_rig
 from ._plant import momenta as momenta
 from ._plant import velocities as velocities
 from ._rollout import MODES as MODES
+from ._rollout import Loop as Loop
 from ._rollout import SampledRollout as SampledRollout
 from ._rollout import Trajectory as Trajectory
 from ._rollout import rollout as rollout

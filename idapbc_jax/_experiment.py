@@ -13,6 +13,7 @@ import warnings
 import numpy as np
 
 from ._params import Experiment, System
+from ._rollout import Loop
 from ._simulate import LoopWarning, loop_verdict, simulate
 
 __all__ = ["PAPER_START", "PAPER_DURATION", "summarize", "reproduce_experiment"]
@@ -58,7 +59,7 @@ def reproduce_experiment(
     out: dict = {"summary": {}}
     for name, comp in (("compensated", True), ("uncompensated", False)):
         exp = experiment.replace(compensation=comp)
-        table = simulate(system, exp, x0, duration, mode="sampled", check=False)
+        table = simulate(system, exp, x0, duration, mode=Loop.SAMPLED, check=False)
         out[name] = table
         out["summary"][name] = summarize(table, float(experiment.qd1), window)
         verdict = loop_verdict(system, table)

@@ -1,8 +1,8 @@
 """One rollout of the rig: the single place where the loop is chosen.
 
-``mode="sampled"`` is the sampled-data twin of the rig (encoders, velocity estimate, saturated
-ZOH torque, the observer updated once per sample; :mod:`idapbc_jax._twin`); ``"continuous"`` is
-the continuous-time closed loop of eq. (30) (:func:`closed_loop_step`), checked at the same
+:attr:`Loop.SAMPLED` is the sampled-data twin of the rig (encoders, velocity estimate, saturated
+ZOH torque, the observer updated once per sample; :mod:`idapbc_jax._twin`); :attr:`Loop.CONTINUOUS`
+is the continuous-time closed loop of eq. (30) (:func:`closed_loop_step`), checked at the same
 instants t_k = k·Ts; a recorded ``torque`` profile instead of the controller drives the sampled
 rig open loop (what a data logger records for identification). In all, the plant is integrated
 with steps h = Ts/substeps. :func:`rollout_sampled` and :func:`rollout_open_loop` are
@@ -15,6 +15,7 @@ the states.
 
 from __future__ import annotations
 
+import enum
 import math
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, NamedTuple
@@ -33,6 +34,7 @@ if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
 __all__ = [
+    "Loop",
     "MODES",
     "check_mode",
     "sample_count",
@@ -46,15 +48,37 @@ __all__ = [
     "rollout_open_loop",
 ]
 
-MODES = ("sampled", "continuous")
-"""The closed loops: the sampled-data twin of the rig, or continuous time."""
+
+class Loop(enum.StrEnum):
+    """The closed loop a rollout runs (the ``mode`` argument of :func:`rollout`, :func:`simulate`,
+    the sweep and tuning): the library compares members, never names.
+
+    - ``SAMPLED``: the sampled-data twin of the rig: encoders, a velocity estimate, the saturated
+      torque held over each sample period, the observer updated once per sample;
+    - ``CONTINUOUS``: the continuous-time closed loop of eq. (30), checked at the instants k·Ts.
+
+    Its value is the name that configuration files, flags and provenance use (``"sampled"``,
+    ``"continuous"``); :func:`check_mode` turns a name into a member where a value enters.
+    """
+
+    SAMPLED = "sampled"
+    CONTINUOUS = "continuous"
 
 
-def check_mode(mode: str) -> str:
-    """``mode`` if it is one of :data:`MODES`, else a :class:`ParameterError`."""
-    if mode not in MODES:
-        raise ParameterError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
-    return mode
+MODES = tuple(m.value for m in Loop)
+"""The names of the closed loops (:class:`Loop`), as configurations and the command line give them."""
+
+
+def check_mode(mode: Loop | str) -> Loop:
+    """The :class:`Loop` that ``mode`` is or names (``"sampled"``, ``"continuous"``).
+
+    **Raises:** :class:`ParameterError` naming the known loops otherwise.
+    """
+    if isinstance(mode, Loop):
+        return mode
+    if isinstance(mode, str) and mode in MODES:
+        return Loop(mode)
+    raise ParameterError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
 
 
 def sample_count(duration: float, period: float) -> int:
@@ -83,7 +107,7 @@ class LoopStepper(NamedTuple):
 def closed_loop_stepper(
     system: System,
     experiment: Experiment,
-    mode: str = "sampled",
+    mode: Loop | str = Loop.SAMPLED,
     measure: Callable[[Array, Array], Array] | None = None,
     unroll: bool = False,
     periods: Array | None = None,
@@ -99,8 +123,7 @@ def closed_loop_stepper(
       :func:`sample_periods`); None: every hold lasts Ts;
     - ``remat``: checkpoint each plant sub-step, for reverse mode (see :func:`rollout`).
     """
-    check_mode(mode)
-    if mode == "sampled":
+    if check_mode(mode) is Loop.SAMPLED:
         if measure is None:
 
             def measure(q, k):  # noise-free encoders in the dtype of the state
@@ -184,7 +207,7 @@ def rollout(
     experiment: Experiment,
     x0: Array,
     n_samples: int,
-    mode: str = "sampled",
+    mode: Loop | str = Loop.SAMPLED,
     *,
     key: Array | None = None,
     remat: bool = False,
@@ -194,8 +217,9 @@ def rollout(
     closed loop of ``mode``, or open loop under a recorded ``torque``.
 
     **Arguments:**
-    - ``mode``: ``"sampled"``, the sampled-data twin (encoders, velocity estimate, saturated ZOH
-      torque, the observer once per sample), or ``"continuous"``, the loop of eq. (30);
+    - ``mode``: :attr:`Loop.SAMPLED`, the sampled-data twin (encoders, velocity estimate, saturated
+      ZOH torque, the observer once per sample), or :attr:`Loop.CONTINUOUS`, the loop of eq. (30)
+      (or their names, ``"sampled"`` and ``"continuous"``);
     - ``key``: turns on the experiment's measurement noise and sample-period jitter (sampled and
       open loop; ``t`` stays the nominal k·Ts); without it the readings are noise-free (still
       quantised);
@@ -219,9 +243,9 @@ def rollout(
     encoders ``jax.grad`` is not the derivative of the sampled cost (see
     :meth:`Experiment.differentiable`) and warns once. The continuous mode has no encoders.
     """
-    check_mode(mode)
+    mode = check_mode(mode)
     t = jnp.arange(n_samples, dtype=x0.dtype) * experiment.sample_period
-    if mode == "continuous":
+    if mode is Loop.CONTINUOUS:
         if key is not None or torque is not None:
             raise ParameterError("measurement noise (a PRNG key) and a torque profile apply to the sampled mode only")
         loop = closed_loop_stepper(system, experiment, mode, unroll=True, remat=remat)

@@ -22,7 +22,7 @@ from ._furuta_design import admissible_q2_halfwidth
 from ._integrate import DEFAULT_OUTPUT_DT
 from ._params import Experiment, ParameterError, System
 from ._plant import velocities
-from ._rollout import check_mode, rollout, sample_count
+from ._rollout import Loop, check_mode, rollout, sample_count
 
 __all__ = ["TABLE_COLUMNS", "LoopVerdict", "LoopWarning", "loop_verdict", "simulate", "trajectory_columns"]
 
@@ -141,7 +141,7 @@ def loop_verdict(system: System, table: dict) -> LoopVerdict:
 def _table(system, experiment, x0, n, mode, key):
     r = rollout(system, experiment, x0, n, mode, key=key)
     t, x, u = r.t, r.x, r.u
-    if mode == "continuous":  # the output grid closes at t = duration
+    if mode is Loop.CONTINUOUS:  # the output grid closes at t = duration
         t = jnp.append(t, n * experiment.sample_period)
         x = jnp.concatenate([x, r.x_final[None]])
         u = jnp.append(u, closed_loop_torque(system, experiment, r.x_final))
@@ -153,7 +153,7 @@ def simulate(
     experiment: Experiment,
     x0,
     duration: float,
-    mode: str = "sampled",
+    mode: Loop | str = Loop.SAMPLED,
     *,
     key: Array | None = None,
     output_dt: float = DEFAULT_OUTPUT_DT,
@@ -163,7 +163,8 @@ def simulate(
 
     **Arguments:**
     - ``x0``: (q1, q2, dq1, dq2) [rad, rad/s], optionally followed by z and ẑ;
-    - ``mode="sampled"``: one row per sample Ts; ``"continuous"``: one row per ``output_dt``
+    - ``mode``: :attr:`~idapbc_jax.Loop.SAMPLED` (or ``"sampled"``), one row per sample Ts;
+      :attr:`~idapbc_jax.Loop.CONTINUOUS` (``"continuous"``), one row per ``output_dt``
       [s] (default 1 ms), the integrator step staying Ts/substeps (rounded to divide output_dt);
     - ``check``: judge the run (:func:`loop_verdict`) and warn (:class:`LoopWarning`) when the
       pendulum fell, left the interval where Md ≻ 0 or is not upright at the end.
@@ -172,14 +173,14 @@ def simulate(
     voltage u/g [V]; u is then the torque command g·V, of which the arm feels u − b q̇1), t_k = k·dt for k < N = round(duration/dt) (sampled: the torque
     of row k is held over [t_k, t_k + Ts)), and in continuous mode also k = N (t = duration).
     """
-    check_mode(mode)
+    mode = check_mode(mode)
     x0 = np.asarray(x0, dtype=float)
     if x0.shape not in ((4,), (5,), (6,)):
         raise ParameterError(f"x0 needs 4 values (q1, q2, dq1, dq2), optionally z and z_hat; got {x0.size}")
     if not np.all(np.isfinite(x0)):
         raise ParameterError(f"x0 must be finite, got {x0.tolist()}")
     state = initial_state(system.rig, *x0)
-    if mode == "continuous":  # the output grid: Ts has no other meaning in continuous time
+    if mode is Loop.CONTINUOUS:  # the output grid: Ts has no other meaning in continuous time
         h = experiment.sample_period / experiment.substeps
         experiment = experiment.replace(sample_period=output_dt, substeps=sample_count(output_dt, h))
     n = sample_count(duration, experiment.sample_period)

@@ -127,7 +127,10 @@ def test_simulate_options_change_what_they_should(tmp_path, capsys):
         (["simulate", "--x0", "0,3,0,0", "--duration", "1", "--out", "a.csv", "--k1", "1.2", "--k2", "1"], "(A1)"),
         (["simulate", "--x0", "0,3,0,0", "--duration", "1", "--out", "a.csv", "--k3", "0.1"], "(A3)"),
         (["simulate", "--x0", "0,3,0,0", "--duration", "1", "--out", "a.txt"], ".csv"),
-        (["simulate", "--mode", "fast", "--x0", "0,3,0,0", "--duration", "1", "--out", "a.csv"], "invalid choice"),
+        (
+            ["simulate", "--mode", "fast", "--x0", "0,3,0,0", "--duration", "1", "--out", "a.csv"],
+            "--mode: expected one of sampled, continuous, got 'fast'",
+        ),
         (["info", "--kv", "-1"], "positive"),
         (["frobnicate"], "invalid choice"),
         ([], "command is required"),

@@ -221,3 +221,37 @@ def test_no_library_code_dispatches_on_a_methods_name():
                     if len(keys & set(integrate.INTEGRATORS)) >= 2:
                         found.append(f"{path.relative_to(REPO)}:{node.lineno} (a table of integrators by name)")
     assert not found, found
+
+
+def test_the_closed_loop_is_a_member_and_names_resolve_where_they_enter():
+    """``mode`` takes an :class:`idapbc_jax.Loop` or its name; the name gives the same member and
+    the same rollout, and an unknown name is refused in one line."""
+    from idapbc_jax import MODES, Experiment, Loop, ParameterError, System, rollout
+    from idapbc_jax.twin import check_mode
+
+    assert MODES == ("sampled", "continuous")
+    assert all(check_mode(name) is Loop(name) for name in MODES)
+    assert check_mode(Loop.CONTINUOUS) is Loop.CONTINUOUS
+    for bad in ("Sampled", "discrete", 1, None):
+        with pytest.raises(ParameterError, match="mode must be one of sampled, continuous"):
+            check_mode(bad)
+    run = jax.jit(rollout, static_argnums=(3, 4))
+    x0 = jnp.array([0.0, 3.0, 0.0, 0.0, 0.0, 0.0])
+    for loop in Loop:
+        by_name = run(System(), Experiment(), x0, 20, loop.value)
+        by_member = run(System(), Experiment(), x0, 20, loop)
+        np.testing.assert_array_equal(by_name.x, by_member.x)
+
+
+def test_no_library_code_compares_the_loop_with_a_name():
+    """Statically: no comparison with ``"sampled"`` or ``"continuous"`` in the packages (the CLI
+    included): the library compares :class:`idapbc_jax.Loop` members."""
+    found = []
+    for pkg in ("idapbc_jax", "identification", "tuning"):
+        for path in sorted((REPO / pkg).rglob("*.py")):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, ast.Compare):
+                    parts = [node.left, *node.comparators]
+                    if any(isinstance(p, ast.Constant) and p.value in ("sampled", "continuous") for p in parts):
+                        found.append(f"{path.relative_to(REPO)}:{node.lineno}")
+    assert not found, found

@@ -193,7 +193,7 @@ def test_a_commands_options_in_the_file_and_the_command_line_over_them(tmp_path,
         ({"simulate": {"out": "x.csv"}}, "[simulate] out: outputs are given on the command line"),
         ({"simulate": {"duration": -1}}, "[simulate] duration: expected a positive number"),
         ({"simulate": {"bogus": 1}}, "[simulate] bogus: unknown option of idapbc simulate"),
-        ({"simulate": {"mode": "fast"}}, "[simulate] mode must be one of"),
+        ({"simulate": {"mode": "fast"}}, "[simulate] mode: expected one of sampled, continuous"),
     ],
 )
 def test_bad_values_are_one_line_before_any_work(tmp_path, capsys, doc, words):

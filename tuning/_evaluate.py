@@ -11,9 +11,10 @@ from dataclasses import dataclass
 import jax
 import numpy as np
 
-from idapbc_jax import Experiment, ParameterError, System, admissible_q2_halfwidth, rollout, sample_count
+from idapbc_jax import Experiment, Loop, ParameterError, System, admissible_q2_halfwidth, rollout, sample_count
 from idapbc_jax.certificate import certified_reach
 from idapbc_jax.doa import SweepFidelity, Tolerance, sweep, wilson_interval
+from idapbc_jax.twin import check_mode
 
 from ._constraints import GainConstraints, constraint_margins
 from ._objective import CostWeights, cost_report
@@ -58,7 +59,7 @@ class HeldOut:
     starts: jax.Array
     horizon: float = 5.0
     weights: CostWeights = CostWeights()
-    mode: str = "sampled"
+    mode: Loop = Loop.SAMPLED
     train_starts: jax.Array | None = None
     plants: PlantSpread | None = None
     reach_starts: np.ndarray | None = None
@@ -67,6 +68,7 @@ class HeldOut:
     seed: int = 0
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "mode", check_mode(self.mode))
         if self.plants is not None:
             self.plants.check(self.experiment, self.mode)
         if not self.reach_duration > 0:

@@ -27,7 +27,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from idapbc_jax import Experiment, System, momenta, rollout, velocities
+from idapbc_jax import Experiment, Loop, System, momenta, rollout, velocities
+from idapbc_jax.twin import check_mode
 
 from ._plants import Aggregate, Mean, PlantEnsemble
 
@@ -67,7 +68,7 @@ def _over_starts(one, starts: Array, key: Array | None) -> Array:
     return jax.vmap(one)(starts, jax.random.split(key, starts.shape[0]))
 
 
-def _single_cost(system, experiment, x0, key, n, weights: CostWeights, mode: str, remat: bool):
+def _single_cost(system, experiment, x0, key, n, weights: CostWeights, mode: Loop, remat: bool):
     ts = experiment.sample_period
     ro = rollout(system, experiment, x0, n, mode, key=key, remat=remat)
     x, u = ro.x, ro.u
@@ -99,7 +100,7 @@ def rollout_costs(
     starts: Array,
     n_samples: int,
     weights: CostWeights = CostWeights(),
-    mode: str = "sampled",
+    mode: Loop | str = Loop.SAMPLED,
     ensemble: PlantEnsemble | None = None,
     remat: bool = False,
     key: Array | None = None,
@@ -116,9 +117,10 @@ def rollout_costs(
     """
     if ensemble is not None and ensemble.sensors is not None and key is None:
         raise ValueError("sensor draws (noise, jitter) need a PRNG key")
+    loop = check_mode(mode)
 
     def over_starts(sys_, exp_, xs):
-        return _over_starts(lambda x0, k: _single_cost(sys_, exp_, x0, k, n_samples, weights, mode, remat), xs, key)
+        return _over_starts(lambda x0, k: _single_cost(sys_, exp_, x0, k, n_samples, weights, loop, remat), xs, key)
 
     if ensemble is None:
         return over_starts(system, experiment, starts)
@@ -140,7 +142,7 @@ def batch_cost(
     starts: Array,
     n_samples: int,
     weights: CostWeights = CostWeights(),
-    mode: str = "sampled",
+    mode: Loop | str = Loop.SAMPLED,
     ensemble: PlantEnsemble | None = None,
     remat: bool = True,
     key: Array | None = None,
@@ -179,7 +181,7 @@ class ReachTolerance(NamedTuple):
     width: float = 1.0
 
 
-def _reach_single(system, experiment, x0, key, n, tol: ReachTolerance, mode: str, remat: bool):
+def _reach_single(system, experiment, x0, key, n, tol: ReachTolerance, mode: Loop, remat: bool):
     ro = rollout(system, experiment, x0, n, mode, key=key, remat=remat)
     k = max(1, min(n, int(round(tol.window / experiment.sample_period))))
     x = ro.x[-k:]
@@ -203,7 +205,7 @@ def sampled_reach(
     starts: Array,
     n_samples: int,
     tolerance: ReachTolerance = ReachTolerance(),
-    mode: str = "sampled",
+    mode: Loop | str = Loop.SAMPLED,
     key: Array | None = None,
     remat: bool = False,
 ) -> tuple[Array, Array]:
@@ -220,8 +222,9 @@ def sampled_reach(
     and its sensitivity to the gains (10⁴ and more) says nothing about catching it. The real
     (non-smooth) fraction is the DoA sweep's (:func:`idapbc_jax.doa.sweep`).
     """
+    loop = check_mode(mode)
     s = _over_starts(
-        lambda x0, k: _reach_single(system, experiment, x0, k, n_samples, tolerance, mode, remat), starts, key
+        lambda x0, k: _reach_single(system, experiment, x0, k, n_samples, tolerance, loop, remat), starts, key
     )
     return jnp.mean(s), s
 
@@ -232,7 +235,7 @@ def cost_report(
     starts: Array,
     n_samples: int,
     weights: CostWeights = CostWeights(),
-    mode: str = "sampled",
+    mode: Loop | str = Loop.SAMPLED,
     ensemble: PlantEnsemble | None = None,
     key: Array | None = None,
 ) -> dict:

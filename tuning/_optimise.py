@@ -19,7 +19,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from idapbc_jax import GAIN_NAMES, Experiment, Gains, ParameterError, System, sample_count
+from idapbc_jax import GAIN_NAMES, Experiment, Gains, Loop, ParameterError, System, sample_count
 from idapbc_jax.certificate import certified_reach
 from idapbc_jax.doa import SweepFidelity
 from idapbc_jax.programs import cached_jit, program_cache_dir
@@ -59,7 +59,8 @@ over four seeds, within +4.2 % of them on every seed) at a seventh of the time p
 class ObjectiveSettings:
     """What is minimised (see :mod:`tuning._objective`).
 
-    **Fields:** ``horizon`` [s] per rollout; ``mode`` "sampled" or "continuous"; ``weights`` the
+    **Fields:** ``horizon`` [s] per rollout; ``mode`` the :class:`idapbc_jax.Loop` (or its name,
+    ``"sampled"`` or ``"continuous"``); ``weights`` the
     cost terms; ``dither``: train on the twin with the encoders' rounding replaced by one count of
     uniform noise (the gradient of rounding is zero, so the cost of quantisation noise, which grows
     with kv, would be invisible; results are judged on the exact twin); ``reach_weight`` w of the
@@ -77,7 +78,7 @@ class ObjectiveSettings:
     """
 
     horizon: float = 5.0
-    mode: str = "sampled"
+    mode: Loop = Loop.SAMPLED
     weights: CostWeights = CostWeights()
     dither: bool = True
     reach_weight: float = 0.0
@@ -88,7 +89,7 @@ class ObjectiveSettings:
     training: SweepFidelity | None = TRAINING_SCHEME
 
     def __post_init__(self) -> None:
-        check_mode(self.mode)
+        object.__setattr__(self, "mode", check_mode(self.mode))
         if self.training is not None and not isinstance(self.training, SweepFidelity):
             raise ParameterError(f"training must be an idapbc_jax.doa.SweepFidelity or None, got {self.training!r}")
         for name in ("horizon", "sampled_reach_horizon"):
@@ -99,15 +100,15 @@ class ObjectiveSettings:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ParameterError(f"{name} must be >= 0, got {v}")
-        if self.sampled_reach_weight > 0 and self.mode != "sampled":
+        if self.sampled_reach_weight > 0 and self.mode is not Loop.SAMPLED:
             raise ParameterError("the sampled-reach term needs the sampled twin (mode 'sampled')")
-        if self.tune_cutoff and self.mode != "sampled":
+        if self.tune_cutoff and self.mode is not Loop.SAMPLED:
             raise ParameterError("tune_cutoff needs the sampled twin with the 'filtered' velocity estimator")
 
     def describe(self) -> dict:
         return {
             "horizon_s": self.horizon,
-            "mode": self.mode,
+            "mode": self.mode.value,
             "weights": self.weights._asdict(),
             "dither": self.dither,
             "reach_weight": self.reach_weight,
@@ -157,7 +158,7 @@ class TuneSettings:
             if name not in GAIN_NAMES:
                 raise ParameterError(f"unknown gain {name!r} to fix; the gains are {', '.join(GAIN_NAMES)}")
         spread = self.robustness.spread
-        if spread is not None and spread.sensors and self.objective.mode != "sampled":
+        if spread is not None and spread.sensors and self.objective.mode is not Loop.SAMPLED:
             raise ParameterError("sensor draws (noise, jitter) need the sampled twin (mode 'sampled')")
 
     def check(self, system: System, experiment: Experiment, gains: bool = True) -> None:
@@ -228,7 +229,7 @@ def training_twin(experiment: Experiment, objective: ObjectiveSettings, seed: in
     encoders and ``objective.dither``, their rounding replaced by one count of uniform noise driven
     by the ``dither`` stream of ``seed``; else no key."""
     experiment = training_experiment(experiment, objective)
-    if objective.mode == "sampled" and objective.dither and (experiment.counts_arm or experiment.counts_pendulum):
+    if objective.mode is Loop.SAMPLED and objective.dither and (experiment.counts_arm or experiment.counts_pendulum):
         return experiment.replace(quantization=Dither()), stream_key(seed, "dither")
     return experiment, None
 
@@ -363,7 +364,7 @@ class _Program:
     off) and its ``tolerance``."""
 
     n: int
-    mode: str
+    mode: Loop
     weights: CostWeights
     aggregate: Aggregate
     certified: bool

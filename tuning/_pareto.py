@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from idapbc_jax import Experiment, Gains, ParameterError, System, sample_count
+from idapbc_jax import Experiment, Gains, Loop, ParameterError, System, sample_count
 from idapbc_jax.certificate import certified_reach
 
 from ._constraints import GainConstraints, GainMap, satisfies
@@ -146,7 +146,7 @@ def pareto_weights(objectives: Sequence[str], points: int, seed: int = 0) -> np.
 
 
 def objective_values(
-    system: System, experiment: Experiment, starts, n_samples: int, weights: CostWeights, mode: str, key=None
+    system: System, experiment: Experiment, starts, n_samples: int, weights: CostWeights, mode: Loop, key=None
 ) -> dict:
     """The raw objectives of one gain set (traceable): accuracy (mean tracking cost without effort),
     effort (mean ∫u² dt) and reach (the certified (q2, q̇2) area)."""

@@ -20,8 +20,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from idapbc_jax import Dahl, Experiment, ParameterError, Rig, System
+from idapbc_jax import Dahl, Experiment, Loop, ParameterError, Rig, System
 from idapbc_jax.doa import RandomStarts
+from idapbc_jax.twin import check_mode
 
 __all__ = [
     "STREAM_NAMES",
@@ -293,11 +294,11 @@ class PlantSpread:
     def replace(self, **changes) -> PlantSpread:
         return dataclasses.replace(self, **changes)
 
-    def check(self, experiment: Experiment, mode: str = "sampled") -> None:
+    def check(self, experiment: Experiment, mode: Loop | str = Loop.SAMPLED) -> None:
         """Refuse (:class:`ParameterError`) sensor draws the experiment cannot run: a ceiling below the
         experiment's own level, or sensor draws without the sampled twin."""
         if self.sensors:
-            if mode != "sampled":
+            if check_mode(mode) is not Loop.SAMPLED:
                 raise ParameterError("sensor draws (noise, jitter) need the sampled twin (mode 'sampled')")
             _sensor_range(experiment, self.noise, self.jitter)
 

@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from idapbc_jax import MODES, Experiment, admissible_q2_halfwidth
+from idapbc_jax import Experiment, Loop, admissible_q2_halfwidth
 from idapbc_jax.doa import (
     START_NAMES,
     GridStarts,
@@ -49,6 +49,7 @@ from ._common import (
 from ._types import (
     angle,
     component_value,
+    loop,
     name_value,
     named_range,
     nonneg_int,
@@ -98,7 +99,7 @@ def _args(p: argparse.ArgumentParser) -> None:
         help="values of the components not varied (default: the equilibrium q1 = qd1, q2 = pi, at rest, z = 0)",
     )
     p.add_argument("--duration", type=positive_float, default=10.0, help="simulated time per start [s] (default 10)")
-    p.add_argument("--mode", choices=MODES, default="sampled", help="closed loop (default sampled)")
+    p.add_argument("--mode", type=loop, choices=Loop, default=Loop.SAMPLED, help="closed loop (default sampled)")
     add_qd1_option(p)
     add_compensation_option(p)
     p.add_argument(
@@ -207,14 +208,14 @@ def _run(args: argparse.Namespace) -> int:
     default = SweepFidelity()
     fidelity = SweepFidelity(args.sweep_integrator or default.integrator, args.sweep_substeps or default.substeps)
     experiment = build_experiment(args)
-    if args.mode == "continuous" and (args.sweep_integrator or args.sweep_substeps):
+    if args.mode is Loop.CONTINUOUS and (args.sweep_integrator or args.sweep_substeps):
         experiment = experiment.replace(
             integrator=args.sweep_integrator or experiment.integrator,
             substeps=args.sweep_substeps or experiment.substeps,
         )
     conf = configured(args)[1]
     if (
-        args.mode == "sampled"
+        args.mode is Loop.SAMPLED
         and (conf.integrator, conf.substeps) != (Experiment().integrator, Experiment().substeps)
         and (args.sweep_integrator is None or args.sweep_substeps is None)
     ):
@@ -238,7 +239,7 @@ def _run(args: argparse.Namespace) -> int:
         f"doa: {starts.size} starts, {args.mode}, {args.duration:g} s each, {'float32' if args.float32 else 'float64'}, "
         + (
             f"{fidelity.integrator} x {fidelity.substeps} sub-steps"
-            if args.mode == "sampled"
+            if args.mode is Loop.SAMPLED
             else f"{experiment.integrator} x {experiment.substeps} sub-steps"
         )
         + (

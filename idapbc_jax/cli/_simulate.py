@@ -12,10 +12,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from idapbc_jax import (
-    MODES,
     PAPER_DURATION,
     TABLE_COLUMNS,
     Experiment,
+    Loop,
     System,
     design_report,
     is_paper_rig,
@@ -53,7 +53,7 @@ from ._common import (
     warn,
     write_result,
 )
-from ._types import float_list, input_file, output_dir, output_file, positive_float
+from ._types import float_list, input_file, loop, output_dir, output_file, positive_float
 
 __all__ = ["SIMULATE", "REPRODUCE", "INFO", "CONFIG"]
 
@@ -74,7 +74,7 @@ _BYTES_PER_ROW = 400  # the scan's states, the columns, their numpy copies and t
 
 
 def _simulate_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--mode", choices=MODES, default="sampled")
+    p.add_argument("--mode", type=loop, choices=Loop, default=Loop.SAMPLED)
     p.add_argument(
         "--x0",
         type=float_list(4, "(Q1,Q2,DQ1,DQ2)", angles=2),
@@ -147,14 +147,14 @@ def _open_loop(args: argparse.Namespace, system, experiment) -> int:
 
 
 def _simulate(args: argparse.Namespace) -> int:
-    if args.mode == "continuous" and args.observer is not None:
+    if args.mode is Loop.CONTINUOUS and args.observer is not None:
         raise CliError("--observer chooses the observer's discretisation and applies to --mode sampled only")
     system, experiment = build_system(args), build_experiment(args)
     if args.torque is not None:
         return _open_loop(args, system, experiment)
     if args.x0 is None or args.duration is None:
         raise CliError("simulate needs --x0 and --duration (or --torque PROFILE for an open-loop run)")
-    dt = args.output_dt if args.mode == "continuous" else experiment.sample_period
+    dt = args.output_dt if args.mode is Loop.CONTINUOUS else experiment.sample_period
     check_memory(
         sample_count(args.duration, dt) * _BYTES_PER_ROW, "this run", "shorten --duration or raise --output-dt"
     )
@@ -178,7 +178,7 @@ def _simulate(args: argparse.Namespace) -> int:
     write_table_csv(args.out, table, columns)
     meta = {
         "columns": {k: TABLE_UNITS[k] for k in columns},
-        "mode": args.mode,
+        "mode": args.mode.value,
         "x0": list(args.x0),
         "duration_s": args.duration,
         "verdict": verdict.as_dict(),

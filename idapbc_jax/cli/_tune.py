@@ -7,7 +7,7 @@ import argparse
 import math
 
 import tuning as tn
-from idapbc_jax import GAIN_NAMES, MODES
+from idapbc_jax import GAIN_NAMES, Loop
 from idapbc_jax.doa import START_NAMES, SweepFidelity, initial_states
 from idapbc_jax.twin import method_names
 
@@ -63,7 +63,7 @@ def _args(p: argparse.ArgumentParser) -> None:
         help="the gains tuning starts from: the configuration's (--gains, [gains]), a design for the rig (as idapbc "
         "design), or auto (default): the design where the rig is not the paper's and no gains are given",
     )
-    p.add_argument("--mode", choices=MODES, default="sampled")
+    p.add_argument("--mode", type=ty.loop, choices=Loop, default=Loop.SAMPLED)
     p.add_argument(
         "--train-integrator",
         choices=method_names("integrator"),

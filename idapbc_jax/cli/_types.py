@@ -18,7 +18,9 @@ from collections.abc import Callable, Collection
 from pathlib import Path
 from typing import TypeVar
 
+from idapbc_jax import MODES, Loop, ParameterError
 from idapbc_jax.io import parse_angle_text
+from idapbc_jax.twin import check_mode
 
 __all__ = [
     "finite_float",
@@ -28,6 +30,7 @@ __all__ = [
     "positive_int",
     "nonneg_int",
     "encoder_counts",
+    "loop",
     "float_list",
     "ANGLE_UNIT",
     "warn",
@@ -110,6 +113,15 @@ def encoder_counts(text: str) -> int:
     if v == 1:
         raise Bad(f"expected 0 (ideal) or a whole number >= 2, got {text!r}")
     return v
+
+
+def loop(text: str) -> Loop:
+    """``--mode``: the closed loop by its name (``sampled`` or ``continuous``), as a
+    :class:`idapbc_jax.Loop`."""
+    try:
+        return check_mode(text)
+    except ParameterError:
+        raise Bad(f"expected one of {', '.join(MODES)}, got {text!r}") from None
 
 
 def float_list(n: int | None = None, names: str = "", angles: int = 0) -> Callable[[str], list[float]]:

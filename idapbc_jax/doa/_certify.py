@@ -22,8 +22,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from idapbc_jax import Experiment, ParameterError, System
+from idapbc_jax import Experiment, Loop, ParameterError, System
 from idapbc_jax.integrate import ETDRK4, Midpoint
+from idapbc_jax.twin import check_mode
 
 from ._starts import START_NAMES
 from ._sweep import DoaResult, Tolerance, sweep
@@ -65,7 +66,7 @@ class Certify:
 
 
 def perturbations(
-    experiment: Experiment, certify: Certify, mode: str = "sampled"
+    experiment: Experiment, certify: Certify, mode: Loop | str = Loop.SAMPLED
 ) -> list[tuple[str, Experiment, np.ndarray]]:
     """[(label, experiment, shift (5,) added to every start)] of ``certify``.
 
@@ -78,7 +79,7 @@ def perturbations(
         shift = np.zeros(len(START_NAMES))
         shift[:2] = np.array(step) * certify.counts
         out.append((f"angles + {certify.counts} count(s)", experiment, shift))
-    if certify.other_integrator and mode == "continuous":
+    if certify.other_integrator and check_mode(mode) is Loop.CONTINUOUS:
         finer = experiment.replace(substeps=2 * experiment.substeps)
         out.append((f"{finer.substeps} sub-steps", finer, np.zeros(len(START_NAMES))))
     elif certify.other_integrator:
@@ -111,7 +112,7 @@ def uncertain_starts(
     duration: float,
     tolerance: Tolerance,
     certify: Certify = Certify(),
-    mode: str = "sampled",
+    mode: Loop | str = Loop.SAMPLED,
     dtype=None,
     chunk_size: int = 16384,
     progress: Callable[[int, int, float, float], None] | None = None,

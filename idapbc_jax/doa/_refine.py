@@ -22,7 +22,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from idapbc_jax import Experiment, ParameterError, System
+from idapbc_jax import Experiment, Loop, ParameterError, System
 
 from ._certify import Certify, boundary_mask, uncertain_starts
 from ._starts import GridStarts
@@ -82,7 +82,7 @@ def refine_grid(
     levels: int,
     duration: float,
     tolerance: Tolerance = Tolerance(),
-    mode: str = "sampled",
+    mode: Loop | str = Loop.SAMPLED,
     dtype=None,
     chunk_size: int = 16384,
     certify: Certify | None = Certify(),

@@ -33,6 +33,7 @@ import numpy as np
 
 from idapbc_jax import (
     Experiment,
+    Loop,
     LyapunovEstimate,
     ParameterError,
     System,
@@ -50,6 +51,7 @@ from idapbc_jax.io import (
     write_json,
 )
 from idapbc_jax.plots import fmt, summary_page
+from idapbc_jax.twin import check_mode
 
 from ._certify import Certify, boundary_mask, perturbations, uncertain_starts, wilson_interval
 from ._plots import plot_doa_line, plot_doa_scatter, plot_doa_slice
@@ -242,7 +244,7 @@ def domain_of_attraction(
     *,
     duration: float = 10.0,
     tolerance: Tolerance = Tolerance(),
-    mode: str = "sampled",
+    mode: Loop | str = Loop.SAMPLED,
     dtype=None,
     chunk_size: int = 16384,
     fidelity: SweepFidelity | None = SweepFidelity(),
@@ -266,6 +268,7 @@ def domain_of_attraction(
       ``starts.refined(refine)``;
     - ``log(line)``: a line per refinement level and certification.
     """
+    mode = check_mode(mode)
     if refine and not isinstance(starts, GridStarts):
         raise ParameterError("boundary refinement needs a grid of starts")
     grid = starts if isinstance(starts, GridStarts) else None
@@ -273,7 +276,7 @@ def domain_of_attraction(
         certify = isinstance(starts, GridStarts)
     cert = Certify() if certify is True else (certify or None)
     # the fidelity was measured on the sampled twin; continuous time keeps the experiment's integrator
-    run_exp = experiment if fidelity is None or mode != "sampled" else fidelity.apply(experiment)
+    run_exp = experiment if fidelity is None or mode is not Loop.SAMPLED else fidelity.apply(experiment)
     estimate = lyapunov_estimate(system, experiment)
     refinement = None
     if refine and grid is not None:
@@ -303,7 +306,7 @@ def domain_of_attraction(
             result = result._replace(uncertain=unc, seconds=result.seconds + secs)
     in_lyap = starts_in_lyapunov_estimate(system, experiment, estimate, points)
     settings = {
-        "mode": mode,
+        "mode": mode.value,
         "duration_s": duration,
         "dtype": jnp.dtype(dtype or jnp.asarray(1.0).dtype).name,
         "saturate": bool(experiment.saturate),
@@ -343,7 +346,7 @@ def domain_of_attraction(
     return DoaStudy(result, starts, estimate, in_lyap, summary, slices, planes)
 
 
-def _labels(experiment: Experiment, certify: Certify, mode: str) -> list[str]:
+def _labels(experiment: Experiment, certify: Certify, mode: Loop) -> list[str]:
     return [label for label, _, _ in perturbations(experiment, certify, mode)]
 
 

@@ -52,7 +52,7 @@ import numpy as np
 from jax import Array
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from idapbc_jax import Experiment, ParameterError, System, momenta, sample_count, velocities
+from idapbc_jax import Experiment, Loop, ParameterError, System, momenta, sample_count, velocities
 from idapbc_jax.twin import check_mode, closed_loop_stepper
 
 from ._starts import START_NAMES, equilibrium_start
@@ -227,7 +227,7 @@ class _Verdicts(NamedTuple):
     finish: Callable
 
 
-def _verdicts(system, experiment, limits: Array, n_window, n_checks: int, mode: str) -> _Verdicts:
+def _verdicts(system, experiment, limits: Array, n_window, n_checks: int, mode: Loop) -> _Verdicts:
     ts = experiment.sample_period
     loop = closed_loop_stepper(system, experiment, mode, unroll=True)
     inner = jnp.stack([limits[0], limits[0], limits[1], limits[1]])
@@ -280,7 +280,7 @@ def classify_start(
     start: Array,
     n_checks: int,
     tolerance: Tolerance = Tolerance(),
-    mode: str = "sampled",
+    mode: Loop | str = Loop.SAMPLED,
 ) -> tuple[Array, Array, Array, Array]:
     """Classify one start s (shape (5,)) as converged or failed within ``n_checks`` sample periods.
 
@@ -290,7 +290,7 @@ def classify_start(
     **Returns:** (converged, settling_time [s] (NaN where failed), finite, error (4,) at the
     verdict). Batch with :func:`jax.vmap`.
     """
-    check_mode(mode)
+    mode = check_mode(mode)
     limits = tolerance.limits(start.dtype)
     v = _verdicts(system, experiment, limits, tolerance.window_samples(experiment.sample_period), n_checks, mode)
     carry, _ = jax.lax.scan(lambda c, k: (v.step(c, k), None), v.init(start), jnp.arange(n_checks, dtype=jnp.int32))
@@ -403,7 +403,7 @@ def sweep(
     starts: np.ndarray,
     duration: float,
     tolerance: Tolerance = Tolerance(),
-    mode: str = "sampled",
+    mode: Loop | str = Loop.SAMPLED,
     chunk_size: int = 16384,
     dtype=None,
     progress: Callable[[int, int, float, float], None] | None = None,
@@ -425,7 +425,7 @@ def sweep(
     Under ``jax.distributed`` every process must call this with the same arguments; all of
     them get the whole result.
     """
-    check_mode(mode)
+    mode = check_mode(mode)
     starts = np.asarray(starts, dtype=float)
     if starts.ndim != 2 or starts.shape[1] != len(START_NAMES):
         raise ParameterError(f"starts must have shape (N, 5) for {START_NAMES}, got {starts.shape}")
