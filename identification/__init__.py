@@ -73,6 +73,8 @@ from ._result import REPROFILE_CLOSED_LOOP as REPROFILE_CLOSED_LOOP
 from ._result import RESULT_KIND as RESULT_KIND
 from ._result import FitResult as FitResult
 from ._result import FitSettings as FitSettings
+from ._result import Objective as Objective
+from ._result import objective_of as objective_of
 from ._solvers import LBFGS as LBFGS
 from ._solvers import RESULTS as RESULTS
 from ._solvers import JacobianLBFGS as JacobianLBFGS

@@ -76,7 +76,7 @@ from ._problem import (
     simulated,
 )
 from ._programs import release, side_by_side, threads
-from ._result import OBJECTIVES, REPROFILE_CLOSED_LOOP, RESULT_KIND, FitResult, FitSettings
+from ._result import OBJECTIVES, REPROFILE_CLOSED_LOOP, RESULT_KIND, FitResult, FitSettings, Objective
 from ._solvers import LBFGS, RESULTS, JacobianLBFGS, LevenbergMarquardt, Solution, iterate, race
 from ._stages import CompareSigma0, MultipleShooting, OutputError, Plan, Prefit, plan
 from ._uncertainty import Uncertainty, covariance, identifiability
@@ -341,16 +341,16 @@ def fit(
             raise ParameterError(
                 "closed-loop identification takes one log: the controller is replayed over the whole record"
             )
-        if settings.objective == "simulation":
+        if settings.objective is Objective.SIMULATION:
             raise ParameterError(
                 f"the output-error objective simulates one whole log; {len(log.segments)} logs are fitted on their "
                 "windows (objective 'windows' or 'both')"
             )
-        if settings.objective == "both":
+        if settings.objective is Objective.BOTH:
             progress(
                 f"{len(log.segments)} logs: the fit stays on their windows (the output-error stage simulates one whole log)"
             )
-            settings = replace(settings, objective="windows")
+            settings = replace(settings, objective=Objective.WINDOWS)
     noises = noise_of(log, noise)
     loop_data = None
     if loop is not None:
@@ -538,7 +538,7 @@ def _run(ctx: _Context, the_plan: Plan, start, start_info, warnings: list[str], 
     if isinstance(ms, MultipleShooting):
         windows_prob = ctx.windows(start)
         tail = windows_prob.window_info()
-        if tail["dropped_tail_samples"] and objective == "windows":  # with output error the tail is fitted
+        if tail["dropped_tail_samples"] and objective is Objective.WINDOWS:  # with output error the tail is fitted
             warnings.append(
                 f"the last {tail['dropped_tail_s']:.3g} s of the log ({tail['dropped_tail_samples']} samples) are not "
                 f"fitted: they do not fill a whole window of {tail['window_s']:.3g} s ({tail['count']} windows); "

@@ -3,6 +3,7 @@ identify's result.json (:meth:`FitResult.to_json`, :meth:`FitResult.from_json`).
 
 from __future__ import annotations
 
+import enum
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
@@ -17,14 +18,61 @@ from idapbc_jax.io import ResultError, json_ready, kind_text, read_json, result_
 from ._models import JOINT_KINDS, MODELS, FurutaModel, JointModel, Model, joint_model
 from ._noise import MeasurementNoise
 
-__all__ = ["FitSettings", "FitResult", "RESULT_KIND", "OBJECTIVES", "REPROFILE_CLOSED_LOOP"]
+__all__ = [
+    "FitSettings",
+    "FitResult",
+    "RESULT_KIND",
+    "Objective",
+    "OBJECTIVES",
+    "objective_of",
+    "REPROFILE_CLOSED_LOOP",
+]
 
 REPROFILE_CLOSED_LOOP = 48
 """Damped Gauss–Newton steps on the window start states between L-BFGS and Levenberg–Marquardt in
 a closed-loop fit (:attr:`FitSettings.reprofile`), chosen by measurement (BENCHMARKS.md)."""
 
-OBJECTIVES = ("windows", "simulation", "both")
-"""What a fit minimises: multiple-shooting windows, the whole log's simulation, or the first then the second."""
+
+class Objective(enum.StrEnum):
+    """What a fit minimises (:attr:`FitSettings.objective`); the fit compares members, never names.
+
+    - ``WINDOWS``: the multiple-shooting windows (each from its own fitted start state);
+    - ``SIMULATION``: the whole log's simulation from the state fitted on its first samples (the
+      output error, the benchmark protocol's criterion);
+    - ``BOTH``: the windows, then the output error from their minimum.
+
+    Its value is the name configurations, ``--objective`` and result.json use.
+    """
+
+    WINDOWS = "windows"
+    SIMULATION = "simulation"
+    BOTH = "both"
+
+    @property
+    def windows(self) -> bool:
+        """Whether the multiple-shooting stage runs."""
+        return self is not Objective.SIMULATION
+
+    @property
+    def simulation(self) -> bool:
+        """Whether the output-error stage runs."""
+        return self is not Objective.WINDOWS
+
+
+OBJECTIVES = tuple(o.value for o in Objective)
+"""The names of the objectives (:class:`Objective`)."""
+
+
+def objective_of(value: Objective | str, what: str = "objective") -> Objective:
+    """The :class:`Objective` that ``value`` is or names.
+
+    **Raises:** :class:`~idapbc_jax.ParameterError` naming ``what`` and the known names otherwise.
+    """
+    if isinstance(value, Objective):
+        return value
+    if isinstance(value, str) and value in OBJECTIVES:
+        return Objective(value)
+    raise ParameterError(f"{what} must be one of {', '.join(OBJECTIVES)}, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -34,8 +82,8 @@ class FitSettings:
     **Fields:** ``window`` [s] of the multiple shooting; ``substeps`` of the integrator per
     sample; ``max_iter`` L-BFGS iterations at most; ``rtol``, ``gtol`` its stopping criteria;
     ``max_rel_std``, the relative standard error above which a parameter is flagged;
-    ``gn_iter``, Levenberg–Marquardt steps after L-BFGS at most; ``objective``, one of
-    :data:`OBJECTIVES`; ``oe_iter``, Levenberg–Marquardt steps of the output-error stage at most;
+    ``gn_iter``, Levenberg–Marquardt steps after L-BFGS at most; ``objective``, an
+    :class:`Objective` (or its name, one of :data:`OBJECTIVES`); ``oe_iter``, Levenberg–Marquardt steps of the output-error stage at most;
     ``multistart``, compare σ0 values about a start estimated from the log before iterating (a
     start from ``values`` or the model's own is kept); ``restarts``, with ``multistart``: when the
     fit ends above :data:`MISFIT_LOSS` (residuals over 3.2 reading errors, a local minimum or
@@ -56,7 +104,7 @@ class FitSettings:
     gtol: float = 1e-12
     max_rel_std: float = 0.3
     gn_iter: int = 10
-    objective: str = "both"
+    objective: Objective = Objective.BOTH
     oe_iter: int = 40
     multistart: bool = True
     restarts: int = 2
@@ -72,8 +120,7 @@ class FitSettings:
         return REPROFILE_CLOSED_LOOP if closed_loop else 0
 
     def __post_init__(self):
-        if self.objective not in OBJECTIVES:
-            raise ParameterError(f"objective must be one of {', '.join(OBJECTIVES)}, got {self.objective!r}")
+        object.__setattr__(self, "objective", objective_of(self.objective))
 
 
 @dataclass(frozen=True, eq=False)
@@ -123,7 +170,7 @@ class FitResult:
     noise: tuple[MeasurementNoise, ...] = ()
     stages: dict[str, dict] = field(default_factory=dict)
     start: dict = field(default_factory=dict)
-    objective: str = "windows"
+    objective: Objective = Objective.WINDOWS
     loop: dict = field(default_factory=lambda: {"loop": "open"})
     source: str = ""
     settings: FitSettings | None = None
@@ -164,8 +211,7 @@ class FitResult:
         n = len(self.names)
         if self.correlation.shape != (n, n):
             raise ParameterError(f"FitResult.correlation must be ({n}, {n}), got {self.correlation.shape}")
-        if self.objective not in OBJECTIVES:
-            raise ParameterError(f"FitResult.objective must be one of {', '.join(OBJECTIVES)}, got {self.objective!r}")
+        object.__setattr__(self, "objective", objective_of(self.objective, "FitResult.objective"))
 
     def __eq__(self, other) -> bool:
         return isinstance(other, FitResult) and same_values(self, other)
@@ -215,7 +261,7 @@ class FitResult:
             "iterations": max(len(self.history) - 1, 0),
             "stopped": self.stopped,
             "warnings": list(self.warnings),
-            "objective": self.objective,
+            "objective": self.objective.value,
             "loop": self.loop,
             "stages": self.stages,
             "noise": [n.as_dict() for n in self.noise],
@@ -235,7 +281,7 @@ class FitResult:
                 "multistart": s.multistart,
                 "restarts": s.restarts,
                 "reprofile": s.reprofile,
-                "objective": s.objective,
+                "objective": s.objective.value,
                 "state_samples": s.state_samples,
                 "oe_sigma0_decades": list(s.oe_sigma0_decades),
             },
@@ -306,7 +352,7 @@ class FitResult:
                 gtol=float(s["gtol"]),
                 max_rel_std=float(s["max_rel_std"]),
                 gn_iter=int(s["gn_iter"]),
-                objective=str(s.get("objective", doc["objective"])),
+                objective=objective_of(str(s.get("objective", doc["objective"]))),
                 oe_iter=int(s["oe_iter"]),
                 multistart=bool(s["multistart"]),
                 restarts=int(s["restarts"]),
@@ -334,7 +380,7 @@ class FitResult:
             noise=tuple(MeasurementNoise(str(n["kind"]), float(n["step"]), float(n["sigma"])) for n in doc["noise"]),
             stages=dict(doc.get("stages", {})),
             start=dict(doc.get("start", {})),
-            objective=str(doc["objective"]),
+            objective=objective_of(str(doc["objective"]), "FitResult.objective"),
             loop=dict(doc.get("loop", {"loop": "open"})),
             source=str(doc.get("log", "")),
             settings=settings,

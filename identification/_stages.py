@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from ._result import Objective, objective_of
 from ._start import SIGMA0_DECADES, SIGMA0_DECADES_PRESLIDING
 
 __all__ = [
@@ -106,7 +107,7 @@ class Plan:
     out and why, for the progress) and ``warnings`` (for the result)."""
 
     stages: tuple[Stage, ...]
-    objective: str
+    objective: Objective
     notes: tuple[str, ...] = ()
     warnings: tuple[str, ...] = ()
 
@@ -138,35 +139,35 @@ def plan(
     """
     notes: list[str] = []
     warnings: list[str] = []
-    objective = settings.objective
-    if objective != "windows" and not model.open_loop_stable and not closed_loop:
+    objective = objective_of(settings.objective)
+    if objective.simulation and not model.open_loop_stable and not closed_loop:
         why = f"the {model.name} model is unstable in open loop, so a whole-log simulation diverges"
-        if objective == "simulation":  # asked for by name: it cannot be done as asked
+        if objective is Objective.SIMULATION:  # asked for: it cannot be done as asked
             warnings.append(f"{why}: fitted on multiple-shooting windows instead")
         else:
             notes.append(f"{why}: the output-error stage is left out")
-        objective = "windows"
-    if objective == "both" and closed_loop:
+        objective = Objective.WINDOWS
+    if objective is Objective.BOTH and closed_loop:
         # a whole-log simulation of the closed loop is possible (objective "simulation") but not
         # measured as a second stage: the default stays on the windows
         notes.append("closed loop: the output-error stage is left out by default (ask for objective 'simulation')")
-        objective = "windows"
+        objective = Objective.WINDOWS
     stages: list[Stage] = []
     sigma0_free = "sigma0" in names and "sigma0" not in given
     # in closed loop the model's own σ0 is the controller's belief, not a measurement: it is
     # compared with others, at the plant's other parameters fitted first with σ0 held
-    compare_closed = closed_loop and objective != "simulation" and settings.multistart and sigma0_free
+    compare_closed = closed_loop and objective.windows and settings.multistart and sigma0_free
     others = tuple(k for k in names if k != "sigma0")
     if compare_closed and others:
         stages.append(Prefit(others))
-    if objective in ("windows", "both"):
+    if objective.windows:
         # a start the user gave, or the model's own (the Furuta rig's, the paper's), is kept
         kept = not sigma0_free or (sigma0_from == "model" and not compare_closed)
         if settings.multistart and not kept:
             near = sigma0_from == "presliding"
             stages.append(CompareSigma0(SIGMA0_DECADES_PRESLIDING if near else SIGMA0_DECADES))
         stages.append(MultipleShooting(settings.max_iter, settings.gn_iter, settings.reprofile_steps(closed_loop)))
-    if objective in ("simulation", "both"):
+    if objective.simulation:
         decades: tuple[float, ...] = ()
         if settings.multistart and sigma0_free:
             decades = tuple(settings.oe_sigma0_decades)

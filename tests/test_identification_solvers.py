@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import identification as idn
+from idapbc_jax import ParameterError
 
 
 # --- small problems with known minima (args carry the data, as the fit's do) -------------------
@@ -498,3 +499,18 @@ def test_a_start_whose_positive_parameter_underflowed_to_zero_is_a_finite_theta(
     theta = np.asarray(prob.theta0())
     assert np.isfinite(theta).all() and theta[1] == pytest.approx(np.log(np.finfo(float).tiny))
     assert theta[0] == pytest.approx(np.log(model.fc))
+
+
+def test_the_objective_is_a_member_and_names_resolve_where_they_enter():
+    """``FitSettings.objective`` takes an :class:`identification.Objective` or its name and holds
+    the member; the plan compares members; result.json keeps the name, and reads back the member."""
+    assert idn.OBJECTIVES == ("windows", "simulation", "both")
+    for name in idn.OBJECTIVES:
+        s = idn.FitSettings(objective=name)
+        assert s.objective is idn.Objective(name)
+        assert s == idn.FitSettings(objective=idn.Objective(name))
+    assert [o for o in idn.Objective if o.windows] == [idn.Objective.WINDOWS, idn.Objective.BOTH]
+    assert [o for o in idn.Objective if o.simulation] == [idn.Objective.SIMULATION, idn.Objective.BOTH]
+    for bad in ("output-error", "Both", 2):
+        with pytest.raises(ParameterError, match="objective must be one of windows, simulation, both"):
+            idn.FitSettings(objective=bad)

@@ -20,13 +20,13 @@ from identification import (
     LUGRE_PARAMETERS,
     MISFIT_LOSS,
     MODELS,
-    OBJECTIVES,
     RESTART_CEILING_LOSS,
     ClosedLoop,
     FitSettings,
     FurutaModel,
     LogError,
     Model,
+    Objective,
     check_start_value,
     compare_models,
     excitation_profile,
@@ -50,6 +50,7 @@ from ._types import (
     name_values,
     names_list,
     nonneg_int,
+    objective,
     output_dir,
     output_file,
     positive_float,
@@ -126,8 +127,9 @@ def _identify_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--objective",
-        choices=OBJECTIVES,
-        default="both",
+        type=objective,
+        choices=Objective,
+        default=Objective.BOTH,
         help="multiple-shooting windows, the whole log's simulation (output error), or both in turn (default)",
     )
     p.add_argument(
@@ -314,7 +316,7 @@ def _identify(args: argparse.Namespace) -> int:
     several = len(log.segments) > 1
     if several and args.loop == "closed":
         raise CliError("--loop closed takes one log: the controller is replayed over the whole record")
-    if several and args.objective == "simulation":
+    if several and args.objective is Objective.SIMULATION:
         raise CliError(
             f"--objective simulation simulates one whole log; {len(log.segments)} logs are fitted on their windows "
             "(--objective windows or both)"

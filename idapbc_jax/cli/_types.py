@@ -31,6 +31,7 @@ __all__ = [
     "nonneg_int",
     "encoder_counts",
     "loop",
+    "objective",
     "float_list",
     "ANGLE_UNIT",
     "warn",
@@ -122,6 +123,17 @@ def loop(text: str) -> Loop:
         return check_mode(text)
     except ParameterError:
         raise Bad(f"expected one of {', '.join(MODES)}, got {text!r}") from None
+
+
+def objective(text: str):
+    """``--objective``: what a fit minimises, by its name (``windows``, ``simulation``, ``both``),
+    as an :class:`identification.Objective`."""
+    from identification import OBJECTIVES, objective_of
+
+    try:
+        return objective_of(text)
+    except ParameterError:
+        raise Bad(f"expected one of {', '.join(OBJECTIVES)}, got {text!r}") from None
 
 
 def float_list(n: int | None = None, names: str = "", angles: int = 0) -> Callable[[str], list[float]]:
