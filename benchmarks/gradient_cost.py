@@ -1,7 +1,7 @@
 """Gradient cost and training fidelity of the tuning objective, scheme by scheme.
 
 Run: python benchmarks/gradient_cost.py [--starts 128] [--horizon 5] [--json FILE]
-     python benchmarks/gradient_cost.py --agreement [--gain-sets 6] [--starts 128]
+     python benchmarks/gradient_cost.py --agreement [--gain-sets 6] [--starts 128] [--finer]
      python benchmarks/gradient_cost.py --tune [--steps 15] [--starts 8] [--seeds 0 1 2]
 
 **Cost** (the default): for each plant scheme (ETDRK4 x 25, the evaluation twin; ETDRK4 x 5;
@@ -20,7 +20,9 @@ best of ``--repeat`` calls after the compiling one.
 admissible gain sets drawn log-uniformly within a factor 1.5 of them (seed 0), the batch cost
 and its gradient in log-gains (the direction the optimiser follows) against the evaluation twin's
 (ETDRK4 x 25, the same starts and dither): the relative cost difference and the cosine of the
-two gradients.
+two gradients. ``--finer`` adds ETDRK4 x 50, the evaluation twin at half its step, whose cosine
+with the evaluation twin is how well that twin's own gradient direction is defined at each set
+(the floor a cheaper scheme is judged against).
 
 **Tuning** (``--tune``): tune from the paper's gains on each scheme, as ``tuning.tune`` does (the
 command line's 8 training starts and 15 steps), and judge the tuned gains on 32 held-out starts
@@ -176,7 +178,8 @@ def agreement(args) -> list[dict]:
     ref = programs(ref_setup)
     ref_vals = [ref(log_gains(g)) for g in gain_sets]
     rows = []
-    for integrator, substeps in SCHEMES[1:]:
+    schemes = ((("etdrk4", 50),) if args.finer else ()) + SCHEMES[1:]
+    for integrator, substeps in schemes:
         f = programs(_setup(args.starts, args.horizon, integrator, substeps))
         for i, g in enumerate(gain_sets):
             (j, dj), (j_ref, dj_ref) = f(log_gains(g)), ref_vals[i]
@@ -257,6 +260,9 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--agreement", action="store_true", help="the schemes' cost and gradient against ETDRK4 x 25")
     ap.add_argument("--gain-sets", type=int, default=6)
+    ap.add_argument(
+        "--finer", action="store_true", help="with --agreement: also ETDRK4 x 50, the twin at half its step"
+    )
     ap.add_argument("--tune", action="store_true", help="tune on each scheme, judge in the exact twin")
     ap.add_argument("--steps", type=int, default=15, help="Adam steps of --tune (default 15)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="seeds of --tune (default 0 1 2)")

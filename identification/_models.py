@@ -183,7 +183,11 @@ class Model:
     name: ClassVar[str]
     n_joints: ClassVar[int]
     friction_model: ClassVar[str] = "dahl"
-    """The friction model's name: 'dahl' or 'lugre'."""
+    """The friction model's name, as ``--friction-model`` and result.json give it: 'dahl' or 'lugre'."""
+    friction_name: ClassVar[str] = "Dahl"
+    """The friction model in words."""
+    stribeck: ClassVar[bool] = False
+    """Whether the bristle saturates on a Stribeck curve and is damped by σ1 (LuGre)."""
     open_loop_stable: ClassVar[bool] = True
     """Whether a simulation of a whole log, open loop, stays near it (False: fit on windows only)."""
     tangent_unroll: ClassVar[bool] = True
@@ -209,6 +213,12 @@ class Model:
         return False
 
     @property
+    def symmetric_dahl(self) -> bool:
+        """Whether the friction is the core's symmetric Dahl model (that of idapbc's plant and
+        controller), so that :attr:`friction` is all of it."""
+        return not self.stribeck and not self.asymmetric_coulomb
+
+    @property
     def parameter_names(self) -> tuple[str, ...]:
         """The names of this model's parameters (:data:`PARAMETERS`, and the LuGre and asymmetric ones it has)."""
         return PARAMETERS
@@ -216,9 +226,7 @@ class Model:
     @property
     def friction_label(self) -> str:
         """The friction model in words: 'Dahl', 'LuGre', 'asymmetric Dahl', 'asymmetric LuGre'."""
-        return ("asymmetric " if self.asymmetric_coulomb else "") + {"dahl": "Dahl", "lugre": "LuGre"}[
-            self.friction_model
-        ]
+        return ("asymmetric " if self.asymmetric_coulomb else "") + self.friction_name
 
     @property
     def joint_kind(self) -> str:
@@ -319,7 +327,7 @@ class JointModel(Model):
         return self.start_info(log)["values"]
 
     def start_info(self, log: Log, noise: MeasurementNoise | None = None) -> dict[str, Any]:
-        s = initial_guess(log, noise, asymmetric=self.asymmetric, stribeck=self.friction_model == "lugre")
+        s = initial_guess(log, noise, asymmetric=self.asymmetric, stribeck=self.stribeck)
         return {
             "values": {k: v for k, v in s.values.items() if k in self.parameter_names},
             "sigma0_from": s.sigma0_from,
@@ -347,7 +355,7 @@ class JointModel(Model):
     def _plain_dahl(self) -> bool:
         """Symmetric Dahl: the core's friction as it is (the same arithmetic, bit for bit, as
         before the other models existed, so that earlier fits and their measurements stand)."""
-        return self.friction_model == "dahl" and not self.asymmetric
+        return self.symmetric_dahl
 
     def _rate(self, x: Array, u: Array) -> Array:
         v, z = x[1], x[2]
@@ -401,6 +409,8 @@ class LuGreJointModel(JointModel):
 
     name: ClassVar[str] = "joint"
     friction_model: ClassVar[str] = "lugre"
+    friction_name: ClassVar[str] = "LuGre"
+    stribeck: ClassVar[bool] = True
     sigma1: Any = 0.1 * math.sqrt(Dahl().sigma0 * Rig().I1)
     fs: Any = 1.1 * Dahl().fc
     vs: Any = 0.05

@@ -175,7 +175,7 @@ def plot_fit(res: FitResult) -> dict[str, Figure]:
     along = "along the fitted whole-log simulation" if whole else "along the fitted windows"
     ax1.plot(res.v_sim.ravel(), res.friction.ravel(), ".", ms=1, alpha=0.5, label=along)
     ax1.set_xlabel(f"velocity [{units['velocity']}]")
-    lugre = res.model.friction_model == "lugre"
+    lugre = res.model.stribeck  # σ1's term in the friction
     ax1.set_ylabel(
         ("friction f = sigma0 z + sigma1 dz/dt + fv v" if lugre else "friction f = sigma0 z + fv v")
         + f" [{units['force']}]"

@@ -250,7 +250,7 @@ def _friction_file(path: Path, flag: str) -> Dahl:
         model = FitResult.from_json(doc, source=str(path)).model
     except ResultError as e:
         raise CliError(f"{flag} {e}; give identify's result.json or a configuration") from None
-    if model.friction_model != "dahl" or model.asymmetric_coulomb:
+    if not model.symmetric_dahl:
         raise CliError(
             f"{flag} {path}: an identification with {model.friction_label} friction; the plant and the controller of "
             "idapbc use the symmetric Dahl model: give a fit made with --friction-model dahl and without --asymmetric"
