@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import pickle
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -92,21 +93,47 @@ def _program_path(name: str, key: Any, signature: str) -> Path:
     return _DIR / f"{name}-{h.hexdigest()[:32]}.jaxexport"
 
 
-def _load_or_export(name: str, jitted, key: Any, args: tuple) -> Callable:
+def _read(path: Path) -> tuple[Any, Any] | None:
+    """(the exported program, the structure of its outputs) kept at ``path``, or None."""
+    if not path.is_file():
+        return None
+    try:
+        blob, out_tree = pickle.loads(path.read_bytes())
+        return jax.export.deserialize(bytearray(blob)), out_tree
+    except Exception:  # noqa: BLE001 - a file that cannot be read back is traced again
+        return None
+
+
+def _load_or_export(name: str, fn: Callable, key: Any, args: tuple) -> Callable:
+    """The program of ``fn`` for ``args``' signature: read back, or traced and kept.
+
+    The program is exported as a function of the arguments' leaves returning the leaves of its
+    outputs, so that any pytree (dataclasses with static fields, optimiser states) passes; the
+    outputs' structure is kept beside it."""
+    leaves, in_tree = jax.tree.flatten(args)
     path = _program_path(name, key, _signature(args))
-    exported = None
-    if path.is_file():
+    kept = _read(path)
+    if kept is None:
+        trees: list = []
+
+        def flat(*xs):
+            out_leaves, out_tree = jax.tree.flatten(fn(*jax.tree.unflatten(in_tree, xs)))
+            trees.append(out_tree)
+            return out_leaves
+
+        exported = jax.export.export(jax.jit(flat))(*leaves)
+        kept = exported, trees[0]
         try:
-            exported = jax.export.deserialize(bytearray(path.read_bytes()))
-        except Exception:  # noqa: BLE001 - a file that cannot be read back is traced again
-            exported = None
-    if exported is None:
-        exported = jax.export.export(jitted)(*args)
-        try:
-            _keep(path, exported.serialize())
-        except Exception:  # noqa: BLE001 - flatbuffers missing, or a pytree node it cannot write: keep nothing
+            _keep(path, pickle.dumps((bytes(exported.serialize()), trees[0])))
+        except Exception:  # noqa: BLE001 - flatbuffers missing, or a structure pickle cannot write: keep nothing
             pass
-    return jax.jit(exported.call)
+    exported, out_tree = kept
+    call = jax.jit(exported.call)
+
+    def run(*a):
+        return jax.tree.unflatten(out_tree, call(*jax.tree.leaves(a)))
+
+    return run
 
 
 def _keep(path: Path, blob: bytes | bytearray) -> None:
@@ -130,10 +157,10 @@ def _keep(path: Path, blob: bytes | bytearray) -> None:
 def cached_jit(name: str, fn: Callable, key: Any) -> Callable:
     """``jax.jit(fn)``, with its traced program kept between processes in the program cache.
 
-    **Arguments:** ``name``, a file-name-safe label; ``fn``, a function of arrays (or tuples,
-    lists and dicts of them, which a kept program can record) returning the same; ``key``, a
-    pytree of every value ``fn`` closes over, or of the values they are all computed from (arrays
-    hashed by content, other leaves by ``repr``).
+    **Arguments:** ``name``, a file-name-safe label; ``fn``, a function of pytrees of arrays
+    returning a pytree of arrays (the structures, with their static fields, are part of the
+    signature and kept with the program); ``key``, a pytree of every value ``fn`` closes over, or
+    of the values they are all computed from (arrays hashed by content, other leaves by ``repr``).
 
     **Returns:** a function of the same arguments. Without a program cache it is ``jax.jit(fn)``;
     with one, each new argument signature loads the program kept for it (or traces, keeps and runs
@@ -150,7 +177,7 @@ def cached_jit(name: str, fn: Callable, key: Any) -> Callable:
         args = jax.device_put(args, jax.devices()[0])
         sig = _signature(args)
         if sig not in programs:
-            programs[sig] = _load_or_export(name, jitted, key, args)
+            programs[sig] = _load_or_export(name, fn, key, args)
         return programs[sig](*args)
 
     return call

@@ -5,11 +5,16 @@ Every program of a fit (:mod:`identification._problem`, the solvers, the σ0 com
 shared by every stage, restart and later fit of the same shapes; but a process that fits many logs
 of other shapes (a study, the test suite) would hold all their programs, each with its own
 machine code. :func:`release` frees them when more than :data:`PROGRAM_LIMIT` are held; ``fit``
-calls it before it starts.
+calls it before it starts. Where the command line keeps traced programs between processes
+(:func:`idapbc_jax.programs.use_program_cache`), a :class:`Program` reads its program back from
+there for shapes it met in an earlier process, instead of tracing it again (about 6 s of a warm
+EMPS fit).
 """
 
 from __future__ import annotations
 
+import functools
+import inspect
 import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -17,9 +22,13 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+from jax.core import Tracer
+
+from idapbc_jax.programs import cached_jit, program_cache_dir
 
 __all__ = [
     "PROGRAM_LIMIT",
+    "Program",
     "THREADS",
     "program",
     "held",
@@ -38,21 +47,65 @@ randomised study once ran the process out of memory maps, without a limit)."""
 _PROGRAMS: list = []
 
 
+class Program:
+    """A fit's program: ``jax.jit(fun, **jit_kwargs)``, and, where the command line keeps traced
+    programs between processes (:func:`idapbc_jax.programs.use_program_cache`), the same program
+    read back from there instead of traced again (:func:`idapbc_jax.programs.cached_jit`, one per
+    value of the static arguments; the arguments' structure, static fields included, is part of
+    what it is kept under). Called inside another program's trace, it is the plain jitted
+    function, traced into its caller."""
+
+    def __init__(self, fun: Callable, jit_kwargs: dict):
+        self.jitted = jax.jit(fun, **jit_kwargs)
+        self._fun = fun
+        self._signature = inspect.signature(fun)
+        params = list(self._signature.parameters)
+        nums = jit_kwargs.get("static_argnums", ())
+        names = jit_kwargs.get("static_argnames", ())
+        nums = (nums,) if isinstance(nums, int) else tuple(nums)
+        names = (names,) if isinstance(names, str) else tuple(names)
+        self._static = frozenset(names) | {params[i] for i in nums}
+        self._name = f"{fun.__module__}.{fun.__qualname__}".replace("<", "").replace(">", "")
+        self._kept: dict[tuple, Callable] = {}
+        functools.update_wrapper(self, fun)
+
+    def __call__(self, *args, **kwargs):
+        if program_cache_dir() is None or any(isinstance(x, Tracer) for x in jax.tree.leaves((args, kwargs))):
+            return self.jitted(*args, **kwargs)
+        bound = self._signature.bind(*args, **kwargs)
+        bound.apply_defaults()
+        static = tuple((k, v) for k, v in bound.arguments.items() if k in self._static)
+        dynamic = [k for k in bound.arguments if k not in self._static]
+        run = self._kept.get(static)
+        if run is None:
+            fixed = dict(static)
+
+            def of_dynamic(*values):
+                return self._fun(**dict(zip(dynamic, values)), **fixed)
+
+            run = self._kept[static] = cached_jit(self._name, of_dynamic, key=repr(static))
+        return run(*(bound.arguments[k] for k in dynamic))
+
+    def _cache_size(self) -> int:
+        """The programs compiled by the jitted function (those read back are compiled by their own)."""
+        return int(self.jitted._cache_size())  # type: ignore[attr-defined]
+
+
 def program(fun: Callable | None = None, **jit_kwargs):
-    """``jax.jit(fun, **jit_kwargs)``, registered for :func:`release` (a decorator, with or
-    without keyword arguments)."""
+    """A :class:`Program` of ``fun`` (``jax.jit(fun, **jit_kwargs)``), registered for
+    :func:`release` (a decorator, with or without keyword arguments)."""
 
     def make(f):
-        jitted = jax.jit(f, **jit_kwargs)
-        _PROGRAMS.append(jitted)
-        return jitted
+        p = Program(f, jit_kwargs)
+        _PROGRAMS.append(p)
+        return p
 
     return make(fun) if fun is not None else make
 
 
 def held() -> int:
     """The compiled programs the registered functions hold."""
-    return sum(int(f._cache_size()) for f in _PROGRAMS)
+    return sum(f._cache_size() for f in _PROGRAMS)
 
 
 def release(limit: int = PROGRAM_LIMIT) -> bool:
@@ -61,6 +114,8 @@ def release(limit: int = PROGRAM_LIMIT) -> bool:
     if held() <= limit:
         return False
     jax.clear_caches()
+    for p in _PROGRAMS:
+        p._kept.clear()
     return True
 
 

@@ -514,3 +514,60 @@ def test_the_objective_is_a_member_and_names_resolve_where_they_enter():
     for bad in ("output-error", "Both", 2):
         with pytest.raises(ParameterError, match="objective must be one of windows, simulation, both"):
             idn.FitSettings(objective=bad)
+
+
+def test_a_fit_reads_its_programs_back_instead_of_tracing_them_and_gets_the_same_result(tmp_path):
+    """With the program cache of the command line on, a fit's programs are kept; a second fit of
+    the same shapes, as a new process would run it (nothing in memory), reads them back instead of
+    tracing them, and both give the fit without the cache to the bit."""
+    from idapbc_jax.programs import use_program_cache
+    from identification._programs import _PROGRAMS
+
+    log, model = _joint_log()
+    settings = idn.FitSettings(window=0.1, max_iter=5, gn_iter=3, objective="windows", multistart=False)
+    start = model.with_parameters(fc=0.3, fv=0.15)
+
+    def fit():
+        return idn.fit(log, start, ("fc", "fv"), settings=settings, noise=1e-6)
+
+    def fresh():  # what a new process starts from
+        jax.clear_caches()
+        for p in _PROGRAMS:
+            p._kept.clear()
+
+    traces: list[str] = []
+
+    def counted(p):  # a program's function runs only while it is traced
+        fun = p._fun
+
+        def f(*args, **kwargs):
+            traces.append(p.__name__)
+            return fun(*args, **kwargs)
+
+        return f
+
+    plain = fit()
+    originals = {p: p._fun for p in _PROGRAMS}
+    use_program_cache(tmp_path / "programs")
+    try:
+        for p in _PROGRAMS:
+            p._fun = counted(p)
+        fresh()
+        first = fit()
+        kept = sorted((tmp_path / "programs").glob("*.jaxexport"))
+        traced_first = list(traces)
+        traces.clear()
+        fresh()
+        second = fit()
+        traced_second = list(traces)
+    finally:
+        for p, fun in originals.items():
+            p._fun = fun
+        use_program_cache(None)
+        fresh()
+    assert len(kept) >= 8 and traced_first, (len(kept), traced_first)
+    assert not traced_second, traced_second
+    assert sorted((tmp_path / "programs").glob("*.jaxexport")) == kept  # nothing new to keep
+    for r in (first, second):
+        assert r.values == plain.values and r.std == plain.std and r.loss == plain.loss
+        np.testing.assert_array_equal(r.history, plain.history)
