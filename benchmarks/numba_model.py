@@ -2,8 +2,8 @@
 
 The hardware's proxy for :mod:`benchmarks.rollouts`: the same model as
 ``idapbc_jax.rollout_sampled`` with the default experiment (rounding encoders,
-backward-difference velocities, IDA-PBC closed form with friction compensation,
-the exact observer update, saturation, ZOH, ``substeps`` ETDRK4 steps of the
+backward-difference velocities, or their first-order filter, IDA-PBC closed form
+with friction compensation, the exact observer update, saturation, ZOH, ``substeps`` ETDRK4 steps of the
 plant with the exact bristle decay and its coupling into ṗ1), one start per
 iteration of a ``numba.prange`` loop over all cores. ``tests/test_benchmarks.py``
 checks it against the JAX path to rounding level.
@@ -20,8 +20,10 @@ import numba
 import numpy as np
 
 # parameter vector layout
-A1, A2, A3, A4, SIG, FC, FV, K1, K2, K3, KP, KV, QD1, ULIM, TS, R1, R2, R3, R4, STEP_ARM, STEP_PEN, B2, FVC = range(23)
-N_PARAMS = 23
+A1, A2, A3, A4, SIG, FC, FV, K1, K2, K3, KP, KV, QD1, ULIM, TS, R1, R2, R3, R4, STEP_ARM, STEP_PEN, B2, FVC, ALPHA = (
+    range(24)
+)
+N_PARAMS = 24
 
 
 def pack(system, experiment) -> np.ndarray:
@@ -45,6 +47,13 @@ def pack(system, experiment) -> np.ndarray:
     vals[R1], vals[R2], vals[R3], vals[R4] = (float(v) for v in r)
     vals[STEP_ARM] = 2 * math.pi / experiment.counts_arm
     vals[STEP_PEN] = 2 * math.pi / experiment.counts_pendulum
+    # the velocity estimate's first-order filter, v_k = a v_(k-1) + (1 - a) (q_k - q_(k-1))/Ts from the
+    # second sample on (a = exp(-cutoff Ts)); a = 0 is the backward difference itself
+    estimator = str(experiment.velocity_estimator)
+    if estimator not in ("backward", "filtered"):
+        raise ValueError(f"the numba twin has the backward and filtered velocity estimates, not {estimator!r}")
+    if estimator == "filtered":
+        vals[ALPHA] = math.exp(-float(experiment.velocity_cutoff) * experiment.sample_period)
     return np.array(vals)
 
 
@@ -263,10 +272,13 @@ def _quantize(angle, step):
 
 
 @_jit
-def rollout_one(P, x0, n_samples, substeps, scheme, out_final):
+def rollout_one(P, x0, n_samples, substeps, scheme, out_final, tail, out_tail):
     """Sampled twin from x0 = (q1, q2, p1, p2, z, ẑ) for n_samples samples; final state into out_final.
 
-    ``scheme``: the plant step, see :data:`SCHEMES`."""
+    ``scheme``: the plant step, see :data:`SCHEMES`. ``tail`` > 0: the largest |q1 − qd1|,
+    |wrap(q2 − π)| [rad], |q̇1|, |q̇2| [rad/s] of the true state at the last ``tail`` samples into
+    ``out_tail[:4]``, and into ``out_tail[4]`` the most consecutive samples at which all four stayed
+    below the tolerance ``out_tail[5:7]`` (angle [rad], rate [rad/s]) given on entry."""
     ts = P[TS]
     h = ts / substeps
     y = np.empty(5)
@@ -275,6 +287,8 @@ def rollout_one(P, x0, n_samples, substeps, scheme, out_final):
         y[i] = x0[i]
     zhat = x0[5]
     qp1, qp2 = 0.0, 0.0
+    vf1, vf2 = 0.0, 0.0
+    run = 0
     for k in range(n_samples):
         qm1 = _quantize(y[0], P[STEP_ARM])
         qm2 = _quantize(y[1], P[STEP_PEN])
@@ -282,6 +296,10 @@ def rollout_one(P, x0, n_samples, substeps, scheme, out_final):
             qp1, qp2 = qm1, qm2
         v1 = (qm1 - qp1) / ts
         v2 = (qm2 - qp2) / ts
+        if k > 0:
+            v1 = P[ALPHA] * vf1 + (1.0 - P[ALPHA]) * v1
+            v2 = P[ALPHA] * vf2 + (1.0 - P[ALPHA]) * v2
+        vf1, vf2 = v1, v2
         s, c = math.sin(qm2), math.cos(qm2)
         m11 = P[A1] + P[A2] * s * s
         m12 = P[A3] * c
@@ -301,6 +319,17 @@ def rollout_one(P, x0, n_samples, substeps, scheme, out_final):
             for _ in range(substeps):
                 _substep(P, y, u, h, w)
         qp1, qp2 = qm1, qm2
+        if tail > 0:
+            dq1t, dq2t = _velocities(P, y[1], y[2], y[3])
+            e2 = (y[1] - math.pi) - 2 * math.pi * math.floor((y[1] - math.pi) / (2 * math.pi) + 0.5)
+            errs = (abs(y[0] - P[QD1]), abs(e2), abs(dq1t), abs(dq2t))
+            inside = errs[0] < out_tail[5] and errs[1] < out_tail[5] and errs[2] < out_tail[6] and errs[3] < out_tail[6]
+            run = run + 1 if inside else 0
+            out_tail[4] = max(out_tail[4], run)
+            if k >= n_samples - tail:
+                for i in range(4):
+                    if k == n_samples - tail or errs[i] > out_tail[i]:
+                        out_tail[i] = errs[i]
     for i in range(5):
         out_final[i] = y[i]
     out_final[5] = zhat
@@ -310,6 +339,20 @@ def rollout_one(P, x0, n_samples, substeps, scheme, out_final):
 def rollout_batch(P, x0s, n_samples, substeps, scheme):
     """rollout_one over the rows of x0s (N, 6) on all cores; returns the final states (N, 6)."""
     out = np.empty_like(x0s)
+    unused = np.zeros((x0s.shape[0], 7))
     for i in numba.prange(x0s.shape[0]):
-        rollout_one(P, x0s[i], n_samples, substeps, scheme, out[i])
+        rollout_one(P, x0s[i], n_samples, substeps, scheme, out[i], 0, unused[i])
     return out
+
+
+@numba.njit(parallel=True, cache=True)
+def rollout_tail_batch(P, x0s, n_samples, substeps, scheme, tail, angle_tol, rate_tol):
+    """rollout_one over the rows of x0s (N, 6) on all cores: (the final states (N, 6), the largest
+    errors (N, 4) of each over its last ``tail`` samples, the most consecutive samples (N,) each
+    stayed inside ``angle_tol`` [rad] and ``rate_tol`` [rad/s]), as :func:`rollout_one`."""
+    out = np.empty_like(x0s)
+    errs = np.zeros((x0s.shape[0], 7))
+    for i in numba.prange(x0s.shape[0]):
+        errs[i, 5], errs[i, 6] = angle_tol, rate_tol
+        rollout_one(P, x0s[i], n_samples, substeps, scheme, out[i], tail, errs[i])
+    return out, errs[:, :4], errs[:, 4]
