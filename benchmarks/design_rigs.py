@@ -7,15 +7,19 @@ over a decade, the inertias those of rods with a random spread, Ts log-uniform i
 from 1024 to 655 360 counts/rev, a torque limit of 3–10 times the rig's gravity torque m2 g lc2, and
 a plant friction at the rig's scale (fc 0.1–1.3 of that torque, the paper's rig has 1.28; fv and σ0
 in proportion). Each rig gets ``design_gains`` (its own sampled twin decides the status), and the
-designed gains are then run in the numba twin of ``benchmarks/numba_model.py`` (scalar loops
-written apart from the JAX code) from the design's box corners and random starts of the box.
+designed gains, with the velocity estimate the design chose, are then run in the numba twin of
+``benchmarks/numba_model.py`` (scalar loops written apart from the JAX code) from the design's box
+corners and 48 random starts of the box, and judged by the design's criterion (inside the
+tolerance for a whole window) and, stricter, over the last window of the run.
 
-    python -m benchmarks.design_rigs [--rigs 40] [--seed 2026]
+    python -m benchmarks.design_rigs [--rigs 40] [--seed 2026] [--baseline]
 
-Prints one row per rig and a summary: stabilised designs, the independent twin's verdict on them,
-whether every design that failed said so, how its unconverged starts failed (fell, or stayed up
-without settling) and what the design's suggestion reaches (the filtered velocity estimator, or a
-box half as wide).
+Prints one row per rig and a summary: stabilised designs (as configured, or with the filter or
+the half box the design adopted), the independent twin's verdict on them, whether every design
+that failed said so, how its unconverged starts failed (fell, or stayed up without settling) and
+what the design's searches reached (the filtered velocity estimator, or a box half as wide).
+``--baseline`` runs the design as it was before it adopted those searches, judged by the sweep's
+1 s window.
 """
 
 from __future__ import annotations
@@ -32,6 +36,9 @@ BASES = {
     "desktop": {"l1": 0.085, "m1": 0.095, "l2": 0.129, "m2": 0.024},
 }
 COUNTS = (1024, 2048, 4096, 8192, 65536, 655360)
+N_RANDOM = 48
+"""Random starts of the box the numba twin judges a design on, beside its four corners (as many
+as the design checks: 4 corners of 28 starts would weigh the hardest starts twice as much)."""
 
 
 def draw_rigs(n: int, seed: int) -> list[dict]:
@@ -89,12 +96,19 @@ def independent_fraction(
     n_random: int = 24,
     angle_tol: float = math.radians(3),
     rate_tol: float = 0.5,
+    experiment_settings: dict | None = None,
+    window: float = 0.0,
+    last: bool = False,
 ) -> float:
     """The converged fraction of the box's corners and ``n_random`` starts in the numba twin:
     at the end, |q1 − qd1| and |q2 − π| under ``angle_tol`` [rad], both rates under ``rate_tol``
-    [rad/s] (the design's own tolerance, which it reports)."""
+    [rad/s] (the design's own tolerance, which it reports). ``experiment_settings``: the
+    design's own (its filtered velocity estimate, where it adopted one); ``window`` [s] > 0: a start
+    counts only if it stays inside for a whole ``window`` (the design's criterion), and with ``last``
+    for the last ``window`` of the run (a limit cycle can pass through the tolerance for a window
+    and leave it again)."""
     import idapbc_jax as ij
-    from benchmarks.numba_model import pack, rollout_batch
+    from benchmarks.numba_model import pack, rollout_tail_batch
 
     system = ij.System(rig=ij.Rig(**case["rig"]), friction=ij.Dahl(**case["friction"]), gains=ij.Gains(**gains))
     ts = case["sample_period"]
@@ -106,7 +120,7 @@ def independent_fraction(
         counts_pendulum=case["counts"],
         torque_limit=case["torque_limit"],
         qd1=qd1,
-    )
+    ).replace(**(experiment_settings or {}))
     a1, a2, a3, _ = inertia_constants(case["rig"])
     rng = np.random.default_rng(7)
     (q2lo, q2hi), (wlo, whi) = box["q2"], box["dq2"]
@@ -114,16 +128,15 @@ def independent_fraction(
     w2s = np.concatenate([[wlo, whi, wlo, whi], rng.uniform(wlo, whi, n_random)])
     c = np.cos(q2s)
     x0 = np.column_stack([np.full_like(q2s, qd1), q2s, a3 * c * w2s, a2 * w2s, np.zeros_like(q2s), np.zeros_like(q2s)])
-    final = rollout_batch(pack(system, exp), x0, int(round(duration / ts)), substeps, 0)
-    q2 = final[:, 1]
-    s, c = np.sin(q2), np.cos(q2)
-    m11, m12 = a1 + a2 * s**2, a3 * c
-    det = m11 * a2 - m12**2
-    dq1 = (a2 * final[:, 2] - m12 * final[:, 3]) / det
-    dq2 = (-m12 * final[:, 2] + m11 * final[:, 3]) / det
-    e2 = np.remainder(q2, 2 * math.pi) - math.pi
-    ok = (np.abs(final[:, 0] - qd1) < angle_tol) & (np.abs(e2) < angle_tol)
-    ok &= (np.abs(dq1) < rate_tol) & (np.abs(dq2) < rate_tol) & np.all(np.isfinite(final), axis=1)
+    tail = max(1, int(round(window / ts))) if window > 0 else 1
+    final, err, run = rollout_tail_batch(
+        pack(system, exp), x0, int(round(duration / ts)), substeps, 0, tail, angle_tol, rate_tol
+    )
+    finite = np.all(np.isfinite(err), axis=1) & np.all(np.isfinite(final), axis=1)  # NaN stays NaN to the end
+    if not last:  # the design's own criterion: inside for a whole window at some time of the run
+        return float(np.mean((run >= tail) & finite))
+    ok = (err[:, 0] < angle_tol) & (err[:, 1] < angle_tol) & (err[:, 2] < rate_tol) & (err[:, 3] < rate_tol)
+    ok &= finite
     return float(np.mean(ok))
 
 
@@ -142,19 +155,51 @@ def case_system(case: dict):
     return ij.System(rig=rig, friction=ij.Dahl(**case["friction"])), exp
 
 
-def run_case(case: dict) -> dict:
-    from tuning import design_gains
+def run_case(case: dict, baseline: bool = False) -> dict:
+    """``design_gains`` on the drawn rig, and its gains judged in the numba twin; ``baseline``:
+    the design as it was before it adopted its searches and judged by a quarter of its check (the
+    sweep's 1 s window, the configured estimator and box)."""
+    from tuning import DesignSettings, design_gains, natural_units
+    from tuning._design import rig_tolerance
 
     system, exp = case_system(case)
+    settings = DesignSettings()
+    if baseline:
+        settings = DesignSettings(adopt=False, tolerance=rig_tolerance(natural_units(system.rig), exp))
     t0 = time.perf_counter()
-    d = design_gains(system.rig, exp, system)
+    d = design_gains(system.rig, exp, system, settings)
     seconds = time.perf_counter() - t0
     tol = d.tolerance
     ind = independent_fraction(
-        case, d.gains.as_dict(), d.box, d.duration + 4.0, float(exp.qd1), 24, tol.angle, tol.velocity
+        case,
+        d.gains.as_dict(),
+        d.box,
+        d.duration + 4.0,
+        float(exp.qd1),
+        N_RANDOM,
+        tol.angle,
+        tol.velocity,
+        d.experiment_settings,
+        window=d.tolerance.window,
+    )
+    last = independent_fraction(
+        case,
+        d.gains.as_dict(),
+        d.box,
+        d.duration + 4.0,
+        float(exp.qd1),
+        N_RANDOM,
+        tol.angle,
+        tol.velocity,
+        d.experiment_settings,
+        window=d.tolerance.window,
+        last=True,
     )
     return {
+        "independent_last_window": last,
         "status": d.status,
+        "adopted": d.adopted,
+        "configured": d.converged_fraction if d.configured_fraction is None else d.configured_fraction,
         "fraction": d.converged_fraction,
         "independent": ind,
         "candidates": len(d.tried),
@@ -172,30 +217,39 @@ def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rigs", type=int, default=40)
     ap.add_argument("--seed", type=int, default=2026)
+    ap.add_argument(
+        "--baseline", action="store_true", help="the earlier design: the sweep's 1 s window, no adopted search"
+    )
     args = ap.parse_args(argv)
     import jax
 
     jax.config.update("jax_enable_x64", True)
     rows = []
     print(
-        f"{'#':>3} {'base':>8} {'a4 [N m]':>9} {'Ts [ms]':>7} {'counts':>7} {'status':>10} {'own':>5} {'numba':>5} {'cand':>4}"
-        f" {'fell':>4} {'up':>4} {'suggested':>12}"
+        f"{'#':>3} {'base':>8} {'a4 [N m]':>9} {'Ts [ms]':>7} {'counts':>7} {'status':>10} {'own':>5} {'numba':>5} {'last':>5} {'cand':>4}"
+        f" {'fell':>4} {'up':>4} {'suggested':>12} {'adopted':>7} {'config':>6}"
     )
     for i, case in enumerate(draw_rigs(args.rigs, args.seed)):
-        r = run_case(case)
+        r = run_case(case, args.baseline)
         rows.append(r)
         a4 = inertia_constants(case["rig"])[3]
         print(
             f"{i:>3} {case['base']:>8} {a4:>9.3g} {1e3 * case['sample_period']:>7.2f} {case['counts']:>7} "
-            f"{r['status']:>10} {r['fraction']:>5.2f} {r['independent']:>5.2f} {r['candidates']:>4}"
-            f" {r['fell']:>4} {r['unsettled']:>4} {'' if r['suggested'] is None else r['suggested_what'] + ' ' + format(r['suggested'], '.2f'):>12}",
+            f"{r['status']:>10} {r['fraction']:>5.2f} {r['independent']:>5.2f} {r['independent_last_window']:>5.2f} {r['candidates']:>4}"
+            f" {r['fell']:>4} {r['unsettled']:>4} {'' if r['suggested'] is None else r['suggested_what'] + ' ' + format(r['suggested'], '.2f'):>12}"
+            f" {r['adopted'] or '':>7} {r['configured']:>6.2f}",
             flush=True,
         )
     stab = [r for r in rows if r["status"] == "stabilised"]
     summary = {
         "rigs": len(rows),
         "stabilised": len(stab),
+        "stabilised_as_configured": sum(r["adopted"] is None for r in stab),
+        "stabilised_with_the_filter_adopted": sum(r["adopted"] == "filter" for r in stab),
+        "stabilised_on_the_half_box_adopted": sum(r["adopted"] == "box" for r in stab),
+        "independent_at_least_0.9": sum(r["independent"] >= 0.9 for r in stab),
         "independent_all_converged": sum(r["independent"] == 1.0 for r in stab),
+        "independent_last_window_at_least_0.9": sum(r["independent_last_window"] >= 0.9 for r in stab),
         "independent_mean_on_stabilised": float(np.mean([r["independent"] for r in stab])) if stab else float("nan"),
         "not_stabilised_and_warned": sum(r["warned"] for r in rows if r["status"] != "stabilised"),
         "not_stabilised": len(rows) - len(stab),

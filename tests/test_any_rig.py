@@ -2,6 +2,7 @@
 sampled twin and by an independent one; the tool says where it cannot stabilise a rig, and doa
 counts the starts inside L_V(c*) that the sampled loop loses."""
 
+import dataclasses
 import json
 import math
 
@@ -125,9 +126,20 @@ def test_random_rigs_are_stabilised_or_reported(tmp_path):
         if d.ok:
             tol = d.tolerance
             ind = independent_fraction(
-                case, d.gains.as_dict(), d.box, d.duration + 4.0, float(exp.qd1), 12, tol.angle, tol.velocity
+                case,
+                d.gains.as_dict(),
+                d.box,
+                d.duration + 4.0,
+                float(exp.qd1),
+                12,
+                tol.angle,
+                tol.velocity,
+                d.experiment_settings,
+                window=d.tolerance.window,
             )
-            assert ind >= 0.8, (case, d.gains, ind)
+            assert ind >= 0.8, (case, d.gains, d.adopted, ind)
+            if d.adopted is not None:  # the configured loop did not hold the box, and the design says so
+                assert d.configured_fraction < settings.required and "the configured loop does not" in d.warnings[0]
         else:
             assert d.warnings and "no gains tried stabilise" in d.warnings[0]
             assert d.status in ("partial", "failed") and d.converged_fraction < 1.0
@@ -149,44 +161,61 @@ def test_a_design_that_fails_exits_3_and_says_so(tmp_path, capsys, monkeypatch):
     assert d["suggestion"]["what"] == "box" and "on a box half as wide" in err  # and tries a smaller box
 
 
-def test_a_loop_that_falls_from_the_box_gets_a_smaller_box_that_it_holds():
+def test_a_loop_that_falls_from_the_box_is_designed_for_a_smaller_box_that_it_holds():
     """A rig of the random draw that samples slowly for its pendulum (Ts/tau 0.066): most of its
-    unconverged starts fall, so the design searches a box half as wide, whose gains hold it, and
-    the independent numba twin agrees on that box."""
+    unconverged starts fall, so the design searches a box half as wide, whose gains hold it; the
+    design is then that box (stabilised, and it says that the configured box is not held), and the
+    independent numba twin agrees on it."""
     system, exp = case_system(case := draw_rigs(40, 2026)[2])
     d = design_gains(system.rig, exp, system)
-    assert d.status == "partial" and d.fell > d.unsettled, (d.status, d.fell, d.unsettled)
+    assert d.ok and d.adopted == "box" and d.experiment_settings == {}, (d.status, d.adopted)
+    assert d.configured_fraction < 0.9 <= d.converged_fraction
     sg = d.suggestion
     assert sg is not None and sg["what"] == "box" and sg["box_fraction"] == DesignSettings().box_fraction / 2
-    assert sg["converged_fraction"] >= 0.9 and "hold it" in d.warnings[-1]
-    w, w_small = d.box["q2"][1] - math.pi, sg["box"]["q2"][1] - math.pi
+    assert d.box == {k: tuple(v) for k, v in sg["box"].items()} and d.gains.as_dict() == sg["gains"]
+    assert "the configured loop does not stabilise the check box" in d.warnings[0]
+    assert "mostly falls" in d.warnings[1] and "so the design holds a box half as wide" in d.warnings[-1]
+    kept = design_gains(system.rig, exp, system, DesignSettings(adopt=False))
+    assert kept.status == "partial" and kept.fell > kept.unsettled and kept.suggestion == sg
+    w, w_small = kept.box["q2"][1] - math.pi, d.box["q2"][1] - math.pi
     assert w_small == pytest.approx(w / 2)
     tol = d.tolerance
     ind = independent_fraction(
-        case, sg["gains"], sg["box"], d.duration + 4.0, float(exp.qd1), 12, tol.angle, tol.velocity
+        case,
+        sg["gains"],
+        sg["box"],
+        d.duration + 4.0,
+        float(exp.qd1),
+        12,
+        tol.angle,
+        tol.velocity,
+        window=d.tolerance.window,
     )
     assert ind >= 0.8, ind
 
 
-def test_a_loop_that_stays_up_unsettled_gets_the_filtered_estimator_suggested():
-    """A rig of the random draw (a light arm, a1/a2 0.26) whose backward-difference loop holds the
-    pendulum up without settling: the design says so, and suggests the filtered estimator at
-    10/tau, with gains that converge from the box; the suggestion is checked here in rollouts of
-    the box's corners (not the design's sweep)."""
+def test_a_loop_that_stays_up_unsettled_is_designed_with_the_filtered_estimator():
+    """A rig of the random draw (1 024 counts at 2 ms) whose backward-difference loop leaves part
+    of the box oscillating: the design filters the velocity estimate at 10/tau, with gains that
+    converge from the box, and says so; its result brings the filter with the gains, and the
+    filtered loop is checked here in rollouts of the box's corners (not the design's sweep) and
+    in the independent numba twin."""
     from tuning import GainDesign
     from tuning._design import SUGGESTED_CUTOFF_TAU, check_fidelity
 
-    system, exp = case_system(draw_rigs(40, 2026)[22])
+    system, exp = case_system(case := draw_rigs(40, 2026)[5])
     d = design_gains(system.rig, exp, system)
-    assert d.status == "partial" and d.unsettled > d.fell, (d.status, d.fell, d.unsettled)
-    sg = d.suggestion
-    assert sg is not None and sg["velocity_estimator"] == "filtered" and sg["converged_fraction"] >= 0.9
-    assert sg["velocity_cutoff"] == pytest.approx(SUGGESTED_CUTOFF_TAU / d.units.time)
-    assert "filtered velocity estimator" in d.warnings[-1] and "stabilise the box" in d.warnings[-1]
-    assert GainDesign.from_json(json.loads(json.dumps(d.to_json()))).suggestion == sg
-    filtered = exp.replace(velocity_estimator="filtered", velocity_cutoff=sg["velocity_cutoff"])
+    assert d.ok and d.adopted == "filter", (d.status, d.adopted)
+    cutoff = SUGGESTED_CUTOFF_TAU / d.units.time
+    assert d.experiment_settings == {"velocity_estimator": "filtered", "velocity_cutoff": pytest.approx(cutoff)}
+    assert d.configured_fraction < 0.9 <= d.converged_fraction and d.suggestion["gains"] == d.gains.as_dict()
+    assert "stayed up" in d.warnings[1] and "so the design filters the velocity estimate" in d.warnings[-1]
+    assert GainDesign.from_json(json.loads(json.dumps(d.to_json()))) == d
+    assert d.configured_gains != d.gains  # the configured loop's best, which tune starts from
+    filtered = d.apply(exp)
+    assert filtered.velocity_estimator.name == "filtered" and float(filtered.velocity_cutoff) == pytest.approx(cutoff)
     twin = check_fidelity(filtered, d.units).apply(filtered)
-    sys_f = system.replace(gains=ij.Gains(**sg["gains"]))
+    sys_f = system.replace(gains=d.gains)
     n = int(round(d.duration / exp.sample_period))
     for q2 in d.box["q2"]:
         for dq2 in d.box["dq2"]:
@@ -195,6 +224,85 @@ def test_a_loop_that_stays_up_unsettled_gets_the_filtered_estimator_suggested():
             dq = np.asarray(ij.velocities(sys_f.rig, xf[:2], xf[2:4]))
             assert abs(xf[0] - float(exp.qd1)) < d.tolerance.angle and abs(xf[1] - math.pi) < d.tolerance.angle
             assert np.abs(dq).max() < d.tolerance.velocity, (q2, dq2, xf, dq)
+    tol = d.tolerance
+    args = (d.box, d.duration + 4.0, float(exp.qd1), 12, tol.angle, tol.velocity)
+    ind = independent_fraction(case, d.gains.as_dict(), *args, d.experiment_settings, window=d.tolerance.window)
+    assert ind >= 0.9, ind
+
+
+def test_gains_from_a_design_bring_the_velocity_filter_they_were_designed_for(tmp_path, capsys, monkeypatch):
+    """``--gains design/result.json`` of a design that adopted the filtered estimator runs its
+    gains with that estimator (and says so), and the provenance records what ran; a flag wins."""
+    from idapbc_jax.doa import Tolerance
+    from tuning import GainDesign
+
+    monkeypatch.chdir(tmp_path)
+    d = GainDesign(
+        gains=ij.Gains(kv=6.0),
+        scaled={},
+        units=natural_units(ij.Rig()),
+        delta=0.15,
+        box={"q2": (3.0, 3.3), "dq2": (-1.0, 1.0)},
+        duration=10.0,
+        converged_fraction=0.95,
+        status="stabilised",
+        tried=(),
+        tolerance=Tolerance(),
+        adopted="filter",
+        experiment_settings={"velocity_estimator": "filtered", "velocity_cutoff": 63.0},
+        configured_fraction=0.5,
+    )
+    (tmp_path / "design.json").write_text(json.dumps(d.to_json()))
+    argv = ["simulate", "--gains", "design.json", "--x0", "0,175deg,0,0", "--duration", "0.2"]
+    assert main([*argv, "--out", "f.csv"]) == 0
+    assert "the gains with the settings they were designed for" in capsys.readouterr().err
+    conf = json.loads((tmp_path / "f.meta.json").read_text())["config"]
+    assert conf["experiment"]["velocity_estimator"] == "filtered" and conf["experiment"]["velocity_cutoff"] == 63.0
+    assert conf["gains"]["kv"] == 6.0
+    assert main([*argv, "--velocity", "backward", "--out", "b.csv"]) == 0
+    assert (
+        json.loads((tmp_path / "b.meta.json").read_text())["config"]["experiment"]["velocity_estimator"] == "backward"
+    )
+
+
+def test_tune_starts_from_the_configured_loops_best_where_the_design_needs_the_filter(monkeypatch):
+    """Tuning runs the configured experiment: where the rig's design adopted the filtered
+    estimator, its initial gains are the configured loop's best candidate, and a warning names
+    the settings that would tune the design's own loop."""
+    from idapbc_jax.doa import Tolerance
+    from tuning import GainDesign, _design
+
+    best, other = ij.Gains(kv=5.0), ij.Gains(kv=9.0)
+    fake = GainDesign(
+        gains=ij.Gains(kv=7.0),
+        scaled={},
+        units=natural_units(ij.Rig()),
+        delta=0.15,
+        box={"q2": (3.0, 3.3), "dq2": (-1.0, 1.0)},
+        duration=10.0,
+        converged_fraction=0.95,
+        status="stabilised",
+        tried=(
+            {"gains": other.as_dict(), "converged_fraction": 0.2},
+            {"gains": best.as_dict(), "converged_fraction": 0.6},
+            {"gains": ij.Gains(kv=3.0).as_dict(), "converged_fraction": 0.6},
+        ),
+        tolerance=Tolerance(),
+        warnings=("the configured loop does not stabilise the check box: ...",),
+        adopted="filter",
+        experiment_settings={"velocity_estimator": "filtered", "velocity_cutoff": 63.0},
+        configured_fraction=0.6,
+    )
+    monkeypatch.setattr(_design, "design_gains", lambda *a, **k: fake)
+    rig = ij.Rig().replace(m2=0.3)
+    system, record, warns = _design.initial_gains(ij.System(rig=rig), ij.Experiment())
+    assert system.gains == best and record["design_status"] == "partial"
+    assert record["design_converged_fraction"] == 0.6
+    assert 'velocity_estimator = "filtered", velocity_cutoff = 63' in warns[-1]
+    adopted_box = dataclasses.replace(fake, adopted="box", experiment_settings={})
+    monkeypatch.setattr(_design, "design_gains", lambda *a, **k: adopted_box)
+    system, record, _ = _design.initial_gains(ij.System(rig=rig), ij.Experiment())
+    assert system.gains == fake.gains and record["design_status"] == "stabilised"
 
 
 def test_the_design_tells_a_fall_from_a_loop_that_stays_up_without_settling():
@@ -286,3 +394,24 @@ def test_info_says_what_is_out_of_proportion_with_the_rig(tmp_path, capsys):
     assert rep["scales"]["time"] == pytest.approx(u.time) and rep["scales"]["torque"] == pytest.approx(u.torque)
     assert main(["info"]) == 0
     assert "warning" not in capsys.readouterr().err
+
+
+def test_design_no_adopt_keeps_the_configured_loop(tmp_path, capsys, monkeypatch):
+    """``--no-adopt`` (and ``[design] no_adopt``) reach the design's settings: its searches are
+    only reported."""
+    from idapbc_jax.cli import _design as cli_design
+
+    seen = []
+
+    def fake(rig, experiment, system, settings):
+        seen.append(settings.adopt)
+        raise ij.ParameterError("stop here")
+
+    monkeypatch.setattr(cli_design, "design_gains", fake)
+    monkeypatch.chdir(tmp_path)
+    for argv in (["design", "--out", "a"], ["design", "--no-adopt", "--out", "b"]):
+        assert main(argv) == 2
+    (tmp_path / "c.toml").write_text("[design]\nno_adopt = true\n")
+    assert main(["design", "--config", "c.toml", "--out", "c"]) == 2
+    assert seen == [True, False, False]
+    capsys.readouterr()

@@ -102,18 +102,23 @@ _PAPER_A1_RATIO = float(Gains().k1 * Gains().k2 * Rig().a2 / Rig().a3)  # k1 k2 
 class DesignSettings:
     """How the design checks its gains.
 
-    starts: random starts of the check box (plus its corners); seed: of those starts; duration
-    [s] of each check rollout, in units of the rig's τ (``duration_tau``, at least 10 s, doa's default);
+    starts: random starts of the check box (plus its corners); seed: of those starts; duration_tau:
+    the time a start has to reach the tolerance, in units of the rig's τ (at least 10 s, doa's default);
     box_fraction: the box's q2 half-width w as a fraction of the strip where Md ≻ 0; box_rate: its q̇2
     half-width in units of w/τ (the paper's box is then ±13° and ±1.5 rad/s); tolerance: when a
-    start has converged (None: :func:`rig_tolerance`); required: the converged fraction of the box that
+    start has converged (None: :func:`rig_tolerance` for a reach of ``duration_tau``·τ, and each check
+    rollout is then that much longer by its window; a tolerance given is used as it is, over
+    ``duration_tau``·τ); required: the converged fraction of the box that
     counts as stabilised (0.9: the share a doa of the box is asked to converge on);
     factors: the multipliers of kp' and kv' searched (closest to 1 first); k3_margin: k3 at least
     this times (A3)'s bound; delta: δ of (A3) (None: 0.15 rad, or a third of ε where ε is small);
     suggest_filter: where the gains leave most of the box up but unsettled, search again with the
     filtered velocity estimator at the corner :data:`SUGGESTED_CUTOFF_TAU`/τ and report what it
     reaches (:attr:`GainDesign.suggestion`); suggest_box: where most of the box's unconverged starts
-    fell, search again on a box half as wide and report what it reaches.
+    fell, search again on a box half as wide and report what it reaches; adopt: where such a
+    search stabilises its box and the configured one does not, the design *is* that search's
+    result (status ``"stabilised"``, :attr:`GainDesign.adopted` names what it changed, and the
+    warnings say that the configured loop does not hold the box).
     """
 
     starts: int = 48
@@ -128,6 +133,7 @@ class DesignSettings:
     tolerance: Tolerance | None = None
     suggest_filter: bool = True
     suggest_box: bool = True
+    adopt: bool = True
 
     def __post_init__(self) -> None:
         if int(self.starts) != self.starts or self.starts < 1:
@@ -161,7 +167,11 @@ class GainDesign:
     candidates (None where none was made): ``what`` ``"filter"`` where the loop stayed up
     without settling (``velocity_estimator``, ``velocity_cutoff`` [rad/s]: the experiment's
     settings that stabilise it instead), ``"box"`` where it fell (``box_fraction``, ``box``: a
-    box half as wide).
+    box half as wide); adopted: ``"filter"`` or ``"box"`` where the design is that search's result
+    (the configured loop did not hold the box; :attr:`configured_fraction` is what it reached),
+    None where the configured loop is the design; experiment_settings: the ``[experiment]`` settings
+    the gains need beyond the configured ones ({} unless the filter was adopted; :meth:`apply`
+    sets them, and ``--gains result.json`` brings them with the gains).
     """
 
     gains: Gains
@@ -178,10 +188,26 @@ class GainDesign:
     fell: int = 0
     unsettled: int = 0
     suggestion: dict | None = None
+    adopted: str | None = None
+    experiment_settings: dict = field(default_factory=dict)
+    configured_fraction: float | None = None
 
     @property
     def ok(self) -> bool:
         return self.status == "stabilised"
+
+    def apply(self, experiment: Experiment) -> Experiment:
+        """``experiment`` with the settings the designed gains need (:attr:`experiment_settings`)."""
+        return experiment.replace(**self.experiment_settings) if self.experiment_settings else experiment
+
+    @property
+    def configured_gains(self) -> Gains:
+        """The best gains of the configured loop on the configured box (the design's own gains
+        unless it adopted a search made with other settings)."""
+        if self.adopted is None or not self.tried:
+            return self.gains
+        best = max(self.tried, key=lambda t: t["converged_fraction"])  # the first of the best, as the search keeps
+        return Gains(**{k: float(best["gains"][k]) for k in GAIN_NAMES})
 
     def to_json(self) -> dict:
         """design's result.json (units: gains SI; scaled gains pure numbers; angles rad, rates
@@ -199,6 +225,9 @@ class GainDesign:
             "converged_fraction": self.converged_fraction,
             "not_converged": {"fell": self.fell, "did_not_settle": self.unsettled},
             "suggestion": None if self.suggestion is None else dict(self.suggestion),
+            "adopted": self.adopted,
+            "experiment": dict(self.experiment_settings),
+            "configured_converged_fraction": self.configured_fraction,
             "tried": [dict(t) for t in self.tried],
             "warnings": list(self.warnings),
         }
@@ -230,6 +259,11 @@ class GainDesign:
                 fell=int(doc.get("not_converged", {}).get("fell", 0)),
                 unsettled=int(doc.get("not_converged", {}).get("did_not_settle", 0)),
                 suggestion=None if doc.get("suggestion") is None else dict(doc["suggestion"]),
+                adopted=None if doc.get("adopted") is None else str(doc["adopted"]),
+                experiment_settings=dict(doc.get("experiment") or {}),
+                configured_fraction=None
+                if doc.get("configured_converged_fraction") is None
+                else float(doc["configured_converged_fraction"]),
             )
         except (KeyError, TypeError, ValueError) as e:
             raise ResultError(f"{source}: a result of idapbc design without a valid {e}") from None
@@ -239,11 +273,16 @@ PAPER_TAU = natural_units(Rig()).time
 """[s] τ of Table I's rig."""
 
 
-def rig_tolerance(units: NaturalUnits, experiment: Experiment | None = None) -> Tolerance:
+def rig_tolerance(
+    units: NaturalUnits, experiment: Experiment | None = None, duration: float | None = None
+) -> Tolerance:
     """The sweep's default tolerance carried to the rig and its sensors: the rate bound 0.5 rad/s
     on the paper's rig, in proportion to 1/τ on a faster one, and never below the rate of one
     count per sample of the coarser encoder (2π/counts/Ts: a backward difference resolves no
-    less, and the loop chatters at that level); the angle bound 3°, and never below 4 counts."""
+    less, and the loop chatters at that level); the angle bound 3°, and never below 4 counts;
+    and, where a start must reach the tolerance within ``duration`` [s], the window it must then stay
+    inside a quarter of that (:data:`CHECK_WINDOW_SHARE`; never below the sweep's 1 s): a slow limit
+    cycle of the arm passes through the tolerance for longer than 1 s on some rigs."""
     default = Tolerance()
     velocity = default.velocity * max(1.0, PAPER_TAU / units.time)
     angle = default.angle
@@ -253,7 +292,16 @@ def rig_tolerance(units: NaturalUnits, experiment: Experiment | None = None) -> 
             step = 2 * math.pi / min(counts)
             velocity = max(velocity, step / experiment.sample_period)
             angle = max(angle, 4 * step)
-    return dataclasses.replace(default, velocity=velocity, angle=angle)
+    window = default.window if duration is None else max(default.window, CHECK_WINDOW_SHARE * duration)
+    return dataclasses.replace(default, velocity=velocity, angle=angle, window=window)
+
+
+CHECK_WINDOW_SHARE = 0.25
+"""The window a start of the design's check must stay inside the tolerance, as a share of the
+time it has to reach it (100 τ: the window is 25 τ). With the sweep's 1 s, some random rigs
+the design called stabilised kept part of their box in a slow limit cycle of the arm that passes
+through the tolerance for a second at a time, and the independent twin, judging the state at two
+late instants, disagreed (BENCHMARKS.md, "Gains for any rig")."""
 
 
 def check_fidelity(experiment: Experiment, units: NaturalUnits) -> SweepFidelity:
@@ -331,7 +379,10 @@ def design_gains(
     check_exp = check_fidelity(experiment, units).apply(
         experiment.replace(noise_arm=0.0, noise_pendulum=0.0, sample_jitter=0.0)
     )
-    duration = max(10.0, settings.duration_tau * units.time)
+    # a start must reach the tolerance within duration_tau·τ and then stay inside for the window
+    reach = max(10.0, settings.duration_tau * units.time)
+    tolerance = rig_tolerance(units, experiment, reach) if settings.tolerance is None else settings.tolerance
+    duration = reach + (tolerance.window if settings.tolerance is None else 0.0)
     gains0, delta = _admissible(rig, base, units, settings)
     half = float(admissible_q2_halfwidth(rig, gains0))
     qd1 = float(experiment.qd1)
@@ -344,46 +395,48 @@ def design_gains(
         }
 
     box = box_of(settings.box_fraction)
-    tolerance = rig_tolerance(units, experiment) if settings.tolerance is None else settings.tolerance
     starts = check_starts(box, qd1, settings, check_exp)
     search = functools.partial(_search, rig, system, base, units, settings, duration=duration, tolerance=tolerance)
     frac, gains, best_sweep, tried = search(starts, check_exp)
     fell, unsettled = not_converged(best_sweep, tolerance)
     status = "stabilised" if frac >= settings.required else "partial" if frac > 0 else "failed"
-    warns, suggestion = [], None
+    warns: list[str] = []
+    suggestion: dict | None = None
+    adopted: dict | None = None  # the suggestion's search, where the design becomes it
     if status != "stabilised":
-        warns.append(
-            f"no gains tried stabilise the check box: the best converges from {100 * frac:.0f} % of its "
-            f"{starts.shape[0]} starts (asked: {100 * settings.required:.0f} %) ({len(tried)} candidates; kp and kv x {min(settings.factors):g} .. "
-            f"{max(settings.factors):g} of the scaled paper's); check the torque limit, friction and sample period "
-            "against the rig's scales (idapbc info)"
+        configured = (
+            f"the best converges from {100 * frac:.0f} % of its {starts.shape[0]} starts (asked: "
+            f"{100 * settings.required:.0f} %) ({len(tried)} candidates; kp and kv x {min(settings.factors):g} .. "
+            f"{max(settings.factors):g} of the scaled paper's)"
         )
         warns.append(_failure_text(best_sweep, fell, unsettled, tolerance, duration))
         if settings.suggest_filter and unsettled > fell:
             cutoff = SUGGESTED_CUTOFF_TAU / units.time
-            f_frac, f_gains, _, f_tried = search(
-                starts, check_exp.replace(velocity_estimator="filtered", velocity_cutoff=cutoff)
+            filtered = {"velocity_estimator": "filtered", "velocity_cutoff": cutoff}
+            f_frac, f_gains, f_sweep, f_tried = search(starts, check_exp.replace(**filtered))
+            suggestion = {"what": "filter", **filtered, "gains": f_gains.as_dict(), "converged_fraction": f_frac}
+            suggestion["candidates"] = len(f_tried)
+            keys = (
+                f'velocity_estimator = "filtered", velocity_cutoff = {cutoff:.3g} rad/s, {SUGGESTED_CUTOFF_TAU:g}/tau'
             )
-            suggestion = {
-                "what": "filter",
-                "velocity_estimator": "filtered",
-                "velocity_cutoff": cutoff,
-                "gains": f_gains.as_dict(),
-                "converged_fraction": f_frac,
-                "candidates": len(f_tried),
-            }
-            verdict = "stabilise" if f_frac >= settings.required else "do not stabilise"
-            warns.append(
-                f'with the filtered velocity estimator (velocity_estimator = "filtered", velocity_cutoff = '
-                f"{cutoff:.3g} rad/s, {SUGGESTED_CUTOFF_TAU:g}/tau, in [experiment]) the best gains ("
-                + ", ".join(f"{k} = {v:.4g}" for k, v in f_gains.as_dict().items())
-                + f") {verdict} the box: {100 * f_frac:.0f} % of its starts converge (result.json: suggestion)"
-            )
+            named = ", ".join(f"{k} = {v:.4g}" for k, v in f_gains.as_dict().items())
+            if settings.adopt and f_frac >= settings.required:
+                adopted = {"sweep": f_sweep, "box": box, "experiment": filtered}
+                warns.append(
+                    f"so the design filters the velocity estimate ({keys}): with it the gains {named} stabilise "
+                    f"the box, {100 * f_frac:.0f} % of its starts converge; --gains result.json brings the two "
+                    "[experiment] settings with the gains (result.json: experiment); run the same filter on the rig"
+                )
+            else:
+                verdict = "stabilise" if f_frac >= settings.required else "do not stabilise"
+                warns.append(
+                    f"with the filtered velocity estimator ({keys}, in [experiment]) the best gains ({named}) "
+                    f"{verdict} the box: {100 * f_frac:.0f} % of its starts converge (result.json: suggestion)"
+                )
         elif settings.suggest_box and fell >= unsettled and fell > 0:
             fraction = settings.box_fraction / 2
             smaller = box_of(fraction)
-            b_starts = check_starts(smaller, qd1, settings, check_exp)
-            b_frac, b_gains, _, b_tried = search(b_starts, check_exp)
+            b_frac, b_gains, b_sweep, b_tried = search(check_starts(smaller, qd1, settings, check_exp), check_exp)
             suggestion = {
                 "what": "box",
                 "box_fraction": fraction,
@@ -393,19 +446,32 @@ def design_gains(
                 "candidates": len(b_tried),
             }
             q2w, dq2w = smaller["q2"][1] - math.pi, smaller["dq2"][1]
+            half_box = f"a box half as wide (q2 within {q2w:.3g} rad of upright, dq2 within {dq2w:.3g} rad/s)"
             named = ", ".join(f"{k} = {v:.4g}" for k, v in b_gains.as_dict().items())
-            if b_frac >= settings.required:
-                how = (
-                    f"the gains {named} hold it: {100 * b_frac:.0f} % of its starts converge "
-                    f"(idapbc design --box-fraction {fraction:g} designs for it)"
+            if settings.adopt and b_frac >= settings.required:
+                adopted = {"sweep": b_sweep, "box": smaller, "experiment": {}}
+                warns.append(
+                    f"so the design holds {half_box}: the gains {named} converge from {100 * b_frac:.0f} % of its "
+                    "starts (result.json: box); a shorter Ts or a higher torque limit widens what the loop holds"
                 )
             else:
-                how = f"the best gains do not hold it either: {100 * b_frac:.0f} % of its starts converge"
-            warns.append(
-                f"on a box half as wide (q2 within {q2w:.3g} rad of upright, dq2 within {dq2w:.3g} rad/s) "
-                f"{how} (result.json: suggestion)"
+                if b_frac >= settings.required:
+                    how = (
+                        f"the gains {named} hold it: {100 * b_frac:.0f} % of its starts converge "
+                        f"(idapbc design --box-fraction {fraction:g} designs for it)"
+                    )
+                else:
+                    how = f"the best gains do not hold it either: {100 * b_frac:.0f} % of its starts converge"
+                warns.append(f"on {half_box} {how} (result.json: suggestion)")
+        if adopted:
+            warns.insert(0, f"the configured loop does not stabilise the check box: {configured}")
+        else:
+            warns.insert(
+                0,
+                f"no gains tried stabilise the check box: {configured}; check the torque limit, friction and sample "
+                "period against the rig's scales (idapbc info)",
             )
-    return GainDesign(
+    design = GainDesign(
         gains=gains,
         scaled=units.scaled(gains),
         units=units,
@@ -420,6 +486,23 @@ def design_gains(
         fell=fell,
         unsettled=unsettled,
         suggestion=suggestion,
+    )
+    if adopted is None or suggestion is None:
+        return design
+    a_gains = Gains(**suggestion["gains"])
+    a_fell, a_unsettled = not_converged(adopted["sweep"], tolerance)
+    return dataclasses.replace(
+        design,
+        gains=a_gains,
+        scaled=units.scaled(a_gains),
+        box=adopted["box"],
+        converged_fraction=float(suggestion["converged_fraction"]),
+        status="stabilised",
+        fell=a_fell,
+        unsettled=a_unsettled,
+        adopted=str(suggestion["what"]),
+        experiment_settings=dict(adopted["experiment"]),
+        configured_fraction=frac,
     )
 
 
@@ -526,9 +609,27 @@ def initial_gains(
     if progress is not None:
         progress("designing the initial gains for the rig (as idapbc design) ...")
     d = design_gains(system.rig, experiment, system)
+    gains, warns = d.gains, d.warnings
     record = {"from": "design", "design_status": d.status, "design_converged_fraction": d.converged_fraction}
+    # the design's gains need [experiment] settings that this run does not have: start from the configured loop's best
+    if d.experiment_settings:
+        gains = d.configured_gains
+        configured = float(d.configured_fraction or 0.0)
+        record = {
+            **record,
+            "design_status": "partial" if configured > 0 else "failed",
+            "design_converged_fraction": configured,
+        }
+        keys = ", ".join(
+            f'{k} = "{v}"' if isinstance(v, str) else f"{k} = {v:.4g}" for k, v in d.experiment_settings.items()
+        )
+        warns = (
+            *warns,
+            f"tuning runs the configured [experiment], so it starts from that loop's best gains; set {keys} in "
+            "[experiment] to tune the design's own loop",
+        )
     if progress is not None:
         progress(
-            "initial gains, designed for the rig: " + ", ".join(f"{k} = {v:.4g}" for k, v in d.gains.as_dict().items())
+            "initial gains, designed for the rig: " + ", ".join(f"{k} = {v:.4g}" for k, v in gains.as_dict().items())
         )
-    return system.replace(gains=d.gains), record, d.warnings
+    return system.replace(gains=gains), record, warns

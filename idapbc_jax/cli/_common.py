@@ -261,22 +261,33 @@ def _friction_file(path: Path, flag: str) -> Dahl:
         raise CliError(f"{flag} {path}: {e}") from None
 
 
-def _gains_file(path: Path) -> Gains:
-    """The gains of tune's result.json (:meth:`tuning.TuneResult.from_json`), of design's
-    (:meth:`tuning.GainDesign.from_json`), or of a TOML configuration; any other JSON (identify's
-    result.json, another command's file) is refused."""
+def _gains_file(path: Path) -> dict[str, dict[str, Any]]:
+    """The configuration layer of ``--gains FILE``: the gains of tune's result.json
+    (:meth:`tuning.TuneResult.from_json`), of design's (:meth:`tuning.GainDesign.from_json`: with
+    the ``[experiment]`` settings its gains were designed for, where it adopted the filtered
+    velocity estimate), or of a TOML configuration; any other JSON (identify's result.json, another
+    command's file) is refused."""
     if path.suffix.lower() == ".json":
         from tuning import TuneResult
 
         doc = _json(path)
         try:
             if doc is not None and result_kind(doc) == "design":
-                return GainDesign.from_json(doc, str(path)).gains
-            return TuneResult.from_json(path).tuned
+                design = GainDesign.from_json(doc, str(path))
+                layer: dict[str, dict[str, Any]] = {"gains": design.gains.as_dict()}
+                if design.experiment_settings:
+                    layer["experiment"] = dict(design.experiment_settings)
+                    progress(
+                        f"--gains {path}: the gains with the settings they were designed for, "
+                        + ", ".join(f"{k} = {v}" for k, v in design.experiment_settings.items())
+                        + " (a flag or a later layer overrides them)"
+                    )
+                return layer
+            return {"gains": TuneResult.from_json(path).tuned.as_dict()}
         except ValueError as e:
             raise CliError(f"--gains {e}") from None
     try:
-        return load_config(path)[0].gains
+        return {"gains": load_config(path)[0].gains.as_dict()}
     except ConfigError as e:
         raise CliError(f"--gains: {e}") from None
 
@@ -310,7 +321,7 @@ def resolved(args: argparse.Namespace) -> tuple[System, Experiment]:
         fr = _friction_file(args.model_friction, "--model-friction")
         layers.append((f"--model-friction {args.model_friction}", {"model_friction": _as_table(fr)}))
     if getattr(args, "gains", None) is not None:
-        layers.append((f"--gains {args.gains}", {"gains": _gains_file(args.gains).as_dict()}))
+        layers.append((f"--gains {args.gains}", _gains_file(args.gains)))
     layers += _flag_layers(args)
     try:
         pair = resolve_config(*layers)

@@ -49,6 +49,12 @@ def _args(p: argparse.ArgumentParser) -> None:
         default=None,
         help="the converged fraction of the check box that counts as stabilised (default 0.9)",
     )
+    p.add_argument(
+        "--no-adopt",
+        action="store_true",
+        help="keep the configured velocity estimator and box: where they do not stabilise, report the filter's or "
+        "the half box's search instead of designing with it",
+    )
     p.add_argument("--out", type=output_dir, required=True, help="folder for result.json")
     add_qd1_option(p)
     add_compensation_option(p)
@@ -67,6 +73,7 @@ def _run(args: argparse.Namespace) -> int:
         box_fraction=args.box_fraction,
         box_rate=args.box_rate,
         required=0.9 if args.required is None or args.required == 0 else args.required,
+        adopt=not args.no_adopt,
     )
     progress(
         f"designing gains for the rig (a2 = {float(system.rig.a2):.4g} kg m^2, a4 = {float(system.rig.a4):.4g} N m) ..."
@@ -82,10 +89,14 @@ def _run(args: argparse.Namespace) -> int:
     print("in the rig's units: " + ", ".join(f"{k}' = {v:.4g}" for k, v in d.scaled.items()))
     conf = f"--config {args.config} " if args.config is not None else ""
     box = " ".join(f"{k}={lo:.6g}:{hi:.6g}" for k, (lo, hi) in d.box.items())
+    adopted = {"filter": " with the filtered velocity estimate", "box": " on a box half as wide"}.get(
+        d.adopted or "", ""
+    )
     print(
-        f"{d.status}: {100 * d.converged_fraction:.0f} % of the check box converged in the sampled twin "
+        f"{d.status}{adopted}: {100 * d.converged_fraction:.0f} % of the check box converged in the sampled twin "
         f"({len(d.tried)} candidate(s)); check it with: idapbc doa {conf}--gains {path} --samples 1000 --box {box}"
-        f" --velocity-tol {d.tolerance.velocity:.3g} --angle-tol {d.tolerance.angle:.3g}"
+        f" --duration {d.duration:.6g} --velocity-tol {d.tolerance.velocity:.3g} --angle-tol {d.tolerance.angle:.3g}"
+        f" --window {d.tolerance.window:.3g}"
     )
     for w in d.warnings:
         warn(w)
