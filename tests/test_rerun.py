@@ -149,6 +149,7 @@ COMMANDS = {
         ],
         "out/result.json",
     ),
+    "design": (["design", "--starts", "2", "--box-fraction", "0.3", "--out", "out"], "out/result.json"),
     "doa": (
         [
             "doa",
