@@ -25,6 +25,7 @@ what the design's searches reached (the filtered velocity estimator, or a box ha
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import time
 
@@ -170,7 +171,8 @@ def run_case(case: dict, baseline: bool = False) -> dict:
     d = design_gains(system.rig, exp, system, settings)
     seconds = time.perf_counter() - t0
     tol = d.tolerance
-    ind = independent_fraction(
+    judge = functools.partial(
+        independent_fraction,
         case,
         d.gains.as_dict(),
         d.box,
@@ -182,19 +184,7 @@ def run_case(case: dict, baseline: bool = False) -> dict:
         d.experiment_settings,
         window=d.tolerance.window,
     )
-    last = independent_fraction(
-        case,
-        d.gains.as_dict(),
-        d.box,
-        d.duration + 4.0,
-        float(exp.qd1),
-        N_RANDOM,
-        tol.angle,
-        tol.velocity,
-        d.experiment_settings,
-        window=d.tolerance.window,
-        last=True,
-    )
+    ind, last = judge(), judge(last=True)
     return {
         "independent_last_window": last,
         "status": d.status,

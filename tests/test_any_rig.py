@@ -230,14 +230,12 @@ def test_a_loop_that_stays_up_unsettled_is_designed_with_the_filtered_estimator(
     assert ind >= 0.9, ind
 
 
-def test_gains_from_a_design_bring_the_velocity_filter_they_were_designed_for(tmp_path, capsys, monkeypatch):
-    """``--gains design/result.json`` of a design that adopted the filtered estimator runs its
-    gains with that estimator (and says so), and the provenance records what ran; a flag wins."""
+def _adopted_filter_design(**fields):
+    """A design that adopted the filtered estimator (63 rad/s), made up: the fields a test needs."""
     from idapbc_jax.doa import Tolerance
     from tuning import GainDesign
 
-    monkeypatch.chdir(tmp_path)
-    d = GainDesign(
+    base = dict(
         gains=ij.Gains(kv=6.0),
         scaled={},
         units=natural_units(ij.Rig()),
@@ -252,6 +250,14 @@ def test_gains_from_a_design_bring_the_velocity_filter_they_were_designed_for(tm
         experiment_settings={"velocity_estimator": "filtered", "velocity_cutoff": 63.0},
         configured_fraction=0.5,
     )
+    return GainDesign(**{**base, **fields})
+
+
+def test_gains_from_a_design_bring_the_velocity_filter_they_were_designed_for(tmp_path, capsys, monkeypatch):
+    """``--gains design/result.json`` of a design that adopted the filtered estimator runs its
+    gains with that estimator (and says so), and the provenance records what ran; a flag wins."""
+    monkeypatch.chdir(tmp_path)
+    d = _adopted_filter_design()
     (tmp_path / "design.json").write_text(json.dumps(d.to_json()))
     argv = ["simulate", "--gains", "design.json", "--x0", "0,175deg,0,0", "--duration", "0.2"]
     assert main([*argv, "--out", "f.csv"]) == 0
@@ -269,30 +275,15 @@ def test_tune_starts_from_the_configured_loops_best_where_the_design_needs_the_f
     """Tuning runs the configured experiment: where the rig's design adopted the filtered
     estimator, its initial gains are the configured loop's best candidate, and a warning names
     the settings that would tune the design's own loop."""
-    from idapbc_jax.doa import Tolerance
-    from tuning import GainDesign, _design
+    from tuning import _design
 
     best, other = ij.Gains(kv=5.0), ij.Gains(kv=9.0)
-    fake = GainDesign(
-        gains=ij.Gains(kv=7.0),
-        scaled={},
-        units=natural_units(ij.Rig()),
-        delta=0.15,
-        box={"q2": (3.0, 3.3), "dq2": (-1.0, 1.0)},
-        duration=10.0,
-        converged_fraction=0.95,
-        status="stabilised",
-        tried=(
-            {"gains": other.as_dict(), "converged_fraction": 0.2},
-            {"gains": best.as_dict(), "converged_fraction": 0.6},
-            {"gains": ij.Gains(kv=3.0).as_dict(), "converged_fraction": 0.6},
-        ),
-        tolerance=Tolerance(),
-        warnings=("the configured loop does not stabilise the check box: ...",),
-        adopted="filter",
-        experiment_settings={"velocity_estimator": "filtered", "velocity_cutoff": 63.0},
-        configured_fraction=0.6,
+    tried = (
+        {"gains": other.as_dict(), "converged_fraction": 0.2},
+        {"gains": best.as_dict(), "converged_fraction": 0.6},
+        {"gains": ij.Gains(kv=3.0).as_dict(), "converged_fraction": 0.6},
     )
+    fake = _adopted_filter_design(gains=ij.Gains(kv=7.0), tried=tried, configured_fraction=0.6)
     monkeypatch.setattr(_design, "design_gains", lambda *a, **k: fake)
     rig = ij.Rig().replace(m2=0.3)
     system, record, warns = _design.initial_gains(ij.System(rig=rig), ij.Experiment())
