@@ -201,12 +201,12 @@ def test_a_loop_that_stays_up_unsettled_is_designed_with_the_filtered_estimator(
     filtered loop is checked here in rollouts of the box's corners (not the design's sweep) and
     in the independent numba twin."""
     from tuning import GainDesign
-    from tuning._design import SUGGESTED_CUTOFF_TAU, check_fidelity
+    from tuning._design import SUGGESTED_CUTOFFS_TAU, check_fidelity
 
     system, exp = case_system(case := draw_rigs(40, 2026)[5])
     d = design_gains(system.rig, exp, system)
     assert d.ok and d.adopted == "filter", (d.status, d.adopted)
-    cutoff = SUGGESTED_CUTOFF_TAU / d.units.time
+    cutoff = SUGGESTED_CUTOFFS_TAU[0] / d.units.time
     assert d.experiment_settings == {"velocity_estimator": "filtered", "velocity_cutoff": pytest.approx(cutoff)}
     assert d.configured_fraction < 0.9 <= d.converged_fraction and d.suggestion["gains"] == d.gains.as_dict()
     assert "stayed up" in d.warnings[1] and "so the design filters the velocity estimate" in d.warnings[-1]

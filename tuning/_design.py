@@ -113,7 +113,7 @@ class DesignSettings:
     factors: the multipliers of kp' and kv' searched (closest to 1 first); k3_margin: k3 at least
     this times (A3)'s bound; delta: δ of (A3) (None: 0.15 rad, or a third of ε where ε is small);
     suggest_filter: where the gains leave most of the box up but unsettled, search again with the
-    filtered velocity estimator at the corner :data:`SUGGESTED_CUTOFF_TAU`/τ and report what it
+    filtered velocity estimator at the corners :data:`SUGGESTED_CUTOFFS_TAU`/τ and report what it
     reaches (:attr:`GainDesign.suggestion`); suggest_box: where most of the box's unconverged starts
     fell, search again on a box half as wide and report what it reaches; adopt: where such a
     search stabilises its box and the configured one does not, the design *is* that search's
@@ -411,13 +411,21 @@ def design_gains(
         )
         warns.append(_failure_text(best_sweep, fell, unsettled, tolerance, duration))
         if settings.suggest_filter and unsettled > fell:
-            cutoff = SUGGESTED_CUTOFF_TAU / units.time
-            filtered = {"velocity_estimator": "filtered", "velocity_cutoff": cutoff}
-            f_frac, f_gains, f_sweep, f_tried = search(starts, check_exp.replace(**filtered))
+            f_best: tuple | None = None
+            for corner in SUGGESTED_CUTOFFS_TAU:  # the first that stabilises, or the best
+                filtered = {"velocity_estimator": "filtered", "velocity_cutoff": corner / units.time}
+                f_run = (corner, filtered, *search(starts, check_exp.replace(**filtered)))
+                if f_best is None or f_run[2] > f_best[2]:
+                    f_best = f_run
+                if f_run[2] >= settings.required:
+                    break
+            assert f_best is not None
+            corner, filtered, f_frac, f_gains, f_sweep, f_tried = f_best
             suggestion = {"what": "filter", **filtered, "gains": f_gains.as_dict(), "converged_fraction": f_frac}
             suggestion["candidates"] = len(f_tried)
             keys = (
-                f'velocity_estimator = "filtered", velocity_cutoff = {cutoff:.3g} rad/s, {SUGGESTED_CUTOFF_TAU:g}/tau'
+                f'velocity_estimator = "filtered", velocity_cutoff = {filtered["velocity_cutoff"]:.3g} rad/s, '
+                f"{corner:g}/tau"
             )
             named = ", ".join(f"{k} = {v:.4g}" for k, v in f_gains.as_dict().items())
             if settings.adopt and f_frac >= settings.required:
@@ -506,10 +514,12 @@ def design_gains(
     )
 
 
-SUGGESTED_CUTOFF_TAU = 10.0
-"""The corner of the filtered velocity estimator the design suggests, in units of 1/τ: on the
-random rigs whose loop stays up without settling under backward differences (BENCHMARKS.md,
-"Gains for any rig"), 10/τ stabilised all five, 5/τ and 20/τ four, 2/τ three."""
+SUGGESTED_CUTOFFS_TAU = (10.0, 5.0)
+"""The corners of the filtered velocity estimator the design tries, in turn, in units of 1/τ. On
+the random rigs whose loop stays up without settling under backward differences (BENCHMARKS.md,
+"Gains for any rig"), 10/τ stabilised four (3, 5, 20, 21), and 5/τ one more (22) where 10/τ
+did not; of the others that 10/τ left, 20/τ (rigs 0, 22, 34), 3/τ (16, 36) and 2/τ (0) stabilised
+none."""
 
 
 def _search(
