@@ -402,7 +402,7 @@ def design_gains(
     status = "stabilised" if frac >= settings.required else "partial" if frac > 0 else "failed"
     warns: list[str] = []
     suggestion: dict | None = None
-    adopted: dict | None = None  # the suggestion's search, where the design becomes it
+    again = None  # the sweep of the search made again, where the design adopts it
     if status != "stabilised":
         configured = (
             f"the best converges from {100 * frac:.0f} % of its {starts.shape[0]} starts (asked: "
@@ -411,67 +411,18 @@ def design_gains(
         )
         warns.append(_failure_text(best_sweep, fell, unsettled, tolerance, duration))
         if settings.suggest_filter and unsettled > fell:
-            f_best: tuple | None = None
-            for corner in SUGGESTED_CUTOFFS_TAU:  # the first that stabilises, or the best
-                filtered = {"velocity_estimator": "filtered", "velocity_cutoff": corner / units.time}
-                f_run = (corner, filtered, *search(starts, check_exp.replace(**filtered)))
-                if f_best is None or f_run[2] > f_best[2]:
-                    f_best = f_run
-                if f_run[2] >= settings.required:
-                    break
-            assert f_best is not None
-            corner, filtered, f_frac, f_gains, f_sweep, f_tried = f_best
-            suggestion = {"what": "filter", **filtered, "gains": f_gains.as_dict(), "converged_fraction": f_frac}
-            suggestion["candidates"] = len(f_tried)
-            keys = (
-                f'velocity_estimator = "filtered", velocity_cutoff = {filtered["velocity_cutoff"]:.3g} rad/s, '
-                f"{corner:g}/tau"
-            )
-            named = ", ".join(f"{k} = {v:.4g}" for k, v in f_gains.as_dict().items())
-            if settings.adopt and f_frac >= settings.required:
-                adopted = {"sweep": f_sweep, "box": box, "experiment": filtered}
-                warns.append(
-                    f"so the design filters the velocity estimate ({keys}): with it the gains {named} stabilise "
-                    f"the box, {100 * f_frac:.0f} % of its starts converge; --gains result.json brings the two "
-                    "[experiment] settings with the gains (result.json: experiment); run the same filter on the rig"
-                )
-            else:
-                verdict = "stabilise" if f_frac >= settings.required else "do not stabilise"
-                warns.append(
-                    f"with the filtered velocity estimator ({keys}, in [experiment]) the best gains ({named}) "
-                    f"{verdict} the box: {100 * f_frac:.0f} % of its starts converge (result.json: suggestion)"
-                )
+            suggestion, sweep_again = _filter_search(search, starts, check_exp, units, settings.required)
         elif settings.suggest_box and fell >= unsettled and fell > 0:
             fraction = settings.box_fraction / 2
             smaller = box_of(fraction)
-            b_frac, b_gains, b_sweep, b_tried = search(check_starts(smaller, qd1, settings, check_exp), check_exp)
-            suggestion = {
-                "what": "box",
-                "box_fraction": fraction,
-                "box": {k: list(v) for k, v in smaller.items()},
-                "gains": b_gains.as_dict(),
-                "converged_fraction": b_frac,
-                "candidates": len(b_tried),
-            }
-            q2w, dq2w = smaller["q2"][1] - math.pi, smaller["dq2"][1]
-            half_box = f"a box half as wide (q2 within {q2w:.3g} rad of upright, dq2 within {dq2w:.3g} rad/s)"
-            named = ", ".join(f"{k} = {v:.4g}" for k, v in b_gains.as_dict().items())
-            if settings.adopt and b_frac >= settings.required:
-                adopted = {"sweep": b_sweep, "box": smaller, "experiment": {}}
-                warns.append(
-                    f"so the design holds {half_box}: the gains {named} converge from {100 * b_frac:.0f} % of its "
-                    "starts (result.json: box); a shorter Ts or a higher torque limit widens what the loop holds"
-                )
-            else:
-                if b_frac >= settings.required:
-                    how = (
-                        f"the gains {named} hold it: {100 * b_frac:.0f} % of its starts converge "
-                        f"(idapbc design --box-fraction {fraction:g} designs for it)"
-                    )
-                else:
-                    how = f"the best gains do not hold it either: {100 * b_frac:.0f} % of its starts converge"
-                warns.append(f"on {half_box} {how} (result.json: suggestion)")
-        if adopted:
+            suggestion, sweep_again = _box_search(
+                search, smaller, fraction, check_starts(smaller, qd1, settings, check_exp), check_exp
+            )
+        if suggestion is not None:
+            holds = suggestion["converged_fraction"] >= settings.required
+            again = sweep_again if settings.adopt and holds else None
+            warns.append(_search_again_text(suggestion, holds, again is not None, units.time))
+        if again is not None:
             warns.insert(0, f"the configured loop does not stabilise the check box: {configured}")
         else:
             warns.insert(
@@ -495,23 +446,105 @@ def design_gains(
         unsettled=unsettled,
         suggestion=suggestion,
     )
-    if adopted is None or suggestion is None:
+    if again is None or suggestion is None:
         return design
     a_gains = Gains(**suggestion["gains"])
-    a_fell, a_unsettled = not_converged(adopted["sweep"], tolerance)
+    a_fell, a_unsettled = not_converged(again, tolerance)
+    filtered = suggestion["what"] == "filter"
     return dataclasses.replace(
         design,
         gains=a_gains,
         scaled=units.scaled(a_gains),
-        box=adopted["box"],
+        box=box if filtered else {k: (float(lo), float(hi)) for k, (lo, hi) in suggestion["box"].items()},
         converged_fraction=float(suggestion["converged_fraction"]),
         status="stabilised",
         fell=a_fell,
         unsettled=a_unsettled,
         adopted=str(suggestion["what"]),
-        experiment_settings=dict(adopted["experiment"]),
+        experiment_settings={k: suggestion[k] for k in FILTER_SETTINGS} if filtered else {},
         configured_fraction=frac,
     )
+
+
+FILTER_SETTINGS = ("velocity_estimator", "velocity_cutoff")
+"""The ``[experiment]`` keys of the filtered velocity estimate the design searches with."""
+
+
+def _filter_search(
+    search, starts: np.ndarray, check_exp: Experiment, units: NaturalUnits, required: float
+) -> tuple[dict[str, Any], Any]:
+    """The kp/kv search again with the velocity estimate filtered at each corner of
+    :data:`SUGGESTED_CUTOFFS_TAU` in turn (the first that stabilises, or the best): (the
+    suggestion's record, its sweep)."""
+    best: tuple | None = None
+    for corner in SUGGESTED_CUTOFFS_TAU:
+        filtered = {"velocity_estimator": "filtered", "velocity_cutoff": corner / units.time}
+        f_frac, f_gains, f_sweep, f_tried = search(starts, check_exp.replace(**filtered))
+        if best is None or f_frac > best[1]:
+            best = (filtered, f_frac, f_gains, f_sweep, f_tried)
+        if f_frac >= required:
+            break
+    assert best is not None
+    filtered, f_frac, f_gains, f_sweep, f_tried = best
+    return {
+        "what": "filter",
+        **filtered,
+        "gains": f_gains.as_dict(),
+        "converged_fraction": f_frac,
+        "candidates": len(f_tried),
+    }, f_sweep
+
+
+def _box_search(
+    search, smaller: dict, fraction: float, starts: np.ndarray, check_exp: Experiment
+) -> tuple[dict[str, Any], Any]:
+    """The kp/kv search again on the box ``smaller`` (``fraction`` of the strip), from its
+    ``starts``: (the suggestion's record, its sweep)."""
+    b_frac, b_gains, b_sweep, b_tried = search(starts, check_exp)
+    return {
+        "what": "box",
+        "box_fraction": fraction,
+        "box": {k: list(v) for k, v in smaller.items()},
+        "gains": b_gains.as_dict(),
+        "converged_fraction": b_frac,
+        "candidates": len(b_tried),
+    }, b_sweep
+
+
+def _search_again_text(suggestion: dict, holds: bool, adopted: bool, tau: float) -> str:
+    """The warning that says what the search made again reached: adopted as the design, or only
+    reported (``holds``: it stabilised its box; ``tau`` [s]: the rig's time, the filter's unit)."""
+    named = ", ".join(f"{k} = {v:.4g}" for k, v in suggestion["gains"].items())
+    percent = f"{100 * suggestion['converged_fraction']:.0f} %"
+    if suggestion["what"] == "filter":
+        cutoff = suggestion["velocity_cutoff"]
+        keys = f'velocity_estimator = "filtered", velocity_cutoff = {cutoff:.3g} rad/s, {round(cutoff * tau, 6):g}/tau'
+        if adopted:
+            return (
+                f"so the design filters the velocity estimate ({keys}): with it the gains {named} stabilise "
+                f"the box, {percent} of its starts converge; --gains result.json brings the two "
+                "[experiment] settings with the gains (result.json: experiment); run the same filter on the rig"
+            )
+        verdict = "stabilise" if holds else "do not stabilise"
+        return (
+            f"with the filtered velocity estimator ({keys}, in [experiment]) the best gains ({named}) "
+            f"{verdict} the box: {percent} of its starts converge (result.json: suggestion)"
+        )
+    q2hi, dq2hi = suggestion["box"]["q2"][1], suggestion["box"]["dq2"][1]
+    half_box = f"a box half as wide (q2 within {q2hi - math.pi:.3g} rad of upright, dq2 within {dq2hi:.3g} rad/s)"
+    if adopted:
+        return (
+            f"so the design holds {half_box}: the gains {named} converge from {percent} of its "
+            "starts (result.json: box); a shorter Ts or a higher torque limit widens what the loop holds"
+        )
+    if holds:
+        how = (
+            f"the gains {named} hold it: {percent} of its starts converge "
+            f"(idapbc design --box-fraction {suggestion['box_fraction']:g} designs for it)"
+        )
+    else:
+        how = f"the best gains do not hold it either: {percent} of its starts converge"
+    return f"on {half_box} {how} (result.json: suggestion)"
 
 
 SUGGESTED_CUTOFFS_TAU = (10.0, 5.0)
