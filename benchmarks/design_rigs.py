@@ -25,7 +25,6 @@ what the design's searches reached (the filtered velocity estimator, or a box ha
 from __future__ import annotations
 
 import argparse
-import functools
 import math
 import time
 
@@ -88,7 +87,7 @@ def inertia_constants(rig: dict) -> tuple[float, float, float, float]:
     return a1, a2, rig["m2"] * rig["l1"] * rig["lc2"], rig["m2"] * rig["g"] * rig["lc2"]
 
 
-def independent_fraction(
+def independent_fractions(
     case: dict,
     gains: dict,
     box: dict,
@@ -99,15 +98,14 @@ def independent_fraction(
     rate_tol: float = 0.5,
     experiment_settings: dict | None = None,
     window: float = 0.0,
-    last: bool = False,
-) -> float:
-    """The converged fraction of the box's corners and ``n_random`` starts in the numba twin:
-    at the end, |q1 − qd1| and |q2 − π| under ``angle_tol`` [rad], both rates under ``rate_tol``
-    [rad/s] (the design's own tolerance, which it reports). ``experiment_settings``: the
-    design's own (its filtered velocity estimate, where it adopted one); ``window`` [s] > 0: a start
-    counts only if it stays inside for a whole ``window`` (the design's criterion), and with ``last``
-    for the last ``window`` of the run (a limit cycle can pass through the tolerance for a window
-    and leave it again)."""
+) -> tuple[float, float]:
+    """The converged fractions of the box's corners and ``n_random`` starts in the numba twin,
+    one rollout each: |q1 − qd1| and |q2 − π| under ``angle_tol`` [rad], both rates under
+    ``rate_tol`` [rad/s] (the design's own tolerance, which it reports), (for a whole ``window``
+    [s] at some time of the run (the design's criterion; at the end where ``window`` is 0), and
+    over the last ``window`` of the run: a limit cycle can pass through the tolerance for a window
+    and leave it again). ``experiment_settings``: the design's own (its filtered velocity
+    estimate, where it adopted one)."""
     import idapbc_jax as ij
     from benchmarks.numba_model import pack, rollout_tail_batch
 
@@ -122,7 +120,7 @@ def independent_fraction(
         torque_limit=case["torque_limit"],
         qd1=qd1,
     ).replace(**(experiment_settings or {}))
-    a1, a2, a3, _ = inertia_constants(case["rig"])
+    _, a2, a3, _ = inertia_constants(case["rig"])
     rng = np.random.default_rng(7)
     (q2lo, q2hi), (wlo, whi) = box["q2"], box["dq2"]
     q2s = np.concatenate([[q2lo, q2lo, q2hi, q2hi], rng.uniform(q2lo, q2hi, n_random)])
@@ -134,11 +132,8 @@ def independent_fraction(
         pack(system, exp), x0, int(round(duration / ts)), substeps, 0, tail, angle_tol, rate_tol
     )
     finite = np.all(np.isfinite(err), axis=1) & np.all(np.isfinite(final), axis=1)  # NaN stays NaN to the end
-    if not last:  # the design's own criterion: inside for a whole window at some time of the run
-        return float(np.mean((run >= tail) & finite))
-    ok = (err[:, 0] < angle_tol) & (err[:, 1] < angle_tol) & (err[:, 2] < rate_tol) & (err[:, 3] < rate_tol)
-    ok &= finite
-    return float(np.mean(ok))
+    last = (err[:, 0] < angle_tol) & (err[:, 1] < angle_tol) & (err[:, 2] < rate_tol) & (err[:, 3] < rate_tol)
+    return float(np.mean((run >= tail) & finite)), float(np.mean(last & finite))
 
 
 def case_system(case: dict):
@@ -158,8 +153,8 @@ def case_system(case: dict):
 
 def run_case(case: dict, baseline: bool = False) -> dict:
     """``design_gains`` on the drawn rig, and its gains judged in the numba twin; ``baseline``:
-    the design as it was before it adopted its searches and judged by a quarter of its check (the
-    sweep's 1 s window, the configured estimator and box)."""
+    the design as it was before it adopted its searches (judged by the sweep's 1 s window, with
+    the filter's and the half box's searches only reported)."""
     from tuning import DesignSettings, design_gains, natural_units
     from tuning._design import rig_tolerance
 
@@ -171,8 +166,7 @@ def run_case(case: dict, baseline: bool = False) -> dict:
     d = design_gains(system.rig, exp, system, settings)
     seconds = time.perf_counter() - t0
     tol = d.tolerance
-    judge = functools.partial(
-        independent_fraction,
+    ind, last = independent_fractions(
         case,
         d.gains.as_dict(),
         d.box,
@@ -184,7 +178,6 @@ def run_case(case: dict, baseline: bool = False) -> dict:
         d.experiment_settings,
         window=d.tolerance.window,
     )
-    ind, last = judge(), judge(last=True)
     return {
         "independent_last_window": last,
         "status": d.status,

@@ -272,13 +272,13 @@ def _quantize(angle, step):
 
 
 @_jit
-def rollout_one(P, x0, n_samples, substeps, scheme, out_final, tail, out_tail):
+def rollout_one(P, x0, n_samples, substeps, scheme, out_final, tail, angle_tol, rate_tol, out_tail):
     """Sampled twin from x0 = (q1, q2, p1, p2, z, ẑ) for n_samples samples; final state into out_final.
 
     ``scheme``: the plant step, see :data:`SCHEMES`. ``tail`` > 0: the largest |q1 − qd1|,
     |wrap(q2 − π)| [rad], |q̇1|, |q̇2| [rad/s] of the true state at the last ``tail`` samples into
     ``out_tail[:4]``, and into ``out_tail[4]`` the most consecutive samples at which all four stayed
-    below the tolerance ``out_tail[5:7]`` (angle [rad], rate [rad/s]) given on entry."""
+    below ``angle_tol`` [rad] and ``rate_tol`` [rad/s]."""
     ts = P[TS]
     h = ts / substeps
     y = np.empty(5)
@@ -323,7 +323,7 @@ def rollout_one(P, x0, n_samples, substeps, scheme, out_final, tail, out_tail):
             dq1t, dq2t = _velocities(P, y[1], y[2], y[3])
             e2 = (y[1] - math.pi) - 2 * math.pi * math.floor((y[1] - math.pi) / (2 * math.pi) + 0.5)
             errs = (abs(y[0] - P[QD1]), abs(e2), abs(dq1t), abs(dq2t))
-            inside = errs[0] < out_tail[5] and errs[1] < out_tail[5] and errs[2] < out_tail[6] and errs[3] < out_tail[6]
+            inside = errs[0] < angle_tol and errs[1] < angle_tol and errs[2] < rate_tol and errs[3] < rate_tol
             run = run + 1 if inside else 0
             out_tail[4] = max(out_tail[4], run)
             if k >= n_samples - tail:
@@ -339,9 +339,9 @@ def rollout_one(P, x0, n_samples, substeps, scheme, out_final, tail, out_tail):
 def rollout_batch(P, x0s, n_samples, substeps, scheme):
     """rollout_one over the rows of x0s (N, 6) on all cores; returns the final states (N, 6)."""
     out = np.empty_like(x0s)
-    unused = np.zeros((x0s.shape[0], 7))
+    unused = np.zeros((x0s.shape[0], 5))
     for i in numba.prange(x0s.shape[0]):
-        rollout_one(P, x0s[i], n_samples, substeps, scheme, out[i], 0, unused[i])
+        rollout_one(P, x0s[i], n_samples, substeps, scheme, out[i], 0, 0.0, 0.0, unused[i])
     return out
 
 
@@ -351,8 +351,7 @@ def rollout_tail_batch(P, x0s, n_samples, substeps, scheme, tail, angle_tol, rat
     errors (N, 4) of each over its last ``tail`` samples, the most consecutive samples (N,) each
     stayed inside ``angle_tol`` [rad] and ``rate_tol`` [rad/s]), as :func:`rollout_one`."""
     out = np.empty_like(x0s)
-    errs = np.zeros((x0s.shape[0], 7))
+    errs = np.zeros((x0s.shape[0], 5))
     for i in numba.prange(x0s.shape[0]):
-        errs[i, 5], errs[i, 6] = angle_tol, rate_tol
-        rollout_one(P, x0s[i], n_samples, substeps, scheme, out[i], tail, errs[i])
+        rollout_one(P, x0s[i], n_samples, substeps, scheme, out[i], tail, angle_tol, rate_tol, errs[i])
     return out, errs[:, :4], errs[:, 4]

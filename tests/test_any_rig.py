@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import idapbc_jax as ij
-from benchmarks.design_rigs import case_system, draw_rigs, independent_fraction
+from benchmarks.design_rigs import case_system, draw_rigs, independent_fractions
 from idapbc_jax.cli import main
 from tuning import PAPER_SCALED, DesignSettings, design_gains, natural_units
 
@@ -125,7 +125,7 @@ def test_random_rigs_are_stabilised_or_reported(tmp_path):
         d = design_gains(system.rig, exp, system, settings)
         if d.ok:
             tol = d.tolerance
-            ind = independent_fraction(
+            ind, _ = independent_fractions(
                 case,
                 d.gains.as_dict(),
                 d.box,
@@ -180,7 +180,7 @@ def test_a_loop_that_falls_from_the_box_is_designed_for_a_smaller_box_that_it_ho
     w, w_small = kept.box["q2"][1] - math.pi, d.box["q2"][1] - math.pi
     assert w_small == pytest.approx(w / 2)
     tol = d.tolerance
-    ind = independent_fraction(
+    ind, _ = independent_fractions(
         case,
         sg["gains"],
         sg["box"],
@@ -226,7 +226,7 @@ def test_a_loop_that_stays_up_unsettled_is_designed_with_the_filtered_estimator(
             assert np.abs(dq).max() < d.tolerance.velocity, (q2, dq2, xf, dq)
     tol = d.tolerance
     args = (d.box, d.duration + 4.0, float(exp.qd1), 12, tol.angle, tol.velocity)
-    ind = independent_fraction(case, d.gains.as_dict(), *args, d.experiment_settings, window=d.tolerance.window)
+    ind, _ = independent_fractions(case, d.gains.as_dict(), *args, d.experiment_settings, window=d.tolerance.window)
     assert ind >= 0.9, ind
 
 
