@@ -104,14 +104,14 @@ def _read(path: Path) -> tuple[Any, Any] | None:
         return None
 
 
-def _load_or_export(name: str, fn: Callable, key: Any, args: tuple) -> Callable:
-    """The program of ``fn`` for ``args``' signature: read back, or traced and kept.
+def _load_or_export(name: str, fn: Callable, key: Any, args: tuple, signature: str) -> Callable:
+    """The program of ``fn`` for ``args`` (of :func:`_signature` ``signature``): read back, or traced and kept.
 
     The program is exported as a function of the arguments' leaves returning the leaves of its
     outputs, so that any pytree (dataclasses with static fields, optimiser states) passes; the
     outputs' structure is kept beside it."""
     leaves, in_tree = jax.tree.flatten(args)
-    path = _program_path(name, key, _signature(args))
+    path = _program_path(name, key, signature)
     kept = _read(path)
     if kept is None:
         trees: list = []
@@ -166,9 +166,8 @@ def cached_jit(name: str, fn: Callable, key: Any) -> Callable:
     with one, each new argument signature loads the program kept for it (or traces, keeps and runs
     it), so a second process runs the same compiled code without tracing ``fn``.
     """
-    jitted = jax.jit(fn)
     if _DIR is None:
-        return jitted
+        return jax.jit(fn)
     programs: dict[str, Callable] = {}
 
     def call(*args):
@@ -177,7 +176,7 @@ def cached_jit(name: str, fn: Callable, key: Any) -> Callable:
         args = jax.device_put(args, jax.devices()[0])
         sig = _signature(args)
         if sig not in programs:
-            programs[sig] = _load_or_export(name, fn, key, args)
+            programs[sig] = _load_or_export(name, fn, key, args, sig)
         return programs[sig](*args)
 
     return call
