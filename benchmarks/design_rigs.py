@@ -136,6 +136,24 @@ def independent_fractions(
     return float(np.mean((run >= tail) & finite)), float(np.mean(last & finite))
 
 
+def judge_design(case: dict, design, qd1: float, n_random: int = N_RANDOM) -> tuple[float, float]:
+    """:func:`independent_fractions` of a ``tuning.GainDesign`` of ``case``: its gains, box,
+    tolerance, window and velocity estimate, run 4 s longer than its check."""
+    tol = design.tolerance
+    return independent_fractions(
+        case,
+        design.gains.as_dict(),
+        design.box,
+        design.duration + 4.0,
+        qd1,
+        n_random,
+        tol.angle,
+        tol.velocity,
+        design.experiment_settings,
+        window=tol.window,
+    )
+
+
 def case_system(case: dict):
     """(the drawn rig's ``idapbc_jax.System``, with its friction; its ``Experiment``: sample period,
     encoders, torque limit), as ``idapbc design`` gets them from the rig's config."""
@@ -165,19 +183,7 @@ def run_case(case: dict, baseline: bool = False) -> dict:
     t0 = time.perf_counter()
     d = design_gains(system.rig, exp, system, settings)
     seconds = time.perf_counter() - t0
-    tol = d.tolerance
-    ind, last = independent_fractions(
-        case,
-        d.gains.as_dict(),
-        d.box,
-        d.duration + 4.0,
-        float(exp.qd1),
-        N_RANDOM,
-        tol.angle,
-        tol.velocity,
-        d.experiment_settings,
-        window=d.tolerance.window,
-    )
+    ind, last = judge_design(case, d, float(exp.qd1), N_RANDOM)
     return {
         "independent_last_window": last,
         "status": d.status,

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import idapbc_jax as ij
-from benchmarks.design_rigs import case_system, draw_rigs, independent_fractions
+from benchmarks.design_rigs import case_system, draw_rigs, judge_design
 from idapbc_jax.cli import main
 from tuning import PAPER_SCALED, DesignSettings, design_gains, natural_units
 
@@ -124,19 +124,7 @@ def test_random_rigs_are_stabilised_or_reported(tmp_path):
         system, exp = case_system(case)
         d = design_gains(system.rig, exp, system, settings)
         if d.ok:
-            tol = d.tolerance
-            ind, _ = independent_fractions(
-                case,
-                d.gains.as_dict(),
-                d.box,
-                d.duration + 4.0,
-                float(exp.qd1),
-                12,
-                tol.angle,
-                tol.velocity,
-                d.experiment_settings,
-                window=d.tolerance.window,
-            )
+            ind, _ = judge_design(case, d, float(exp.qd1), 12)
             assert ind >= 0.8, (case, d.gains, d.adopted, ind)
             if d.adopted is not None:  # the configured loop did not hold the box, and the design says so
                 assert d.configured_fraction < settings.required and "the configured loop does not" in d.warnings[0]
@@ -179,18 +167,7 @@ def test_a_loop_that_falls_from_the_box_is_designed_for_a_smaller_box_that_it_ho
     assert kept.status == "partial" and kept.fell > kept.unsettled and kept.suggestion == sg
     w, w_small = kept.box["q2"][1] - math.pi, d.box["q2"][1] - math.pi
     assert w_small == pytest.approx(w / 2)
-    tol = d.tolerance
-    ind, _ = independent_fractions(
-        case,
-        sg["gains"],
-        sg["box"],
-        d.duration + 4.0,
-        float(exp.qd1),
-        12,
-        tol.angle,
-        tol.velocity,
-        window=d.tolerance.window,
-    )
+    ind, _ = judge_design(case, d, float(exp.qd1), 12)  # the half box's gains on the half box
     assert ind >= 0.8, ind
 
 
@@ -224,9 +201,7 @@ def test_a_loop_that_stays_up_unsettled_is_designed_with_the_filtered_estimator(
             dq = np.asarray(ij.velocities(sys_f.rig, xf[:2], xf[2:4]))
             assert abs(xf[0] - float(exp.qd1)) < d.tolerance.angle and abs(xf[1] - math.pi) < d.tolerance.angle
             assert np.abs(dq).max() < d.tolerance.velocity, (q2, dq2, xf, dq)
-    tol = d.tolerance
-    args = (d.box, d.duration + 4.0, float(exp.qd1), 12, tol.angle, tol.velocity)
-    ind, _ = independent_fractions(case, d.gains.as_dict(), *args, d.experiment_settings, window=d.tolerance.window)
+    ind, _ = judge_design(case, d, float(exp.qd1), 12)
     assert ind >= 0.9, ind
 
 
