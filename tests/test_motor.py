@@ -169,7 +169,9 @@ def test_the_rig_friction_and_pendulum_damping_from_voltage_logs_of_several_expe
     )
     argv = ["identify", *map(str, logs), "--model", "furuta", "--input", "voltage"]
     argv += ["--config", str(tmp_path / "start.toml"), "--fit", "sigma0,fc,fv,b2,inertia,I2,lc2"]
-    argv += ["--max-iter", "200", "--gn-iter", "100", "--out", str(tmp_path / "fit")]
+    # 200 L-BFGS steps, then Levenberg-Marquardt, which crawls here: 30 of its steps land as close as
+    # 100 did, in about half the time (BENCHMARKS.md, "A voltage-driven rig")
+    argv += ["--max-iter", "200", "--gn-iter", "30", "--out", str(tmp_path / "fit")]
     assert main(argv) == 0
     capsys.readouterr()
     r = json.loads((tmp_path / "fit" / "result.json").read_text())
