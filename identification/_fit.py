@@ -111,6 +111,36 @@ itself. Measured (BENCHMARKS.md, "The EMPS benchmark"): the restarts that reache
 twin logs started from losses of 55 to 13 250; EMPS's windows end at 1.5e9, and its two restarts
 (23 s) led the output error to the same minimum as none."""
 
+STALL_FALL = 0.01
+"""A capped stage whose loss fell by less than this fraction over its last :data:`STALL_STEPS`
+steps says that more steps are unlikely to change it much. Measured (BENCHMARKS.md, "A
+voltage-driven rig"): the desktop rig's seven-parameter fit fell 0.3-0.5 % over its last 10
+Levenberg-Marquardt steps at caps of 30 and 100, and 100 steps landed no closer than 15 or 30."""
+
+STALL_STEPS = 10
+"""The steps over which a capped stage's last fall of the loss is reported."""
+
+
+def _cap_warning(stage: str, stopped: str, history: Sequence[float], flag: str) -> str:
+    """The warning of a stage that stopped on its iteration cap: what stopped, how much its loss
+    fell over its last :data:`STALL_STEPS` steps (``history``, one loss per step), and what to do:
+    raise the cap named by ``flag``, or, where the fall is below :data:`STALL_FALL`, that raising
+    it is unlikely to help."""
+    text = f"the {stage} stopped on its iteration cap ({stopped}) before converging"
+    k = min(STALL_STEPS, len(history) - 1)
+    before, after = (history[-1 - k], history[-1]) if k >= 1 else (math.nan, math.nan)
+    if not (math.isfinite(before) and math.isfinite(after) and before > 0):
+        return f"{text}; raise {flag}"
+    fall = (before - after) / before
+    text += f" (its loss fell {100 * fall:.2g} % over its last {k} steps)"
+    if fall < STALL_FALL:
+        return (
+            f"{text}: at that pace raising {flag} is unlikely to change it much; where the residuals stay "
+            "above the reading error, other start values (--config, --set) or --restarts show whether a "
+            "lower minimum exists"
+        )
+    return f"{text}; raise {flag}"
+
 
 def _default_progress(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
@@ -419,8 +449,9 @@ def _windows_run(ctx: _Context, prob: WindowedLog, th0, stage: MultipleShooting)
     warnings: tuple[str, ...] = ()
     if not converged:
         warnings = (
-            f"the multiple-shooting stage stopped on its iteration cap ({record['stopped']}) before converging; "
-            "raise --max-iter (FitSettings.max_iter, gn_iter)",
+            _cap_warning(
+                "multiple-shooting stage", record["stopped"], history, "--max-iter (FitSettings.max_iter, gn_iter)"
+            ),
         )
     final = float(loss(theta, prob.args))
     ctx.progress(f"windows: loss {final:.6e} (squared reading-error stds)")
@@ -504,8 +535,12 @@ def _after_windows(
     if not converged:
         warnings = (
             *warnings,
-            f"the output-error stage stopped after {record['steps']} Levenberg-Marquardt steps before "
-            "converging; raise --oe-iter (FitSettings.oe_iter)",
+            _cap_warning(
+                "output-error stage",
+                f"{record['steps']} Levenberg-Marquardt steps",
+                history[n_before:],
+                "--oe-iter (FitSettings.oe_iter)",
+            ),
         )
     final = float(loss(theta, prob.args))
     oe = f"output-error({record['steps']}, {record['stopped']})"

@@ -65,6 +65,27 @@ def test_a_step_cap_is_reported_as_not_converged():
     assert sol.result is idn.RESULTS.max_steps and not sol.result.converged and sol.steps == 2
 
 
+def test_a_capped_stage_says_how_far_its_loss_fell_and_whether_a_higher_cap_would_help():
+    """The cap warning reports the loss's fall over the last 10 steps of the stage's history; below
+    1 % (a crawl, as the desktop rig's fit measured) it says a higher cap is unlikely to help."""
+    from identification._fit import STALL_FALL, STALL_STEPS, _cap_warning
+
+    flag = "--max-iter (FitSettings.max_iter, gn_iter)"
+    rng = np.random.default_rng(0)
+    for rate, crawls in ((0.9999, True), (0.97, False)):  # the excess over a floor of 2 shrinks by rate per step
+        history = list(2.0 + 3.0 * rate ** np.arange(40) + 1e-9 * rng.random(40))
+        fall = (history[-1 - STALL_STEPS] - history[-1]) / history[-1 - STALL_STEPS]
+        assert (fall < STALL_FALL) == crawls, fall
+        w = _cap_warning("multiple-shooting stage", "max_iter+gauss-newton(40)", history, flag)
+        assert w.startswith("the multiple-shooting stage stopped on its iteration cap (max_iter+gauss-newton(40))")
+        assert f"fell {100 * fall:.2g} % over its last {STALL_STEPS} steps" in w
+        assert ("unlikely to change it much" in w) == crawls and w.endswith(f"raise {flag}") != crawls
+    short = _cap_warning("output-error stage", "1 Levenberg-Marquardt steps", [5.0], "--oe-iter")
+    assert short.endswith("before converging; raise --oe-iter")  # one loss: no fall to report
+    two = _cap_warning("output-error stage", "1 Levenberg-Marquardt steps", [5.0, 4.0], "--oe-iter")
+    assert "fell 20 % over its last 1 steps" in two and two.endswith("raise --oe-iter")
+
+
 def test_a_start_where_the_residuals_are_not_finite_is_reported_as_such():
     args = {"t": jnp.linspace(0.0, 1.0, 5), "data": jnp.full(5, jnp.nan)}
     sol = idn.iterate(idn.LevenbergMarquardt(decay, decay_jacobian), jnp.asarray([1.0, 1.0]), args, 10)
