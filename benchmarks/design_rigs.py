@@ -12,7 +12,7 @@ designed gains, with the velocity estimate the design chose, are then run in the
 corners and 48 random starts of the box, and judged by the design's criterion (inside the
 tolerance for a whole window) and, stricter, over the last window of the run.
 
-    python -m benchmarks.design_rigs [--rigs 40] [--seed 2026] [--baseline]
+    python -m benchmarks.design_rigs [--rigs 40] [--seed 2026] [--baseline] [--only 0,6,16]
 
 Prints one row per rig and a summary: stabilised designs (as configured, or with the filter or
 the half box the design adopted), the independent twin's verdict on them, whether every design
@@ -197,6 +197,7 @@ def run_case(case: dict, baseline: bool = False) -> dict:
         "unsettled": d.unsettled,
         "suggested": None if d.suggestion is None else d.suggestion["converged_fraction"],
         "suggested_what": None if d.suggestion is None else d.suggestion["what"],
+        "ideal_encoders": d.ideal_encoder_fraction,
         "gains": d.gains.as_dict(),
         "seconds": seconds,
     }
@@ -209,6 +210,7 @@ def main(argv=None) -> dict:
     ap.add_argument(
         "--baseline", action="store_true", help="the earlier design: the sweep's 1 s window, no adopted search"
     )
+    ap.add_argument("--only", help="comma-separated indices of the drawn rigs to run (default: all)")
     args = ap.parse_args(argv)
     import jax
 
@@ -216,9 +218,12 @@ def main(argv=None) -> dict:
     rows = []
     print(
         f"{'#':>3} {'base':>8} {'a4 [N m]':>9} {'Ts [ms]':>7} {'counts':>7} {'status':>10} {'own':>5} {'numba':>5} {'last':>5} {'cand':>4}"
-        f" {'fell':>4} {'up':>4} {'suggested':>12} {'adopted':>7} {'config':>6}"
+        f" {'fell':>4} {'up':>4} {'suggested':>12} {'adopted':>7} {'config':>6} {'ideal':>5}"
     )
+    only = None if args.only is None else {int(k) for k in args.only.split(",")}
     for i, case in enumerate(draw_rigs(args.rigs, args.seed)):
+        if only is not None and i not in only:
+            continue
         r = run_case(case, args.baseline)
         rows.append(r)
         a4 = inertia_constants(case["rig"])[3]
@@ -226,7 +231,7 @@ def main(argv=None) -> dict:
             f"{i:>3} {case['base']:>8} {a4:>9.3g} {1e3 * case['sample_period']:>7.2f} {case['counts']:>7} "
             f"{r['status']:>10} {r['fraction']:>5.2f} {r['independent']:>5.2f} {r['independent_last_window']:>5.2f} {r['candidates']:>4}"
             f" {r['fell']:>4} {r['unsettled']:>4} {'' if r['suggested'] is None else r['suggested_what'] + ' ' + format(r['suggested'], '.2f'):>12}"
-            f" {r['adopted'] or '':>7} {r['configured']:>6.2f}",
+            f" {r['adopted'] or '':>7} {r['configured']:>6.2f} {'' if r['ideal_encoders'] is None else format(r['ideal_encoders'], '.2f'):>5}",
             flush=True,
         )
     stab = [r for r in rows if r["status"] == "stabilised"]
@@ -242,6 +247,7 @@ def main(argv=None) -> dict:
         "independent_mean_on_stabilised": float(np.mean([r["independent"] for r in stab])) if stab else float("nan"),
         "not_stabilised_and_warned": sum(r["warned"] for r in rows if r["status"] != "stabilised"),
         "not_stabilised": len(rows) - len(stab),
+        "not_stabilised_that_ideal_encoders_stabilise": sum((r["ideal_encoders"] or 0) >= 0.9 for r in rows),
         "stabilised_with_the_suggested_filter": sum(
             (r["suggested"] or 0) >= 0.9 for r in rows if r["suggested_what"] == "filter"
         ),

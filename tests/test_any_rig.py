@@ -311,6 +311,32 @@ def test_the_design_tells_a_fall_from_a_loop_that_stays_up_without_settling():
     assert "limit cycle" in text and f"{math.degrees(0.12):.2g} deg off on the arm" in text, text
 
 
+def test_a_design_that_fails_says_whether_the_encoders_keep_it_from_settling():
+    """A rig of the random draw (1 024 counts at 9.5 ms) whose loop stays up in a limit cycle: the
+    design checks its best gains again with ideal encoders, which settle the whole box, and says
+    that the encoders' resolution is what stops it. Its advice holds: with 4 096 counts the same
+    design stabilises the box (and makes no such check); with a torque limit the loop cannot hold
+    the box with, ideal encoders help (0 to 58 % measured) but do not stabilise it, and the design says
+    so. One candidate each, without the filter's search, for the suite's time."""
+    system, exp = case_system(draw_rigs(40, 2026)[16])
+    one = DesignSettings(factors=(1.0,), suggest_filter=False, suggest_box=False)
+    coarse = design_gains(system.rig, exp, system, one)
+    assert not coarse.ok and coarse.ideal_encoder_fraction is not None and coarse.ideal_encoder_fraction >= 0.9
+    said = [w for w in coarse.warnings if w.startswith("with ideal encoders")]
+    assert len(said) == 1 and "1024 counts/rev" in said[0] and "is what keeps this loop from settling" in said[0]
+    assert coarse.to_json()["ideal_encoders_converged_fraction"] == coarse.ideal_encoder_fraction
+    fine = design_gains(system.rig, exp.replace(counts_arm=4096, counts_pendulum=4096), system, one)
+    assert fine.ok and fine.ideal_encoder_fraction is None
+    assert not any("ideal encoders" in w for w in fine.warnings)
+    weak = design_gains(system.rig, exp.replace(torque_limit=float(exp.torque_limit) / 8), system, one)
+    assert not weak.ok and weak.ideal_encoder_fraction is not None
+    assert weak.converged_fraction < weak.ideal_encoder_fraction < 0.9
+    assert any(w.endswith("but they alone do not stabilise it") for w in weak.warnings), weak.warnings
+    from tuning._design import _encoder_text
+
+    assert _encoder_text(0.2, 0.2, 0.9, exp, coarse.tolerance).endswith("the encoders are not what stops it")
+
+
 def test_a_design_result_reads_back_as_itself_and_refuses_others():
     from idapbc_jax.doa import Tolerance
     from idapbc_jax.io import ResultError
@@ -330,6 +356,7 @@ def test_a_design_result_reads_back_as_itself_and_refuses_others():
         warnings=("a warning",),
         fell=3,
         unsettled=2,
+        ideal_encoder_fraction=0.95,
     )
     again = GainDesign.from_json(json.loads(json.dumps(d.to_json())))
     assert again == d

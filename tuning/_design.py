@@ -171,7 +171,10 @@ class GainDesign:
     (the configured loop did not hold the box; :attr:`configured_fraction` is what it reached),
     None where the configured loop is the design; experiment_settings: the ``[experiment]`` settings
     the gains need beyond the configured ones ({} unless the filter was adopted; :meth:`apply`
-    sets them, and ``--gains result.json`` brings them with the gains).
+    sets them, and ``--gains result.json`` brings them with the gains); ideal_encoder_fraction:
+    where the box was not stabilised and the twin quantises, the converged fraction of the same
+    gains, starts and estimator with ideal encoders (None otherwise): at or above the required
+    fraction, the encoders' resolution is what keeps the loop from settling.
     """
 
     gains: Gains
@@ -191,6 +194,7 @@ class GainDesign:
     adopted: str | None = None
     experiment_settings: dict = field(default_factory=dict)
     configured_fraction: float | None = None
+    ideal_encoder_fraction: float | None = None
 
     @property
     def ok(self) -> bool:
@@ -228,6 +232,7 @@ class GainDesign:
             "adopted": self.adopted,
             "experiment": dict(self.experiment_settings),
             "configured_converged_fraction": self.configured_fraction,
+            "ideal_encoders_converged_fraction": self.ideal_encoder_fraction,
             "tried": [dict(t) for t in self.tried],
             "warnings": list(self.warnings),
         }
@@ -264,6 +269,9 @@ class GainDesign:
                 configured_fraction=None
                 if doc.get("configured_converged_fraction") is None
                 else float(doc["configured_converged_fraction"]),
+                ideal_encoder_fraction=None
+                if doc.get("ideal_encoders_converged_fraction") is None
+                else float(doc["ideal_encoders_converged_fraction"]),
             )
         except (KeyError, TypeError, ValueError) as e:
             raise ResultError(f"{source}: a result of idapbc design without a valid {e}") from None
@@ -403,6 +411,7 @@ def design_gains(
     warns: list[str] = []
     suggestion: dict | None = None
     again = None  # the sweep of the search made again, where the design adopts it
+    ideal_fraction: float | None = None
     if status != "stabilised":
         configured = (
             f"the best converges from {100 * frac:.0f} % of its {starts.shape[0]} starts (asked: "
@@ -430,6 +439,10 @@ def design_gains(
                 f"no gains tried stabilise the check box: {configured}; check the torque limit, friction and sample "
                 "period against the rig's scales (idapbc info)",
             )
+            ideal = _ideal_encoders(system.replace(gains=gains), check_exp, starts, duration, tolerance)
+            if ideal is not None:
+                ideal_fraction = ideal
+                warns.append(_encoder_text(ideal, frac, settings.required, check_exp, tolerance))
     design = GainDesign(
         gains=gains,
         scaled=units.scaled(gains),
@@ -445,6 +458,7 @@ def design_gains(
         fell=fell,
         unsettled=unsettled,
         suggestion=suggestion,
+        ideal_encoder_fraction=ideal_fraction,
     )
     if again is None or suggestion is None:
         return design
@@ -464,6 +478,35 @@ def design_gains(
         experiment_settings={k: suggestion[k] for k in FILTER_SETTINGS} if filtered else {},
         configured_fraction=frac,
     )
+
+
+def _ideal_encoders(
+    system: System, check_exp: Experiment, starts: np.ndarray, duration: float, tolerance
+) -> float | None:
+    """The converged fraction of ``system``'s gains from ``starts`` in ``check_exp`` with ideal
+    encoders (the same estimator, tolerance and duration), or None where it has none to remove."""
+    if check_exp.counts_arm is None and check_exp.counts_pendulum is None:
+        return None
+    ideal = check_exp.replace(counts_arm=None, counts_pendulum=None)
+    return float(np.mean(sweep(system, ideal, starts, duration, tolerance).converged))
+
+
+def _encoder_text(fraction: float, configured: float, required: float, check_exp: Experiment, tolerance) -> str:
+    """What the check with ideal encoders (:func:`_ideal_encoders`, ``fraction``, against the
+    ``configured`` encoders' fraction) says about the configured encoders."""
+    counts = [c for c in (check_exp.counts_arm, check_exp.counts_pendulum) if c is not None]
+    step = 2 * math.pi / min(counts)
+    text = f"with ideal encoders the same gains converge from {100 * fraction:.0f} % of the box"
+    if fraction >= required:
+        return (
+            f"{text}: the encoders' resolution ({min(counts)} counts/rev, one count per sample "
+            f"{step / check_exp.sample_period:.3g} rad/s against the tolerance's {tolerance.velocity:.3g} rad/s) "
+            "is what keeps this loop from settling: a finer encoder settles it, or, if a "
+            "limit cycle of a few counts is acceptable, a doa with a looser --angle-tol/--velocity-tol counts it"
+        )
+    if fraction > configured:
+        return f"{text}: finer encoders would help, but they alone do not stabilise it"
+    return f"{text}: the encoders are not what stops it"
 
 
 FILTER_SETTINGS = ("velocity_estimator", "velocity_cutoff")
