@@ -281,6 +281,12 @@ PAPER_TAU = natural_units(Rig()).time
 """[s] τ of Table I's rig."""
 
 
+def _coarser_counts(experiment: Experiment) -> int | None:
+    """The counts per revolution of the coarser of ``experiment``'s encoders (None: both ideal)."""
+    counts = [c for c in (experiment.counts_arm, experiment.counts_pendulum) if c is not None]
+    return min(counts) if counts else None
+
+
 def rig_tolerance(
     units: NaturalUnits, experiment: Experiment | None = None, duration: float | None = None
 ) -> Tolerance:
@@ -294,12 +300,11 @@ def rig_tolerance(
     default = Tolerance()
     velocity = default.velocity * max(1.0, PAPER_TAU / units.time)
     angle = default.angle
-    if experiment is not None:
-        counts = [c for c in (experiment.counts_arm, experiment.counts_pendulum) if c is not None]
-        if counts:
-            step = 2 * math.pi / min(counts)
-            velocity = max(velocity, step / experiment.sample_period)
-            angle = max(angle, 4 * step)
+    counts = None if experiment is None else _coarser_counts(experiment)
+    if experiment is not None and counts is not None:
+        step = 2 * math.pi / counts
+        velocity = max(velocity, step / experiment.sample_period)
+        angle = max(angle, 4 * step)
     window = default.window if duration is None else max(default.window, CHECK_WINDOW_SHARE * duration)
     return dataclasses.replace(default, velocity=velocity, angle=angle, window=window)
 
@@ -439,10 +444,9 @@ def design_gains(
                 f"no gains tried stabilise the check box: {configured}; check the torque limit, friction and sample "
                 "period against the rig's scales (idapbc info)",
             )
-            ideal = _ideal_encoders(system.replace(gains=gains), check_exp, starts, duration, tolerance)
-            if ideal is not None:
-                ideal_fraction = ideal
-                warns.append(_encoder_text(ideal, frac, settings.required, check_exp, tolerance))
+            ideal_fraction = _ideal_encoders(system.replace(gains=gains), check_exp, starts, duration, tolerance)
+            if ideal_fraction is not None:
+                warns.append(_encoder_text(ideal_fraction, frac, settings.required, check_exp, tolerance))
     design = GainDesign(
         gains=gains,
         scaled=units.scaled(gains),
@@ -485,7 +489,7 @@ def _ideal_encoders(
 ) -> float | None:
     """The converged fraction of ``system``'s gains from ``starts`` in ``check_exp`` with ideal
     encoders (the same estimator, tolerance and duration), or None where it has none to remove."""
-    if check_exp.counts_arm is None and check_exp.counts_pendulum is None:
+    if _coarser_counts(check_exp) is None:
         return None
     ideal = check_exp.replace(counts_arm=None, counts_pendulum=None)
     return float(np.mean(sweep(system, ideal, starts, duration, tolerance).converged))
@@ -494,12 +498,13 @@ def _ideal_encoders(
 def _encoder_text(fraction: float, configured: float, required: float, check_exp: Experiment, tolerance) -> str:
     """What the check with ideal encoders (:func:`_ideal_encoders`, ``fraction``, against the
     ``configured`` encoders' fraction) says about the configured encoders."""
-    counts = [c for c in (check_exp.counts_arm, check_exp.counts_pendulum) if c is not None]
-    step = 2 * math.pi / min(counts)
+    counts = _coarser_counts(check_exp)
+    assert counts is not None  # the check with ideal encoders is made only where the twin quantises
+    step = 2 * math.pi / counts
     text = f"with ideal encoders the same gains converge from {100 * fraction:.0f} % of the box"
     if fraction >= required:
         return (
-            f"{text}: the encoders' resolution ({min(counts)} counts/rev, one count per sample "
+            f"{text}: the encoders' resolution ({counts} counts/rev, one count per sample "
             f"{step / check_exp.sample_period:.3g} rad/s against the tolerance's {tolerance.velocity:.3g} rad/s) "
             "is what keeps this loop from settling: a finer encoder settles it, or, if a "
             "limit cycle of a few counts is acceptable, a doa with a looser --angle-tol/--velocity-tol counts it"
