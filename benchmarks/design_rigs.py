@@ -203,6 +203,17 @@ def run_case(case: dict, baseline: bool = False) -> dict:
     }
 
 
+def _indices(text: str) -> set[int]:
+    """``--only``'s rig indices, or argparse's one-line refusal."""
+    try:
+        found = {int(k) for k in text.split(",")}
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated rig indices, got {text!r}") from None
+    if min(found) < 0:
+        raise argparse.ArgumentTypeError(f"rig indices start at 0, got {text!r}")
+    return found
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rigs", type=int, default=40)
@@ -210,7 +221,7 @@ def main(argv=None) -> dict:
     ap.add_argument(
         "--baseline", action="store_true", help="the earlier design: the sweep's 1 s window, no adopted search"
     )
-    ap.add_argument("--only", help="comma-separated indices of the drawn rigs to run (default: all)")
+    ap.add_argument("--only", type=_indices, help="comma-separated indices of the drawn rigs to run (default: all)")
     args = ap.parse_args(argv)
     import jax
 
@@ -220,7 +231,7 @@ def main(argv=None) -> dict:
         f"{'#':>3} {'base':>8} {'a4 [N m]':>9} {'Ts [ms]':>7} {'counts':>7} {'status':>10} {'own':>5} {'numba':>5} {'last':>5} {'cand':>4}"
         f" {'fell':>4} {'up':>4} {'suggested':>12} {'adopted':>7} {'config':>6} {'ideal':>5}"
     )
-    only = None if args.only is None else {int(k) for k in args.only.split(",")}
+    only = args.only
     for i, case in enumerate(draw_rigs(args.rigs, args.seed)):
         if only is not None and i not in only:
             continue

@@ -116,3 +116,14 @@ def test_the_emps_runs_plants_differ_by_the_benchmarks_own_inverse_model(shared_
     for k in ("M", "Fv"):
         gap = abs(test["values"][k] - train["values"][k])
         assert gap > 3 * math.hypot(test["std"][k], train["std"][k]), (k, train, test)
+
+
+@pytest.mark.parametrize("bad", ["1,x", "-1", ""])
+def test_the_rig_benchmark_refuses_bad_rig_indices_in_one_line(bad, capsys):
+    from benchmarks.design_rigs import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["--only", bad])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "error: argument --only" in err[-1] and "Traceback" not in "\n".join(err)
