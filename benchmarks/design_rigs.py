@@ -108,18 +108,22 @@ def independent_fractions(
     estimate, where it adopted one)."""
     import idapbc_jax as ij
     from benchmarks.numba_model import pack, rollout_tail_batch
+    from idapbc_jax.io import experiment_with
 
     system = ij.System(rig=ij.Rig(**case["rig"]), friction=ij.Dahl(**case["friction"]), gains=ij.Gains(**gains))
     ts = case["sample_period"]
     substeps = max(1, int(math.ceil(ts / 1e-4)))
-    exp = ij.Experiment(
-        sample_period=ts,
-        substeps=substeps,
-        counts_arm=case["counts"],
-        counts_pendulum=case["counts"],
-        torque_limit=case["torque_limit"],
-        qd1=qd1,
-    ).replace(**(experiment_settings or {}))
+    exp = experiment_with(
+        ij.Experiment(
+            sample_period=ts,
+            substeps=substeps,
+            counts_arm=case["counts"],
+            counts_pendulum=case["counts"],
+            torque_limit=case["torque_limit"],
+            qd1=qd1,
+        ),
+        experiment_settings or {},
+    )
     _, a2, a3, _ = inertia_constants(case["rig"])
     rng = np.random.default_rng(7)
     (q2lo, q2hi), (wlo, whi) = box["q2"], box["dq2"]

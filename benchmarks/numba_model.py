@@ -53,7 +53,7 @@ def pack(system, experiment) -> np.ndarray:
     if estimator not in ("backward", "filtered"):
         raise ValueError(f"the numba twin has the backward and filtered velocity estimates, not {estimator!r}")
     if estimator == "filtered":
-        vals[ALPHA] = math.exp(-float(experiment.velocity_cutoff) * experiment.sample_period)
+        vals[ALPHA] = math.exp(-float(experiment.velocity_estimator.cutoff) * experiment.sample_period)
     return np.array(vals)
 
 

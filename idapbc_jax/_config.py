@@ -26,7 +26,7 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from ._methods import METHOD_KINDS, METHODS, method_names
+from ._methods import METHOD_KINDS, METHODS, method, method_names
 from ._params import (
     GAIN_NAMES,
     Dahl,
@@ -47,6 +47,7 @@ __all__ = [
     "ConfigError",
     "ConfigFile",
     "config_dict",
+    "experiment_with",
     "system_from_config",
     "resolve_config",
     "read_config",
@@ -138,7 +139,9 @@ CONFIG_KEYS: dict[str, dict[str, ConfigKey]] = {
         "velocity_estimator": ConfigKey(
             "choice", "-", "the velocity estimator", _BUILT_IN["velocity_estimator"], "velocity_estimator"
         ),
-        "velocity_cutoff": ConfigKey("number", "rad/s", "corner of the filtered estimator"),
+        "velocity_cutoff": ConfigKey(
+            "number", "rad/s", 'corner of the filtered estimator (velocity_estimator = "filtered" only)'
+        ),
         "observer": ConfigKey("choice", "-", "discretisation of the observer", _BUILT_IN["observer"], "observer"),
         "noise_arm": ConfigKey("number", "rad", "std of the arm's position noise"),
         "noise_pendulum": ConfigKey("number", "rad", "std of the pendulum's position noise"),
@@ -204,6 +207,10 @@ def config_dict(system: System, experiment: Experiment) -> dict[str, dict[str, A
         if model is not None:
             out[name] = {k: _plain(getattr(model, k)) for k in CONFIG_KEYS[name]}
     for key in CONFIG_KEYS["experiment"]:
+        if key == CUTOFF_KEY:  # the estimator's own setting, written where it has one
+            if experiment.velocity_estimator.uses_cutoff:
+                out["experiment"][key] = float(experiment.velocity_estimator.cutoff)
+            continue
         v = getattr(experiment, key)
         if key.startswith("counts_"):
             v = 0 if v is None else int(v)
@@ -259,14 +266,58 @@ def _checked(doc: Mapping[str, Any], source: str) -> dict[str, dict[str, Any]]:
             if key not in CONFIG_KEYS[name]:
                 raise ConfigError(f"{source}: unknown key {key!r} in [{name}]; known: {', '.join(CONFIG_KEYS[name])}")
         out[name] = {k: _value(name, k, v, source) for k, v in table.items()}
-        _build_table(name, out[name], source)  # each layer's values checked where they come from
+        _build_table(name, out[name], source, final=False)  # each layer's values checked where they come from
     return out
 
 
-def _build_table(name: str, values: Mapping[str, Any], source: str) -> Any:
+CUTOFF_KEY = "velocity_cutoff"
+"""The ``[experiment]`` key of the filtered velocity estimator's corner, ``FilteredDifference.cutoff``."""
+
+
+def experiment_with(experiment: Experiment, settings: Mapping[str, Any], source: str = "settings") -> Experiment:
+    """``experiment`` with the ``[experiment]`` keys ``settings`` of a configuration applied
+    (``velocity_cutoff`` is the corner of the velocity estimator they leave in place).
+
+    **Raises:** :class:`ConfigError` naming ``source`` where ``velocity_cutoff`` is given for an
+    estimator without a corner (other than the default corner, which earlier versions wrote for
+    every estimator).
+    """
+    values = dict(settings)
+    cutoff = values.pop(CUTOFF_KEY, None)
     try:
-        if name == "experiment":
-            return Experiment(**values)
+        out = experiment.replace(**values) if values else experiment
+        if cutoff is None:
+            return out
+        estimator = out.velocity_estimator
+        if estimator.uses_cutoff:
+            return out.replace(velocity_estimator=estimator.replace(cutoff=cutoff))
+    except (TypeError, ValueError) as e:
+        raise ConfigError(f"{source}: [experiment] {e}") from None
+    if math.isclose(float(cutoff), _DEFAULT_CUTOFF, rel_tol=1e-12):
+        return out
+    raise ConfigError(
+        f"{source}: [experiment] {CUTOFF_KEY} = {float(cutoff):g} rad/s is the corner of the filtered velocity "
+        f'estimator, but velocity_estimator is {estimator.name!r}: set velocity_estimator = "filtered", or leave '
+        f"{CUTOFF_KEY} out"
+    )
+
+
+_DEFAULT_CUTOFF = float(METHODS["velocity_estimator"]["filtered"].cutoff)
+
+
+def _build_table(name: str, values: Mapping[str, Any], source: str, final: bool = True) -> Any:
+    """The pytree of table ``name`` from its checked ``values``; an ``[experiment]`` table that is
+    one layer of several (``final`` False) and does not name the estimator leaves the corner's
+    consistency with it to the merged table, since another layer may name it."""
+    if name == "experiment":
+        values = dict(values)
+        cutoff = values.get(CUTOFF_KEY)
+        if cutoff is not None and not cutoff > 0:
+            raise ConfigError(f"{source}: [experiment] {CUTOFF_KEY} must be > 0 rad/s, got {cutoff:g}")
+        if not final and "velocity_estimator" not in values:
+            values.pop(CUTOFF_KEY, None)
+        return experiment_with(Experiment(), values, source)
+    try:
         return _CLASSES[name](**values)
     except (TypeError, ValueError) as e:
         raise ConfigError(f"{source}: [{name}] {e}") from None
@@ -281,13 +332,17 @@ def resolve_config(*layers: tuple[str, Mapping[str, Any]]) -> tuple[System, Expe
       :data:`CONFIG_KEYS` (a configuration file, a friction or gains file, the command line's
       flags); ``source`` names it in errors (a path, or the flags).
 
-    **Returns:** the (System, Experiment) that runs. A key of no table, a value of the wrong type
+    **Returns:** the (System, Experiment) that runs. A layer that names a velocity estimator
+    without a corner drops the ``velocity_cutoff`` of the layers before it. A key of no table, a value of the wrong type
     (``saturate = "false"``), an angle without a known unit or a value out of its range raises
     :class:`ConfigError` naming the source, the table and the key, before any work.
     """
     merged: dict[str, dict[str, Any]] = {}
     for source, doc in layers:
         for name, table in _checked(doc, source).items():
+            if name == "experiment" and "velocity_estimator" in table and CUTOFF_KEY not in table:
+                if not method("velocity_estimator", table["velocity_estimator"]).uses_cutoff:
+                    merged.get(name, {}).pop(CUTOFF_KEY, None)  # an estimator without a corner drops the earlier one
             merged.setdefault(name, {}).update(table)
     built: dict[str, Any] = {}
     for name in _CLASSES:
@@ -409,6 +464,9 @@ def config_toml(system: System | None = None, experiment: Experiment | None = No
             lines += [f"# [{name}]"] + [f"# {k} = ...  # {u}" for k, u in CONFIG_UNITS[name].items()]
             continue
         lines.append(f"[{name}]")
-        for key, value in d[name].items():
-            lines.append(f"{key} = {_toml_value(value)}  # {CONFIG_UNITS[name][key]}")
+        for key in CONFIG_UNITS[name]:
+            if key in d[name]:
+                lines.append(f"{key} = {_toml_value(d[name][key])}  # {CONFIG_UNITS[name][key]}")
+            else:  # a setting the configured method does not have
+                lines.append(f"# {key} = ...  # {CONFIG_UNITS[name][key]}")
     return "\n".join(lines) + "\n"

@@ -342,7 +342,6 @@ def _meta_experiment(cls):
             "integrator",
             "counts_arm",
             "counts_pendulum",
-            "velocity_estimator",
             "observer",
             "compensation",
             "saturate",
@@ -356,8 +355,7 @@ class Experiment(_Replace):
     """Settings of the experiment (Section 3.1) and of its sampled twin.
 
     Leaves (differentiable): ``qd1`` desired arm angle [rad] (default −90°);
-    ``torque_limit`` [N m] (4, the DM1004-C motor); ``velocity_cutoff`` [rad/s]
-    corner of the first-order filter of the ``"filtered"`` estimator;
+    ``torque_limit`` [N m] (4, the DM1004-C motor);
     ``noise_arm`` / ``noise_pendulum`` [rad] standard deviation of additive
     Gaussian position noise (used only when a PRNG key is given); ``sample_jitter`` the
     amplitude of the sample-period jitter as a fraction of Ts: each hold of the torque lasts
@@ -374,17 +372,19 @@ class Experiment(_Replace):
     ``compensation`` switches the friction compensation u_fric on/off.
     ``saturate`` clips the torque at ±torque_limit.
 
-    Numerical methods (static; each an object, or its name, resolved on construction by the
+    Numerical methods (static, but for the velocity estimator; each an object, or its name, resolved on construction by the
     registry :data:`idapbc_jax.twin.METHODS`, and recorded by name in provenance):
     ``integrator`` the plant step, a :class:`idapbc_jax.integrate.PlantStep`: ``ETDRK4()``
     (``"etdrk4"``, fourth order, the bristle exact; the default of simulation), ``Midpoint()``
     (``"midpoint"``, second order, two evaluations per step) or ``SemiImplicit()``
     (``"semi-implicit"``, first order, one evaluation), the bristle exact in both: the cheap steps
     of the domain-of-attraction sweep, see :mod:`idapbc_jax._integrate`;
-    ``velocity_estimator`` a :class:`idapbc_jax.twin.VelocityEstimator`: ``BackwardDifference()``
-    (``"backward"``, the paper's backward difference), ``FilteredDifference()`` (``"filtered"``,
-    the backward difference through a first-order low-pass of corner ``velocity_cutoff``) or
-    ``ExactVelocity()`` (``"exact"``, the true velocity, an idealisation);
+    ``velocity_estimator`` a :class:`idapbc_jax.twin.VelocityEstimator` (not static: a pytree
+    whose settings are leaves): ``BackwardDifference()`` (``"backward"``, the paper's backward
+    difference), ``FilteredDifference(cutoff=200.0)`` (``"filtered"``, the backward difference
+    through a first-order low-pass whose corner ``cutoff`` [rad/s] is a differentiable leaf; the
+    configuration's ``velocity_cutoff``) or ``ExactVelocity()`` (``"exact"``, the true velocity, an
+    idealisation);
     ``observer`` an :class:`idapbc_jax.twin.ObserverStep`: ``ExactObserver()`` (``"exact"``,
     exponential update over a sample) or ``EulerObserver()`` (``"euler"``);
     ``quantization`` a :class:`idapbc_jax.twin.Quantiser`: ``Rounding()`` (``"round"``, the
@@ -404,7 +404,6 @@ class Experiment(_Replace):
 
     qd1: Any = -math.pi / 2
     torque_limit: Any = 4.0
-    velocity_cutoff: Any = 200.0
     noise_arm: Any = 0.0
     noise_pendulum: Any = 0.0
     sample_jitter: Any = 0.0
@@ -422,7 +421,6 @@ class Experiment(_Replace):
     def __post_init__(self) -> None:
         _check(self, "qd1")
         _check(self, "torque_limit", positive=True)
-        _check(self, "velocity_cutoff", positive=True)
         _check(self, "noise_arm", nonneg=True)
         _check(self, "noise_pendulum", nonneg=True)
         _check(self, "sample_jitter", nonneg=True)

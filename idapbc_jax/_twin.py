@@ -19,7 +19,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import warnings
-from typing import ClassVar, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -27,7 +27,7 @@ from jax import Array
 
 from ._closed_loop import control_torque
 from ._furuta_design import passive_output
-from ._params import Experiment, System
+from ._params import Experiment, System, _check
 from ._plant import momenta, velocities
 
 __all__ = [
@@ -151,6 +151,37 @@ class Dither(Quantiser):
         return q
 
 
+def _method_pytree(cls: type) -> None:
+    """Register the method class ``cls`` as a pytree: its dataclass fields are its leaves (a
+    field with ``metadata={"static": True}`` is static), so that a setting such as a filter's
+    corner is differentiable and changing it does not recompile; a class without fields has none."""
+
+    def names(obj) -> tuple[tuple[str, ...], tuple[str, ...]]:
+        fs = dataclasses.fields(obj) if dataclasses.is_dataclass(obj) else ()
+        return (
+            tuple(f.name for f in fs if not f.metadata.get("static")),
+            tuple(f.name for f in fs if f.metadata.get("static")),
+        )
+
+    def flatten_with_keys(obj):
+        data, static = names(obj)
+        children = [(jax.tree_util.GetAttrKey(n), getattr(obj, n)) for n in data]
+        return children, (data, static, tuple(getattr(obj, n) for n in static))
+
+    def flatten(obj):
+        data, static = names(obj)
+        return [getattr(obj, n) for n in data], (data, static, tuple(getattr(obj, n) for n in static))
+
+    def unflatten(aux, children):
+        data, static, values = aux
+        obj = object.__new__(cls)  # bypasses the validation: JAX rebuilds with tracers and cotangents
+        for n, v in (*zip(data, children), *zip(static, values)):
+            object.__setattr__(obj, n, v)
+        return obj
+
+    jax.tree_util.register_pytree_with_keys(cls, flatten_with_keys, unflatten, flatten)
+
+
 @dataclasses.dataclass(frozen=True)
 class VelocityEstimator:
     """How the sampled controller estimates the velocities: the value of
@@ -159,12 +190,20 @@ class VelocityEstimator:
     ``estimate(experiment, v_raw, v_prev, k, v_true)``: the estimate (2,) [rad/s] at sample k from
     the backward difference v_raw = (q_k − q_{k−1})/Ts, the previous estimate v_prev and, where
     ``needs_true_velocity``, the true velocities v_true (such an estimator cannot be replayed
-    from a log's readings); ``uses_cutoff``: it reads ``Experiment.velocity_cutoff``.
+    from a log's readings); ``uses_cutoff``: it has a corner ``cutoff`` [rad/s] (the
+    configuration's ``velocity_cutoff``).
+
+    Every subclass is a pytree (its dataclass fields are leaves, differentiable, and a change of
+    them does not recompile; mark a field ``metadata={"static": True}`` to make it static).
     """
 
     name: ClassVar[str] = ""
     needs_true_velocity: ClassVar[bool] = False
     uses_cutoff: ClassVar[bool] = False
+
+    def __init_subclass__(cls, **kwargs) -> None:
+        super().__init_subclass__(**kwargs)
+        _method_pytree(cls)
 
     def estimate(self, experiment: Experiment, v_raw: Array, v_prev: Array, k: Array, v_true: Array | None) -> Array:
         raise NotImplementedError
@@ -185,15 +224,26 @@ class BackwardDifference(VelocityEstimator):
 
 @dataclasses.dataclass(frozen=True)
 class FilteredDifference(VelocityEstimator):
-    """The backward difference through a first-order low-pass of corner
-    ``Experiment.velocity_cutoff`` [rad/s] (a differentiable leaf): v̂_k = α v̂_{k−1} + (1 − α) v_raw,
-    α = exp(−cutoff·Ts), started at the raw difference."""
+    """The backward difference through a first-order low-pass of corner ``cutoff`` [rad/s] (a
+    differentiable leaf; 200 by default): v̂_k = α v̂_{k−1} + (1 − α) v_raw, α = exp(−cutoff·Ts),
+    started at the raw difference.
+
+    **Raises:** :class:`~idapbc_jax.ParameterError` when ``cutoff`` is not a positive finite number.
+    """
 
     name: ClassVar[str] = "filtered"
     uses_cutoff: ClassVar[bool] = True
+    cutoff: Any = 200.0
+
+    def __post_init__(self) -> None:
+        _check(self, "cutoff", positive=True)
+
+    def replace(self, **changes: Any) -> FilteredDifference:
+        """A copy with the named fields replaced (validated again)."""
+        return dataclasses.replace(self, **changes)
 
     def estimate(self, experiment: Experiment, v_raw: Array, v_prev: Array, k: Array, v_true: Array | None) -> Array:
-        alpha = jnp.exp(-experiment.velocity_cutoff * experiment.sample_period)
+        alpha = jnp.exp(-self.cutoff * experiment.sample_period)
         return jnp.where(k == 0, v_raw, alpha * v_prev + (1.0 - alpha) * v_raw)
 
 

@@ -8,6 +8,7 @@ from ._config import ConfigFile as ConfigFile
 from ._config import ConfigKey as ConfigKey
 from ._config import config_dict as config_dict
 from ._config import config_toml as config_toml
+from ._config import experiment_with as experiment_with
 from ._config import load_config as load_config
 from ._config import parse_angle_text as parse_angle_text
 from ._config import read_config as read_config

@@ -190,7 +190,9 @@ def test_a_loop_that_stays_up_unsettled_is_designed_with_the_filtered_estimator(
     assert GainDesign.from_json(json.loads(json.dumps(d.to_json()))) == d
     assert d.configured_gains != d.gains  # the configured loop's best, which tune starts from
     filtered = d.apply(exp)
-    assert filtered.velocity_estimator.name == "filtered" and float(filtered.velocity_cutoff) == pytest.approx(cutoff)
+    assert filtered.velocity_estimator.name == "filtered" and float(
+        filtered.velocity_estimator.cutoff
+    ) == pytest.approx(cutoff)
     twin = check_fidelity(filtered, d.units).apply(filtered)
     sys_f = system.replace(gains=d.gains)
     n = int(round(d.duration / exp.sample_period))

@@ -10,6 +10,7 @@ import pytest
 from conftest import REPO
 
 import idapbc_jax as ij
+from idapbc_jax.twin import FilteredDifference
 
 sys.path.insert(0, str(REPO))
 nm = pytest.importorskip("benchmarks.numba_model")
@@ -40,7 +41,7 @@ def test_numba_model_matches_rollout_sampled():
     np.testing.assert_allclose(got, np.asarray(ref), rtol=1e-9, atol=1e-12)
     assert not np.allclose(got, nm.rollout_batch(nm.pack(other, exp), x0, 40, exp.substeps, 0), atol=1e-6)
     # the filtered velocity estimate (the design's, where it adopts it): a corner of 30 rad/s
-    filt = exp.replace(velocity_estimator="filtered", velocity_cutoff=30.0)
+    filt = exp.replace(velocity_estimator=FilteredDifference(cutoff=30.0))
     got = nm.rollout_batch(nm.pack(other, filt), x0, 40, exp.substeps, 0)
     ref = jax.vmap(lambda x: ij.rollout_sampled(other, filt, x, 40).x_final)(jnp.asarray(x0))
     np.testing.assert_allclose(got, np.asarray(ref), rtol=1e-9, atol=1e-12)

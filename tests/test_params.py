@@ -56,7 +56,12 @@ def test_leaves_and_static_fields():
     assert len(leaves) == 10 + 3 + 5  # rig (b2 too), friction, gains
     exp = Experiment()
     exp_leaves = jax.tree_util.tree_leaves(exp)
-    assert len(exp_leaves) == 6  # qd1, torque_limit, velocity_cutoff, noise_arm, noise_pendulum, sample_jitter
+    assert len(exp_leaves) == 5  # qd1, torque_limit, noise_arm, noise_pendulum, sample_jitter
+    # the filtered velocity estimator's corner is a leaf of its estimator
+    filtered = Experiment(velocity_estimator="filtered")
+    assert len(jax.tree_util.tree_leaves(filtered)) == 6
+    moved = filtered.replace(velocity_estimator=filtered.velocity_estimator.replace(cutoff=50.0))
+    assert jax.tree_util.tree_structure(moved) == jax.tree_util.tree_structure(filtered)
     # structural choices are static: different substeps -> different treedef
     assert jax.tree_util.tree_structure(exp) != jax.tree_util.tree_structure(exp.replace(substeps=3))
 

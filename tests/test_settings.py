@@ -188,6 +188,14 @@ def test_a_commands_options_in_the_file_and_the_command_line_over_them(tmp_path,
         ({"experiment": {"qd1": True}}, "[experiment] qd1 must be a number in rad"),
         ({"experiment": {"integrator": "rk45"}}, "[experiment] integrator must be one of"),
         ({"experiment": {"substeps": 2.5}}, "[experiment] substeps must be a whole number"),
+        (
+            {"experiment": {"velocity_cutoff": 50.0}},
+            "[experiment] velocity_cutoff = 50 rad/s is the corner of the filt",
+        ),
+        (
+            {"experiment": {"velocity_estimator": "filtered", "velocity_cutoff": 0.0}},
+            "[experiment] velocity_cutoff must be > 0 rad/s",
+        ),
         ({"gains": {"kv": "15"}}, "[gains] kv must be a number"),
         ({"simulate": {"ts": 0.001}}, "[simulate] ts: a setting of the rig or the twin; write it as [experiment]"),
         ({"simulate": {"out": "x.csv"}}, "[simulate] out: outputs are given on the command line"),
@@ -275,7 +283,7 @@ def test_every_config_key_reaches_the_doa_sweep(tmp_path, capsys, monkeypatch):
             continue
         obj = {"rig": "rig", "friction": "friction", "gains": "gains"}.get(table)
         if table == "experiment":
-            got = getattr(seen["experiment"], key)
+            got = _setting(seen["experiment"], key)
             want = None if key.startswith("counts_") and recorded == 0 else recorded
         else:
             got = getattr(getattr(seen["system"], obj or table), key)
@@ -302,6 +310,14 @@ def _furuta_log(tmp_path):
     path = tmp_path / "furuta.csv"
     idn.save_log_csv(path, t, q, 0.5 * np.sin(7 * t))
     return path
+
+
+def _setting(experiment, key: str):
+    """The value of the ``[experiment]`` key ``key`` in ``experiment`` (the filter's corner is its
+    estimator's own)."""
+    if key == "velocity_cutoff":
+        return experiment.velocity_estimator.cutoff
+    return getattr(experiment, key)
 
 
 def _same(got, want) -> bool:
@@ -363,7 +379,7 @@ def test_every_config_key_reaches_the_identification_or_is_said_unused(tmp_path,
             ok = ok and (key != "sample_period" or "runs at the log's sample period" in err)
         else:
             want = None if key.startswith("counts_") and recorded == 0 else recorded
-            ok = _same(getattr(experiment, key), want)
+            ok = _same(_setting(experiment, key), want)
         if not ok:
             problems.append((table, key, err))
     assert not problems, problems
@@ -421,9 +437,9 @@ def test_every_config_key_reaches_the_tuning_and_its_evaluation(tmp_path, capsys
         spec = seen["spec"]
         if table == "experiment":
             want = None if key.startswith("counts_") and recorded == 0 else recorded
-            ok = _same(getattr(spec.experiment, key), want)
+            ok = _same(_setting(spec.experiment, key), want)
             train_want = {"substeps": 3, "integrator": tn.TRAINING_SCHEME.integrator}.get(key, want)  # --train-*
-            ok = ok and _same(getattr(seen["train"], key), train_want)
+            ok = ok and _same(_setting(seen["train"], key), train_want)
         else:
             obj = {"model_rig": "controller_rig", "model_friction": "controller_friction"}.get(table, table)
             ok = _same(getattr(getattr(seen["system"], obj), key), recorded)
@@ -431,3 +447,31 @@ def test_every_config_key_reaches_the_tuning_and_its_evaluation(tmp_path, capsys
         if not ok:
             problems.append((table, key, err[-300:]))
     assert not problems, problems
+
+
+def test_the_filters_corner_is_its_estimators_and_files_of_every_estimator_read_back(tmp_path):
+    """velocity_cutoff is the filtered estimator's own leaf: a layer may give it before another
+    names the estimator, a configuration writes it only for an estimator that has it, and the
+    default corner that earlier versions wrote beside every estimator is still read."""
+    from idapbc_jax.io import config_dict, config_toml, resolve_config
+    from idapbc_jax.twin import BackwardDifference, FilteredDifference
+
+    _, exp = resolve_config(
+        ("file", {"experiment": {"velocity_cutoff": 50.0}}),
+        ("flags", {"experiment": {"velocity_estimator": "filtered"}}),
+    )
+    assert exp.velocity_estimator == FilteredDifference(cutoff=50.0)
+    assert config_dict(ij.System(), exp)["experiment"]["velocity_cutoff"] == 50.0
+    assert "velocity_cutoff" not in config_dict(ij.System(), ij.Experiment())["experiment"]
+    assert "\n# velocity_cutoff = ..." in config_toml()  # named, commented out, where it does not apply
+    for written in (exp, ij.Experiment()):
+        path = tmp_path / "c.toml"
+        path.write_text(config_toml(ij.System(), written))
+        assert ij.io.load_config(path)[1].velocity_estimator == written.velocity_estimator
+    old = {"experiment": {"velocity_estimator": "backward", "velocity_cutoff": 200.0}}
+    assert resolve_config(("an older file", old))[1].velocity_estimator == BackwardDifference()
+    # a later layer's estimator without a corner drops the corner before it; a filtered one keeps it
+    lower = ("file", {"experiment": {"velocity_estimator": "filtered", "velocity_cutoff": 50.0}})
+    assert resolve_config(lower, ("flags", {"experiment": {"velocity_estimator": "backward"}}))[1] == ij.Experiment()
+    kept = resolve_config(lower, ("flags", {"experiment": {"velocity_estimator": "filtered"}}))[1]
+    assert kept.velocity_estimator.cutoff == 50.0

@@ -11,6 +11,7 @@ import pytest
 import idapbc_jax as ij
 import tuning as tn
 from idapbc_jax.doa import RandomStarts, SweepFidelity, initial_states
+from idapbc_jax.twin import FilteredDifference
 
 SYS = ij.System()
 RIG = SYS.rig
@@ -223,12 +224,14 @@ def test_velocity_filter_corner_is_tuned_inside_its_range_by_its_gradient():
     """The batch cost's derivative in the filtered estimator's corner matches central differences
     (the dither keeps it alive through the encoders); tune_cutoff moves the corner, stays inside
     (1 rad/s, 0.9 π/Ts), and reports the tuned iterate's corner."""
-    exp = ij.Experiment(substeps=2, velocity_estimator="filtered", velocity_cutoff=150.0, quantization="dither")
+    exp = ij.Experiment(substeps=2, velocity_estimator=FilteredDifference(cutoff=150.0), quantization="dither")
     starts = starts_in_box(SYS, exp, 2, 3)
     key = jax.random.PRNGKey(0)
 
     def cost(c):
-        return tn.batch_cost(SYS, exp.replace(velocity_cutoff=c), starts, 200, remat=False, key=key)
+        return tn.batch_cost(
+            SYS, exp.replace(velocity_estimator=FilteredDifference(cutoff=c)), starts, 200, remat=False, key=key
+        )
 
     c0, h = 150.0, 1e-3
     grad = float(jax.jit(jax.grad(cost))(jnp.asarray(c0)))
@@ -381,7 +384,8 @@ def test_tune_result_owns_its_file(tmp_path):
     path.write_text(json.dumps(res.to_json()))
     back = tn.TuneResult.from_json(path)
     assert back == res.replace(history=({"iteration": 0, "cost": 1.5},))
-    assert back.tuned.k1 == 0.6 and back.experiment(ij.Experiment()).velocity_cutoff == 120.0
+    filtered = ij.Experiment(velocity_estimator="filtered")
+    assert back.tuned.k1 == 0.6 and back.experiment(filtered).velocity_estimator.cutoff == 120.0
     for doc, words in (
         ({"params": {"fc": {"value": 0.5}}, "provenance": {"command": "identify"}}, "identify"),
         ({"config": {}}, "not a tune result"),

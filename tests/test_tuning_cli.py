@@ -12,6 +12,7 @@ import idapbc_jax as ij
 import tuning as tn
 from idapbc_jax.cli import main
 from idapbc_jax.doa import RandomStarts, initial_states
+from idapbc_jax.twin import FilteredDifference
 
 
 def test_tune_cli_small(tmp_path, capsys):
@@ -28,7 +29,7 @@ def test_tune_cli_small(tmp_path, capsys):
     assert r["cost"]["train"]["tuned"] <= r["cost"]["train"]["initial"] * 1.001
     # the tuned gains are judged with their own velocity filter corner
     vc = r["velocity_cutoff"]
-    assert vc["initial"] == ij.Experiment().velocity_cutoff and vc["tuned"] != vc["initial"]
+    assert vc["initial"] == FilteredDifference().cutoff and vc["tuned"] != vc["initial"]
     assert r["config"]["experiment"]["velocity_estimator"] == "filtered"
     for name in ("history.csv", "cost_history.png", "responses.png", "held_out_costs.png"):
         assert (tmp_path / name).stat().st_size > 100

@@ -39,7 +39,7 @@ from idapbc_jax import (
     admissible_q2_halfwidth,
 )
 from idapbc_jax.doa import RandomStarts, SweepFidelity, Tolerance, sweep
-from idapbc_jax.io import ResultError, kind_text, result_kind
+from idapbc_jax.io import ResultError, experiment_with, kind_text, result_kind
 
 __all__ = [
     "NaturalUnits",
@@ -202,7 +202,7 @@ class GainDesign:
 
     def apply(self, experiment: Experiment) -> Experiment:
         """``experiment`` with the settings the designed gains need (:attr:`experiment_settings`)."""
-        return experiment.replace(**self.experiment_settings) if self.experiment_settings else experiment
+        return experiment_with(experiment, self.experiment_settings, "the design's settings")
 
     @property
     def configured_gains(self) -> Gains:
@@ -527,7 +527,7 @@ def _filter_search(
     best: tuple | None = None
     for corner in SUGGESTED_CUTOFFS_TAU:
         filtered = {"velocity_estimator": "filtered", "velocity_cutoff": corner / units.time}
-        f_frac, f_gains, f_sweep, f_tried = search(starts, check_exp.replace(**filtered))
+        f_frac, f_gains, f_sweep, f_tried = search(starts, experiment_with(check_exp, filtered))
         if best is None or f_frac > best[1]:
             best = (filtered, f_frac, f_gains, f_sweep, f_tried)
         if f_frac >= required:

@@ -22,6 +22,7 @@ import jax.numpy as jnp
 from idapbc_jax import GAIN_NAMES, Experiment, Gains, Loop, ParameterError, System, sample_count
 from idapbc_jax.certificate import certified_reach
 from idapbc_jax.doa import SweepFidelity
+from idapbc_jax.io import experiment_with
 from idapbc_jax.programs import cached_jit, program_cache_dir
 from idapbc_jax.twin import Dither, check_mode
 
@@ -199,7 +200,7 @@ class _CutoffMap:
         if not experiment.velocity_estimator.uses_cutoff:
             raise ParameterError("tune_cutoff needs the sampled twin with the 'filtered' velocity estimator")
         self.lo, self.hi = CUTOFF_RANGE[0], CUTOFF_RANGE[1] * math.pi / experiment.sample_period
-        c0 = float(experiment.velocity_cutoff)
+        c0 = float(experiment.velocity_estimator.cutoff)
         if not self.lo < c0 < self.hi:
             raise ParameterError(f"velocity_cutoff {c0:g} rad/s must lie in ({self.lo:g}, {self.hi:g}) to be tuned")
         r = (c0 - self.lo) / (self.hi - self.lo)
@@ -278,7 +279,7 @@ class TuneResult:
         """``experiment`` as the ``label`` ("initial" or "tuned") gains run on it: with the tuned
         velocity filter corner, where one was tuned."""
         if label == "tuned" and self.velocity_cutoff is not None:
-            return experiment.replace(velocity_cutoff=self.velocity_cutoff)
+            return experiment_with(experiment, {"velocity_cutoff": self.velocity_cutoff}, "the tuned corner")
         return experiment
 
     def gain_sets(self) -> tuple[tuple[str, Gains], tuple[str, Gains]]:
@@ -407,7 +408,8 @@ def _split(theta, a: _ObjectiveArgs) -> tuple[Gains, Experiment]:
     """θ → (gains, the training twin with the tuned corner where it is tuned)."""
     if a.cutoff is None:
         return a.gains.gains(theta), a.experiment
-    return a.gains.gains(theta[:-1]), a.experiment.replace(velocity_cutoff=a.cutoff.cutoff(theta[-1]))
+    estimator = a.experiment.velocity_estimator.replace(cutoff=a.cutoff.cutoff(theta[-1]))
+    return a.gains.gains(theta[:-1]), a.experiment.replace(velocity_estimator=estimator)
 
 
 def _objective(theta, a: _ObjectiveArgs):
@@ -548,7 +550,7 @@ def tune(
         gains, e = split(jnp.asarray(theta[0]))
         entry = {"iteration": it, "cost": float(cost[0]), **gains.as_dict()}
         if cmap is not None:
-            entry["velocity_cutoff"] = float(e.velocity_cutoff)
+            entry["velocity_cutoff"] = float(e.velocity_estimator.cutoff)
         if obj.reach_weight > 0:
             entry["certified_area"] = float(_certified_area(system.replace(gains=gains), experiment))
         if n_reach is not None:
@@ -576,7 +578,7 @@ def tune(
     tuned = system.gains
     if math.isfinite(found.cost[0]):
         tuned = Gains(**{k: history[best][k] for k in GAIN_NAMES})
-    c0 = None if cmap is None else float(experiment.velocity_cutoff)
+    c0 = None if cmap is None else float(experiment.velocity_estimator.cutoff)
     return TuneResult(
         initial=system.gains,
         tuned=Gains(**tuned.as_dict()),

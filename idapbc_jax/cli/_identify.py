@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from idapbc_jax import Dahl, Experiment, Gains, ParameterError, Rig, System
-from idapbc_jax.io import CONFIG_KEYS, write_json
+from idapbc_jax.io import CONFIG_KEYS, config_dict, write_json
 from identification import (
     ALL_PARAMETERS,
     ASYMMETRIC_PARAMETERS,
@@ -242,7 +242,6 @@ def _set_keys(system: System, experiment: Experiment) -> dict[str, list[str]]:
         "gains": (system.gains, Gains()),
         "model_rig": (system.controller_rig, system.rig),
         "model_friction": (system.controller_friction, system.friction),
-        "experiment": (experiment, Experiment()),
     }
     if system.motor is not None:  # every key of a [motor] table is set: a motor is not a default
         objects["motor"] = (system.motor, None)
@@ -250,6 +249,12 @@ def _set_keys(system: System, experiment: Experiment) -> dict[str, list[str]]:
         table: [k for k in CONFIG_KEYS[table] if default is None or getattr(obj, k) != getattr(default, k)]
         for table, (obj, default) in objects.items()
     }
+    # the twin's settings as the configuration writes them (a method's own, such as the filter's corner, too)
+    written, default_twin = (
+        config_dict(system, experiment)["experiment"],
+        config_dict(System(), Experiment())["experiment"],
+    )
+    keys["experiment"] = [k for k in CONFIG_KEYS["experiment"] if written.get(k) != default_twin.get(k)]
     if system.motor is not None:  # the torque limit is the motor's, not a key of the user's
         keys["experiment"] = [k for k in keys["experiment"] if k != "torque_limit"]
     return keys
