@@ -19,7 +19,7 @@ the half box the design adopted), the independent twin's verdict on them, whethe
 that failed said so, how its unconverged starts failed (fell, or stayed up without settling) and
 what the design's searches reached (the filtered velocity estimator, or a box half as wide).
 ``--baseline`` runs the design as it was before it adopted those searches, judged by the sweep's
-1 s window.
+1 s window, and without the wide search over all five gains.
 """
 
 from __future__ import annotations
@@ -183,7 +183,9 @@ def run_case(case: dict, baseline: bool = False) -> dict:
     system, exp = case_system(case)
     settings = DesignSettings()
     if baseline:
-        settings = DesignSettings(adopt=False, tolerance=rig_tolerance(natural_units(system.rig), exp))
+        settings = DesignSettings(
+            adopt=False, tolerance=rig_tolerance(natural_units(system.rig), exp), wide_candidates=0
+        )
     t0 = time.perf_counter()
     d = design_gains(system.rig, exp, system, settings)
     seconds = time.perf_counter() - t0
@@ -202,6 +204,7 @@ def run_case(case: dict, baseline: bool = False) -> dict:
         "suggested": None if d.suggestion is None else d.suggestion["converged_fraction"],
         "suggested_what": None if d.suggestion is None else d.suggestion["what"],
         "ideal_encoders": d.ideal_encoder_fraction,
+        "wide": None if d.wide_search is None else d.wide_search["converged_fraction"],
         "gains": d.gains.as_dict(),
         "seconds": seconds,
     }
@@ -233,7 +236,7 @@ def main(argv=None) -> dict:
     rows = []
     print(
         f"{'#':>3} {'base':>8} {'a4 [N m]':>9} {'Ts [ms]':>7} {'counts':>7} {'status':>10} {'own':>5} {'numba':>5} {'last':>5} {'cand':>4}"
-        f" {'fell':>4} {'up':>4} {'suggested':>12} {'adopted':>7} {'config':>6} {'ideal':>5}"
+        f" {'fell':>4} {'up':>4} {'suggested':>12} {'adopted':>7} {'config':>6} {'ideal':>5} {'wide':>5}"
     )
     only = args.only
     for i, case in enumerate(draw_rigs(args.rigs, args.seed)):
@@ -246,7 +249,8 @@ def main(argv=None) -> dict:
             f"{i:>3} {case['base']:>8} {a4:>9.3g} {1e3 * case['sample_period']:>7.2f} {case['counts']:>7} "
             f"{r['status']:>10} {r['fraction']:>5.2f} {r['independent']:>5.2f} {r['independent_last_window']:>5.2f} {r['candidates']:>4}"
             f" {r['fell']:>4} {r['unsettled']:>4} {'' if r['suggested'] is None else r['suggested_what'] + ' ' + format(r['suggested'], '.2f'):>12}"
-            f" {r['adopted'] or '':>7} {r['configured']:>6.2f} {'' if r['ideal_encoders'] is None else format(r['ideal_encoders'], '.2f'):>5}",
+            f" {r['adopted'] or '':>7} {r['configured']:>6.2f} {'' if r['ideal_encoders'] is None else format(r['ideal_encoders'], '.2f'):>5}"
+            f" {'' if r['wide'] is None else format(r['wide'], '.2f'):>5}",
             flush=True,
         )
     stab = [r for r in rows if r["status"] == "stabilised"]
@@ -256,6 +260,7 @@ def main(argv=None) -> dict:
         "stabilised_as_configured": sum(r["adopted"] is None for r in stab),
         "stabilised_with_the_filter_adopted": sum(r["adopted"] == "filter" for r in stab),
         "stabilised_on_the_half_box_adopted": sum(r["adopted"] == "box" for r in stab),
+        "stabilised_with_the_wide_search_adopted": sum(r["adopted"] == "gains" for r in stab),
         "independent_at_least_0.9": sum(r["independent"] >= 0.9 for r in stab),
         "independent_all_converged": sum(r["independent"] == 1.0 for r in stab),
         "independent_last_window_at_least_0.9": sum(r["independent_last_window"] >= 0.9 for r in stab),

@@ -128,6 +128,8 @@ def test_random_rigs_are_stabilised_or_reported(tmp_path):
             assert ind >= 0.8, (case, d.gains, d.adopted, ind)
             if d.adopted is not None:  # the configured loop did not hold the box, and the design says so
                 assert d.configured_fraction < settings.required and "the configured loop does not" in d.warnings[0]
+                if d.adopted == "gains":  # the wide search's, judged like the others
+                    assert d.wide_search is not None and d.wide_search["converged_fraction"] == d.converged_fraction
         else:
             assert d.warnings and "no gains tried stabilise" in d.warnings[0]
             assert d.status in ("partial", "failed") and d.converged_fraction < 1.0
@@ -163,7 +165,7 @@ def test_a_loop_that_falls_from_the_box_is_designed_for_a_smaller_box_that_it_ho
     assert d.box == {k: tuple(v) for k, v in sg["box"].items()} and d.gains.as_dict() == sg["gains"]
     assert "the configured loop does not stabilise the check box" in d.warnings[0]
     assert "mostly falls" in d.warnings[1] and "so the design holds a box half as wide" in d.warnings[-1]
-    kept = design_gains(system.rig, exp, system, DesignSettings(adopt=False))
+    kept = design_gains(system.rig, exp, system, DesignSettings(adopt=False, wide_candidates=0))
     assert kept.status == "partial" and kept.fell > kept.unsettled and kept.suggestion == sg
     w, w_small = kept.box["q2"][1] - math.pi, d.box["q2"][1] - math.pi
     assert w_small == pytest.approx(w / 2)
@@ -321,7 +323,7 @@ def test_a_design_that_fails_says_whether_the_encoders_keep_it_from_settling():
     the box with, ideal encoders help (0 to 58 % measured) but do not stabilise it, and the design says
     so. One candidate each, without the filter's search, for the suite's time."""
     system, exp = case_system(draw_rigs(40, 2026)[16])
-    one = DesignSettings(factors=(1.0,), suggest_filter=False, suggest_box=False)
+    one = DesignSettings(factors=(1.0,), suggest_filter=False, suggest_box=False, wide_candidates=0)
     coarse = design_gains(system.rig, exp, system, one)
     assert not coarse.ok and coarse.ideal_encoder_fraction is not None and coarse.ideal_encoder_fraction >= 0.9
     said = [w for w in coarse.warnings if w.startswith("with ideal encoders")]
@@ -391,22 +393,60 @@ def test_info_says_what_is_out_of_proportion_with_the_rig(tmp_path, capsys):
     assert "warning" not in capsys.readouterr().err
 
 
-def test_design_no_adopt_keeps_the_configured_loop(tmp_path, capsys, monkeypatch):
-    """``--no-adopt`` (and ``[design] no_adopt``) reach the design's settings: its searches are
-    only reported."""
+def test_design_no_adopt_and_wide_search_reach_the_designs_settings(tmp_path, capsys, monkeypatch):
+    """``--no-adopt`` and ``--wide-search`` (and ``[design] no_adopt``, ``wide_search``) reach the
+    design's settings: its searches are only reported, and the wide one tries that many sets; a
+    bad count is refused in one line before any work."""
     from idapbc_jax.cli import _design as cli_design
+    from tuning import WIDE_CANDIDATES
 
     seen = []
 
     def fake(rig, experiment, system, settings):
-        seen.append(settings.adopt)
+        seen.append((settings.adopt, settings.wide_candidates))
         raise ij.ParameterError("stop here")
 
     monkeypatch.setattr(cli_design, "design_gains", fake)
     monkeypatch.chdir(tmp_path)
-    for argv in (["design", "--out", "a"], ["design", "--no-adopt", "--out", "b"]):
-        assert main(argv) == 2
-    (tmp_path / "c.toml").write_text("[design]\nno_adopt = true\n")
+    for argv in (["design", "--out", "a"], ["design", "--no-adopt", "--out", "b"], ["design", "--wide-search", "0"]):
+        assert main([*argv, "--out", "a"] if "--out" not in argv else argv) == 2
+    (tmp_path / "c.toml").write_text("[design]\nno_adopt = true\nwide_search = 7\n")
     assert main(["design", "--config", "c.toml", "--out", "c"]) == 2
-    assert seen == [True, False, False]
+    assert seen == [(True, WIDE_CANDIDATES), (False, WIDE_CANDIDATES), (True, 0), (False, 7)]
     capsys.readouterr()
+    assert main(["design", "--wide-search", "-1", "--out", "d"]) == 2
+    err = capsys.readouterr().err
+    assert "--wide-search" in err and len(err.strip().splitlines()) == 1 and len(seen) == 4
+    assert not (tmp_path / "d").exists()
+
+
+def test_where_the_scaled_gains_fail_a_wide_search_over_all_five_gains_designs_the_loop():
+    """A rig of the random draw (1 024 counts at 9.5 ms) that the scaled paper's gains do not
+    stabilise (a limit cycle; the filter's search does not settle it either): a random search over
+    all five gains, admissible on the whole box, finds gains that do (BENCHMARKS.md, "Gains for
+    any rig"). The design is then those gains, says so, records the search in result.json, reads
+    back as itself, and the independent numba twin agrees. Without the filter's search here, for
+    the suite's time; the search's draws come from their own named stream of the design's seed."""
+    from tuning import GainConstraints, GainDesign, satisfies
+
+    system, exp = case_system(case := draw_rigs(40, 2026)[16])
+    settings = DesignSettings(factors=(1.0,), suggest_filter=False, suggest_box=False)
+    d = design_gains(system.rig, exp, system, settings)
+    assert d.ok and d.adopted == "gains" and d.configured_fraction < 0.9 <= d.converged_fraction, (
+        d.status,
+        d.wide_search,
+    )
+    ws = d.wide_search
+    assert ws is not None and ws["gains"] == d.gains.as_dict() and 1 <= ws["candidates"] <= settings.wide_candidates
+    assert d.configured_gains == d.gains and d.experiment_settings == {} and ws["experiment"] == {}
+    half = (d.box["q2"][1] - d.box["q2"][0]) / 2
+    assert satisfies(system.rig, d.gains, GainConstraints(delta=d.delta))  # (A1), (A3) for the design's delta
+    assert ij.admissibility(system.rig, d.gains, d.delta).epsilon - d.delta >= half  # Md > 0 on the whole box
+    assert "with the scaled paper's gains" in d.warnings[0] and "so the design is the wide search's" in d.warnings[-1]
+    assert GainDesign.from_json(json.loads(json.dumps(d.to_json()))) == d
+    ind, _ = judge_design(case, d, float(exp.qd1), 12)
+    assert ind >= 0.8, ind
+    # reported, not adopted, where the design keeps to the scaled gains
+    kept = design_gains(system.rig, exp, system, dataclasses.replace(settings, adopt=False))
+    assert not kept.ok and kept.adopted is None and kept.wide_search == ws
+    assert "no gains tried stabilise" in kept.warnings[0] and any("which stabilise the box" in w for w in kept.warnings)

@@ -15,6 +15,8 @@ from ._descent import admissible_step as admissible_step
 from ._descent import descend as descend
 from ._design import INITIAL_GAINS as INITIAL_GAINS
 from ._design import PAPER_SCALED as PAPER_SCALED
+from ._design import WIDE_CANDIDATES as WIDE_CANDIDATES
+from ._design import WIDE_SPREAD as WIDE_SPREAD
 from ._design import DesignSettings as DesignSettings
 from ._design import GainDesign as GainDesign
 from ._design import NaturalUnits as NaturalUnits
@@ -22,6 +24,7 @@ from ._design import design_gains as design_gains
 from ._design import designs_initial_gains as designs_initial_gains
 from ._design import initial_gains as initial_gains
 from ._design import natural_units as natural_units
+from ._design import wide_search as wide_search
 from ._evaluate import HELD_OUT_PLANTS as HELD_OUT_PLANTS
 from ._evaluate import OUTPUT_FILES as OUTPUT_FILES
 from ._evaluate import REACH_DURATION as REACH_DURATION

@@ -41,6 +41,8 @@ from idapbc_jax import (
 from idapbc_jax.doa import RandomStarts, SweepFidelity, Tolerance, sweep
 from idapbc_jax.io import ResultError, experiment_with, kind_text, result_kind
 
+from ._plants import stream_seed
+
 __all__ = [
     "NaturalUnits",
     "DesignSettings",
@@ -53,8 +55,32 @@ __all__ = [
     "check_fidelity",
     "check_starts",
     "rig_tolerance",
+    "wide_search",
     "PAPER_SCALED",
+    "WIDE_CANDIDATES",
+    "WIDE_SPREAD",
 ]
+
+WIDE_CANDIDATES = 192
+"""The admissible gain sets the design's wide search tries, at most, where its other searches do
+not stabilise the box (measured on the random rigs: BENCHMARKS.md, "Gains for any rig")."""
+
+WIDE_SPREAD = 10.0
+"""The factor either side of the best gains so far within which the wide search draws each gain."""
+
+WIDE_ROUNDS = 4
+"""The wide search's rounds: each draws an equal share of the candidates around the best so far,
+within the square root of the last round's factor (10, 3.2, 1.8, 1.3 with :data:`WIDE_SPREAD`)."""
+
+WIDE_SCREEN = 16
+"""The starts each set of the wide search is screened from: the box's 4 corners and 12 random ones."""
+
+WIDE_FINALISTS = 4
+"""The best screened sets of the wide search that are checked from all the box's starts."""
+
+WIDE_STREAM = "design_wide_search"
+"""The name of the random stream of the wide search's gains (:func:`tuning.stream_seed` of the
+design's seed)."""
 
 
 @dataclass(frozen=True)
@@ -118,7 +144,10 @@ class DesignSettings:
     fell, search again on a box half as wide and report what it reaches; adopt: where such a
     search stabilises its box and the configured one does not, the design *is* that search's
     result (status ``"stabilised"``, :attr:`GainDesign.adopted` names what it changed, and the
-    warnings say that the configured loop does not hold the box).
+    warnings say that the configured loop does not hold the box); wide_candidates: where none of
+    those stabilises the box, the admissible gain sets of the wide search over all five gains
+    (:func:`wide_search`; 0 turns it off), each gain log-uniform within a factor ``wide_spread``
+    either side of the best found so far.
     """
 
     starts: int = 48
@@ -134,10 +163,17 @@ class DesignSettings:
     suggest_filter: bool = True
     suggest_box: bool = True
     adopt: bool = True
+    wide_candidates: int = WIDE_CANDIDATES
+    wide_spread: float = WIDE_SPREAD
 
     def __post_init__(self) -> None:
         if int(self.starts) != self.starts or self.starts < 1:
             raise ParameterError(f"DesignSettings.starts must be a whole number >= 1, got {self.starts!r}")
+        n = self.wide_candidates
+        if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 0:
+            raise ParameterError(f"DesignSettings.wide_candidates must be a whole number >= 0, got {n!r}")
+        if not (math.isfinite(self.wide_spread) and self.wide_spread > 1):
+            raise ParameterError(f"DesignSettings.wide_spread must be a factor > 1, got {self.wide_spread!r}")
         for name in ("duration_tau", "box_fraction", "box_rate", "k3_margin"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
@@ -174,7 +210,11 @@ class GainDesign:
     sets them, and ``--gains result.json`` brings them with the gains); ideal_encoder_fraction:
     where the box was not stabilised and the twin quantises, the converged fraction of the same
     gains, starts and estimator with ideal encoders (None otherwise): at or above the required
-    fraction, the encoders' resolution is what keeps the loop from settling.
+    fraction, the encoders' resolution is what keeps the loop from settling; wide_search: where
+    the scaled paper's gains and the searches above did not stabilise the box, the record of the
+    wide search over all five gains (:func:`wide_search`: its best gains, converged fraction,
+    velocity estimate, candidates), None where none ran; ``adopted`` is ``"gains"`` where the
+    design is its result.
     """
 
     gains: Gains
@@ -195,6 +235,7 @@ class GainDesign:
     experiment_settings: dict = field(default_factory=dict)
     configured_fraction: float | None = None
     ideal_encoder_fraction: float | None = None
+    wide_search: dict | None = None
 
     @property
     def ok(self) -> bool:
@@ -208,7 +249,7 @@ class GainDesign:
     def configured_gains(self) -> Gains:
         """The best gains of the configured loop on the configured box (the design's own gains
         unless it adopted a search made with other settings)."""
-        if self.adopted is None or not self.tried:
+        if self.adopted is None or not self.tried or (self.adopted == "gains" and not self.experiment_settings):
             return self.gains
         best = max(self.tried, key=lambda t: t["converged_fraction"])  # the first of the best, as the search keeps
         return Gains(**{k: float(best["gains"][k]) for k in GAIN_NAMES})
@@ -233,6 +274,7 @@ class GainDesign:
             "experiment": dict(self.experiment_settings),
             "configured_converged_fraction": self.configured_fraction,
             "ideal_encoders_converged_fraction": self.ideal_encoder_fraction,
+            "wide_search": None if self.wide_search is None else dict(self.wide_search),
             "tried": [dict(t) for t in self.tried],
             "warnings": list(self.warnings),
         }
@@ -272,6 +314,7 @@ class GainDesign:
                 ideal_encoder_fraction=None
                 if doc.get("ideal_encoders_converged_fraction") is None
                 else float(doc["ideal_encoders_converged_fraction"]),
+                wide_search=None if doc.get("wide_search") is None else dict(doc["wide_search"]),
             )
         except (KeyError, TypeError, ValueError) as e:
             raise ResultError(f"{source}: a result of idapbc design without a valid {e}") from None
@@ -417,6 +460,8 @@ def design_gains(
     suggestion: dict | None = None
     again = None  # the sweep of the search made again, where the design adopts it
     ideal_fraction: float | None = None
+    wide: dict | None = None  # the wide search's record, where it ran
+    wide_sweep = None
     if status != "stabilised":
         configured = (
             f"the best converges from {100 * frac:.0f} % of its {starts.shape[0]} starts (asked: "
@@ -436,14 +481,30 @@ def design_gains(
             holds = suggestion["converged_fraction"] >= settings.required
             again = sweep_again if settings.adopt and holds else None
             warns.append(_search_again_text(suggestion, holds, again is not None, units.time))
+        if again is None and settings.wide_candidates > 0:
+            variants: list[tuple[dict, Experiment]] = [({}, check_exp)]
+            if settings.adopt and settings.suggest_filter and not check_exp.velocity_estimator.uses_cutoff:
+                filtered = {"velocity_estimator": "filtered", "velocity_cutoff": SUGGESTED_CUTOFFS_TAU[0] / units.time}
+                variants.append((filtered, experiment_with(check_exp, filtered)))
+            half_box = (box["q2"][1] - box["q2"][0]) / 2
+            wide, wide_sweep = wide_search(
+                rig, system, gains, delta, half_box, settings, starts, variants, duration, tolerance
+            )
         if again is not None:
             warns.insert(0, f"the configured loop does not stabilise the check box: {configured}")
+        elif settings.adopt and wide is not None and wide["converged_fraction"] >= settings.required:
+            warns.insert(
+                0, f"the configured loop does not stabilise the check box with the scaled paper's gains: {configured}"
+            )
+            warns.append(_wide_text(wide, adopted=True))
         else:
             warns.insert(
                 0,
                 f"no gains tried stabilise the check box: {configured}; check the torque limit, friction and sample "
                 "period against the rig's scales (idapbc info)",
             )
+            if wide is not None:
+                warns.append(_wide_text(wide, adopted=False, required=settings.required))
             ideal_fraction = _ideal_encoders(system.replace(gains=gains), check_exp, starts, duration, tolerance)
             if ideal_fraction is not None:
                 warns.append(_encoder_text(ideal_fraction, frac, settings.required, check_exp, tolerance))
@@ -463,7 +524,23 @@ def design_gains(
         unsettled=unsettled,
         suggestion=suggestion,
         ideal_encoder_fraction=ideal_fraction,
+        wide_search=wide,
     )
+    if settings.adopt and wide is not None and wide["converged_fraction"] >= settings.required:
+        w_gains = Gains(**wide["gains"])
+        w_fell, w_unsettled = not_converged(wide_sweep, tolerance)
+        return dataclasses.replace(
+            design,
+            gains=w_gains,
+            scaled=units.scaled(w_gains),
+            converged_fraction=float(wide["converged_fraction"]),
+            status="stabilised",
+            fell=w_fell,
+            unsettled=w_unsettled,
+            adopted="gains",
+            experiment_settings=dict(wide["experiment"]),
+            configured_fraction=frac,
+        )
     if again is None or suggestion is None:
         return design
     a_gains = Gains(**suggestion["gains"])
@@ -482,6 +559,120 @@ def design_gains(
         experiment_settings={k: suggestion[k] for k in FILTER_SETTINGS} if filtered else {},
         configured_fraction=frac,
     )
+
+
+def wide_search(
+    rig: Rig,
+    system: System,
+    centre: Gains,
+    delta: float,
+    half_box: float,
+    settings: DesignSettings,
+    starts: np.ndarray,
+    variants: list[tuple[dict, Experiment]],
+    duration: float,
+    tolerance: Tolerance,
+) -> tuple[dict | None, Any]:
+    """The design's last search: random gain sets around ``centre``, in all five gains.
+
+    Each gain is drawn log-uniform within a factor of ``centre``'s (k1 and k2 apart, from the
+    stream :data:`WIDE_STREAM` of ``settings.seed``), k3 raised to ``settings.k3_margin`` times
+    (A3)'s bound for δ = ``delta``; a set is kept where (A1) holds, δ < ε and Md ≻ 0 on the whole
+    box (ε − δ ≥ ``half_box`` [rad], the box's q2 half-width). The search runs in
+    :data:`WIDE_ROUNDS` rounds of equal shares of ``settings.wide_candidates`` sets: the first
+    within ``settings.wide_spread`` of ``centre``, each next one around the best so far within the
+    square root of the last factor. Each set is screened in the sweep from the first
+    :data:`WIDE_SCREEN` of ``starts`` (the box's corners first) for ``duration`` [s], judged by
+    ``tolerance``, with the twins of ``variants`` (``(the [experiment] settings, the twin)``
+    pairs: the configured one and, where the design may adopt it, the filtered velocity estimate)
+    in turn. A set that screens at ``settings.required`` is checked from all ``starts`` at once
+    (the search ends where it holds); at the end the :data:`WIDE_FINALISTS` best screened are.
+
+    **Returns:** (the record of the best set checked from all starts: ``gains``,
+    ``converged_fraction``, ``experiment`` its settings beyond the configured twin's,
+    ``velocity_estimator``, ``candidates`` screened, ``drawn``, ``spread``; its sweep), or (None,
+    None) where no admissible set was drawn.
+    """
+    rng = np.random.default_rng(stream_seed(settings.seed, WIDE_STREAM))
+    log_centre = np.log([float(getattr(centre, k)) for k in GAIN_NAMES])
+    screen = starts[:WIDE_SCREEN]
+    screened: list[tuple[float, int, Gains, int]] = []  # (fraction, order, gains, variant)
+    checked: dict[int, tuple[float, Any]] = {}  # order -> (fraction of all starts, sweep)
+
+    def check(order: int, g: Gains, v: int) -> float:
+        r = sweep(system.replace(gains=g), variants[v][1], starts, duration, tolerance)
+        checked[order] = (float(np.mean(r.converged)), r)
+        return checked[order][0]
+
+    per_round = -(-settings.wide_candidates // WIDE_ROUNDS)
+    drawn = 0
+    while len(screened) < settings.wide_candidates and drawn < 100 * settings.wide_candidates:
+        drawn += 1
+        n = len(screened)
+        span = math.log(settings.wide_spread) / 2 ** min(n // per_round, WIDE_ROUNDS - 1)
+        if n and n % per_round == 0:
+            lead = max(screened, key=lambda t: (t[0], -t[1]))
+            if lead[0] > 0:  # the next round draws around the best so far
+                log_centre = np.log([float(getattr(lead[2], k)) for k in GAIN_NAMES])
+        values = np.exp(log_centre + rng.uniform(-span, span, len(GAIN_NAMES)))
+        g = Gains(**dict(zip(GAIN_NAMES, values.tolist())))
+        adm = admissibility(rig, g, delta)
+        if not adm.delta_valid or not math.isfinite(adm.k3_bound) or adm.epsilon - delta < half_box:
+            continue
+        g = g.replace(k3=max(float(g.k3), settings.k3_margin * adm.k3_bound))
+        v = n % len(variants)
+        frac = float(np.mean(sweep(system.replace(gains=g), variants[v][1], screen, duration, tolerance).converged))
+        screened.append((frac, n, g, v))
+        if frac >= settings.required and check(n, g, v) >= settings.required:
+            break
+    if not screened:
+        return None, None
+    for frac, n, g, v in sorted(screened, key=lambda t: (-t[0], t[1]))[:WIDE_FINALISTS]:
+        if n not in checked and frac > 0:
+            check(n, g, v)
+    if not checked:  # nothing screened above zero: the first set, checked, says what the search reached
+        _, n, g, v = screened[0]
+        check(n, g, v)
+    order = max(checked, key=lambda k: (checked[k][0], -k))
+    frac, r = checked[order]
+    _, _, g, v = screened[order]
+    record = {
+        "gains": g.as_dict(),
+        "converged_fraction": frac,
+        "experiment": dict(variants[v][0]),
+        "velocity_estimator": variants[v][1].velocity_estimator.name,
+        "candidates": len(screened),
+        "drawn": drawn,
+        "spread": settings.wide_spread,
+    }
+    return record, r
+
+
+def _wide_text(wide: dict, adopted: bool, required: float = 1.0) -> str:
+    """The warning that says what the wide search (:func:`wide_search`'s record) reached:
+    adopted as the design, or only reported (``required``: the fraction that stabilises)."""
+    named = ", ".join(f"{k} = {v:.4g}" for k, v in wide["gains"].items())
+    percent = f"{100 * wide['converged_fraction']:.0f} %"
+    how = f"{wide['candidates']} admissible sets of all five gains, each within x{wide['spread']:g} of the best above"
+    est = wide["experiment"]
+    with_filter = (
+        f' with the velocity estimate filtered (velocity_estimator = "filtered", velocity_cutoff = '
+        f"{est['velocity_cutoff']:.3g} rad/s)"
+        if est
+        else ""
+    )
+    if adopted:
+        tail = (
+            "; --gains result.json brings the [experiment] settings with the gains, run the same filter on the rig"
+            if est
+            else ""
+        )
+        return (
+            f"so the design is the wide search's ({how}): the gains {named}{with_filter} stabilise the box, "
+            f"{percent} of its starts converge (result.json: wide_search){tail}"
+        )
+    verdict = "stabilise the box" if wide["converged_fraction"] >= required else f"reach {percent} at best"
+    return f"a wide search ({how}) found {named}{with_filter}, which {verdict} (result.json: wide_search)"
 
 
 def _ideal_encoders(

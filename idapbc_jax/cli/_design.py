@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from tuning import DesignSettings, design_gains
+from tuning import WIDE_CANDIDATES, DesignSettings, design_gains
 
 from ._common import (
     CliError,
@@ -20,7 +20,7 @@ from ._common import (
     warn,
     write_result,
 )
-from ._types import fraction, output_dir, positive_float, positive_int
+from ._types import fraction, nonneg_int, output_dir, positive_float, positive_int
 
 __all__ = ["DESIGN", "UNSTABLE_EXIT"]
 
@@ -52,8 +52,16 @@ def _args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--no-adopt",
         action="store_true",
-        help="keep the configured velocity estimator and box: where they do not stabilise, report the filter's or "
-        "the half box's search instead of designing with it",
+        help="design with the scaled paper's gains, the configured velocity estimator and box alone: where they do "
+        "not stabilise, report the filter's, the half box's or the wide search instead of designing with it",
+    )
+    p.add_argument(
+        "--wide-search",
+        type=nonneg_int,
+        default=WIDE_CANDIDATES,
+        metavar="N",
+        help="where the scaled paper's gains and the filter's or half box's searches do not stabilise the box, try up to "
+        f"N random admissible sets of all five gains around the best (default {WIDE_CANDIDATES}; 0: none)",
     )
     p.add_argument("--out", type=output_dir, required=True, help="folder for result.json")
     add_qd1_option(p)
@@ -74,6 +82,7 @@ def _run(args: argparse.Namespace) -> int:
         box_rate=args.box_rate,
         required=0.9 if args.required is None or args.required == 0 else args.required,
         adopt=not args.no_adopt,
+        wide_candidates=args.wide_search,
     )
     progress(
         f"designing gains for the rig (a2 = {float(system.rig.a2):.4g} kg m^2, a4 = {float(system.rig.a4):.4g} N m) ..."
@@ -89,9 +98,11 @@ def _run(args: argparse.Namespace) -> int:
     print("in the rig's units: " + ", ".join(f"{k}' = {v:.4g}" for k, v in d.scaled.items()))
     conf = f"--config {args.config} " if args.config is not None else ""
     box = " ".join(f"{k}={lo:.6g}:{hi:.6g}" for k, (lo, hi) in d.box.items())
-    adopted = {"filter": " with the filtered velocity estimate", "box": " on a box half as wide"}.get(
-        d.adopted or "", ""
-    )
+    adopted = {
+        "filter": " with the filtered velocity estimate",
+        "box": " on a box half as wide",
+        "gains": " with the wide search's gains",
+    }.get(d.adopted or "", "")
     print(
         f"{d.status}{adopted}: {100 * d.converged_fraction:.0f} % of the check box converged in the sampled twin "
         f"({len(d.tried)} candidate(s)); check it with: idapbc doa {conf}--gains {path} --samples 1000 --box {box}"
