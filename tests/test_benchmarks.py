@@ -119,12 +119,23 @@ def test_the_emps_runs_plants_differ_by_the_benchmarks_own_inverse_model(shared_
         assert gap > 3 * math.hypot(test["std"][k], train["std"][k]), (k, train, test)
 
 
-@pytest.mark.parametrize("bad", ["1,x", "-1", ""])
-def test_the_rig_benchmark_refuses_bad_rig_indices_in_one_line(bad, capsys):
-    from benchmarks.design_rigs import main
+@pytest.mark.parametrize(
+    "script, argv, words",
+    [
+        ("design_rigs", ["--only", "1,x"], "error: argument --only"),
+        ("design_rigs", ["--only", "-1"], "error: argument --only"),
+        ("design_rigs", ["--only", ""], "error: argument --only"),
+        ("design_search", ["--only", "1,x"], "error: argument --only"),
+        ("design_search", ["--candidates", "0"], "--candidates must be >= 1"),
+        ("design_search", ["--spread", "1"], "--spread > 1"),
+    ],
+)
+def test_the_rig_benchmarks_refuse_bad_arguments_in_one_line(script, argv, words, capsys):
+    import importlib
 
+    main = importlib.import_module(f"benchmarks.{script}").main
     with pytest.raises(SystemExit) as e:
-        main(["--only", bad])
+        main(argv)
     assert e.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert "error: argument --only" in err[-1] and "Traceback" not in "\n".join(err)
+    assert words in err[-1] and "Traceback" not in "\n".join(err)
