@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from typing import Any, dataclass_transform
 
 import jax
@@ -74,27 +75,44 @@ def _pytree(cls: type, meta: tuple[str, ...] = ()) -> type:
     positive parameter may well be negative).
     """
     cls = dataclasses.dataclass(frozen=True)(cls)
-    fields = [f.name for f in dataclasses.fields(cls)]
-    data = [f for f in fields if f not in meta]
-    meta = tuple(meta)
+    _register_fields(cls, lambda f: f.name in meta)
+    return cls
+
+
+def _register_fields(cls: type, is_static: Callable[[dataclasses.Field], bool]) -> None:
+    """Register ``cls`` as a pytree of its dataclass fields: those ``is_static`` accepts are
+    static, the others its children (a class without fields has none). The fields are read when a
+    tree is first flattened, so a class may register before its dataclass decorator has run (a
+    base class's ``__init_subclass__``).
+
+    Unflattening bypasses ``__init__`` (and so the validation): JAX rebuilds these trees with
+    tracers, placeholders and cotangents.
+    """
+    split: list[tuple[tuple[str, ...], tuple[str, ...]]] = []  # (children, static), once read
+
+    def names() -> tuple[tuple[str, ...], tuple[str, ...]]:
+        if not split:
+            fs = dataclasses.fields(cls) if dataclasses.is_dataclass(cls) else ()
+            split.append((tuple(f.name for f in fs if not is_static(f)), tuple(f.name for f in fs if is_static(f))))
+        return split[0]
 
     def flatten_with_keys(obj):
+        data, meta = names()
         children = [(jax.tree_util.GetAttrKey(n), getattr(obj, n)) for n in data]
         return children, tuple(getattr(obj, m) for m in meta)
 
     def flatten(obj):
+        data, meta = names()
         return [getattr(obj, n) for n in data], tuple(getattr(obj, m) for m in meta)
 
     def unflatten(aux, children):
+        data, meta = names()
         obj = object.__new__(cls)
-        for n, v in zip(data, children):
-            object.__setattr__(obj, n, v)
-        for n, v in zip(meta, aux):
+        for n, v in (*zip(data, children), *zip(meta, aux)):
             object.__setattr__(obj, n, v)
         return obj
 
     jax.tree_util.register_pytree_with_keys(cls, flatten_with_keys, unflatten, flatten)
-    return cls
 
 
 class _Replace:

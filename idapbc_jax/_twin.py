@@ -27,7 +27,7 @@ from jax import Array
 
 from ._closed_loop import control_torque
 from ._furuta_design import passive_output
-from ._params import Experiment, System, _check
+from ._params import Experiment, System, _check, _register_fields, _Replace
 from ._plant import momenta, velocities
 
 __all__ = [
@@ -151,39 +151,8 @@ class Dither(Quantiser):
         return q
 
 
-def _method_pytree(cls: type) -> None:
-    """Register the method class ``cls`` as a pytree: its dataclass fields are its leaves (a
-    field with ``metadata={"static": True}`` is static), so that a setting such as a filter's
-    corner is differentiable and changing it does not recompile; a class without fields has none."""
-
-    def names(obj) -> tuple[tuple[str, ...], tuple[str, ...]]:
-        fs = dataclasses.fields(obj) if dataclasses.is_dataclass(obj) else ()
-        return (
-            tuple(f.name for f in fs if not f.metadata.get("static")),
-            tuple(f.name for f in fs if f.metadata.get("static")),
-        )
-
-    def flatten_with_keys(obj):
-        data, static = names(obj)
-        children = [(jax.tree_util.GetAttrKey(n), getattr(obj, n)) for n in data]
-        return children, (data, static, tuple(getattr(obj, n) for n in static))
-
-    def flatten(obj):
-        data, static = names(obj)
-        return [getattr(obj, n) for n in data], (data, static, tuple(getattr(obj, n) for n in static))
-
-    def unflatten(aux, children):
-        data, static, values = aux
-        obj = object.__new__(cls)  # bypasses the validation: JAX rebuilds with tracers and cotangents
-        for n, v in (*zip(data, children), *zip(static, values)):
-            object.__setattr__(obj, n, v)
-        return obj
-
-    jax.tree_util.register_pytree_with_keys(cls, flatten_with_keys, unflatten, flatten)
-
-
 @dataclasses.dataclass(frozen=True)
-class VelocityEstimator:
+class VelocityEstimator(_Replace):
     """How the sampled controller estimates the velocities: the value of
     ``Experiment.velocity_estimator`` (named ``name`` in configuration files and provenance).
 
@@ -203,7 +172,8 @@ class VelocityEstimator:
 
     def __init_subclass__(cls, **kwargs) -> None:
         super().__init_subclass__(**kwargs)
-        _method_pytree(cls)
+        # a setting such as a filter's corner is then differentiable, and changing it does not recompile
+        _register_fields(cls, lambda f: bool(f.metadata.get("static")))
 
     def estimate(self, experiment: Experiment, v_raw: Array, v_prev: Array, k: Array, v_true: Array | None) -> Array:
         raise NotImplementedError
@@ -237,10 +207,6 @@ class FilteredDifference(VelocityEstimator):
 
     def __post_init__(self) -> None:
         _check(self, "cutoff", positive=True)
-
-    def replace(self, **changes: Any) -> FilteredDifference:
-        """A copy with the named fields replaced (validated again)."""
-        return dataclasses.replace(self, **changes)
 
     def estimate(self, experiment: Experiment, v_raw: Array, v_prev: Array, k: Array, v_true: Array | None) -> Array:
         alpha = jnp.exp(-self.cutoff * experiment.sample_period)

@@ -462,6 +462,7 @@ def design_gains(
     ideal_fraction: float | None = None
     wide: dict | None = None  # the wide search's record, where it ran
     wide_sweep = None
+    adopted_wide: dict | None = None  # the wide search's record, where its gains are the design
     if status != "stabilised":
         configured = (
             f"the best converges from {100 * frac:.0f} % of its {starts.shape[0]} starts (asked: "
@@ -484,19 +485,21 @@ def design_gains(
         if again is None and settings.wide_candidates > 0:
             variants: list[tuple[dict, Experiment]] = [({}, check_exp)]
             if settings.adopt and settings.suggest_filter and not check_exp.velocity_estimator.uses_cutoff:
-                filtered = {"velocity_estimator": "filtered", "velocity_cutoff": SUGGESTED_CUTOFFS_TAU[0] / units.time}
+                filtered = _filtered(SUGGESTED_CUTOFFS_TAU[0], units)
                 variants.append((filtered, experiment_with(check_exp, filtered)))
             half_box = (box["q2"][1] - box["q2"][0]) / 2
             wide, wide_sweep = wide_search(
                 rig, system, gains, delta, half_box, settings, starts, variants, duration, tolerance
             )
+            if settings.adopt and wide is not None and wide["converged_fraction"] >= settings.required:
+                adopted_wide = wide
         if again is not None:
             warns.insert(0, f"the configured loop does not stabilise the check box: {configured}")
-        elif settings.adopt and wide is not None and wide["converged_fraction"] >= settings.required:
+        elif adopted_wide is not None:
             warns.insert(
                 0, f"the configured loop does not stabilise the check box with the scaled paper's gains: {configured}"
             )
-            warns.append(_wide_text(wide, adopted=True))
+            warns.append(_wide_text(adopted_wide, adopted=True))
         else:
             warns.insert(
                 0,
@@ -526,19 +529,19 @@ def design_gains(
         ideal_encoder_fraction=ideal_fraction,
         wide_search=wide,
     )
-    if settings.adopt and wide is not None and wide["converged_fraction"] >= settings.required:
-        w_gains = Gains(**wide["gains"])
+    if adopted_wide is not None:
+        w_gains = Gains(**adopted_wide["gains"])
         w_fell, w_unsettled = not_converged(wide_sweep, tolerance)
         return dataclasses.replace(
             design,
             gains=w_gains,
             scaled=units.scaled(w_gains),
-            converged_fraction=float(wide["converged_fraction"]),
+            converged_fraction=float(adopted_wide["converged_fraction"]),
             status="stabilised",
             fell=w_fell,
             unsettled=w_unsettled,
             adopted="gains",
-            experiment_settings=dict(wide["experiment"]),
+            experiment_settings=dict(adopted_wide["experiment"]),
             configured_fraction=frac,
         )
     if again is None or suggestion is None:
@@ -709,6 +712,12 @@ FILTER_SETTINGS = ("velocity_estimator", "velocity_cutoff")
 """The ``[experiment]`` keys of the filtered velocity estimate the design searches with."""
 
 
+def _filtered(corner: float, units: NaturalUnits) -> dict[str, Any]:
+    """The ``[experiment]`` settings (:data:`FILTER_SETTINGS`) of the velocity estimate filtered
+    at ``corner``/τ."""
+    return {"velocity_estimator": "filtered", "velocity_cutoff": corner / units.time}
+
+
 def _filter_search(
     search, starts: np.ndarray, check_exp: Experiment, units: NaturalUnits, required: float
 ) -> tuple[dict[str, Any], Any]:
@@ -717,7 +726,7 @@ def _filter_search(
     suggestion's record, its sweep)."""
     best: tuple | None = None
     for corner in SUGGESTED_CUTOFFS_TAU:
-        filtered = {"velocity_estimator": "filtered", "velocity_cutoff": corner / units.time}
+        filtered = _filtered(corner, units)
         f_frac, f_gains, f_sweep, f_tried = search(starts, experiment_with(check_exp, filtered))
         if best is None or f_frac > best[1]:
             best = (filtered, f_frac, f_gains, f_sweep, f_tried)
