@@ -450,3 +450,50 @@ def test_where_the_scaled_gains_fail_a_wide_search_over_all_five_gains_designs_t
     kept = design_gains(system.rig, exp, system, dataclasses.replace(settings, adopt=False))
     assert not kept.ok and kept.adopted is None and kept.wide_search == ws
     assert "no gains tried stabilise" in kept.warnings[0] and any("which stabilise the box" in w for w in kept.warnings)
+
+
+def test_design_prints_the_smaller_box_its_wide_search_holds(tmp_path, capsys, monkeypatch):
+    """A design whose wide search holds only a smaller box (made up) says so on its status line,
+    prints that box in its ``doa`` command, and writes it in result.json."""
+    from idapbc_jax.cli import _design as cli_design
+
+    box = {"q2": (3.05, 3.23), "dq2": (-0.9, 0.9)}
+    wide = {"gains": ij.Gains(kv=6.0).as_dict(), "converged_fraction": 1.0, "experiment": {}, "candidates": 5}
+    wide |= {"box_fraction": 0.125, "box": {k: list(v) for k, v in box.items()}, "whole_box_converged_fraction": 0.5}
+    fake = _adopted_filter_design(
+        adopted="gains", experiment_settings={}, box=box, converged_fraction=1.0, wide_search=wide
+    )
+    monkeypatch.setattr(cli_design, "design_gains", lambda *a, **k: fake)
+    monkeypatch.chdir(tmp_path)
+    assert main(["design", "--out", "d"]) == 0
+    out = capsys.readouterr().out
+    assert "with the wide search's gains, on a smaller box (0.125 of the strip" in out, out
+    assert "--box q2=3.05:3.23 dq2=-0.9:0.9" in out, out
+    assert json.loads((tmp_path / "d" / "result.json").read_text())["box"] == {k: list(v) for k, v in box.items()}
+
+
+def test_where_the_loop_falls_and_the_wide_search_holds_no_box_as_wide_it_holds_a_smaller_one():
+    """A rig of the random draw that samples slowly for its pendulum (Ts/tau 0.09): the scaled
+    paper's gains fall from most of the box and of the half box, and the wide search holds neither
+    box; on a box a quarter as wide it does (BENCHMARKS.md, "Gains for any rig"). The design is
+    those gains on that box, says so in its warnings and result.json, reads back as itself, and
+    the independent numba twin agrees. Fewer sets than the default, for the suite's time."""
+    from tuning import GainDesign
+
+    system, exp = case_system(case := draw_rigs(40, 2026)[6])
+    settings = DesignSettings(wide_candidates=24)
+    d = design_gains(system.rig, exp, system, settings)
+    ws = d.wide_search
+    assert d.ok and d.adopted == "gains" and ws is not None, (d.status, d.adopted, ws)
+    # the configured loop mostly fell: the scaled gains were searched again on the half box, in vain
+    assert d.suggestion is not None and d.suggestion["what"] == "box" and d.suggestion["converged_fraction"] < 0.9
+    assert ws["box_fraction"] == settings.box_fraction / 4, ws
+    assert d.box == {k: tuple(v) for k, v in ws["box"].items()} and d.converged_fraction == ws["converged_fraction"]
+    assert ws["whole_box_converged_fraction"] < 0.9 <= d.converged_fraction
+    half = (d.box["q2"][1] - d.box["q2"][0]) / 2
+    assert ij.admissibility(system.rig, d.gains, d.delta).epsilon - d.delta >= half  # Md > 0 on the box it holds
+    assert d.configured_gains != d.gains  # the scaled gains, on the configured box
+    assert "a smaller box" in d.warnings[-1] and "which is the design's box" in d.warnings[-1], d.warnings
+    assert GainDesign.from_json(json.loads(json.dumps(d.to_json()))) == d
+    ind, _ = judge_design(case, d, float(exp.qd1), 12)
+    assert ind >= 0.8, ind

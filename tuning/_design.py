@@ -78,6 +78,11 @@ WIDE_SCREEN = 16
 WIDE_FINALISTS = 4
 """The best screened sets of the wide search that are checked from all the box's starts."""
 
+WIDE_BOX_HALVINGS = 2
+"""Where the configured loop mostly falls and the wide search does not hold the box, the boxes
+half as wide, then a quarter, that it searches again (rig 6 of the random draw holds a quarter:
+BENCHMARKS.md, "Gains for any rig")."""
+
 WIDE_STREAM = "design_wide_search"
 """The name of the random stream of the wide search's gains (:func:`tuning.stream_seed` of the
 design's seed)."""
@@ -214,7 +219,10 @@ class GainDesign:
     the scaled paper's gains and the searches above did not stabilise the box, the record of the
     wide search over all five gains (:func:`wide_search`: its best gains, converged fraction,
     velocity estimate, candidates), None where none ran; ``adopted`` is ``"gains"`` where the
-    design is its result.
+    design is its result. Where the loop mostly fell, the wide search runs again on boxes half and a
+    quarter as wide (:data:`WIDE_BOX_HALVINGS`): the record of one that holds its box has
+    ``box_fraction``, ``box`` (then :attr:`box`) and ``whole_box_converged_fraction``; where none
+    holds, the record of the whole box lists theirs in ``smaller_boxes``.
     """
 
     gains: Gains
@@ -249,7 +257,12 @@ class GainDesign:
     def configured_gains(self) -> Gains:
         """The best gains of the configured loop on the configured box (the design's own gains
         unless it adopted a search made with other settings)."""
-        if self.adopted is None or not self.tried or (self.adopted == "gains" and not self.experiment_settings):
+        same_box = self.wide_search is None or "box" not in self.wide_search
+        if (
+            self.adopted is None
+            or not self.tried
+            or (self.adopted == "gains" and not self.experiment_settings and same_box)
+        ):
             return self.gains
         best = max(self.tried, key=lambda t: t["converged_fraction"])  # the first of the best, as the search keeps
         return Gains(**{k: float(best["gains"][k]) for k in GAIN_NAMES})
@@ -491,7 +504,37 @@ def design_gains(
             wide, wide_sweep = wide_search(
                 rig, system, gains, delta, half_box, settings, starts, variants, duration, tolerance
             )
-            if settings.adopt and wide is not None and wide["converged_fraction"] >= settings.required:
+            holds = wide is not None and wide["converged_fraction"] >= settings.required
+            if not holds and settings.adopt and settings.suggest_box and fell >= unsettled and fell > 0:
+                # a loop that mostly falls: the wide search again on boxes half as wide, in turn
+                smaller_boxes: list[dict] = []
+                fraction = settings.box_fraction
+                for _ in range(WIDE_BOX_HALVINGS):
+                    fraction /= 2
+                    smaller = box_of(fraction)
+                    rec, rec_sweep = wide_search(
+                        rig,
+                        system,
+                        gains,
+                        delta,
+                        (smaller["q2"][1] - smaller["q2"][0]) / 2,
+                        settings,
+                        check_starts(smaller, qd1, settings, check_exp),
+                        variants,
+                        duration,
+                        tolerance,
+                    )
+                    if rec is None:
+                        continue
+                    rec = {**rec, "box_fraction": fraction, "box": {k: list(v) for k, v in smaller.items()}}
+                    if rec["converged_fraction"] >= settings.required:
+                        rec["whole_box_converged_fraction"] = None if wide is None else wide["converged_fraction"]
+                        wide, wide_sweep, holds, box = rec, rec_sweep, True, smaller
+                        break
+                    smaller_boxes.append({"box_fraction": fraction, "converged_fraction": rec["converged_fraction"]})
+                if not holds and wide is not None and smaller_boxes:
+                    wide = {**wide, "smaller_boxes": smaller_boxes}
+            if settings.adopt and holds:
                 adopted_wide = wide
         if again is not None:
             warns.insert(0, f"the configured loop does not stabilise the check box: {configured}")
@@ -670,12 +713,25 @@ def _wide_text(wide: dict, adopted: bool, required: float = 1.0) -> str:
             if est
             else ""
         )
+        which = "the box"
+        if "box" in wide:  # found on a smaller box, where the loop mostly fell on the configured one
+            q2 = wide["box"]["q2"]
+            whole = wide.get("whole_box_converged_fraction")
+            which = (
+                f"a smaller box, q2 {q2[0]:.4g} .. {q2[1]:.4g} rad ({wide['box_fraction']:g} of the strip where "
+                f"Md > 0; on the whole box the search reached "
+                f"{'nothing admissible' if whole is None else f'{100 * whole:.0f} %'}), which is the design's box"
+            )
         return (
-            f"so the design is the wide search's ({how}): the gains {named}{with_filter} stabilise the box, "
+            f"so the design is the wide search's ({how}): the gains {named}{with_filter} stabilise {which}, "
             f"{percent} of its starts converge (result.json: wide_search){tail}"
         )
     verdict = "stabilise the box" if wide["converged_fraction"] >= required else f"reach {percent} at best"
-    return f"a wide search ({how}) found {named}{with_filter}, which {verdict} (result.json: wide_search)"
+    smaller = "".join(
+        f"; on a box of {b['box_fraction']:g} of the strip, {100 * b['converged_fraction']:.0f} %"
+        for b in wide.get("smaller_boxes", ())
+    )
+    return f"a wide search ({how}) found {named}{with_filter}, which {verdict}{smaller} (result.json: wide_search)"
 
 
 def _ideal_encoders(

@@ -103,6 +103,8 @@ def _run(args: argparse.Namespace) -> int:
         "box": " on a box half as wide",
         "gains": " with the wide search's gains",
     }.get(d.adopted or "", "")
+    if d.adopted == "gains" and d.wide_search is not None and "box_fraction" in d.wide_search:
+        adopted += f", on a smaller box ({d.wide_search['box_fraction']:g} of the strip where Md > 0)"
     print(
         f"{d.status}{adopted}: {100 * d.converged_fraction:.0f} % of the check box converged in the sampled twin "
         f"({len(d.tried)} candidate(s)); check it with: idapbc doa {conf}--gains {path} --samples 1000 --box {box}"
