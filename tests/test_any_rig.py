@@ -470,6 +470,14 @@ def test_design_prints_the_smaller_box_its_wide_search_holds(tmp_path, capsys, m
     assert "with the wide search's gains, on a smaller box (0.125 of the strip" in out, out
     assert "--box q2=3.05:3.23 dq2=-0.9:0.9" in out, out
     assert json.loads((tmp_path / "d" / "result.json").read_text())["box"] == {k: list(v) for k, v in box.items()}
+    # where no box held, the warning gives each smaller box's fraction after the whole box's
+    from tuning._design import _wide_text
+
+    failed = {k: v for k, v in wide.items() if k not in ("box_fraction", "box", "whole_box_converged_fraction")}
+    failed |= {"converged_fraction": 0.52, "spread": 10.0}
+    failed["smaller_boxes"] = [{"box_fraction": 0.25, "converged_fraction": 0.81}]
+    text = _wide_text(failed, adopted=False, required=0.9)
+    assert "reach 52 % at best; on a box of 0.25 of the strip, 81 %" in text, text
 
 
 def test_where_the_loop_falls_and_the_wide_search_holds_no_box_as_wide_it_holds_a_smaller_one():

@@ -219,8 +219,8 @@ class GainDesign:
     the scaled paper's gains and the searches above did not stabilise the box, the record of the
     wide search over all five gains (:func:`wide_search`: its best gains, converged fraction,
     velocity estimate, candidates), None where none ran; ``adopted`` is ``"gains"`` where the
-    design is its result. Where the loop mostly fell, the wide search runs again on boxes half and a
-    quarter as wide (:data:`WIDE_BOX_HALVINGS`): the record of one that holds its box has
+    design is its result. Where the loop mostly fell (and the design may adopt), the wide search
+    runs again on boxes half and a quarter as wide (:data:`WIDE_BOX_HALVINGS`): the record of one that holds its box has
     ``box_fraction``, ``box`` (then :attr:`box`) and ``whole_box_converged_fraction``; where none
     holds, the record of the whole box lists theirs in ``smaller_boxes``.
     """
