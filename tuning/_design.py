@@ -500,10 +500,14 @@ def design_gains(
             if settings.adopt and settings.suggest_filter and not check_exp.velocity_estimator.uses_cutoff:
                 filtered = _filtered(SUGGESTED_CUTOFFS_TAU[0], units)
                 variants.append((filtered, experiment_with(check_exp, filtered)))
-            half_box = (box["q2"][1] - box["q2"][0]) / 2
-            wide, wide_sweep = wide_search(
-                rig, system, gains, delta, half_box, settings, starts, variants, duration, tolerance
-            )
+
+            def wide_on(b: dict, b_starts: np.ndarray) -> tuple[dict | None, Any]:  # on the box b, from b_starts
+                half_box = (b["q2"][1] - b["q2"][0]) / 2
+                return wide_search(
+                    rig, system, gains, delta, half_box, settings, b_starts, variants, duration, tolerance
+                )
+
+            wide, wide_sweep = wide_on(box, starts)
             holds = wide is not None and wide["converged_fraction"] >= settings.required
             if not holds and settings.adopt and settings.suggest_box and fell >= unsettled and fell > 0:
                 # a loop that mostly falls: the wide search again on boxes half as wide, in turn
@@ -512,18 +516,7 @@ def design_gains(
                 for _ in range(WIDE_BOX_HALVINGS):
                     fraction /= 2
                     smaller = box_of(fraction)
-                    rec, rec_sweep = wide_search(
-                        rig,
-                        system,
-                        gains,
-                        delta,
-                        (smaller["q2"][1] - smaller["q2"][0]) / 2,
-                        settings,
-                        check_starts(smaller, qd1, settings, check_exp),
-                        variants,
-                        duration,
-                        tolerance,
-                    )
+                    rec, rec_sweep = wide_on(smaller, check_starts(smaller, qd1, settings, check_exp))
                     if rec is None:
                         continue
                     rec = {**rec, "box_fraction": fraction, "box": {k: list(v) for k, v in smaller.items()}}
