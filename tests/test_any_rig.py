@@ -484,6 +484,10 @@ def test_design_prints_the_smaller_box_its_wide_search_holds(tmp_path, capsys, m
     failed["smaller_boxes"] = [{"box_fraction": 0.25, "converged_fraction": 0.81}]
     text = _wide_text(failed, adopted=False, required=0.9)
     assert "reach 52 % at best; on a box of 0.25 of the strip, 81 %" in text, text
+    # 81 % on the smaller box is within 10 points of the 90 % asked: other draws may hold it
+    assert "within 10 points of the 90 % that stabilises" in text and "another --seed draws other sets" in text
+    far = _wide_text(failed | {"smaller_boxes": [{"box_fraction": 0.25, "converged_fraction": 0.75}]}, False, 0.9)
+    assert "reach 52 % at best; on a box of 0.25 of the strip, 75 %" in far and "another --seed" not in far
 
 
 def test_where_the_loop_falls_and_the_wide_search_holds_no_box_as_wide_it_holds_a_smaller_one():

@@ -78,6 +78,12 @@ WIDE_SCREEN = 16
 WIDE_FINALISTS = 4
 """The best screened sets of the wide search that are checked from all the box's starts."""
 
+WIDE_NEAR_MISS = 0.1
+"""A wide search that ends this close below ``required`` may hold the box with other draws: on a
+limit-cycle rig its end turns on the arithmetic's last bits (rig 16 of the random draw: 0.88 to 0.98
+of the box over seeds and instruction sets; BENCHMARKS.md, "Gains for any rig"), and its warning
+says to try another seed or more sets."""
+
 WIDE_BOX_HALVINGS = 2
 """Where the configured loop mostly falls and the wide search does not hold the box, the boxes
 half as wide, then a quarter, that it searches again (rig 6 of the random draw holds a quarter:
@@ -724,7 +730,16 @@ def _wide_text(wide: dict, adopted: bool, required: float = 1.0) -> str:
         f"; on a box of {b['box_fraction']:g} of the strip, {100 * b['converged_fraction']:.0f} %"
         for b in wide.get("smaller_boxes", ())
     )
-    return f"a wide search ({how}) found {named}{with_filter}, which {verdict}{smaller} (result.json: wide_search)"
+    best = max([wide["converged_fraction"], *(b["converged_fraction"] for b in wide.get("smaller_boxes", ()))])
+    retry = (
+        f"; that is within {100 * WIDE_NEAR_MISS:.0f} points of the {100 * required:.0f} % that stabilises, and the "
+        "search is random: another --seed draws other sets (and other starts), a larger --wide-search more of them"
+        if required - WIDE_NEAR_MISS <= best < required
+        else ""
+    )
+    return (
+        f"a wide search ({how}) found {named}{with_filter}, which {verdict}{smaller}{retry} (result.json: wide_search)"
+    )
 
 
 def _ideal_encoders(
