@@ -485,7 +485,15 @@ def test_design_prints_the_smaller_box_its_wide_search_holds(tmp_path, capsys, m
     text = _wide_text(failed, adopted=False, required=0.9)
     assert "reach 52 % at best; on a box of 0.25 of the strip, 81 %" in text, text
     # 81 % on the smaller box is within 10 points of the 90 % asked: other draws may hold it
-    assert "within 10 points of the 90 % that stabilises" in text and "another --seed draws other sets" in text
+    assert "its best, 81 %, is within 10 points of the 90 % that stabilises" in text, text
+    assert "another --seed draws other sets" in text
+    # the best is named, not the last box: here a smaller box after it reaches less
+    last_lower = _wide_text(
+        failed | {"smaller_boxes": [*failed["smaller_boxes"], {"box_fraction": 0.125, "converged_fraction": 0.6}]},
+        False,
+        0.9,
+    )
+    assert "0.125 of the strip, 60 %; its best, 81 %, is within 10 points" in last_lower, last_lower
     far = _wide_text(failed | {"smaller_boxes": [{"box_fraction": 0.25, "converged_fraction": 0.75}]}, False, 0.9)
     assert "reach 52 % at best; on a box of 0.25 of the strip, 75 %" in far and "another --seed" not in far
 

@@ -732,8 +732,8 @@ def _wide_text(wide: dict, adopted: bool, required: float = 1.0) -> str:
     )
     best = max([wide["converged_fraction"], *(b["converged_fraction"] for b in wide.get("smaller_boxes", ()))])
     retry = (
-        f"; that is within {100 * WIDE_NEAR_MISS:.0f} points of the {100 * required:.0f} % that stabilises, and the "
-        "search is random: another --seed draws other sets (and other starts), a larger --wide-search more of them"
+        f"; its best, {100 * best:.0f} %, is within {100 * WIDE_NEAR_MISS:.0f} points of the {100 * required:.0f} % "
+        "that stabilises, and the search is random: another --seed draws other sets (and other starts), a larger --wide-search more of them"
         if required - WIDE_NEAR_MISS <= best < required
         else ""
     )
