@@ -3,7 +3,7 @@
 logs -> noise -> start -> models (Dahl, LuGre; symmetric or asymmetric Coulomb) -> closed loop (the
 controller a log was recorded under) -> problem (the windows as data, pure jitted functions) ->
 solvers (L-BFGS, Levenberg–Marquardt, the window-state profile) -> stages (the plan) -> fit ->
-uncertainty -> result -> free run -> model comparison (AIC/BIC) -> report
+uncertainty -> result -> free run -> validation on another log -> model comparison (AIC/BIC) -> report
 """
 
 from ._compare import ModelComparison as ModelComparison
@@ -98,3 +98,5 @@ from ._start import position_resolution as position_resolution
 from ._uncertainty import Uncertainty as Uncertainty
 from ._uncertainty import covariance as covariance
 from ._uncertainty import identifiability as identifiability
+from ._validate import Validation as Validation
+from ._validate import validate as validate

@@ -309,6 +309,19 @@ def test_a_fit_that_predicts_the_validation_log_worse_than_its_start_values_says
     np.testing.assert_array_equal(p.q_meas[2, :, 0], log.q[501:751, 0])
     np.testing.assert_allclose(p.t[2], log.t[501:751])
     assert p.metrics()["rms"] == pytest.approx(v["start_values"]["rms"], rel=1e-9)
+    # from Python, validate gives what the command recorded: the same numbers, the same warning
+    res = idn.FitResult.from_json(r)
+    checked = idn.validate(res, res.model.with_parameters(**b.as_dict()), log, res.settings, horizon=0.25)
+    def same(x, y):  # to the last digits: the fitted values read back from the file
+        if isinstance(x, dict):
+            return x.keys() == y.keys() and all(same(x[k], y[k]) for k in x)
+        return x == pytest.approx(y, rel=1e-12) if isinstance(x, float) else x == y
+
+    assert same(json.loads(json.dumps(checked.result.validation)), v), (checked.result.validation, v)
+    assert checked.free_run is not None and same(checked.free_run.as_dict(), v["free_run"])
+    assert checked.result.warnings[-1] == r["warnings"][-1] and "no better than" in r["warnings"][-1]
+    assert checked.prediction.metrics()["rms"] == pytest.approx(v["rms"], rel=1e-12)
+    assert checked.start_prediction.label == "start values"
 
 
 def test_a_log_whose_angle_runs_the_other_way_is_found_and_named(tmp_path):

@@ -32,15 +32,13 @@ from identification import (
     excitation_profile,
     excitation_warnings,
     fit,
-    free_run,
     join_logs,
     joint_model,
     load_log,
     parse_columns,
-    predict,
-    prediction_horizon,
     threads,
     torque_from_voltage,
+    validate,
     write_report,
 )
 
@@ -372,11 +370,9 @@ def _identify(args: argparse.Namespace) -> int:
             if val_log is not None:
                 # the start: the config's values, and --set's
                 start = m.with_parameters(**values) if values else m
-                r, predictions = _validated(r, start, val_log, settings, loop, args.validate_horizon)
-                if m.open_loop_stable and len(val_log.segments) == 1:
-                    run = free_run(r, val_log, settings, noise=args.noise)
-                    assert r.validation is not None
-                    r = replace(r, validation={**r.validation, "free_run": run.as_dict()})
+                checked = validate(r, start, val_log, settings, loop, args.validate_horizon, noise=args.noise)
+                r, run = checked.result, checked.free_run
+                predictions = (checked.prediction, checked.start_prediction)
         except (ParameterError, LogError, FloatingPointError) as e:  # the log or the settings, or a diverged fit
             raise CliError(str(e)) from None
         fits.append(r)
@@ -436,28 +432,6 @@ def _identify(args: argparse.Namespace) -> int:
         warn(w)
     print(f"wrote {args.out}/" + ", ".join(str(Path(p).relative_to(Path(args.out))) for p in paths))
     return 0
-
-
-def _validated(r, start: Model, val_log, settings: FitSettings, loop, horizon: float | None):
-    """(``r`` with its k-step prediction of ``val_log`` beside that of the ``start`` model (the
-    config's values the fit started from), and a warning when the fit predicts no better; the two
-    :class:`~identification.Prediction` objects, for the figure)."""
-    duration = min(float(val_log.t[b - 1] - val_log.t[a]) for a, b in val_log.segments)  # the shortest log's
-    h = min(horizon or prediction_horizon(start, settings), duration)
-    fitted = predict(r, val_log, settings, loop=loop, horizon=h)
-    before = predict(start, val_log, settings, loop=loop, horizon=h, label="start values")
-    validation, b = fitted.metrics(), before.metrics()
-    validation["start_values"] = {k: b[k] for k in ("loss", "rms", "r2")}
-    validation["improves_on_start"] = bool(validation["rms"] < b["rms"])
-    warnings = r.warnings
-    if not validation["improves_on_start"]:
-        warnings = (
-            *warnings,
-            f"on {val_log.source} the fitted values predict {validation['steps']} samples ahead no better than the "
-            f"values the fit started from (RMS {validation['rms']:.3g} against {b['rms']:.3g}): the fit explains "
-            "its own log only; check the logs' units and angle senses (--columns), or fit fewer parameters (--fit)",
-        )
-    return replace(r, validation=validation, warnings=warnings), (fitted, before)
 
 
 def _excite_args(p: argparse.ArgumentParser) -> None:
