@@ -312,6 +312,7 @@ def test_a_fit_that_predicts_the_validation_log_worse_than_its_start_values_says
     # from Python, validate gives what the command recorded: the same numbers, the same warning
     res = idn.FitResult.from_json(r)
     checked = idn.validate(res, res.model.with_parameters(**b.as_dict()), log, res.settings, horizon=0.25)
+
     def same(x, y):  # to the last digits: the fitted values read back from the file
         if isinstance(x, dict):
             return x.keys() == y.keys() and all(same(x[k], y[k]) for k in x)
